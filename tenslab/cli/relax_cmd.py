@@ -1,0 +1,141 @@
+"""`tenslab relax`: predict a robot's shape and edge lengths for one actuation."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import click
+
+from ..errors import TenslabError
+from . import common
+from . import main
+
+
+@main.command()
+@common.robot_option(required=False)
+@click.option("--policy", metavar="POLICY", help="A shipped policy name (e.g. table2-mgmc-co) or a policy .toml file.")
+@click.option("--lengths", multiple=True, metavar="EDGE=CM",
+              help="Set an edge's actuation in cm, e.g. --lengths 1-5=29.1 1-6=25 (after --policy, overrides it).")
+@click.argument("more_lengths", nargs=-1, metavar="[EDGE=CM]...")
+@click.option("--compare", metavar="FILE.csv",
+              help="CSV with columns edge, measured_cm (and optionally simulated_cm, the paper's): "
+                   "adds measured length and error % relative to the prediction, as the paper's Table 3. "
+                   "'table3' is the paper's Table 3, shipped.")
+@common.numbering_option
+@click.option("--tol", type=float, default=None, help="Largest residual force on any node at convergence, N (default 1e-6).")
+@click.option("--max-iter", type=int, default=None, help="Iteration budget (default 20000).")
+@common.json_option
+def relax(robot_name, policy, lengths, more_lengths, compare, numbering, tol, max_iter, as_json):
+    """Relax the robot for an actuation and print each edge's predicted length.
+
+    \b
+    Examples:
+      tenslab relax --robot six-rod --policy table2-mgmc-co
+      tenslab relax --robot six-rod --policy table2-mgmc-co --compare table3
+      tenslab relax --robot six-rod --lengths 1-5=25 2-7=20 --json
+
+    Without --policy every edge starts at the robot's neutral.
+    """
+    from ..relax import DEFAULT_MAX_ITER, DEFAULT_TOL, relax as solve
+    from ..relax.energy import actuation_energies, energies
+
+    robot, d, neutral_d, x0, label = _actuation(robot_name, policy, [*lengths, *more_lengths], numbering)
+    options = dict(tol=DEFAULT_TOL if tol is None else tol, max_iter=DEFAULT_MAX_ITER if max_iter is None else max_iter)
+    batch = solve(robot, d, x0, **options)
+    neutral = solve(robot, neutral_d, x0, **options)
+    result = batch[0]
+    energy = {k: float(v[0]) for k, v in energies(batch).items()}
+    actuation = {k: float(v[0]) for k, v in actuation_energies(batch, neutral).items()}
+    comparison = _read_compare(_compare_path(compare), robot, numbering) if compare else None
+
+    if as_json:
+        out = {"robot": robot.name, "numbering": numbering or robot.numbering, "policy": label,
+               "edges": common.edges_json(robot, result, numbering),
+               "energy_J": energy, "actuation_energy_J": actuation, "solver": common.solver_json(result)}
+        if comparison:
+            for name, row in comparison.items():
+                out["edges"][name].update(_compare_fields(row, result.lengths[robot.parse_edge(name, numbering)]))
+        common.emit_json(out)
+    else:
+        _print_table(robot, result, numbering, label, comparison, energy, actuation)
+    if not result.converged:
+        raise SystemExit(1)
+
+
+def _actuation(robot_name, policy, assignments, numbering):
+    """The robot, actuation vector, its neutral, start geometry and a label for the output."""
+    robot = common.load_robot_arg(robot_name) if robot_name else None
+    if policy:
+        from ..policies import load_policy
+        pol = load_policy(policy, robot)
+        robot, d, neutral_d, x0, label = pol.robot, pol.d.copy(), pol.neutral_d, pol.start_positions, pol.name
+    elif robot is None:
+        raise TenslabError("give --robot (six-rod, twelve-rod or a robot file) or --policy")
+    else:
+        d, neutral_d, x0, label = robot.d_neutral.copy(), robot.d_neutral, None, None
+    items = [part for item in assignments for part in item.replace(",", " ").split()]
+    for e, metres in common.parse_assignments_cm(robot, items, numbering).items():
+        d[e] = metres
+    return robot, d, neutral_d, x0, label
+
+
+def _compare_path(text: str) -> Path:
+    from ..experiments import DATA
+    return DATA / "table3-edge-lengths.csv" if text == "table3" else Path(text)
+
+
+def _read_compare(path: Path, robot, numbering):
+    """{edge name: {"measured_cm": .., "simulated_cm": ..}} from a Table-3 style CSV."""
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+    except OSError as exc:
+        raise TenslabError(f"--compare {path}: cannot read: {exc.strerror}") from None
+    if not rows or not {"edge", "measured_cm"} <= set(rows[0]):
+        raise TenslabError(f"--compare {path}: needs columns 'edge' and 'measured_cm' "
+                           f"(found {', '.join(rows[0]) if rows else 'no rows'})")
+    out = {}
+    for n, row in enumerate(rows, start=2):
+        try:
+            e = robot.parse_edge(row["edge"], numbering)
+            values = {key: float(row[key]) for key in ("measured_cm", "simulated_cm") if row.get(key, "") != ""}
+        except (TenslabError, ValueError) as exc:
+            raise TenslabError(f"--compare {path}, line {n}: {exc}") from None
+        out[robot.edge_name(e, numbering)] = values
+    return out
+
+
+def _compare_fields(row, predicted_m):
+    fields = {"measured_m": row["measured_cm"] / 100.0,
+              "error_percent": abs(row["measured_cm"] / 100.0 - predicted_m) / predicted_m * 100.0}
+    if "simulated_cm" in row:
+        fields["paper_simulated_m"] = row["simulated_cm"] / 100.0
+    return fields
+
+
+def _print_table(robot, result, numbering, label, comparison, energy, actuation):
+    title = f"{robot.name} ({numbering or robot.numbering})" + (f", policy {label}" if label else "")
+    click.echo(title)
+    head = f"{'edge':>7} {'d cm':>6} {'length cm':>10} {'tension N':>10} {'slack':>5}"
+    if comparison:
+        head += f" {'paper cm':>9} {'measured cm':>12} {'error %':>8}"
+    click.echo(head)
+    errors = []
+    for e in range(robot.n_edges):
+        name = robot.edge_name(e, numbering)
+        line = (f"{name:>7} {result.d[e] * 100:6.1f} {result.lengths[e] * 100:10.2f} "
+                f"{result.tensions[e]:10.2f} {'yes' if result.slack[e] else 'no':>5}")
+        row = comparison.get(name) if comparison else None
+        if row:
+            fields = _compare_fields(row, result.lengths[e])
+            errors.append(fields["error_percent"])
+            paper = f"{row['simulated_cm']:9.1f}" if "simulated_cm" in row else f"{'':9}"
+            line += f" {paper} {row['measured_cm']:12.1f} {fields['error_percent']:8.2f}"
+        click.echo(line)
+    if errors:
+        click.echo(f"error % (|measured - predicted| / predicted): max {max(errors):.2f}, "
+                   f"mean {sum(errors) / len(errors):.2f} over {len(errors)} edges")
+    click.echo(f"potential energy: {energy['springs']:.3f} J (springs), {energy['paper_edge']:.3f} J (paper_edge)")
+    click.echo(f"actuation energy: {actuation['springs']:+.3f} J (springs), {actuation['paper_edge']:+.3f} J (paper_edge)")
+    click.echo(f"solver: {result.message}; rod error {result.rod_error:.1e} m")

@@ -1,0 +1,203 @@
+"""Policy files: an actuation for one step of one robot, as TOML (format: docs/policy-format.md).
+
+A policy names its robot, the numbering its node labels are in, the step type, the base
+polygon, the rotation axis and the expected landing polygon, and gives the actuation in one
+of the paper's three styles:
+
+* ``actuated = ["0-9", ...]``: edges fully actuated (to the robot's d_min), the rest at the
+  policy's neutral (Table 1);
+* ``lengths_m = {"1-5" = 0.291, ...}``: explicit per-edge lengths (Table 2);
+* ``mirror_pairs_m = [{edge = "1-3", mirror = "5-7", length_m = 0.16}, ...]``: an edge and its
+  mirror image set together (Table 4).
+
+Inside tenslab a policy is a `Policy` holding the full actuation vector in the robot's own
+node order; labels are only for files and people.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import TenslabError
+from ..robots import Robot, load_robot
+
+DATA = Path(__file__).parent / "data"
+STYLES = ("actuated", "lengths_m", "mirror_pairs_m")
+
+
+class PolicyFileError(TenslabError):
+    """A policy file is missing, malformed or does not fit its robot."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Policy:
+    """An actuation vector for one step; node tuples are 0-based indices of `robot`."""
+
+    name: str
+    robot: Robot
+    d: np.ndarray  # [n_edges], m
+    neutral: np.ndarray | None = None  # [n_edges] the step starts from (default: robot's neutral)
+    start_geometry: str | None = None  # robot geometry to relax from (default: "initial")
+    step: str | None = None
+    base: tuple[int, ...] | None = None
+    axis: tuple[int, int] | None = None
+    landing: tuple[int, ...] | None = None
+    numbering: str | None = None  # numbering the file was written in
+    style: str = "lengths_m"
+    description: str = ""
+    source: str = ""
+
+    @property
+    def neutral_d(self) -> np.ndarray:
+        return self.robot.d_neutral if self.neutral is None else self.neutral
+
+    @property
+    def start_positions(self) -> np.ndarray:
+        return self.robot.geometries[self.start_geometry or "initial"]
+
+    def actuated_edges(self) -> dict[int, float]:
+        """Edge index -> d for the edges off the policy's neutral."""
+        off = np.flatnonzero(np.abs(self.d - self.neutral_d) > 1e-12)
+        return {int(e): float(self.d[e]) for e in off}
+
+
+def shipped_policies() -> list[str]:
+    return sorted(p.stem for p in DATA.glob("*.toml"))
+
+
+def load_policy(name_or_path: str | Path, robot: Robot | None = None) -> Policy:
+    """A shipped policy by name (e.g. "table2-mgmc-co") or a policy file by path."""
+    text = str(name_or_path)
+    path = DATA / f"{text}.toml" if text in shipped_policies() else Path(text)
+    if not path.exists():
+        raise PolicyFileError(f"unknown policy {text!r}: not a shipped policy "
+                              f"({', '.join(shipped_policies())}) and no such file")
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise PolicyFileError(f"{path}: not valid TOML: {exc}") from None
+    return policy_from_dict(data, str(path), robot)
+
+
+def policy_from_dict(data: dict, source: str, robot: Robot | None = None) -> Policy:
+    def fail(key, why):
+        raise PolicyFileError(f"{source}: key '{key}': {why}")
+
+    head = data.get("policy")
+    if not isinstance(head, dict):
+        fail("policy", "missing table [policy]")
+    if robot is None:
+        if "robot" not in head:
+            fail("policy.robot", "missing (a shipped robot name or a robot file)")
+        try:
+            robot = load_robot(head["robot"])
+        except TenslabError as exc:
+            fail("policy.robot", str(exc))
+    elif head.get("robot", robot.name) != robot.name:
+        fail("policy.robot", f"policy is for {head['robot']!r}, not {robot.name!r}")
+    numbering = head.get("numbering", robot.numbering)
+
+    def node_list(key, size=None):
+        value = head.get(key)
+        if value is None:
+            return None
+        if not (isinstance(value, list) and all(isinstance(v, int) for v in value)):
+            fail(f"policy.{key}", f"expected a list of node labels, got {value!r}")
+        if size and len(value) != size:
+            fail(f"policy.{key}", f"expected {size} node labels, got {value!r}")
+        try:
+            return tuple(robot.node(v, numbering) for v in value)
+        except TenslabError as exc:
+            fail(f"policy.{key}", str(exc))
+
+    base, landing, axis = node_list("base"), node_list("landing"), node_list("axis", 2)
+    step = head.get("step")
+    if step is not None and step not in robot.steps:
+        fail("policy.step", f"{step!r} is not a step type of {robot.name} ({', '.join(robot.steps)})")
+    for key, poly, kind in (("base", base, 0), ("landing", landing, 1)):
+        if poly is None:
+            continue
+        found = robot.polygon_type(poly)
+        if found is None:
+            fail(f"policy.{key}", f"{head[key]} is not an outer polygon of {robot.name}")
+        if step is not None and key == "base" and found != robot.steps[step][0]:
+            fail("policy.base", f"{head[key]} is a {found}, step {step} starts on a {robot.steps[step][0]}")
+    if axis is not None and base is not None and not set(axis) <= set(base):
+        fail("policy.axis", f"{head['axis']} is not an edge of the base polygon {head['base']}")
+
+    neutral = robot.d_neutral.copy()
+    if "neutral_m" in head:
+        value = head["neutral_m"]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                robot.d_min[0] <= value <= robot.d_max[0]):
+            fail("policy.neutral_m", f"expected a length in [{robot.d_min[0]}, {robot.d_max[0]}] m, got {value!r}")
+        neutral = np.full(robot.n_edges, float(value))
+    start = head.get("start_geometry")
+    if start is not None and start not in robot.geometries:
+        fail("policy.start_geometry", f"{start!r} is not a geometry of {robot.name} ({', '.join(robot.geometries)})")
+    d = neutral.copy()
+    style, d = _actuation(data.get("actuation"), robot, numbering, d, fail)
+    low, high = robot.d_min - 1e-12, robot.d_max + 1e-12
+    out = np.flatnonzero((d < low) | (d > high))
+    if len(out):
+        e = int(out[0])
+        fail("actuation", f"edge {robot.edge_name(e, numbering)} at {d[e]:.4f} m is outside the robot's "
+                          f"range [{robot.d_min[e]:.3f}, {robot.d_max[e]:.3f}] m")
+    return Policy(name=head.get("name", Path(source).stem), robot=robot, d=d, neutral=neutral,
+                  start_geometry=start, step=step, base=base,
+                  axis=tuple(axis) if axis else None, landing=landing, numbering=numbering, style=style,
+                  description=head.get("description", ""), source=source)
+
+
+def _actuation(table, robot: Robot, numbering, d, fail):
+    if not isinstance(table, dict):
+        fail("actuation", f"missing table [actuation] with one of {', '.join(STYLES)}")
+    given = [s for s in STYLES if s in table]
+    if len(given) != 1:
+        fail("actuation", f"give exactly one of {', '.join(STYLES)} (found {given or 'none'})")
+    style = given[0]
+    value = table[style]
+
+    def edge(text, key):
+        try:
+            return robot.parse_edge(text, numbering)
+        except TenslabError as exc:
+            fail(key, str(exc))
+
+    def length(v, key):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+            fail(key, f"expected a length in metres, got {v!r}")
+        return float(v)
+
+    if style == "actuated":
+        if not isinstance(value, list):
+            fail("actuation.actuated", "expected a list of edge names like \"0-9\"")
+        for n, name in enumerate(value):
+            e = edge(name, f"actuation.actuated[{n}]")
+            d[e] = robot.d_min[e]
+    elif style == "lengths_m":
+        if not isinstance(value, dict):
+            fail("actuation.lengths_m", "expected a table of \"A-B\" = length in m")
+        for name, v in value.items():
+            d[edge(name, f"actuation.lengths_m.{name}")] = length(v, f"actuation.lengths_m.{name}")
+    else:
+        if robot.mirror is None:
+            fail("actuation.mirror_pairs_m", f"robot {robot.name} has no mirror map")
+        mirror = robot.mirror_edges()
+        if not isinstance(value, list):
+            fail("actuation.mirror_pairs_m", "expected a list of {edge, mirror, length_m} tables")
+        for n, item in enumerate(value):
+            key = f"actuation.mirror_pairs_m[{n}]"
+            if not isinstance(item, dict) or not {"edge", "length_m"} <= set(item):
+                fail(key, "expected {edge = \"A-B\", mirror = \"C-D\", length_m = ...}")
+            e = edge(item["edge"], f"{key}.edge")
+            m = int(mirror[e])
+            if "mirror" in item and edge(item["mirror"], f"{key}.mirror") != m:
+                fail(f"{key}.mirror", f"the mirror image of {item['edge']} is {robot.edge_name(m, numbering)}")
+            d[e] = d[m] = length(item["length_m"], f"{key}.length_m")
+    return style, d

@@ -1,0 +1,262 @@
+"""Turn the parsed TOML of a robot file into a checked `Robot` (format: docs/robot-format.md).
+
+Every check raises RobotFileError with the file, the key and what is allowed, so a lab
+writing a definition of its own robot learns exactly what to fix.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import RobotFileError
+from .model import EDGE_KINDS, Robot
+
+
+class _Reader:
+    """Typed access to nested TOML tables; every failure names file and dotted key."""
+
+    def __init__(self, data: dict, source: str):
+        self.data, self.source = data, source
+
+    def fail(self, key: str, why: str):
+        raise RobotFileError(f"{self.source}: key '{key}': {why}")
+
+    def get(self, key: str, kind, default=...):
+        node = self.data
+        for part in key.split("."):
+            if not isinstance(node, dict) or part not in node:
+                if default is not ...:
+                    return default
+                self.fail(key, "missing")
+            node = node[part]
+        if kind is float and isinstance(node, int) and not isinstance(node, bool):
+            node = float(node)
+        if not isinstance(node, kind) or isinstance(node, bool) and kind is not bool:
+            self.fail(key, f"expected {getattr(kind, '__name__', kind)}, got {type(node).__name__} {node!r}")
+        return node
+
+    def positive(self, key: str, default=...) -> float:
+        value = self.get(key, float, default)
+        if not np.isfinite(value) or value <= 0:
+            self.fail(key, f"must be a positive number, got {value!r}")
+        return value
+
+    def node_lists(self, key: str, labels: dict[int, int], size: int | None = None) -> list[tuple[int, ...]]:
+        """A list of lists of node labels (rods, edges, polygons) as tuples of node indices."""
+        items = self.get(key, list)
+        out = []
+        for n, item in enumerate(items):
+            where = f"{key}[{n}]"
+            if not isinstance(item, list) or not all(isinstance(v, int) for v in item):
+                self.fail(where, f"expected a list of node labels, got {item!r}")
+            if size is not None and len(item) != size:
+                self.fail(where, f"expected {size} node labels, got {item!r}")
+            if len(set(item)) != len(item):
+                self.fail(where, f"repeats a node: {item!r}")
+            unknown = [v for v in item if v not in labels]
+            if unknown:
+                self.fail(where, f"node {unknown[0]} is not a node of this robot (nodes are the rod ends)")
+            out.append(tuple(labels[v] for v in item))
+        return out
+
+
+def build_robot(data: dict, source: str) -> Robot:
+    r = _Reader(data, source)
+    name = r.get("robot.name", str)
+    kind = r.get("robot.edge_kind", str)
+    if kind not in EDGE_KINDS:
+        r.fail("robot.edge_kind", f"{kind!r} is not one of {sorted(EDGE_KINDS)}")
+    springs = r.get("robot.springs_per_edge", int, EDGE_KINDS[kind])
+    if springs < 1:
+        r.fail("robot.springs_per_edge", f"must be >= 1, got {springs}")
+
+    labels, rods = _rods(r)
+    label_index = {lab: i for i, lab in enumerate(labels)}
+    edges = _edges(r, label_index, rods)
+    n_edges = len(edges)
+
+    spring_k = np.full((n_edges, springs), r.positive("spring.k_N_per_m"))
+    spring_l0 = np.full((n_edges, springs), r.positive("spring.l0_m"))
+    _spring_overrides(r, edges, labels, spring_k, spring_l0)
+
+    d_min, d_max = r.positive("actuation.min_m"), r.positive("actuation.max_m")
+    neutral = r.positive("actuation.neutral_m")
+    if not d_min < d_max:
+        r.fail("actuation", f"min_m ({d_min}) must be below max_m ({d_max})")
+    if not d_min <= neutral <= d_max:
+        r.fail("actuation.neutral_m", f"{neutral} is outside [{d_min}, {d_max}]")
+
+    polygons = _polygons(r, label_index)
+    robot = Robot(
+        name=name,
+        description=r.get("robot.description", str, ""),
+        source=source,
+        numbering=r.get("robot.numbering", str, "default"),
+        labels=tuple(labels),
+        edge_kind=kind,
+        springs_per_edge=springs,
+        total_mass=r.positive("robot.total_mass_kg"),
+        rod_length=r.positive("robot.rod_length_m"),
+        rods=np.array(rods, dtype=np.int64),
+        edges=np.array(edges, dtype=np.int64),
+        spring_k=spring_k,
+        spring_l0=spring_l0,
+        d_min=np.full(n_edges, d_min),
+        d_max=np.full(n_edges, d_max),
+        d_neutral=np.full(n_edges, neutral),
+        polygons=polygons,
+        steps=_steps(r, polygons),
+        mirror=_mirror(r, label_index, edges),
+        numberings=_numberings(r, label_index),
+        geometries=_geometries(r, label_index),
+    )
+    _check_rod_lengths(r, robot)
+    return robot
+
+
+def _rods(r: _Reader):
+    rods_raw = r.get("topology.rods", list)
+    if not rods_raw:
+        r.fail("topology.rods", "needs at least one rod")
+    labels: list[int] = []
+    for n, rod in enumerate(rods_raw):
+        if not (isinstance(rod, list) and len(rod) == 2 and all(isinstance(v, int) for v in rod)):
+            r.fail(f"topology.rods[{n}]", f"expected two node labels, got {rod!r}")
+        for v in rod:
+            if v in labels:
+                r.fail(f"topology.rods[{n}]", f"node {v} is already on another rod (every node is on exactly one rod)")
+            labels.append(v)
+    order = sorted(labels)
+    index = {lab: i for i, lab in enumerate(order)}
+    return order, [tuple(index[v] for v in rod) for rod in rods_raw]
+
+
+def _edges(r: _Reader, label_index, rods):
+    edges = r.node_lists("topology.edges", label_index, size=2)
+    rod_set = {frozenset(rod) for rod in rods}
+    seen = {}
+    for n, e in enumerate(edges):
+        key = frozenset(e)
+        if key in rod_set:
+            r.fail(f"topology.edges[{n}]", "joins the two ends of a rod")
+        if key in seen:
+            r.fail(f"topology.edges[{n}]", f"duplicates topology.edges[{seen[key]}]")
+        seen[key] = n
+    return edges
+
+
+def _spring_overrides(r: _Reader, edges, labels, spring_k, spring_l0):
+    """Optional [spring_overrides] "A-B" = {k_N_per_m = .., l0_m = ..} (scalars or one per spring)."""
+    table = r.get("spring_overrides", dict, {})
+    lookup = {frozenset((labels[a], labels[b])): e for e, (a, b) in enumerate(edges)}
+    for name, values in table.items():
+        key = f"spring_overrides.{name}"
+        try:
+            a, b = (int(v) for v in name.split("-"))
+        except ValueError:
+            r.fail(key, "edge names are 'A-B' with two node labels")
+        e = lookup.get(frozenset((a, b)))
+        if e is None:
+            r.fail(key, "is not an edge of topology.edges")
+        if not isinstance(values, dict):
+            r.fail(key, "expected a table with k_N_per_m and/or l0_m")
+        for field, target in (("k_N_per_m", spring_k), ("l0_m", spring_l0)):
+            if field in values:
+                v = np.broadcast_to(np.asarray(values[field], dtype=float), target.shape[1:])
+                if not np.all(np.isfinite(v)) or np.any(v <= 0):
+                    r.fail(f"{key}.{field}", f"must be positive, got {values[field]!r}")
+                target[e] = v
+
+
+def _polygons(r: _Reader, label_index):
+    table = r.get("polygons", dict)
+    if not table:
+        r.fail("polygons", "needs at least one polygon type")
+    out = {}
+    for kind in table:
+        polys = r.node_lists(f"polygons.{kind}", label_index)
+        for n, p in enumerate(polys):
+            if len(p) < 3:
+                r.fail(f"polygons.{kind}[{n}]", "a polygon needs at least 3 nodes")
+        out[kind] = tuple(polys)
+    return out
+
+
+def _steps(r: _Reader, polygons):
+    table = r.get("steps", dict, {})
+    out = {}
+    for step, pair in table.items():
+        if not (isinstance(pair, list) and len(pair) == 2 and all(p in polygons for p in pair)):
+            r.fail(f"steps.{step}", f"expected [base type, landing type] from {sorted(polygons)}, got {pair!r}")
+        out[step] = (pair[0], pair[1])
+    return out
+
+
+def _label_map(r: _Reader, key: str, label_index) -> dict[int, int]:
+    table = r.get(key, dict)
+    out = {}
+    for k, v in table.items():
+        if not (k.lstrip("-").isdigit() and isinstance(v, int)):
+            r.fail(f"{key}.{k}", f"expected \"label\" = label, got {k!r} = {v!r}")
+        out[int(k)] = v
+    return out
+
+
+def _mirror(r: _Reader, label_index, edges):
+    if "mirror" not in r.data:
+        return None
+    mapping = _label_map(r, "mirror.map", label_index)
+    if sorted(mapping) != sorted(label_index) or sorted(mapping.values()) != sorted(label_index):
+        r.fail("mirror.map", "must map every node label to a node label, one to one")
+    perm = np.array([label_index[mapping[lab]] for lab in sorted(label_index)], dtype=np.int64)
+    edge_set = {frozenset(e) for e in edges}
+    for a, b in edges:
+        if frozenset((perm[a], perm[b])) not in edge_set:
+            r.fail("mirror.map", "does not map every edge onto an edge")
+    return perm
+
+
+def _numberings(r: _Reader, label_index):
+    out = {}
+    for name in r.get("numberings", dict, {}):
+        key = f"numberings.{name}.map"
+        mapping = _label_map(r, key, label_index)
+        if sorted(mapping.values()) != sorted(label_index):
+            r.fail(key, "must map onto every node label of the file exactly once")
+        out[name] = {lab: label_index[v] for lab, v in mapping.items()}
+    return out
+
+
+def _geometries(r: _Reader, label_index):
+    table = r.get("geometries", dict)
+    if "initial" not in table:
+        r.fail("geometries.initial", "missing (the start of every relaxation)")
+    out = {}
+    for name in table:
+        key = f"geometries.{name}.nodes"
+        rows = r.get(key, list)
+        pos = np.full((len(label_index), 3), np.nan)
+        for n, row in enumerate(rows):
+            if not (isinstance(row, list) and len(row) == 4 and isinstance(row[0], int)
+                    and all(isinstance(v, (int, float)) for v in row[1:])):
+                r.fail(f"{key}[{n}]", f"expected [label, x, y, z], got {row!r}")
+            if row[0] not in label_index:
+                r.fail(f"{key}[{n}]", f"node {row[0]} is not a node of this robot")
+            pos[label_index[row[0]]] = row[1:]
+        missing = [lab for lab, i in label_index.items() if np.isnan(pos[i, 0])]
+        if missing:
+            r.fail(key, f"no position for node {missing[0]}")
+        out[name] = pos
+    return out
+
+
+def _check_rod_lengths(r: _Reader, robot: Robot):
+    """Geometries must carry rods of the declared length (1 mm slack for rounded files)."""
+    for name, pos in robot.geometries.items():
+        lengths = np.linalg.norm(pos[robot.rods[:, 1]] - pos[robot.rods[:, 0]], axis=1)
+        worst = int(np.argmax(np.abs(lengths - robot.rod_length)))
+        if abs(lengths[worst] - robot.rod_length) > 1e-3:
+            a, b = robot.rods[worst]
+            r.fail(f"geometries.{name}.nodes",
+                   f"rod {robot.labels[a]}-{robot.labels[b]} is {lengths[worst]:.4f} m long, "
+                   f"robot.rod_length_m is {robot.rod_length}")
