@@ -51,6 +51,7 @@ def solver_json(result, seconds=None) -> dict:
             "iterations": int(result.iterations), "resets": int(result.resets),
             "residual_N": float(result.residual), "rod_error_m": float(result.rod_error),
             "dt_s": float(result.dt), "dt_bound_s": float(result.dt_bound),
+            "slack_springs": result.n_slack, "unique": result.unique,
             "seconds": float(result._batch.seconds if seconds is None else seconds)}
 
 

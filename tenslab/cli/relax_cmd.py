@@ -139,3 +139,6 @@ def _print_table(robot, result, numbering, label, comparison, energy, actuation)
     click.echo(f"potential energy: {energy['springs']:.3f} J (springs), {energy['paper_edge']:.3f} J (paper_edge)")
     click.echo(f"actuation energy: {actuation['springs']:+.3f} J (springs), {actuation['paper_edge']:+.3f} J (paper_edge)")
     click.echo(f"solver: {result.message}; rod error {result.rod_error:.1e} m")
+    if not result.unique:
+        click.echo("warning: the equilibrium is not unique (a zero-stiffness mode: slack springs); "
+                   "the shape shown is one of many")

@@ -184,9 +184,8 @@ def relax_one(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blow
     return MAX_ITER, max_iter, resets, residual
 
 
-@njit(cache=True, parallel=True)
-def relax_many(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup,
-               status, iterations, resets, residual):
+def _relax_batch(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup,
+                 status, iterations, resets, residual):
     """`relax_one` over a batch: x [B, n_nodes, 3], k and rest [B, n_edges], dt [B]."""
     for b in prange(x.shape[0]):
         s, it, nr, res = relax_one(x[b], rods, edges, k[b], rest[b], rod_length, mass, dt[b],
@@ -195,3 +194,10 @@ def relax_many(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blo
         iterations[b] = it
         resets[b] = nr
         residual[b] = res
+
+
+# One body, compiled twice: threads pay off only for larger batches (starting them costs more
+# than a whole small solve, and far more on a loaded machine).
+relax_many = njit(cache=True, parallel=True)(_relax_batch)
+relax_serial = njit(cache=True)(_relax_batch)
+PARALLEL_FROM = 16  # batch size from which `relax_many` is used

@@ -10,6 +10,7 @@ Pure numerics: no I/O. The compiled kernel is in `kernel.py`.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 
 import numpy as np
@@ -34,37 +35,85 @@ def stable_time_step(robot, k_eff=None, mass=None) -> float:
     """
     k_eff = robot.k_eff if k_eff is None else np.asarray(k_eff, float)
     mass = robot.node_mass if mass is None else mass
-    k_eff = np.broadcast_to(k_eff, k_eff.shape[:-1] + (robot.n_edges,))
-    node_k = np.zeros(k_eff.shape[:-1] + (robot.n_nodes,))
-    for col in (0, 1):
-        np.add.at(node_k.T, robot.edges[:, col], np.moveaxis(k_eff, -1, 0))
+    node_k = k_eff @ _incidence(robot)  # [..., n_nodes]: sum of k_eff over each node's edges
     omega2 = 2.0 * node_k.max(axis=-1) / mass
     return 2.0 / np.sqrt(omega2)
 
 
+_INCIDENCE: dict[int, np.ndarray] = {}
+
+
+def _incidence(robot) -> np.ndarray:
+    """[n_edges, n_nodes] matrix with a 1 at both ends of every edge (cached per robot)."""
+    key = id(robot.edges)
+    if key not in _INCIDENCE:
+        m = np.zeros((robot.n_edges, robot.n_nodes))
+        m[np.arange(robot.n_edges), robot.edges[:, 0]] = 1.0
+        m[np.arange(robot.n_edges), robot.edges[:, 1]] = 1.0
+        _INCIDENCE[key] = m
+    return _INCIDENCE[key]
+
+
 @dataclasses.dataclass
 class RelaxBatch:
-    """Results over a batch; index it for a per-sample `RelaxResult`. SI units."""
+    """Results over a batch; index it for a per-sample `RelaxResult`. SI units.
+
+    What a search does not need (lengths, tensions, energies, ...) is computed on first use.
+    """
 
     robot: object
     d: np.ndarray  # [B, E] actuation
     positions: np.ndarray  # [B, N, 3]
-    lengths: np.ndarray  # [B, E] node-to-node edge lengths
-    spring_lengths: np.ndarray  # [B, E] length of each spring of the edge (eqs 10, 11)
-    tensions: np.ndarray  # [B, E]
-    slack: np.ndarray  # [B, E] bool
-    energy_springs: np.ndarray  # [B] eq 15 over every physical spring
-    energy_paper_edge: np.ndarray  # [B] eq 15 on the whole edge length, one member per edge
+    k_eff: np.ndarray  # [B, E] effective edge stiffness used
+    rest: np.ndarray  # [B, E] slack length of each edge (d + sum of l0)
+    rod_lengths: np.ndarray  # [n_rods] exact rod lengths used
     status: np.ndarray  # [B] kernel status codes
     iterations: np.ndarray
     resets: np.ndarray  # kinetic-energy resets
     residual: np.ndarray  # [B] final largest residual force, N
-    rod_error: np.ndarray  # [B] largest |rod length - nominal|, m
     dt: np.ndarray  # [B] time step used, s
     dt_bound: np.ndarray  # [B] stability bound, s
     tol: float
     max_iter: int
     seconds: float  # wall time of the whole batch
+
+    @functools.cached_property
+    def lengths(self) -> np.ndarray:
+        """[B, E] node-to-node edge lengths."""
+        edges = self.robot.edges
+        return np.linalg.norm(self.positions[:, edges[:, 1]] - self.positions[:, edges[:, 0]], axis=-1)
+
+    @functools.cached_property
+    def slack(self) -> np.ndarray:
+        return self.lengths <= self.rest
+
+    @functools.cached_property
+    def tensions(self) -> np.ndarray:
+        return np.where(self.slack, 0.0, self.k_eff * (self.lengths - self.rest))
+
+    @property
+    def spring_lengths(self) -> np.ndarray:
+        """Length of each spring of an edge: (L - d)/2 on the six-rod (eq 10), L - d on the twelve-rod (eq 11)."""
+        return (self.lengths - self.d) / self.robot.springs_per_edge
+
+    @property
+    def energy_springs(self) -> np.ndarray:
+        """[B] eq 15 over every physical spring: sum_s k_s (l_s - l0_s)^2 / 2 = T^2 / (2 k_eff) per edge."""
+        return np.sum(self.tensions ** 2 / (2.0 * self.k_eff), axis=1)
+
+    @property
+    def energy_paper_edge(self) -> np.ndarray:
+        """[B] eq 15 on the whole edge length with one spring's k and l0 (the paper's printed energies)."""
+        k_member = self.robot.spring_k.mean(axis=1)
+        l0_member = self.robot.spring_l0.mean(axis=1)
+        return np.sum(0.5 * k_member * (self.lengths - l0_member) ** 2, axis=1)
+
+    @property
+    def rod_error(self) -> np.ndarray:
+        """[B] largest |rod length - nominal|, m."""
+        rods = self.robot.rods
+        length = np.linalg.norm(self.positions[:, rods[:, 1]] - self.positions[:, rods[:, 0]], axis=-1)
+        return np.max(np.abs(length - self.rod_lengths), axis=1)
 
     def __len__(self) -> int:
         return len(self.d)
@@ -137,20 +186,20 @@ def relax(robot, d, x0=None, *, tol: float = DEFAULT_TOL, max_iter: int = DEFAUL
     rest length overriding the robot's springs, broadcastable to [batch, n_edges].
     rod_length: per-rod lengths overriding the robot's (broadcastable to [n_rods]).
     """
-    d = np.atleast_2d(np.asarray(d, dtype=np.float64))
+    d = np.asarray(d, dtype=np.float64)
+    if d.ndim == 1:
+        d = d[None, :]
     n_batch, n_edges = d.shape
     if n_edges != robot.n_edges:
         raise ValueError(f"actuation has {n_edges} entries per sample, robot {robot.name!r} has {robot.n_edges} edges")
-    k = np.ascontiguousarray(np.broadcast_to(robot.k_eff if k_eff is None else np.asarray(k_eff, float), d.shape))
-    l0 = np.broadcast_to(robot.l0_sum if l0_sum is None else np.asarray(l0_sum, float), d.shape)
-    rest = np.ascontiguousarray(d + l0)
-    rods_len = np.ascontiguousarray(np.broadcast_to(
-        robot.rod_length if rod_length is None else np.asarray(rod_length, float), (len(robot.rods),)))
+    k = _per_sample(robot.k_eff if k_eff is None else k_eff, d.shape)
+    rest = np.ascontiguousarray(d + (robot.l0_sum if l0_sum is None else l0_sum))
+    rods_len = _per_sample(robot.rod_length if rod_length is None else rod_length, (len(robot.rods),))
     start = robot.initial_positions if x0 is None else np.asarray(x0, dtype=np.float64)
-    x = np.array(np.broadcast_to(start, (n_batch, robot.n_nodes, 3)), dtype=np.float64, order="C")
-    x_start = x.copy()
-    bound = np.broadcast_to(stable_time_step(robot, k), (n_batch,)).astype(float)
-    step = DT_SAFETY * bound if dt is None else np.broadcast_to(np.asarray(dt, float), (n_batch,)).copy()
+    x = np.empty((n_batch, robot.n_nodes, 3))
+    x[:] = start
+    bound = stable_time_step(robot, k)
+    step = DT_SAFETY * bound if dt is None else _per_sample(dt, (n_batch,)).copy()
     blowup = 100.0 * float(np.max(rods_len))
 
     status = np.empty(n_batch, np.int64)
@@ -158,33 +207,22 @@ def relax(robot, d, x0=None, *, tol: float = DEFAULT_TOL, max_iter: int = DEFAUL
     resets = np.empty(n_batch, np.int64)
     residual = np.empty(n_batch, np.float64)
     t0 = time.perf_counter()
-    kernel.relax_many(x, robot.rods, robot.edges, k, rest, rods_len, robot.node_mass, step,
-                      float(tol), int(max_iter), blowup, status, iterations, resets, residual)
+    run = kernel.relax_many if n_batch >= kernel.PARALLEL_FROM else kernel.relax_serial
+    run(x, robot.rods, robot.edges, k, rest, rods_len, robot.node_mass, step,
+        float(tol), int(max_iter), blowup, status, iterations, resets, residual)
     seconds = time.perf_counter() - t0
 
-    bad = (status == DIVERGED) | (status == NOT_FINITE)
-    x[bad] = x_start[bad]  # never hand out a blown-up shape
-    return _measure(robot, d, x, k, rest, rods_len, status, iterations, resets, residual,
-                    step, bound, tol, max_iter, seconds)
+    bad = status >= DIVERGED
+    if bad.any():
+        x[bad] = np.broadcast_to(start, x.shape)[bad]  # never hand out a blown-up shape
+    return RelaxBatch(robot=robot, d=d, positions=x, k_eff=k, rest=rest, rod_lengths=rods_len,
+                      status=status, iterations=iterations, resets=resets, residual=residual,
+                      dt=step, dt_bound=bound, tol=float(tol), max_iter=int(max_iter), seconds=seconds)
 
 
-def _measure(robot, d, x, k, rest, rods_len, status, iterations, resets, residual, step, bound,
-             tol, max_iter, seconds) -> RelaxBatch:
-    """Edge lengths, tensions and energies of relaxed positions (vectorised over the batch)."""
-    a, b = robot.edges[:, 0], robot.edges[:, 1]
-    lengths = np.linalg.norm(x[:, b] - x[:, a], axis=-1)
-    stretch = lengths - rest
-    slack = stretch <= 0.0
-    tensions = np.where(slack, 0.0, k * stretch)
-    rods = np.linalg.norm(x[:, robot.rods[:, 1]] - x[:, robot.rods[:, 0]], axis=-1)
-    k_member = robot.spring_k.mean(axis=1)  # paper convention: one member of the spring's k ...
-    l0_member = robot.spring_l0.mean(axis=1)  # ... and l0 spanning the whole edge
-    return RelaxBatch(
-        robot=robot, d=d, positions=x, lengths=lengths,
-        spring_lengths=(lengths - d) / robot.springs_per_edge,
-        tensions=tensions, slack=slack,
-        energy_springs=np.sum(tensions ** 2 / (2.0 * k), axis=1),  # = sum_s k_s (l_s - l0_s)^2 / 2
-        energy_paper_edge=np.sum(0.5 * k_member * (lengths - l0_member) ** 2, axis=1),
-        status=status, iterations=iterations, resets=resets, residual=residual,
-        rod_error=np.max(np.abs(rods - rods_len), axis=1),
-        dt=step, dt_bound=bound, tol=float(tol), max_iter=int(max_iter), seconds=seconds)
+def _per_sample(value, shape) -> np.ndarray:
+    """A C-contiguous float64 array of `shape` (broadcast, copied only when needed)."""
+    value = np.asarray(value, dtype=np.float64)
+    if value.shape == shape and value.flags.c_contiguous:
+        return value
+    return np.ascontiguousarray(np.broadcast_to(value, shape))

@@ -66,11 +66,11 @@ class Robot:
         return self.total_mass / self.n_nodes
 
     # -- the effective edge spring (series springs, see module docstring) ---------------
-    @property
+    @functools.cached_property
     def k_eff(self) -> np.ndarray:
         return 1.0 / np.sum(1.0 / self.spring_k, axis=1)
 
-    @property
+    @functools.cached_property
     def l0_sum(self) -> np.ndarray:
         return np.sum(self.spring_l0, axis=1)
 
@@ -84,7 +84,7 @@ class Robot:
 
     # -- names -------------------------------------------------------------------------
     def edge_name(self, e: int, numbering: str | None = None) -> str:
-        i, j = (self.label(n, numbering) for n in self.edges[e])
+        i, j = sorted(self.label(n, numbering) for n in self.edges[e])
         return f"{i}-{j}"
 
     def edge_names(self, numbering: str | None = None) -> list[str]:

@@ -1,0 +1,114 @@
+"""An independent reference solver: minimise the potential energy over rigid-rod coordinates.
+
+Nothing is shared with the DR kernel but the robot's data. Each rod is a centre c and a
+direction w (any non-zero vector; the rod's unit vector is w/|w|), so rod lengths are exact
+by construction. The energy (eq 15, springs convention: sum over edges of
+k_eff * max(L - rest, 0)^2 / 2) is minimised with BFGS on its analytic gradient, then
+polished with Newton steps on a finite-difference Hessian (pseudo-inverse: rigid motions and
+the scale of each w are null directions) until the gradient is at round-off.
+
+At an energy minimum the residual force on every node vanishes, so this is the same
+equilibrium the DR looks for, reached by a different road. It is slow (milliseconds to
+seconds): use it in tests and benchmarks, not in searches.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.optimize import minimize
+
+
+@dataclasses.dataclass
+class ReferenceResult:
+    positions: np.ndarray  # [N, 3]
+    lengths: np.ndarray  # [E]
+    energy: float  # J, springs convention
+    gradient: float  # largest |dE/dq| at the end
+    converged: bool
+    message: str
+
+
+class _Energy:
+    def __init__(self, robot, d, k_eff=None, l0_sum=None):
+        self.robot = robot
+        self.k = robot.k_eff if k_eff is None else np.broadcast_to(np.asarray(k_eff, float), (robot.n_edges,))
+        l0 = robot.l0_sum if l0_sum is None else np.broadcast_to(np.asarray(l0_sum, float), (robot.n_edges,))
+        self.rest = np.asarray(d, float) + l0
+        self.half = 0.5 * robot.rod_length
+        self.n_rods = len(robot.rods)
+
+    def positions(self, q):
+        c, w = q.reshape(2, self.n_rods, 3)
+        u = w / np.linalg.norm(w, axis=1)[:, None]
+        x = np.empty((self.robot.n_nodes, 3))
+        x[self.robot.rods[:, 0]] = c - self.half * u
+        x[self.robot.rods[:, 1]] = c + self.half * u
+        return x
+
+    def __call__(self, q):
+        """Energy and its gradient with respect to q = (centres, directions)."""
+        robot = self.robot
+        c, w = q.reshape(2, self.n_rods, 3)
+        norm = np.linalg.norm(w, axis=1)
+        u = w / norm[:, None]
+        x = self.positions(q)
+        a, b = robot.edges.T
+        dx = x[b] - x[a]
+        length = np.linalg.norm(dx, axis=1)
+        stretch = np.maximum(length - self.rest, 0.0)
+        energy = 0.5 * np.sum(self.k * stretch ** 2)
+        f = (self.k * stretch / np.where(length > 0, length, 1.0))[:, None] * dx  # dE/dx_b
+        gx = np.zeros_like(x)
+        np.add.at(gx, b, f)
+        np.add.at(gx, a, -f)
+        g_lo, g_hi = gx[robot.rods[:, 0]], gx[robot.rods[:, 1]]
+        gc = g_lo + g_hi
+        gu = self.half * (g_hi - g_lo)
+        gw = (gu - np.sum(gu * u, axis=1)[:, None] * u) / norm[:, None]  # through u = w/|w|
+        return energy, np.concatenate([gc.ravel(), gw.ravel()])
+
+
+def _rod_coordinates(robot, x):
+    lo, hi = x[robot.rods[:, 0]], x[robot.rods[:, 1]]
+    return np.concatenate([(0.5 * (lo + hi)).ravel(), (hi - lo).ravel() / robot.rod_length])
+
+
+def relax_reference(robot, d, x0=None, *, k_eff=None, l0_sum=None, gtol=1e-11, newton_steps=8) -> ReferenceResult:
+    """Equilibrium for actuation d [n_edges] by energy minimisation, from x0 (default initial)."""
+    fun = _Energy(robot, d, k_eff, l0_sum)
+    q = _rod_coordinates(robot, robot.initial_positions if x0 is None else np.asarray(x0, float))
+    result = minimize(fun, q, jac=True, method="BFGS", options={"gtol": gtol, "maxiter": 20_000})
+    q = result.x
+    q = _newton_polish(fun, q, newton_steps, gtol)
+    energy, grad = fun(q)
+    worst = float(np.max(np.abs(grad)))
+    x = fun.positions(q)
+    lengths = np.linalg.norm(x[robot.edges[:, 1]] - x[robot.edges[:, 0]], axis=1)
+    converged = worst < 1e-8
+    message = (f"energy minimum: largest gradient {worst:.1e} (BFGS: {result.message.strip()})" if converged
+               else f"not converged: largest gradient {worst:.1e} after BFGS and Newton polish")
+    return ReferenceResult(x, lengths, float(energy), worst, converged, message)
+
+
+def _newton_polish(fun, q, steps, gtol):
+    """Newton on a central-difference Hessian of the analytic gradient (pinv for null modes)."""
+    for _ in range(steps):
+        e0, g = fun(q)
+        if np.max(np.abs(g)) < gtol * 1e-2:
+            break
+        hess = hessian(fun, q)
+        step = -np.linalg.pinv(hess, rcond=1e-10, hermitian=True) @ g
+        trial = q + step
+        if fun(trial)[0] > e0 + 1e-12:  # a saddle or slack kink: keep the BFGS point
+            break
+        q = trial
+    return q
+
+
+def hessian(fun, q, h=1e-6):
+    """Symmetric central-difference Hessian of `fun`'s analytic gradient."""
+    eye = np.eye(len(q))
+    hess = np.array([(fun(q + h * eye[i])[1] - fun(q - h * eye[i])[1]) / (2 * h) for i in range(len(q))])
+    return 0.5 * (hess + hess.T)

@@ -1,0 +1,151 @@
+"""The DR solver against the paper's Table 3, geometry, and the independent reference solver."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from tenslab.policies import load_policy
+from tenslab.relax import relax, stable_time_step
+from tenslab.relax.literal import relax_literal
+from tenslab.relax.reference import relax_reference
+from conftest import paper_csv
+
+
+def test_table2_policy_reproduces_table3_simulated_lengths():
+    """Acceptance: within 0.2 cm on every edge, rms within 0.1 cm (paper prints 0.1 cm)."""
+    policy = load_policy("table2-mgmc-co")
+    robot = policy.robot
+    result = relax(robot, policy.d)[0]
+    assert result.converged, result.message
+    err_cm = np.array([result.lengths[robot.parse_edge(row["edge"])] * 100 - float(row["simulated_cm"])
+                       for row in paper_csv("table3_edge_lengths.csv")])
+    print(f"Table 3: max |predicted - paper| {np.abs(err_cm).max():.3f} cm, rms {np.sqrt(np.mean(err_cm ** 2)):.3f} cm")
+    assert np.abs(err_cm).max() < 0.2
+    assert np.sqrt(np.mean(err_cm ** 2)) < 0.1
+
+
+def test_neutral_six_rod_has_equal_edges(six):
+    result = relax(six, six.d_neutral)[0]
+    assert result.converged
+    np.testing.assert_allclose(result.lengths, six.rod_length * np.sqrt(6) / 4, atol=1e-6)
+
+
+def test_neutral_twelve_rod_12cm_matches_derived_geometry(twelve):
+    """The 12 cm equilibrium of topology-twelve-rod.json: face edges 0.180851 m, triangle edges 0.190317 m."""
+    result = relax(twelve, np.full(twelve.n_edges, 0.12))[0]
+    assert result.converged
+    face = [twelve.parse_edge(n) for n in ("1-3", "2-4", "9-11")]
+    tri = [twelve.parse_edge(n) for n in ("3-18", "4-24", "1-9")]
+    np.testing.assert_allclose(result.lengths[face], 0.180851, atol=2e-6)
+    np.testing.assert_allclose(result.lengths[tri], 0.190317, atol=2e-6)
+
+
+@pytest.mark.parametrize("name, seed", [("six-rod", 1), ("six-rod", 2), ("twelve-rod", 3), ("twelve-rod", 4)])
+def test_random_actuation_agrees_with_reference_solver(name, seed, request):
+    robot = request.getfixturevalue({"six-rod": "six", "twelve-rod": "twelve"}[name])
+    rng = np.random.default_rng(seed)
+    d = rng.uniform(robot.d_min, robot.d_max, (3, robot.n_edges))
+    batch = relax(robot, d, tol=1e-9)
+    for i in range(len(d)):
+        result = batch[i]
+        assert result.converged, result.message
+        assert result.residual < 1e-9
+        assert result.rod_error < 1e-9
+        ref = relax_reference(robot, d[i])
+        assert ref.converged, ref.message
+        assert np.max(np.abs(result.lengths - ref.lengths)) < 1e-6
+
+
+def test_default_tolerance_residual_and_rod_error(six, twelve):
+    for robot in (six, twelve):
+        d = np.random.default_rng(7).uniform(robot.d_min, robot.d_max, (50, robot.n_edges))
+        batch = relax(robot, d)
+        assert batch.converged.all()
+        assert np.all(batch.residual < 1e-6)
+        assert np.all(batch.rod_error < 1e-9)
+
+
+def test_mirror_symmetric_actuation_gives_mirror_symmetric_shape(twelve):
+    mirror = twelve.mirror_edges()
+    d = np.random.default_rng(5).uniform(0.08, 0.16, twelve.n_edges)
+    d = np.where(np.arange(twelve.n_edges) < mirror, d, d[mirror])  # one value per mirror pair
+    assert np.array_equal(d, d[mirror])
+    result = relax(twelve, d, tol=1e-9)[0]
+    assert result.converged
+    np.testing.assert_allclose(result.lengths, result.lengths[mirror], atol=1e-8)
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(angles=st.tuples(*[st.floats(-np.pi, np.pi)] * 3), shift=st.tuples(*[st.floats(-2, 2)] * 3))
+def test_rigid_motion_of_start_changes_no_edge_length(six, angles, shift):
+    from scipy.spatial.transform import Rotation
+    rot = Rotation.from_euler("xyz", angles).as_matrix()
+    d = load_policy("table2-mgmc-co").d
+    moved = six.initial_positions @ rot.T + np.array(shift)
+    a, b = relax(six, np.stack([d, d]), np.stack([six.initial_positions, moved]), tol=1e-9)
+    assert a.converged and b.converged
+    np.testing.assert_allclose(a.lengths, b.lengths, atol=1e-8)
+
+
+def test_slack_twelve_rod_is_flagged_not_unique(twelve):
+    result = relax(twelve, np.full(twelve.n_edges, 0.16), twelve.geometries["regular"])[0]
+    assert result.n_slack == twelve.n_edges
+    assert not result.unique
+    assert "not unique" in result.message
+    taut = relax(twelve, np.full(twelve.n_edges, 0.12))[0]
+    assert taut.n_slack == 0 and taut.unique
+
+
+def test_time_step_beyond_the_stability_bound_is_reported_diverged(six):
+    d = load_policy("table2-mgmc-co").d
+    bound = float(stable_time_step(six))
+    ok = relax(six, d, dt=0.99 * bound)[0]
+    assert ok.converged, ok.message
+    bad = relax(six, d, dt=3.0 * bound, max_iter=5000)[0]
+    assert not bad.converged
+    assert bad.status in ("diverged", "not_finite") and "diverged" in bad.message
+    assert np.all(np.isfinite(bad.positions))
+    np.testing.assert_array_equal(bad.positions, six.initial_positions)  # the start, not a blown-up shape
+
+
+def test_iteration_budget_is_reported(six):
+    result = relax(six, load_policy("table2-mgmc-co").d, max_iter=10)[0]
+    assert not result.converged and result.status == "max_iter"
+    assert "iteration budget of 10" in result.message
+
+
+def test_literal_eq13_drifts_and_projection_fixes_it(six):
+    """The issue's claim, measured: eq 13 alone lets rods drift by millimetres and moves the
+    equilibrium; projecting the rods back after every step keeps them exact."""
+    d = load_policy("table2-mgmc-co").d
+    ref = relax_reference(six, d)
+    literal = relax_literal(six, d, project_rods=False)
+    projected = relax_literal(six, d, project_rods=True)
+    drift, shape_err = literal.rod_error, np.max(np.abs(literal.lengths - ref.lengths))
+    print(f"literal eq 13: rod drift {drift * 1000:.1f} mm, edge error {shape_err * 1000:.1f} mm; "
+          f"with projection: edge error {np.max(np.abs(projected.lengths - ref.lengths)):.1e} m")
+    assert drift > 1e-3 and shape_err > 1e-3
+    assert projected.rod_error < 1e-12
+    assert np.max(np.abs(projected.lengths - ref.lengths)) < 1e-6
+
+
+def test_spring_lengths_and_tensions_follow_eqs_9_10_11(six, twelve):
+    for robot in (six, twelve):
+        d = np.random.default_rng(3).uniform(robot.d_min, robot.d_max, robot.n_edges)
+        r = relax(robot, d)[0]
+        n = robot.springs_per_edge
+        np.testing.assert_allclose(r.spring_lengths, (r.lengths - d) / n)  # eq 10 (n=2), eq 11 (n=1)
+        k, l0 = robot.spring_k[:, 0], robot.spring_l0[:, 0]
+        np.testing.assert_allclose(r.tensions, np.maximum(k * (r.spring_lengths - l0), 0.0), rtol=1e-12, atol=1e-12)
+
+
+def test_energy_conventions(six):
+    policy = load_policy("table2-mgmc-co")
+    r = relax(six, policy.d)[0]
+    l_cord = r.spring_lengths
+    per_cord = 0.5 * 1193.0 * np.maximum(l_cord - 0.038, 0) ** 2
+    assert r.energy_springs == pytest.approx(2 * per_cord.sum(), rel=1e-12)  # two cords an edge
+    assert r.energy_paper_edge == pytest.approx(np.sum(0.5 * 1193.0 * (r.lengths - 0.038) ** 2), rel=1e-12)
+    neutral = relax(six, six.d_neutral)[0]
+    assert r.energy_springs > neutral.energy_springs  # actuating stores energy
