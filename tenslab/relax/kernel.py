@@ -28,9 +28,11 @@ import numpy as np
 from numba import njit, prange
 
 CONVERGED, MAX_ITER, DIVERGED, NOT_FINITE = 0, 1, 2, 3
+# fastmath without "nnan"/"ninf": divergence checks must still see NaN and inf
+FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", fastmath=FAST)
 def _residual_forces(x, rods, edges, k, rest, forces):
     """Residual force per node after the rods have taken their axial share; returns max |R_i|."""
     forces[:] = 0.0
@@ -77,7 +79,7 @@ def _residual_forces(x, rods, edges, k, rest, forces):
     return math.sqrt(worst)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", fastmath=FAST)
 def _project_rods(x, rods, rod_length):
     """Put every rod back to its exact length about its midpoint."""
     for r in range(rods.shape[0]):
@@ -97,7 +99,7 @@ def _project_rods(x, rods, rod_length):
         x[b, 2] -= s * ez
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", fastmath=FAST)
 def _remove_axial_velocity(x, v, rods):
     for r in range(rods.shape[0]):
         a, b = rods[r, 0], rods[r, 1]
@@ -119,7 +121,7 @@ def _remove_axial_velocity(x, v, rods):
         v[b, 2] -= c * ez
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FAST)
 def relax_one(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup):
     """Relax positions `x` [n_nodes, 3] in place.
 
@@ -198,6 +200,6 @@ def _relax_batch(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, b
 
 # One body, compiled twice: threads pay off only for larger batches (starting them costs more
 # than a whole small solve, and far more on a loaded machine).
-relax_many = njit(cache=True, parallel=True)(_relax_batch)
-relax_serial = njit(cache=True)(_relax_batch)
+relax_many = njit(cache=True, parallel=True, fastmath=FAST)(_relax_batch)
+relax_serial = njit(cache=True, fastmath=FAST)(_relax_batch)
 PARALLEL_FROM = 16  # batch size from which `relax_many` is used
