@@ -24,19 +24,24 @@ from scipy.optimize import minimize
 class ReferenceResult:
     positions: np.ndarray  # [N, 3]
     lengths: np.ndarray  # [E]
-    energy: float  # J, springs convention
+    energy: float  # J, springs convention (with the caller's k)
     gradient: float  # largest |dE/dq| at the end
     converged: bool
     message: str
 
 
 class _Energy:
-    def __init__(self, robot, d, k_eff=None, l0_sum=None):
+    def __init__(self, robot, d, k_eff=None, l0_sum=None, rod_length=None):
         self.robot = robot
-        self.k = robot.k_eff if k_eff is None else np.broadcast_to(np.asarray(k_eff, float), (robot.n_edges,))
+        k = robot.k_eff if k_eff is None else np.broadcast_to(np.asarray(k_eff, float), (robot.n_edges,))
+        # The equilibrium does not change when every k is scaled by one factor: minimise with
+        # k / mean(k) so that the gradient tolerances mean the same for 1 N/m and 1e6 N/m.
+        self.k = k / np.mean(k)
+        self.k_given = k
         l0 = robot.l0_sum if l0_sum is None else np.broadcast_to(np.asarray(l0_sum, float), (robot.n_edges,))
         self.rest = np.asarray(d, float) + l0
-        self.half = 0.5 * robot.rod_length
+        rods = robot.rod_length if rod_length is None else rod_length
+        self.half = 0.5 * np.broadcast_to(np.asarray(rods, float), (len(robot.rods),))[:, None]
         self.n_rods = len(robot.rods)
 
     def positions(self, q):
@@ -72,12 +77,15 @@ class _Energy:
 
 def _rod_coordinates(robot, x):
     lo, hi = x[robot.rods[:, 0]], x[robot.rods[:, 1]]
-    return np.concatenate([(0.5 * (lo + hi)).ravel(), (hi - lo).ravel() / robot.rod_length])
+    w = hi - lo
+    w = w / np.linalg.norm(w, axis=1)[:, None]
+    return np.concatenate([(0.5 * (lo + hi)).ravel(), w.ravel()])
 
 
-def relax_reference(robot, d, x0=None, *, k_eff=None, l0_sum=None, gtol=1e-11, newton_steps=8) -> ReferenceResult:
+def relax_reference(robot, d, x0=None, *, k_eff=None, l0_sum=None, rod_length=None, gtol=1e-11,
+                    newton_steps=8) -> ReferenceResult:
     """Equilibrium for actuation d [n_edges] by energy minimisation, from x0 (default initial)."""
-    fun = _Energy(robot, d, k_eff, l0_sum)
+    fun = _Energy(robot, d, k_eff, l0_sum, rod_length)
     q = _rod_coordinates(robot, robot.initial_positions if x0 is None else np.asarray(x0, float))
     result = minimize(fun, q, jac=True, method="BFGS", options={"gtol": gtol, "maxiter": 20_000})
     q = result.x
@@ -89,7 +97,7 @@ def relax_reference(robot, d, x0=None, *, k_eff=None, l0_sum=None, gtol=1e-11, n
     converged = worst < 1e-8
     message = (f"energy minimum: largest gradient {worst:.1e} (BFGS: {result.message.strip()})" if converged
                else f"not converged: largest gradient {worst:.1e} after BFGS and Newton polish")
-    return ReferenceResult(x, lengths, float(energy), worst, converged, message)
+    return ReferenceResult(x, lengths, float(energy * np.mean(fun.k_given)), worst, converged, message)
 
 
 def _newton_polish(fun, q, steps, gtol):

@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from ..errors import TenslabError
 from . import kernel
 from .kernel import CONVERGED, DIVERGED, MAX_ITER, NOT_FINITE
 
@@ -170,7 +171,8 @@ class RelaxResult:
     def unique(self) -> bool:
         """Is the equilibrium unique up to rigid motion? (tangent stiffness, see stability.py)"""
         from .stability import is_unique
-        return is_unique(self._batch.robot, self.positions, self.d)
+        b, i = self._batch, self._i
+        return is_unique(b.robot, self.positions, self.d, b.k_eff[i], b.rest[i] - self.d, b.rod_lengths)
 
     def __repr__(self) -> str:
         return f"<RelaxResult {self.status}: {self.message}>"
@@ -191,15 +193,19 @@ def relax(robot, d, x0=None, *, tol: float = DEFAULT_TOL, max_iter: int = DEFAUL
         d = d[None, :]
     n_batch, n_edges = d.shape
     if n_edges != robot.n_edges:
-        raise ValueError(f"actuation has {n_edges} entries per sample, robot {robot.name!r} has {robot.n_edges} edges")
+        raise TenslabError(f"relax: actuation has {n_edges} entries per sample, robot {robot.name!r} has {robot.n_edges} edges")
     k = _per_sample(robot.k_eff if k_eff is None else k_eff, d.shape)
     rest = np.ascontiguousarray(d + (robot.l0_sum if l0_sum is None else l0_sum))
     rods_len = _per_sample(robot.rod_length if rod_length is None else rod_length, (len(robot.rods),))
     start = robot.initial_positions if x0 is None else np.asarray(x0, dtype=np.float64)
     x = np.empty((n_batch, robot.n_nodes, 3))
     x[:] = start
+    x0_ok = np.isfinite(start).all()
+    _check_inputs(d, k, rest, rods_len, x0_ok)
     bound = stable_time_step(robot, k)
     step = DT_SAFETY * bound if dt is None else _per_sample(dt, (n_batch,)).copy()
+    if not (np.isfinite(step).all() and (step > 0).all()):
+        raise TenslabError(f"relax: time step dt must be positive and finite, got {dt!r}")
     blowup = 100.0 * float(np.max(rods_len))
 
     status = np.empty(n_batch, np.int64)
@@ -218,6 +224,20 @@ def relax(robot, d, x0=None, *, tol: float = DEFAULT_TOL, max_iter: int = DEFAUL
     return RelaxBatch(robot=robot, d=d, positions=x, k_eff=k, rest=rest, rod_lengths=rods_len,
                       status=status, iterations=iterations, resets=resets, residual=residual,
                       dt=step, dt_bound=bound, tol=float(tol), max_iter=int(max_iter), seconds=seconds)
+
+
+def _check_inputs(d, k, rest, rods_len, x0_ok):
+    """Refuse input no physics can relax, naming it (instead of returning NaN shapes)."""
+    if not np.isfinite(d).all():
+        raise TenslabError("relax: actuation d contains NaN or infinite values")
+    if not (np.isfinite(k).all() and (k > 0).all()):
+        raise TenslabError("relax: spring stiffness k_eff must be positive and finite")
+    if not np.isfinite(rest).all():
+        raise TenslabError("relax: spring rest lengths l0 must be finite")
+    if not (np.isfinite(rods_len).all() and (rods_len > 0).all()):
+        raise TenslabError("relax: rod lengths must be positive and finite")
+    if not x0_ok:
+        raise TenslabError("relax: start positions x0 contain NaN or infinite values")
 
 
 def _per_sample(value, shape) -> np.ndarray:

@@ -16,9 +16,9 @@ from .reference import _Energy, _rod_coordinates, hessian
 RELATIVE_ZERO = 1e-7  # eigenvalues below this fraction of the largest count as zero
 
 
-def mechanism_count(robot, positions, d, k_eff=None, l0_sum=None) -> int:
+def mechanism_count(robot, positions, d, k_eff=None, l0_sum=None, rod_length=None) -> int:
     """Zero-stiffness modes beyond rigid motions at `positions` for actuation `d`."""
-    fun = _Energy(robot, d, k_eff, l0_sum)
+    fun = _Energy(robot, d, k_eff, l0_sum, rod_length)
     eig = np.linalg.eigvalsh(hessian(fun, _rod_coordinates(robot, positions)))
     scale = np.max(np.abs(eig))
     if scale == 0.0:
@@ -26,5 +26,5 @@ def mechanism_count(robot, positions, d, k_eff=None, l0_sum=None) -> int:
     return int(np.sum(np.abs(eig) < RELATIVE_ZERO * scale)) - 6 - len(robot.rods)
 
 
-def is_unique(robot, positions, d, k_eff=None, l0_sum=None) -> bool:
-    return mechanism_count(robot, positions, d, k_eff, l0_sum) <= 0
+def is_unique(robot, positions, d, k_eff=None, l0_sum=None, rod_length=None) -> bool:
+    return mechanism_count(robot, positions, d, k_eff, l0_sum, rod_length) <= 0
