@@ -33,45 +33,45 @@ FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 
 @njit(cache=True, inline="always", fastmath=FAST)
+def _between(x, a, b):
+    """Vector from node a to node b and its length."""
+    dx = x[b, 0] - x[a, 0]
+    dy = x[b, 1] - x[a, 1]
+    dz = x[b, 2] - x[a, 2]
+    return dx, dy, dz, math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@njit(cache=True, inline="always", fastmath=FAST)
+def _push(arr, a, b, c, dx, dy, dz):
+    """arr[a] += c * (dx, dy, dz); arr[b] -= the same: an equal and opposite pair."""
+    arr[a, 0] += c * dx
+    arr[a, 1] += c * dy
+    arr[a, 2] += c * dz
+    arr[b, 0] -= c * dx
+    arr[b, 1] -= c * dy
+    arr[b, 2] -= c * dz
+
+
+@njit(cache=True, inline="always", fastmath=FAST)
 def _residual_forces(x, rods, edges, k, rest, forces):
     """Residual force per node after the rods have taken their axial share; returns max |R_i|."""
     forces[:] = 0.0
     for e in range(edges.shape[0]):
         i, j = edges[e, 0], edges[e, 1]
-        dx = x[j, 0] - x[i, 0]
-        dy = x[j, 1] - x[i, 1]
-        dz = x[j, 2] - x[i, 2]
-        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        dx, dy, dz, length = _between(x, i, j)
         stretch = length - rest[e]
         if stretch > 0.0 and length > 0.0:
-            t = k[e] * stretch / length  # tension / length: force = t * (x_j - x_i), eq 9
-            forces[i, 0] += t * dx
-            forces[i, 1] += t * dy
-            forces[i, 2] += t * dz
-            forces[j, 0] -= t * dx
-            forces[j, 1] -= t * dy
-            forces[j, 2] -= t * dz
+            _push(forces, i, j, k[e] * stretch / length, dx, dy, dz)  # eq 9: pulls i towards j
     worst = 0.0
     for r in range(rods.shape[0]):
         a, b = rods[r, 0], rods[r, 1]
-        ex = x[b, 0] - x[a, 0]
-        ey = x[b, 1] - x[a, 1]
-        ez = x[b, 2] - x[a, 2]
-        norm = math.sqrt(ex * ex + ey * ey + ez * ez)
+        ex, ey, ez, norm = _between(x, a, b)
         if norm > 0.0:
-            ex /= norm
-            ey /= norm
-            ez /= norm
+            ex, ey, ez = ex / norm, ey / norm, ez / norm
         # the rod carries the antisymmetric axial part of its end forces (eqs 12-14)
         fa = forces[a, 0] * ex + forces[a, 1] * ey + forces[a, 2] * ez
         fb = forces[b, 0] * ex + forces[b, 1] * ey + forces[b, 2] * ez
-        c = 0.5 * (fa - fb)
-        forces[a, 0] -= c * ex
-        forces[a, 1] -= c * ey
-        forces[a, 2] -= c * ez
-        forces[b, 0] += c * ex
-        forces[b, 1] += c * ey
-        forces[b, 2] += c * ez
+        _push(forces, a, b, -0.5 * (fa - fb), ex, ey, ez)
         for n in (a, b):
             f2 = forces[n, 0] ** 2 + forces[n, 1] ** 2 + forces[n, 2] ** 2
             if f2 > worst:
@@ -84,41 +84,21 @@ def _project_rods(x, rods, rod_length):
     """Put every rod back to its exact length about its midpoint."""
     for r in range(rods.shape[0]):
         a, b = rods[r, 0], rods[r, 1]
-        ex = x[b, 0] - x[a, 0]
-        ey = x[b, 1] - x[a, 1]
-        ez = x[b, 2] - x[a, 2]
-        norm = math.sqrt(ex * ex + ey * ey + ez * ez)
-        if norm == 0.0:
-            continue  # coincident ends: no direction to restore; the caller sees no progress
-        s = 0.5 * (norm - rod_length[r]) / norm
-        x[a, 0] += s * ex
-        x[a, 1] += s * ey
-        x[a, 2] += s * ez
-        x[b, 0] -= s * ex
-        x[b, 1] -= s * ey
-        x[b, 2] -= s * ez
+        ex, ey, ez, norm = _between(x, a, b)
+        if norm > 0.0:  # coincident ends have no direction to restore; forces separate them
+            _push(x, a, b, 0.5 * (norm - rod_length[r]) / norm, ex, ey, ez)
 
 
 @njit(cache=True, inline="always", fastmath=FAST)
 def _remove_axial_velocity(x, v, rods):
+    """Rigid rods: the ends of a rod have the same velocity along it."""
     for r in range(rods.shape[0]):
         a, b = rods[r, 0], rods[r, 1]
-        ex = x[b, 0] - x[a, 0]
-        ey = x[b, 1] - x[a, 1]
-        ez = x[b, 2] - x[a, 2]
-        norm = math.sqrt(ex * ex + ey * ey + ez * ez)
-        if norm == 0.0:
-            continue
-        ex /= norm
-        ey /= norm
-        ez /= norm
-        c = 0.5 * ((v[b, 0] - v[a, 0]) * ex + (v[b, 1] - v[a, 1]) * ey + (v[b, 2] - v[a, 2]) * ez)
-        v[a, 0] += c * ex
-        v[a, 1] += c * ey
-        v[a, 2] += c * ez
-        v[b, 0] -= c * ex
-        v[b, 1] -= c * ey
-        v[b, 2] -= c * ez
+        ex, ey, ez, norm = _between(x, a, b)
+        if norm > 0.0:
+            ex, ey, ez = ex / norm, ey / norm, ez / norm
+            c = 0.5 * ((v[b, 0] - v[a, 0]) * ex + (v[b, 1] - v[a, 1]) * ey + (v[b, 2] - v[a, 2]) * ez)
+            _push(v, a, b, c, ex, ey, ez)
 
 
 @njit(cache=True, fastmath=FAST)
