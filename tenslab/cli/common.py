@@ -18,6 +18,21 @@ def robot_option(required=True):
 
 
 numbering_option = click.option("--numbering", default=None, metavar="NAME", help=NUMBERING_HELP)
+def accuracy_options(fn):
+    """--accuracy preset plus --tol / --max-iter overrides, for every command that relaxes."""
+    fn = click.option("--max-iter", type=int, default=None, help="Solver iteration budget (overrides --accuracy).")(fn)
+    fn = click.option("--tol", type=float, default=None,
+                      help="Solver tolerance: largest residual force on any node, N (overrides --accuracy).")(fn)
+    return click.option("--accuracy", type=click.Choice(["fast", "balanced", "precise"]), default="balanced",
+                        show_default=True,
+                        help="Solver preset trading speed for accuracy (see docs/solver-accuracy.md).")(fn)
+
+
+def solver_options(accuracy, tol, max_iter) -> dict:
+    from ..relax.presets import solver_options as options
+    return options(accuracy, tol, max_iter)
+
+
 json_option = click.option("--json", "as_json", is_flag=True, help="Print machine-readable JSON (SI units).")
 
 

@@ -23,10 +23,9 @@ from . import main
                    "adds measured length and error % relative to the prediction, as the paper's Table 3. "
                    "'table3' is the paper's Table 3, shipped.")
 @common.numbering_option
-@click.option("--tol", type=float, default=None, help="Largest residual force on any node at convergence, N (default 1e-6).")
-@click.option("--max-iter", type=int, default=None, help="Iteration budget (default 20000).")
+@common.accuracy_options
 @common.json_option
-def relax(robot_name, policy, lengths, more_lengths, compare, numbering, tol, max_iter, as_json):
+def relax(robot_name, policy, lengths, more_lengths, compare, numbering, accuracy, tol, max_iter, as_json):
     """Relax the robot for an actuation and print each edge's predicted length.
 
     \b
@@ -37,11 +36,11 @@ def relax(robot_name, policy, lengths, more_lengths, compare, numbering, tol, ma
 
     Without --policy every edge starts at the robot's neutral.
     """
-    from ..relax import DEFAULT_MAX_ITER, DEFAULT_TOL, relax as solve
+    from ..relax import relax as solve
     from ..relax.energy import actuation_energies, energies
 
     robot, d, neutral_d, x0, label = _actuation(robot_name, policy, [*lengths, *more_lengths], numbering)
-    options = dict(tol=DEFAULT_TOL if tol is None else tol, max_iter=DEFAULT_MAX_ITER if max_iter is None else max_iter)
+    options = common.solver_options(accuracy, tol, max_iter)
     batch = solve(robot, d, x0, **options)
     neutral = solve(robot, neutral_d, x0, **options)
     result = batch[0]
