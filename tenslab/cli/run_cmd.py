@@ -1,0 +1,150 @@
+"""`tenslab run`, `tenslab runs`, `tenslab report`: replay experiments on the robot; their run folders."""
+
+from __future__ import annotations
+
+import click
+
+from . import common
+from . import main
+
+DEFAULT_EXPERIMENT = "table3"
+RUNS_DIR_HELP = "Folder of run folders (default: ./runs, or $TENSLAB_RUNS)."
+
+
+def _runs_dir(value):
+    from ..runner.store import default_runs_dir
+    return default_runs_dir() if value is None else value
+
+
+runs_dir_option = click.option("--runs-dir", type=click.Path(file_okay=False), default=None, help=RUNS_DIR_HELP)
+
+
+@main.command("run")
+@click.argument("experiment", required=False, metavar="[EXPERIMENT]")
+@click.option("--resume", "resume_spec", metavar="RUN", help="Finish an interrupted run (a run folder or its id).")
+@click.option("--dry-run", is_flag=True,
+              help="Plan against the solver alone: predictions (and file measurements); no robot, no run folder.")
+@click.option("--port", metavar="URL", help="Robot port, overriding the experiment's (e.g. sim://six-rod?seed=2, "
+                                            "socket://127.0.0.1:7777, /dev/ttyACM0, none).")
+@click.option("--spawn", is_flag=True, help="Also open a rerun viewer on the live recording.")
+@click.option("--quiet", "-q", is_flag=True, help="No progress display (stderr).")
+@click.option("--list", "list_only", is_flag=True, help="List the shipped experiments and exit.")
+@runs_dir_option
+@common.accuracy_options
+def run(experiment, resume_spec, dry_run, port, spawn, quiet, list_only, runs_dir, accuracy, tol, max_iter):
+    """Run an experiment step by step and print the Table-3 style comparison.
+
+    \b
+    Examples:
+      tenslab run                       # the paper's Table 3 on the simulated six-rod
+      tenslab run forward-roll --spawn  # chained COC steps, watched live in rerun
+      tenslab run table3 --dry-run      # what would happen: predictions only
+      tenslab run --resume runs/20250101-120000-table3
+
+    EXPERIMENT is a shipped experiment (see --list) or an experiment .toml file
+    (docs/experiment-format.md); without one, the shipped "table3" runs. Each run writes a
+    folder runs/<time>-<name>/ (manifest.json, journal.jsonl, samples.parquet, report.md,
+    recording.rrd). Ctrl-C puts the robot in its safe state; the run can be resumed.
+    """
+    from ..experiments.loader import load_experiment, shipped_experiments
+    from ..runner import session
+    from ..runner.progress import Progress
+    if list_only:
+        for name in shipped_experiments():
+            click.echo(name)
+        return
+    options = common.solver_options(accuracy, tol, max_iter)
+    if resume_spec:
+        if experiment or dry_run or port:
+            raise click.UsageError("--resume takes no EXPERIMENT, --dry-run or --port: it reruns what the run ran")
+        from ..runner.store import RunFolder
+        n_units = RunFolder.open(resume_spec, _runs_dir(runs_dir)).manifest["units_total"]
+        outcome = session.resume(resume_spec, runs_dir=_runs_dir(runs_dir), spawn=spawn,
+                                 progress=None if quiet else Progress(n_units))
+        return _conclude(outcome)
+    exp = load_experiment(experiment or DEFAULT_EXPERIMENT, port=port, **options)
+    progress = None if quiet else Progress(len(exp.units))
+    if dry_run:
+        outcome = session.dry_run(exp, solver=options, sinks=[progress] if progress else [])
+        click.echo(outcome.report, nl=False)
+        return
+    outcome = session.start(exp, runs_dir=_runs_dir(runs_dir), solver=options, accuracy=accuracy, spawn=spawn,
+                            progress=progress)
+    _conclude(outcome)
+
+
+def _conclude(outcome):
+    from ..runner.store import COMPLETED, INTERRUPTED
+    click.echo(outcome.report, nl=False)
+    click.echo(f"\nrun folder: {outcome.run.path}")
+    if outcome.status == COMPLETED:
+        return
+    click.echo(f"run {outcome.status}: {outcome.reason}", err=True)
+    click.echo(f"resume it with: tenslab run --resume {outcome.run.path}", err=True)
+    raise SystemExit(130 if outcome.status == INTERRUPTED else 1)
+
+
+@main.command("runs")
+@runs_dir_option
+@common.json_option
+def runs(runs_dir, as_json):
+    """List the run folders: status, experiment, steps done, where an unfinished run stopped."""
+    from ..runner.store import list_runs
+    folders = list_runs(_runs_dir(runs_dir))
+    if as_json:
+        common.emit_json([{"id": r.path.name, "path": str(r.path), "status": r.status,
+                           "experiment": r.manifest["experiment"]["name"], "units_done": r.manifest.get("units_done"),
+                           "units_total": r.manifest.get("units_total"), "started": r.manifest.get("started"),
+                           "stopped": r.manifest.get("stopped"), "position": r.manifest.get("position"),
+                           "reason": r.manifest.get("reason")} for r in folders])
+        return
+    if not folders:
+        click.echo(f"no runs in {_runs_dir(runs_dir)}")
+        return
+    click.echo(f"{'run':40} {'status':12} {'steps':>7}  where / why")
+    for r in folders:
+        m = r.manifest
+        steps = f"{m.get('units_done') or 0}/{m.get('units_total', '?')}"
+        note = ""
+        if r.status != "completed":
+            p = m.get("position") or {}
+            note = f"step {p.get('unit', '-')} {p.get('stage') or ''}".strip()
+            if m.get("reason"):
+                note += f": {m['reason']}"
+        click.echo(f"{r.path.name:40} {r.status:12} {steps:>7}  {note}")
+
+
+@main.command("report")
+@click.argument("run_spec", metavar="RUN")
+@click.option("--recording", is_flag=True, help="Also rebuild recording.rrd from the journal.")
+@runs_dir_option
+def report(run_spec, recording, runs_dir):
+    """Print a run's report (rebuilt from its journal if the run did not finish)."""
+    from ..runner.report import build_report
+    from ..runner.store import COMPLETED, REPORT, RunFolder, write_atomic
+    run = RunFolder.open(run_spec, _runs_dir(runs_dir))
+    path = run.path / REPORT
+    if run.status == COMPLETED and path.exists() and not recording:
+        click.echo(path.read_text(), nl=False)
+        return
+    text = build_report(run.manifest, run.records())
+    if run.try_acquire():  # only a run no process is writing may be rewritten
+        try:
+            write_atomic(path, text)
+            if recording:
+                _rebuild_recording(run, text)
+        finally:
+            run.release()
+    click.echo(text, nl=False)
+
+
+def _rebuild_recording(run, text):
+    from pathlib import Path
+    from ..experiments.loader import experiment_from_text
+    from ..runner.dashboard import rebuild
+    from ..runner.store import EXPERIMENT
+    m = run.manifest
+    exp = experiment_from_text((run.path / EXPERIMENT).read_text(), m["experiment"]["file"],
+                               Path(m["experiment"]["base_dir"]), port="none" if m["experiment"]["port"] is None
+                               else m["experiment"]["port"])
+    rebuild(run, exp.robot, exp.numbering, exp.scene, text)

@@ -1,0 +1,247 @@
+"""Loading an experiment file into an `Experiment`: a checked plan of what to run, nothing run yet.
+
+Everything an experiment refers to (robot, calibration, policies, measurement files) is
+loaded and checked here, before any port is opened: a bad file fails with a message naming
+the key, and nothing is sent to a robot. Relative paths are relative to the experiment file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import tomllib
+from pathlib import Path
+
+from ..errors import TenslabError
+from . import DATA
+from .measurements import load_measurements
+from .schema import SECTIONS, STEP_KEYS, STEP_KINDS, ExperimentFileError, check_table
+
+NO_PORT = "none"
+
+
+@dataclasses.dataclass(frozen=True)
+class Settle:
+    tolerance_m: float
+    hold_s: float
+    timeout_s: float
+    poll_s: float
+    on_timeout: str
+
+
+@dataclasses.dataclass(frozen=True)
+class Unit:
+    """One step of the run: its policies applied in turn (each settled and measured), then recovery."""
+
+    index: int  # 1-based over the whole run
+    step: int  # 1-based index into the file's [[steps]]
+    repeat: int  # 1-based
+    sub: int  # primitive: step number within the primitive (1-based); 1 otherwise
+    name: str
+    parts: tuple  # Policy, ...
+    recover: bool
+    ramp_speed: float
+
+    @property
+    def key(self) -> str:
+        return f"{self.step}.{self.repeat}.{self.sub}"
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    name: str
+    description: str
+    source: str  # file path, or "<text>"
+    text: str  # the file as written (copied into every run folder)
+    base_dir: Path  # where relative paths were resolved
+    robot_spec: str
+    robot: object  # tenslab.robots.Robot, with the calibration applied
+    numbering: str | None
+    port: str | None  # None: no robot
+    calibration: dict | None  # {"file", "sha256"}
+    settle: Settle
+    measure_source: str
+    measurements: object  # .measurements.Measurements or None
+    scene: str
+    fault_retries: int
+    units: tuple[Unit, ...]
+
+    @property
+    def sha256(self) -> str:
+        return hashlib.sha256(self.text.encode()).hexdigest()
+
+    def summary(self) -> dict:
+        """What a run manifest records about the experiment."""
+        return {"name": self.name, "file": self.source, "sha256": self.sha256, "robot": self.robot_spec,
+                "port": self.port, "calibration": self.calibration, "scene": self.scene,
+                "measure": {"source": self.measure_source,
+                            "file": getattr(self.measurements, "source", None)},
+                "units": [{"key": u.key, "name": u.name, "parts": [p.name for p in u.parts]} for u in self.units]}
+
+
+def shipped_experiments() -> list[str]:
+    return sorted(p.stem for p in DATA.glob("*.toml"))
+
+
+def experiment_path(name_or_path: str | Path) -> Path:
+    text = str(name_or_path)
+    if text in shipped_experiments():
+        return DATA / f"{text}.toml"
+    path = Path(text)
+    if not path.exists():
+        raise ExperimentFileError(f"unknown experiment {text!r}: not a shipped experiment "
+                                  f"({', '.join(shipped_experiments())}) and no such file")
+    return path
+
+
+def load_experiment(name_or_path: str | Path, *, port: str | None = None, tol: float | None = None,
+                    max_iter: int | None = None) -> Experiment:
+    """A shipped experiment by name (e.g. "table3") or an experiment file; `port` overrides its port."""
+    path = experiment_path(name_or_path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ExperimentFileError(f"{path}: cannot read: {exc.strerror}") from None
+    return experiment_from_text(text, str(path), path.parent, port=port, tol=tol, max_iter=max_iter)
+
+
+def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | None = None,
+                         tol: float | None = None, max_iter: int | None = None) -> Experiment:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ExperimentFileError(f"{source}: not valid TOML: {exc}") from None
+    allowed = {*SECTIONS, "steps"}
+    for name in data:
+        if name not in allowed:
+            raise ExperimentFileError(f"{source}: key '{name}': unknown table (allowed: {', '.join(allowed)})")
+    sec = {name: check_table(data.get(name), keys, name, source) for name, keys in SECTIONS.items()}
+    head = sec["experiment"]
+    nominal, robot, calibration = _robot(head, base_dir, source)
+    numbering = head["numbering"]
+    if numbering is not None:
+        try:
+            robot.label(0, numbering)
+        except TenslabError as exc:
+            raise ExperimentFileError(f"{source}: key 'experiment.numbering': {exc}") from None
+    measure = sec["measure"]
+    measurements = _measurements(measure, robot, numbering, base_dir, source)
+    port_url = port if port is not None else head["port"]
+    port_url = f"sim://{robot.name.split('+')[0]}" if port_url is None else port_url
+    solver = {k: v for k, v in (("tol", tol), ("max_iter", max_iter)) if v is not None}
+    units = _units(data.get("steps"), nominal, sec["motion"]["ramp_speed_m_per_s"], base_dir, source, solver)
+    if robot is not nominal:  # policies name the robot file's robot; they run on the calibrated model
+        units = tuple(dataclasses.replace(u, parts=tuple(dataclasses.replace(p, robot=robot) for p in u.parts))
+                      for u in units)
+    if measure["source"] == "firmware" and port_url == NO_PORT:
+        raise ExperimentFileError(f"{source}: key 'experiment.port': \"none\" (no robot) needs "
+                                  f"measure.source = \"mocap\" or \"manual\"")
+    return Experiment(
+        name=head["name"] or Path(source).stem, description=head["description"], source=source, text=text,
+        base_dir=base_dir, robot_spec=head["robot"], robot=robot, numbering=numbering,
+        port=None if port_url == NO_PORT else port_url, calibration=calibration,
+        settle=Settle(**sec["settle"]), measure_source=measure["source"], measurements=measurements,
+        scene=sec["scene"]["model"], fault_retries=sec["faults"]["retries"], units=units)
+
+
+def _robot(head, base_dir, source):
+    from ..robots import load_robot
+    spec = head["robot"]
+    try:
+        robot = load_robot(spec if not spec.endswith(".toml") else base_dir / spec)
+    except TenslabError as exc:
+        raise ExperimentFileError(f"{source}: key 'experiment.robot': {exc}") from None
+    if head["calibration"] is None:
+        return robot, robot, None
+    path = base_dir / head["calibration"]
+    try:
+        from ..calibration.files import apply_calibration, load_calibration
+    except ImportError:
+        raise ExperimentFileError(f"{source}: key 'experiment.calibration': this tenslab has no calibration "
+                                  f"support installed") from None
+    try:
+        cal = load_calibration(path)
+        return robot, apply_calibration(robot, cal), {"file": str(path), "sha256": cal.sha256}
+    except TenslabError as exc:
+        raise ExperimentFileError(f"{source}: key 'experiment.calibration': {exc}") from None
+
+
+def _measurements(measure, robot, numbering, base_dir, source):
+    kind, file = measure["source"], measure["file"]
+    if kind == "firmware":
+        if file is not None:
+            raise ExperimentFileError(f"{source}: key 'measure.file': the firmware source reads the robot's "
+                                      f"sensors, it takes no file (use source = \"mocap\" or \"manual\")")
+        return None
+    if file is None:
+        raise ExperimentFileError(f"{source}: key 'measure.file' is missing: source {kind!r} reads a CSV file")
+    path = DATA / "table3-edge-lengths.csv" if file == "table3" else base_dir / file
+    try:
+        return load_measurements(kind, path, robot, numbering)
+    except TenslabError as exc:
+        raise ExperimentFileError(f"{source}: key 'measure.file': {exc}") from None
+
+
+def _units(steps, robot, ramp_speed, base_dir, source, solver) -> tuple[Unit, ...]:
+    if not isinstance(steps, list) or not steps:
+        raise ExperimentFileError(f"{source}: key 'steps' is missing: give at least one [[steps]] table")
+    units = []
+    for s, table in enumerate(steps, start=1):
+        where = f"steps[{s - 1}]"
+        spec = check_table(table, STEP_KEYS, where, source)
+        kinds = [k for k in STEP_KINDS if spec[k] is not None]
+        if len(kinds) != 1:
+            raise ExperimentFileError(f"{source}: key '{where}': give exactly one of {', '.join(STEP_KINDS)} "
+                                      f"(found {', '.join(kinds) or 'none'})")
+        kind = kinds[0]
+        if kind != "primitive":
+            for key in ("policies", "count"):
+                if key in table:
+                    raise ExperimentFileError(f"{source}: key '{where}.{key}': only a primitive step takes it")
+        elif spec["policies"] is None:
+            raise ExperimentFileError(f"{source}: key '{where}.policies' is missing: the policies the "
+                                      f"primitive maps by symmetry (e.g. [\"table2-mgmc-co\", \"table1-oc\"])")
+        speed = spec["ramp_speed_m_per_s"] or ramp_speed
+        names = [spec["policy"]] if kind == "policy" else spec["chain" if kind == "chain" else "policies"]
+        key = "policy" if kind == "policy" else ("chain" if kind == "chain" else "policies")
+        policies = [_policy(name, robot, base_dir, source, f"{where}.{key}" + ("" if kind == "policy" else f"[{n}]"))
+                    for n, name in enumerate(names)]
+        if kind == "primitive":
+            chains = _primitive(policies, spec, robot, source, where, solver)
+        else:
+            chains = [tuple(policies)] * spec["repeat"]
+        label = spec["name"] or (spec["primitive"] if kind == "primitive" else " + ".join(names))
+        for n, parts in enumerate(chains, start=1):
+            repeat, sub = (1, n) if kind == "primitive" else (n, 1)
+            units.append(Unit(index=len(units) + 1, step=s, repeat=repeat, sub=sub, name=label, parts=parts,
+                              recover=spec["recover"], ramp_speed=speed))
+    return tuple(units)
+
+
+def _policy(name, robot, base_dir, source, where):
+    from ..policies import load_policy
+    from ..policies.files import shipped_policies
+    spec = name if name in shipped_policies() else base_dir / name
+    try:
+        policy = load_policy(spec, robot)
+    except TenslabError as exc:
+        raise ExperimentFileError(f"{source}: key '{where}': {exc}") from None
+    return policy
+
+
+def _primitive(policies, spec, robot, source, where, solver):
+    """The chains of mapped policies of a motion primitive, one chain per COC step."""
+    try:
+        from ..policies.primitives import primitive
+    except ImportError:
+        raise ExperimentFileError(f"{source}: key '{where}.primitive': this tenslab has no motion "
+                                  f"primitives installed (tenslab.policies.primitives)") from None
+    n_steps = spec["count"] * spec["repeat"]  # a repeated primitive carries on from where it landed
+    try:
+        result = primitive(policies, spec["primitive"], n_steps=n_steps, **solver)
+    except TenslabError as exc:
+        raise ExperimentFileError(f"{source}: key '{where}': {exc}") from None
+    if not result.complete:
+        raise ExperimentFileError(f"{source}: key '{where}': the {spec['primitive']} primitive cannot be "
+                                  f"planned: {result.message}")
+    return [tuple(policy for policy, _replay in step.parts) for step in result.steps]

@@ -1,0 +1,1 @@
+"""The runner: experiments replayed step by step (plan, executor), run folders, report, rerun dashboard."""

@@ -1,0 +1,214 @@
+"""The rerun dashboard of a run: journal records -> recording.rrd (and a live viewer with --spawn).
+
+A sink of the executor, and a pure function of the journal: `rebuild` writes the same
+recording from a run folder's journal (after a crash, or on resume, where the first
+attempt's recording is replayed before the run goes on).
+
+Entities (lengths in cm, as a person reads them; docs/run-folder.md lists them):
+
+    robot/predicted/{rods,cables}   the solver's shape, cables coloured by tension
+    robot/measured/{rods,cables}    a shape fitted to the measured lengths (mocap: the capture)
+    robot/ground/{base,axis,gcom}   ground scene only: base polygon, rotation axis, GCoM
+    lengths/<edge>/{predicted,measured}   one series per edge
+    error/<edge>                    |measured - predicted| / predicted x 100
+    heuristic/{predicted,measured}  ground scene only, cm
+    events                          stages, settling, faults, predicted landings
+    report                          the run's report.md, at the end
+"""
+
+from __future__ import annotations
+
+import datetime
+
+import numpy as np
+
+from .shape import align, fit_to_lengths, ground_frame
+from .store import per_edge
+
+ROD_COLOUR = (90, 90, 100)
+MEASURED_ROD_COLOUR = (230, 140, 30)
+SLACK_COLOUR = (170, 170, 170)
+TIMELINE_SEQ, TIMELINE_TIME = "journal", "time"
+
+
+def blueprint(scene: str):
+    import rerun.blueprint as rrb
+    series = [rrb.TimeSeriesView(origin="lengths", name="edge lengths (cm)"),
+              rrb.TimeSeriesView(origin="error", name="error % (|measured - predicted| / predicted)")]
+    if scene == "ground":
+        series.append(rrb.TimeSeriesView(origin="heuristic", name="heuristic (cm)"))
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(rrb.Spatial3DView(origin="robot", name="robot: predicted (grey) and measured (orange)"),
+                         rrb.TextLogView(origin="events", name="events"), row_shares=[3, 1]),
+            rrb.Tabs(rrb.Vertical(*series, name="time series"), rrb.TextDocumentView(origin="report", name="report")),
+            column_shares=[1, 1]),
+        collapse_panels=True)
+
+
+class Dashboard:
+    def __init__(self, path, robot, numbering, scene: str, recording_id: str, spawn: bool = False):
+        import rerun as rr
+        self.rr, self.robot, self.scene = rr, robot, scene
+        self.edges = robot.edge_names(numbering)
+        self.path = str(path)
+        self.rec = rr.RecordingStream("tenslab", recording_id=recording_id)
+        bp = blueprint(scene)
+        if spawn:
+            rr.spawn(connect=False)
+            self.rec.set_sinks(rr.FileSink(self.path), rr.GrpcSink(), default_blueprint=bp)
+        else:
+            self.rec.save(self.path, default_blueprint=bp)
+        self._static()
+        self.prediction: dict | None = None  # the prediction record of the stage in progress
+        self.frame = None  # ground scene: (rotation, origin) of the predicted shape
+
+    def _static(self) -> None:
+        rr = self.rr
+        self.rec.log("robot", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        for e, name in enumerate(self.edges):
+            part = rr.escape_entity_path_part(name)
+            self.rec.log(f"lengths/{part}/predicted", rr.SeriesLines(names=f"{name} predicted"), static=True)
+            self.rec.log(f"lengths/{part}/measured", rr.SeriesLines(names=f"{name} measured"), static=True)
+            self.rec.log(f"error/{part}", rr.SeriesLines(names=f"{name} error %"), static=True)
+
+    # -- the sink --------------------------------------------------------------------------
+    def handle(self, r: dict) -> None:
+        self.rec.set_time(TIMELINE_SEQ, sequence=r["seq"])
+        if r.get("t") is not None:
+            self.rec.set_time(TIMELINE_TIME, timestamp=r["t"])
+        elif r.get("time"):
+            self.rec.set_time(TIMELINE_TIME, timestamp=datetime.datetime.fromisoformat(r["time"]))
+        kind = r["kind"]
+        if kind == "prediction":
+            self._prediction(r)
+        elif kind == "sample":
+            self._sample(r)
+        elif kind in ("stage", "settled", "fault", "event", "stopped", "unit_start", "run_end", "comparison"):
+            self._event(r)
+
+    def _prediction(self, r: dict) -> None:
+        self.prediction = r
+        x = np.asarray(r["positions_m"], dtype=float)
+        self.frame = None
+        if self.scene == "ground" and r.get("base"):
+            self.frame = ground_frame(x, r["base"], r.get("axis"))
+        self._shape("robot/predicted", x, per_edge(r["tensions_N"], len(self.edges)), ROD_COLOUR)
+        if self.frame is not None:
+            self._ground(x, r)
+
+    def _sample(self, r: dict) -> None:
+        rr, n = self.rr, len(self.edges)
+        predicted, measured = per_edge(r["predicted_m"], n), per_edge(r["measured_m"], n)
+        errors = per_edge(r["error_percent"], n)
+        for e, name in enumerate(self.edges):
+            part = rr.escape_entity_path_part(name)
+            self.rec.log(f"lengths/{part}/predicted", rr.Scalars(predicted[e] * 100.0))
+            if np.isfinite(measured[e]):
+                self.rec.log(f"lengths/{part}/measured", rr.Scalars(measured[e] * 100.0))
+                self.rec.log(f"error/{part}", rr.Scalars(errors[e]))
+        if r["phase"] == "measure" and self.prediction is not None and np.isfinite(measured).any():
+            self._measured_shape(r, measured)
+
+    def _measured_shape(self, r: dict, measured) -> None:
+        x0 = np.asarray(self.prediction["positions_m"], dtype=float)
+        if r.get("positions_m"):
+            x = align(np.asarray(r["positions_m"], dtype=float), x0)  # motion capture: the capture itself
+        else:
+            x = fit_to_lengths(self.robot, measured, x0)
+        self._shape("robot/measured", x, per_edge(r.get("tension_N"), len(self.edges)), MEASURED_ROD_COLOUR,
+                    radius=0.004)
+        if self.frame is not None and self.prediction.get("base"):
+            gcom = self._place(x).mean(axis=0)
+            self.rec.log("robot/ground/gcom_measured", self.rr.Points3D([[gcom[0], gcom[1], 0.0]], radii=0.012,
+                                                                        colors=MEASURED_ROD_COLOUR))
+            self.rec.log("heuristic/measured", self.rr.Scalars(self._heuristic(x) * 100.0))
+
+    def _heuristic(self, x) -> float:
+        """Signed distance of the GCoM from the rotation axis in the ground frame (PAPER.md heuristic)."""
+        from ..policies.heuristic import candidates, evaluate
+        p = self.prediction
+        cand = candidates(self.robot, base=p["base"], axis=p["axis"])
+        return float(evaluate(np.asarray(x)[None], cand).value[0])
+
+    def _place(self, x) -> np.ndarray:
+        if self.frame is None:
+            return np.asarray(x) - np.asarray(self.prediction["positions_m"]).mean(axis=0)
+        rotation, origin = self.frame
+        return (np.asarray(x) - origin) @ rotation
+
+    def _shape(self, entity: str, x, tensions, rod_colour, radius=0.006) -> None:
+        rr, robot = self.rr, self.robot
+        w = self._place(x)
+        self.rec.log(f"{entity}/rods", rr.LineStrips3D(w[robot.rods], radii=radius * 1.6, colors=rod_colour))
+        self.rec.log(f"{entity}/cables", rr.LineStrips3D(w[robot.edges], radii=radius * 0.5,
+                                                          colors=tension_colours(tensions, rod_colour),
+                                                          labels=self.edges, show_labels=False))
+
+    def _ground(self, x, r: dict) -> None:
+        rr = self.rr
+        w = self._place(x)
+        base = list(r["base"])
+        self.rec.log("robot/ground/base", rr.LineStrips3D([w[base + base[:1]]], radii=0.005, colors=(40, 160, 60)))
+        if r.get("axis"):
+            self.rec.log("robot/ground/axis", rr.LineStrips3D([w[list(r["axis"])]], radii=0.008, colors=(200, 40, 40)))
+        gcom = w.mean(axis=0)
+        self.rec.log("robot/ground/gcom", rr.Points3D([[gcom[0], gcom[1], 0.0]], radii=0.012, colors=(40, 90, 220)))
+        if r.get("heuristic_m") is not None:
+            self.rec.log("heuristic/predicted", rr.Scalars(r["heuristic_m"] * 100.0))
+
+    def _event(self, r: dict) -> None:
+        text, level = event_text(r)
+        self.rec.log("events", self.rr.TextLog(text, level=level))
+
+    def close(self, report: str | None = None) -> None:
+        if report:
+            self.rec.log("report", self.rr.TextDocument(report, media_type="text/markdown"), static=True)
+        self.rec.flush()
+        self.rec.disconnect()
+
+
+def tension_colours(tensions, fallback) -> np.ndarray:
+    """Blue (low) to red (high) over the tensions present; grey where slack; fallback if unknown."""
+    t = np.asarray(tensions, dtype=float)
+    if not np.isfinite(t).any():
+        return np.tile(np.array(fallback, dtype=np.uint8), (len(t), 1))
+    top = max(float(np.nanmax(t)), 1e-9)
+    s = np.clip(np.nan_to_num(t) / top, 0.0, 1.0)[:, None]
+    colours = (1 - s) * np.array([40, 110, 230]) + s * np.array([230, 40, 40])
+    colours[~(t > 0)] = SLACK_COLOUR
+    return colours.astype(np.uint8)
+
+
+def event_text(r: dict) -> tuple[str, str]:
+    kind = r["kind"]
+    where = f"step {r.get('unit')}" + (f" {r['stage']}" if r.get("stage") else "")
+    if kind == "fault":
+        return f"{where}: FAULT in {r['action']}: {r['error']}: {r['message']} -> {r['outcome']}", "ERROR"
+    if kind == "stopped":
+        return f"stopped: {r['reason']}; robot: {r['safe_state']}", "WARN"
+    if kind == "settled":
+        if r["settled"]:
+            return f"{where}: settled in {r['seconds']:.2f} s", "INFO"
+        return f"{where}: {r.get('text', 'not settled')}", "WARN"
+    if kind == "comparison":
+        if r["max_percent"] is None:
+            return f"{where}: nothing measured", "INFO"
+        return (f"{where}: error max {r['max_percent']:.2f} %, mean {r['mean_percent']:.2f} %, "
+                f"rms {r['rms_percent']:.2f} % over {r['n_edges']} edges"), "INFO"
+    if kind == "unit_start":
+        return f"step {r['unit']}: {r['name']} ({', '.join(r['parts'])})", "INFO"
+    if kind == "run_end":
+        return f"run {r['status']}" + (f": {r['reason']}" if r.get("reason") else ""), "INFO"
+    if kind == "event":
+        return f"{where}: {r['text']}", "INFO"
+    return f"{where} ({r.get('policy', '')})", "DEBUG"
+
+
+def rebuild(run, robot, numbering, scene: str, report: str | None = None) -> None:
+    """Write the run folder's recording.rrd afresh from its journal."""
+    from .store import RECORDING
+    board = Dashboard(run.path / RECORDING, robot, numbering, scene, recording_id=run.path.name)
+    for r in run.records():
+        board.handle(r)
+    board.close(report)

@@ -1,0 +1,266 @@
+"""The executor: carries out a plan's messages against a robot, or against the solver alone.
+
+Every result is a record appended to a journal (a run folder's, durable, or one in memory
+for a dry run) and handed to the sinks (progress display, rerun dashboard) in the same
+order. A sample is recorded for every sensor reading; a reading that fails is recorded as
+a fault in its place (same poll number), so the samples never have a silent gap.
+
+How a run stops early (docs/run-folder.md, "How a run ends"):
+* Ctrl-C, SIGTERM, or an aborting settle timeout: the robot is put in its safe state and
+  the run is "interrupted" (or "failed") at the stage it was in; it can be resumed.
+* link faults: each failed command or reading is logged with the step it hit and retried
+  (commands are idempotent); after `faults.retries` failures in a row, or at once for a
+  firmware refusal (e-stop, stall, reset), the run stops safely with the reason.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..errors import TenslabError
+from .compare import error_percent, summary
+from .plan import Msg
+from .predict import Predictor
+from .robot import Reading
+
+
+class RunStopped(Exception):
+    """The run cannot go on; `status` is how the run ends ("failed" or "interrupted")."""
+
+    def __init__(self, status: str, reason: str):
+        super().__init__(reason)
+        self.status, self.reason = status, reason
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled like Ctrl-C."""
+
+
+class MemoryJournal:
+    """A journal that keeps records in memory (dry runs)."""
+
+    def __init__(self):
+        self._records: list[dict] = []
+
+    def append(self, kind: str, **fields) -> dict:
+        record = {"seq": len(self._records) + 1, "kind": kind, **fields}
+        self._records.append(record)
+        return record
+
+    def records(self) -> list[dict]:
+        return list(self._records)
+
+    def write_manifest(self, **changes) -> None:
+        pass
+
+
+class Executor:
+    def __init__(self, experiment, predictor: Predictor, journal, *, robot=None, sinks=(), attempt: int = 1,
+                 clock=time.monotonic, sleep=time.sleep):
+        self.exp, self.predictor, self.journal, self.robot = experiment, predictor, journal, robot
+        self.sinks, self.attempt, self.clock, self.sleep = list(sinks), attempt, clock, sleep
+        self.edges = experiment.robot.edge_names(experiment.numbering)
+        self.t0 = clock()
+        self.poll = 0  # sensor readings asked for, over the whole attempt
+        self.failures = 0  # readings/commands failed in a row
+        self.prediction = None  # of the stage in progress
+        self.measured = None  # (lengths, source) of the stage in progress
+        self.commanded = None  # last actuation sent, m
+        self.settled = None  # did the stage in progress settle (None: not waited for)
+        self._ramp_s, self._commanded_at = 0.0, clock()
+        self.position: dict = {}
+
+    # -- the loop ------------------------------------------------------------------------
+    def run(self, plan) -> None:
+        """Run every message of `plan`; RunStopped or KeyboardInterrupt propagate after the safe stop."""
+        handlers = {"begin": self._begin, "predict": self._predict, "command": self._command,
+                    "settle": self._settle, "measure": self._measure, "compare": self._compare,
+                    "event": self._event, "end": self._end}
+        reply = None
+        try:
+            while True:
+                try:
+                    msg = plan.send(reply)
+                except StopIteration:
+                    return
+                reply = handlers[msg.kind](msg)
+        except KeyboardInterrupt as exc:
+            what = "SIGTERM" if isinstance(exc, Terminated) else "Ctrl-C"
+            self.safe_stop(f"{what} during {self._where()}")
+            raise
+        except RunStopped as exc:
+            self.safe_stop(exc.reason)
+            raise
+        except Exception as exc:  # a bug or an unforeseen failure: still leave the robot safe
+            self.safe_stop(f"internal error during {self._where()}: {type(exc).__name__}: {exc}")
+            raise
+
+    def record(self, kind: str, **fields) -> dict:
+        fields.setdefault("t", time.time())  # wall clock: one time line over every attempt of a run
+        rec = self.journal.append(kind, **fields)
+        for sink in self.sinks:
+            sink.handle(rec)
+        return rec
+
+    def safe_stop(self, reason: str) -> None:
+        """Put the robot in its safe state and say so in the journal (never raises)."""
+        if self.robot is None:
+            self.record("stopped", reason=reason, safe_state="no robot connected", **self.position)
+            return
+        try:
+            done = self.robot.safe_state()
+        except Exception as exc:  # noqa: BLE001 (the link may be the very thing that failed)
+            done = f"could not reach the robot to stop it: {exc}"
+        self.record("stopped", reason=reason, safe_state=done, **self.position)
+
+    def _where(self) -> str:
+        p = self.position
+        if not p:
+            return "the start of the run"
+        return f"step {p['unit']} ({p['name']}), stage {p['stage']}" + (f" part {p['part']}" if p.get("part") else "")
+
+    # -- messages ------------------------------------------------------------------------
+    def _begin(self, msg: Msg):
+        u = msg.unit
+        self.position = {"unit": u.key, "index": u.index, "name": u.name, "stage": None, "part": 0}
+        self.record("unit_start", unit=u.key, index=u.index, step=u.step, repeat=u.repeat, sub=u.sub,
+                    name=u.name, parts=[p.name for p in u.parts], recover=u.recover)
+        self.journal.write_manifest(position=self.position)
+
+    def _predict(self, msg: Msg):
+        self.position.update(stage=msg.stage, part=msg.part)
+        self.journal.write_manifest(position=self.position)
+        self.record("stage", unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name)
+        self.prediction = self.predictor.predict(msg.stage, msg.policy, msg.d)
+        self.measured, self.settled = None, None
+        self.record("prediction", unit=msg.unit.key, part=msg.part, policy=msg.policy.name,
+                    **self.prediction.record())
+        return self.prediction
+
+    def _command(self, msg: Msg):
+        if self.robot is None:
+            return
+        d = np.asarray(msg.d, dtype=float)
+        self._attempt(msg, "command", lambda: self.robot.command(d, msg.ramp_speed))
+        self.record("command", unit=msg.unit.key, stage=msg.stage, part=msg.part, d_m=d,
+                    ramp_speed_m_per_s=msg.ramp_speed)
+        self._ramp_s = 0.0 if self.commanded is None else float(np.max(np.abs(d - self.commanded))) / msg.ramp_speed
+        self._commanded_at = self.clock()
+        self.commanded = d
+
+    def _settle(self, msg: Msg):
+        """Read until every edge length stays within the tolerance for hold_s (or time out)."""
+        if self.robot is None:
+            return
+        s = self.exp.settle
+        start, window = self._commanded_at, []
+        while True:
+            reading = self._read(msg, "settle")
+            now = self.clock()
+            if reading is not None:
+                window.append((now, reading.lengths))
+                while len(window) > 1 and window[1][0] <= now - s.hold_s:
+                    window.pop(0)  # keep the newest reading at least hold_s old, and all after it
+                block = np.array([w[1] for w in window])
+                spread = float(np.nanmax(block.max(axis=0) - block.min(axis=0)))
+                held = now - window[0][0] >= s.hold_s and now - start >= self._ramp_s
+                if held and spread <= s.tolerance_m and reading.moving is not True:
+                    self.record("settled", unit=msg.unit.key, stage=msg.stage, part=msg.part, settled=True,
+                                seconds=now - start, spread_m=spread)
+                    self.settled = True
+                    return
+            if now - start > s.timeout_s:
+                self.settled = False
+                self.record("settled", unit=msg.unit.key, stage=msg.stage, part=msg.part, settled=False,
+                            seconds=now - start, spread_m=spread if window else None,
+                            text=f"not settled within {s.timeout_s:g} s")
+                if s.on_timeout == "abort":
+                    raise RunStopped("failed", f"step {msg.unit.key} stage {msg.stage}: the edge lengths did not "
+                                               f"settle within {s.timeout_s:g} s (settle.on_timeout = \"abort\")")
+                return
+            self.sleep(max(0.0, s.poll_s - (self.clock() - now)))
+
+    def _measure(self, msg: Msg):
+        source = self.exp.measure_source
+        if source == "firmware":
+            if self.robot is not None:
+                self._read(msg, "measure")
+            return
+        found = self.exp.measurements.lookup(msg.unit.step, msg.part or None, msg.stage)
+        if found is not None:
+            lengths, positions = found
+            self._sample(msg, "measure", Reading(t=self.clock(), lengths=lengths), source, poll=0,
+                         positions=positions)
+
+    def _compare(self, msg: Msg):
+        if self.measured is None:
+            return
+        lengths, source = self.measured
+        errors = error_percent(lengths, self.prediction.lengths)
+        self.record("comparison", unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name,
+                    source=source, predicted_m=self.prediction.lengths, measured_m=lengths,
+                    error_percent=errors, settled=self.settled,
+                    **summary(errors))
+
+    def _event(self, msg: Msg):
+        self.record("event", unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name,
+                    text=msg.text, data=msg.data)
+
+    def _end(self, msg: Msg):
+        self.record("unit_done", unit=msg.unit.key, index=msg.unit.index)
+        self.journal.write_manifest(units_done=self.position.get("index"))
+
+    # -- the robot, with faults logged ---------------------------------------------------
+    def _read(self, msg: Msg, phase: str) -> Reading | None:
+        self.poll += 1
+        poll = self.poll
+        try:
+            reading = self._attempt(msg, f"read ({phase})", self.robot.read, poll=poll, retry=False)
+        except _Retry:
+            return None
+        self._sample(msg, phase, reading, "firmware", poll)
+        return reading
+
+    def _attempt(self, msg: Msg, what: str, fn, poll: int | None = None, retry: bool = True):
+        """fn(); a failure is logged as a fault of this step, then retried (or stops the run)."""
+        from ..drivers.errors import DriverError, FirmwareError, LinkError
+        while True:
+            try:
+                result = fn()
+                self.failures = 0
+                return result
+            except DriverError as exc:
+                self.failures += 1
+                fatal = isinstance(exc, FirmwareError) or not isinstance(exc, LinkError)
+                give_up = fatal or self.failures > self.exp.fault_retries
+                self.record("fault", unit=msg.unit.key, stage=msg.stage, part=msg.part, poll=poll, action=what,
+                            error=type(exc).__name__, message=str(exc), in_a_row=self.failures,
+                            outcome="stop" if give_up else "retry")
+                if give_up:
+                    raise RunStopped("failed", f"step {msg.unit.key} ({msg.unit.name}), stage {msg.stage}: "
+                                               f"{what} failed: {exc}") from exc
+                if not retry:
+                    raise _Retry() from exc
+
+    def _sample(self, msg: Msg, phase: str, reading: Reading, source: str, poll: int, positions=None):
+        predicted = self.prediction.lengths
+        n = len(predicted)
+        lengths = np.asarray(reading.lengths, dtype=float)
+        if lengths.shape != (n,):
+            raise TenslabError(f"the robot reported {lengths.size} edge lengths, the model has {n} edges")
+        if phase == "measure":
+            self.measured = (lengths, source)
+        self.record("sample", attempt=self.attempt, elapsed_s=self.clock() - self.t0,
+                    unit=msg.unit.key, step=msg.unit.step, repeat=msg.unit.repeat, sub=msg.unit.sub,
+                    part=msg.part, stage=msg.stage, phase=phase, poll=poll, policy=msg.policy.name, source=source,
+                    settled=self.settled if phase == "measure" else None,
+                    commanded_m=self.commanded if self.robot else msg.d, actuator_m=reading.actuator,
+                    predicted_m=predicted, measured_m=lengths, error_percent=error_percent(lengths, predicted),
+                    tension_N=reading.tension, predicted_tension_N=self.prediction.tensions,
+                    positions_m=positions)
+
+
+class _Retry(Exception):
+    """A failed reading that was logged and may be tried again at the next poll."""

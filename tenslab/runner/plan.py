@@ -1,0 +1,82 @@
+"""The plan of a run: a generator of messages, separate from the machinery that carries them out.
+
+In the manner of Bluesky's plans, `plan(experiment)` yields `Msg`s (begin a step, predict,
+command, settle, measure, compare, note an event, end a step) and receives each message's
+result back through `send`, e.g. the prediction it asked for. An executor
+(`runner.executor`) runs the messages against a robot, or against the solver alone (a
+dry run); the plan itself never touches a port, a file or the terminal.
+
+A step goes through the paper's stages (PAPER.md "Steps"): at rest, deformation, rotation,
+strike, recovery. Rotation and strike are predicted events of the ground scene (the
+quasi-static landing sequence); nothing is commanded in them. A chain (e.g. CO then OC)
+deforms once per policy, each into the next, then recovers once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Iterator
+
+from ..experiments.loader import Experiment, Unit
+
+
+@dataclasses.dataclass(frozen=True)
+class Msg:
+    kind: str  # begin, predict, command, settle, measure, compare, event, end
+    unit: Unit
+    stage: str | None = None
+    part: int = 0  # 1-based policy of the unit's chain; 0: not a part (rest, recovery)
+    policy: Any = None  # the Policy the stage's actuation comes from
+    d: Any = None  # actuation [E], m (predict, command)
+    ramp_speed: float | None = None
+    text: str = ""  # event: what happened
+    data: dict = dataclasses.field(default_factory=dict)
+
+
+def plan(experiment: Experiment, done: frozenset[str] = frozenset()) -> Iterator[Msg]:
+    """Every step of the experiment not in `done` (unit keys, for a resumed run)."""
+    at_rest = None  # unknown until the first step brings the robot to its neutral
+    for unit in experiment.units:
+        if unit.key in done:
+            at_rest = None  # whatever state a finished step left, the next one starts from scratch
+            continue
+        yield Msg("begin", unit)
+        first = unit.parts[0]
+        if at_rest is not False:  # false only straight after a step that did not recover
+            yield from _hold(unit, "rest", first, first.neutral_d)
+        for n, policy in enumerate(unit.parts, start=1):
+            prediction = yield from _hold(unit, "deformation", policy, policy.d, part=n)
+            if experiment.scene == "ground":
+                yield from _tipping(unit, n, policy, prediction)
+        if unit.recover:
+            last = unit.parts[-1]
+            yield from _hold(unit, "recovery", last, last.neutral_d)
+        at_rest = unit.recover
+        yield Msg("end", unit)
+
+
+def _hold(unit, stage, policy, d, part=0):
+    """Predict, command, settle, measure and compare one actuation; returns the prediction."""
+    prediction = yield Msg("predict", unit, stage, part, policy, d)
+    yield Msg("command", unit, stage, part, policy, d, ramp_speed=unit.ramp_speed)
+    yield Msg("settle", unit, stage, part, policy, d)
+    yield Msg("measure", unit, stage, part, policy, d)
+    yield Msg("compare", unit, stage, part, policy, d)
+    return prediction
+
+
+def _tipping(unit, part, policy, prediction):
+    """The rotation and strike the ground scene predicts after a deformation (events only)."""
+    if prediction is None or prediction.landing is None:
+        return
+    landing = prediction.landing
+    for n, axis in enumerate(landing["axes"]):
+        yield Msg("event", unit, "rotation", part, policy,
+                  text=f"rotates about edge {axis} (GCoM {landing['margins'][n] * 100:+.2f} cm from it)",
+                  data={"axis": axis, "margin_m": landing["margins"][n]})
+        yield Msg("event", unit, "strike", part, policy,
+                  text=f"lands on the {landing['kinds'][n + 1]} {landing['polygons'][n + 1]}",
+                  data={"polygon": landing["polygons"][n + 1], "kind": landing["kinds"][n + 1]})
+    if not landing["axes"]:
+        yield Msg("event", unit, "rotation", part, policy, text="does not tip: the GCoM stays inside the base",
+                  data={"margin_m": landing["margins"][0]})

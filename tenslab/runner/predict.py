@@ -1,0 +1,71 @@
+"""Predictions of a stage: what the solver says the robot will look like for an actuation.
+
+Only what the experiment's scene needs is modelled (DESIGN.md "Model only what a scene
+requires"): form-finding relaxes the shape alone (PAPER.md eqs 3-14); the ground scene
+also scores the heuristic on the policy's base polygon and predicts the quasi-static
+landing sequence (tenslab.policies). Every prediction relaxes from the policy's start
+geometry, so a resumed run predicts exactly what the first attempt did, and the predicted
+lengths are those `tenslab relax --policy ...` prints.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+
+@dataclasses.dataclass
+class Prediction:
+    stage: str
+    d: np.ndarray  # [E] m
+    positions: np.ndarray  # [N, 3] m, the solver's frame
+    lengths: np.ndarray  # [E] m
+    tensions: np.ndarray  # [E] N
+    converged: bool
+    message: str
+    heuristic: float | None = None  # m, ground scene
+    base: tuple | None = None  # node indices of the base polygon (ground scene)
+    axis: tuple | None = None
+    landing: dict | None = None  # labels: polygons, kinds, axes, margins, at_rest, message
+
+    def record(self) -> dict:
+        """The prediction as a journal record's fields (JSON, SI)."""
+        return {"stage": self.stage, "d_m": self.d.tolist(), "positions_m": self.positions.tolist(),
+                "lengths_m": self.lengths.tolist(), "tensions_N": self.tensions.tolist(),
+                "converged": self.converged, "message": self.message, "heuristic_m": self.heuristic,
+                "base": list(self.base) if self.base else None, "axis": list(self.axis) if self.axis else None,
+                "landing": self.landing}
+
+
+class Predictor:
+    """Predicts stages for one robot and scene with fixed solver settings."""
+
+    def __init__(self, robot, scene: str = "form-finding", numbering: str | None = None, **solver):
+        self.robot, self.scene, self.numbering, self.solver = robot, scene, numbering, solver
+
+    def predict(self, stage: str, policy, d) -> Prediction:
+        d = np.asarray(d, dtype=float)
+        if self.scene == "ground":
+            return self._on_ground(stage, policy, d)
+        from ..relax import relax
+        result = relax(self.robot, d, policy.start_positions, **self.solver)[0]
+        return self._prediction(stage, d, result)
+
+    def _prediction(self, stage, d, result, **ground) -> Prediction:
+        return Prediction(stage, d, result.positions.copy(), result.lengths.copy(), result.tensions.copy(),
+                          result.converged, result.message, **ground)
+
+    def _on_ground(self, stage, policy, d) -> Prediction:
+        from ..policies.replay import replay
+        rep = replay(dataclasses.replace(policy, d=d, robot=self.robot), **self.solver)
+        landing = rep.landing
+        labels = self._labels
+        ground = {"heuristic": rep.value, "base": rep.heuristic.base(0), "axis": rep.heuristic.axis(0),
+                  "landing": {"polygons": [labels(p) for p in landing.polygons], "kinds": list(landing.kinds),
+                              "axes": [labels(a) for a in landing.axes], "margins": list(landing.margins),
+                              "at_rest": landing.at_rest, "message": landing.message}}
+        return self._prediction(stage, d, rep.result, **ground)
+
+    def _labels(self, nodes) -> list[int]:
+        return [self.robot.label(int(v), self.numbering) for v in nodes]

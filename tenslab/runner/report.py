@@ -1,0 +1,150 @@
+"""report.md: per step a Table-3 style table (predicted, measured, error %) and summary figures.
+
+Built from the journal's records alone, so an interrupted run reports what it got, and a
+resumed step reports its last attempt. Lengths are printed in cm, as the paper prints them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .compare import summary
+from .store import per_edge
+
+DEFORMATION = "deformation"
+
+
+def stage_results(records: list[dict]) -> dict:
+    """(unit, stage, part) -> {"prediction": record, "comparison": record or None}, last attempt wins."""
+    out: dict = {}
+    for r in records:
+        key = (r.get("unit"), r.get("stage"), r.get("part", 0))
+        if r["kind"] == "prediction":
+            out[key] = {"prediction": r, "comparison": None, "settled": None}
+        elif r["kind"] == "comparison" and key in out:
+            out[key]["comparison"] = r
+        elif r["kind"] == "settled" and key in out:
+            out[key]["settled"] = r
+    return out
+
+
+def build_report(manifest: dict, records: list[dict]) -> str:
+    edges = manifest["edges"]
+    lines = _header(manifest, records)
+    units = {r["unit"]: r for r in records if r["kind"] == "unit_start"}  # last attempt's
+    done = {r["unit"] for r in records if r["kind"] == "unit_done"}
+    results = stage_results(records)
+    events = [r for r in records if r["kind"] == "event"]
+    all_errors = []
+    for key, start in units.items():
+        state = "" if key in done else " (not finished)"
+        lines += ["", f"## Step {key}: {start['name']}{state}", ""]
+        for (unit, stage, part), res in results.items():
+            if unit != key or stage != DEFORMATION:
+                continue
+            lines += _deformation(res, part, edges, start)
+            comparison = res["comparison"]
+            if comparison:
+                all_errors.append(per_edge(comparison["error_percent"], len(edges)))
+            lines += [f"- {e['stage']}: {e['text']}" for e in events if e["unit"] == key and e["part"] == part]
+        others = [(stage, res) for (unit, stage, _), res in results.items() if unit == key and stage != DEFORMATION]
+        if any(res["comparison"] or res["settled"] for _, res in others):
+            lines += ["", "| stage | " + " | ".join(_SUMMARY_HEAD) + " |", "|---|" + "---:|" * len(_SUMMARY_HEAD)]
+            lines += [f"| {stage} | " + " | ".join(_summary_cells(res)) + " |" for stage, res in others]
+    if all_errors:
+        total = summary(np.concatenate(all_errors))
+        lines += ["", "## Summary", "",
+                  "Error % over every deformation measured: " + _figures(total)]
+    return "\n".join(lines) + "\n"
+
+
+_SUMMARY_HEAD = ("edges", "max error %", "mean error %", "rms error %", "settled")
+
+
+def _summary_cells(res) -> list[str]:
+    c = res["comparison"]
+    settled = _settled(res)
+    if not c:
+        return ["-", "-", "-", "-", settled]
+    return [str(c["n_edges"]), _pct(c["max_percent"]), _pct(c["mean_percent"]), _pct(c["rms_percent"]), settled]
+
+
+def _settled(res) -> str:
+    s = res["settled"]
+    if s is None:
+        return "-"
+    return f"yes ({s['seconds']:.1f} s)" if s["settled"] else f"NO ({s.get('text', 'timed out')})"
+
+
+def _deformation(res, part, edges, start) -> list[str]:
+    p, c = res["prediction"], res["comparison"]
+    n = len(edges)
+    d, predicted = per_edge(p["d_m"], n), per_edge(p["lengths_m"], n)
+    title = f"Policy {p['policy']}" + (f" (part {part} of {len(start['parts'])})" if len(start["parts"]) > 1 else "")
+    out = [f"### {title}", ""]
+    if not p["converged"]:
+        out += [f"**The prediction did not converge**: {p['message']}", ""]
+    if p.get("heuristic_m") is not None:
+        out += [f"Heuristic on the base: {p['heuristic_m'] * 100:+.2f} cm "
+                f"(GCoM {'outside' if p['heuristic_m'] < 0 else 'inside'} the base polygon).", ""]
+    if c is None:
+        out += ["| edge | d cm | predicted cm |", "|---|---:|---:|"]
+        out += [f"| {edges[e]} | {d[e] * 100:.1f} | {predicted[e] * 100:.2f} |" for e in range(n)]
+        return out + ["", "No measurement (dry run, or none in the measurement file)."]
+    measured, errors = per_edge(c["measured_m"], n), per_edge(c["error_percent"], n)
+    out += [f"| edge | d cm | predicted cm | measured cm ({c['source']}) | error % |", "|---|---:|---:|---:|---:|"]
+    out += [f"| {edges[e]} | {d[e] * 100:.1f} | {predicted[e] * 100:.2f} | {_cm(measured[e])} | {_pct(errors[e])} |"
+            for e in range(n)]
+    out += ["", "Error % = |measured - predicted| / predicted x 100 (as the paper's Table 3): " + _figures(c)]
+    if res["settled"] is not None and not res["settled"]["settled"]:
+        out += ["", f"**Not settled** when measured: {res['settled'].get('text', '')}."]
+    return out
+
+
+def _figures(s) -> str:
+    return (f"max {_pct(s['max_percent'])}, mean {_pct(s['mean_percent'])}, rms {_pct(s['rms_percent'])} "
+            f"over {s['n_edges']} edge lengths.")
+
+
+def _pct(value) -> str:
+    return "-" if value is None or not np.isfinite(value) else f"{value:.2f}"
+
+
+def _cm(value) -> str:
+    return "-" if not np.isfinite(value) else f"{value * 100:.2f}"
+
+
+def _header(m: dict, records: list[dict]) -> list[str]:
+    exp = m["experiment"]
+    lines = [f"# Run {m.get('id', '(dry run)')}: {exp['name']}", ""]
+    status = m.get("status", "?")
+    where = m.get("position") or {}
+    lines.append(f"- status: **{status}**" + (f": {m['reason']}" if m.get("reason") else ""))
+    if status != "completed" and where:
+        lines.append(f"- stopped at: step {where.get('unit')} ({where.get('name')}), stage {where.get('stage')}"
+                     + (f", part {where['part']}" if where.get("part") else ""))
+    lines += [f"- experiment: {exp['file']} (sha256 {exp['sha256'][:12]})",
+              f"- robot: {exp['robot']}, port {exp['port'] or 'none'}, scene {exp['scene']}, "
+              f"measured by {exp['measure']['source']}" + (f" ({exp['measure']['file']})" if exp['measure']['file'] else "")]
+    if m.get("firmware"):
+        fw = m["firmware"]
+        lines.append("- firmware: " + ", ".join(f"{k}={v}" for k, v in fw.items()))
+    if exp.get("calibration"):
+        lines.append(f"- calibration: {exp['calibration']['file']} (sha256 {exp['calibration']['sha256'][:12]})")
+    solver = m.get("solver") or {}
+    if solver:
+        lines.append(f"- solver: accuracy {solver.get('accuracy') or 'balanced'}, tol {solver.get('tol'):g} N, "
+                     f"max_iter {solver.get('max_iter')}")
+    if m.get("started"):
+        lines.append(f"- started {m['started']}, stopped {m.get('stopped') or '-'}, "
+                     f"{len(m.get('attempts') or [])} attempt(s)")
+    n_samples = sum(r["kind"] == "sample" for r in records)
+    faults = [r for r in records if r["kind"] == "fault"]
+    lines.append(f"- {n_samples} samples, {len(faults)} faults")
+    for f in faults[-10:]:
+        lines.append(f"  - fault at step {f['unit']} stage {f['stage']} ({f['action']}): {f['error']}: "
+                     f"{f['message']} -> {f['outcome']}")
+    for r in records:
+        if r["kind"] == "stopped":
+            lines.append(f"- stopped: {r['reason']}; robot: {r['safe_state']}")
+    return lines

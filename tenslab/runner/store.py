@@ -1,0 +1,336 @@
+"""Run folders (docs/run-folder.md): the manifest, the crash-safe journal, the samples table.
+
+    runs/<id>/manifest.json    what ran and how it ended; rewritten atomically at every stage
+    runs/<id>/journal.jsonl    one JSON record a line (samples, predictions, events), each
+                               flushed and fsync'd before the run goes on: a crash loses nothing
+                               recorded before it
+    runs/<id>/samples.parquet  the journal's samples, one row per edge per sample (at the end)
+    runs/<id>/experiment.toml  the experiment file as it was run (what --resume runs)
+    runs/<id>/report.md, recording.rrd   written by report.py and dashboard.py
+
+While a run is written its process holds an exclusive lock on the folder. A folder whose
+manifest says "running" but whose lock is free belongs to a process that died (SIGKILL,
+power loss): opening it marks it "interrupted" where it stopped, so it can be resumed.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import math
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import TenslabError
+
+FORMAT, FORMAT_VERSION = "tenslab-run", 1
+MANIFEST, JOURNAL, SAMPLES = "manifest.json", "journal.jsonl", "samples.parquet"
+REPORT, RECORDING, EXPERIMENT = "report.md", "recording.rrd", "experiment.toml"
+LOCK = ".lock"
+RUNNING, COMPLETED, INTERRUPTED, FAILED = "running", "completed", "interrupted", "failed"
+PER_EDGE = ("commanded_m", "actuator_m", "predicted_m", "measured_m", "error_percent", "tension_N",
+            "predicted_tension_N")
+SAMPLE_FIELDS = ("seq", "attempt", "t", "elapsed_s", "unit", "step", "repeat", "sub", "part", "stage", "phase",
+                 "poll", "policy", "source", "settled")
+TRACE = "TENSLAB_TRACE"  # set to 1: every durable journal append is echoed to stderr (tests, debugging)
+
+
+class RunFolderError(TenslabError):
+    """A run folder is missing, not a run folder, or busy."""
+
+
+def default_runs_dir() -> Path:
+    return Path(os.environ.get("TENSLAB_RUNS", "runs"))
+
+
+def now_iso() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).astimezone().isoformat(timespec="milliseconds")
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+FILE_MODE = 0o666 & ~_umask()  # what open() would give; mkstemp's own 0600 would hide runs from the lab
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Readers see the old file or the whole new one: temporary file, fsync, rename, fsync the folder."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        os.fchmod(fd, FILE_MODE)
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:  # not every OS opens folders
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def jsonable(value):
+    """numpy -> lists, NaN -> null (JSON has no NaN), recursively."""
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, dict):
+        return {k: jsonable(v) for k, v in value.items()}
+    if isinstance(value, (float, np.floating)):
+        return None if not math.isfinite(value) else float(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+def per_edge(values, n: int) -> np.ndarray:
+    """A journal array (nulls for NaN) or None -> [n] float array."""
+    if values is None:
+        return np.full(n, np.nan)
+    return np.array([np.nan if v is None else v for v in values], dtype=float)
+
+
+class RunFolder:
+    def __init__(self, path: Path, manifest: dict):
+        self.path = Path(path)
+        self.manifest = manifest
+        self._lock_fd: int | None = None
+        self._journal = None
+        self._seq = 0
+
+    # -- creating and opening ----------------------------------------------------------
+    @classmethod
+    def create(cls, runs_dir: Path, name: str, manifest: dict, experiment_text: str) -> "RunFolder":
+        runs_dir = Path(runs_dir)
+        runs_dir.mkdir(parents=True, exist_ok=True)
+        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+        for n in range(1, 1000):
+            path = runs_dir / (f"{stamp}-{name}" + (f"-{n}" if n > 1 else ""))
+            try:
+                path.mkdir()
+                break
+            except FileExistsError:
+                continue
+        else:
+            raise RunFolderError(f"{runs_dir}: cannot make a new run folder for {name!r}")
+        _fsync_dir(runs_dir)
+        run = cls(path, {"format": FORMAT, "format_version": FORMAT_VERSION, "id": path.name, **manifest})
+        run.acquire()
+        write_atomic(path / EXPERIMENT, experiment_text)
+        run.write_manifest()
+        return run
+
+    @classmethod
+    def open(cls, spec: str | Path, runs_dir: Path | None = None) -> "RunFolder":
+        """A run folder by path or by id (its folder name in `runs_dir`); marks dead runs interrupted."""
+        path = Path(spec)
+        if not (path / MANIFEST).exists() and runs_dir is not None and (Path(runs_dir) / str(spec)).exists():
+            path = Path(runs_dir) / str(spec)
+        try:
+            manifest = json.loads((path / MANIFEST).read_text())
+        except FileNotFoundError:
+            raise RunFolderError(f"{spec}: not a run folder (no {MANIFEST}"
+                                 + (f"; runs are in {runs_dir}" if runs_dir else "") + ")") from None
+        except json.JSONDecodeError as exc:
+            raise RunFolderError(f"{path / MANIFEST}: not valid JSON: {exc}") from None
+        if manifest.get("format") != FORMAT:
+            raise RunFolderError(f"{path / MANIFEST}: not a tenslab run manifest")
+        run = cls(path, manifest)
+        run.reconcile()
+        return run
+
+    def reconcile(self) -> None:
+        """A run left "running" by a process that is gone becomes "interrupted" (where it stopped)."""
+        if self.manifest.get("status") != RUNNING or self._lock_fd is not None:
+            return
+        if not self.try_acquire():
+            return  # its process is alive and writing
+        try:
+            last = self.records()[-1:] or [{}]
+            self.manifest["status"] = INTERRUPTED
+            self.manifest["reason"] = ("the run's process ended without closing the run (killed or crashed); "
+                                       "every record up to the last one in the journal was kept")
+            self.manifest["stopped"] = last[0].get("time") or now_iso()
+            self.manifest["last_seq"] = last[0].get("seq", 0)
+            self._close_attempt(INTERRUPTED, self.manifest["reason"])
+            self.write_manifest()
+        finally:
+            self.release()
+
+    # -- the lock ------------------------------------------------------------------------
+    def try_acquire(self) -> bool:
+        import fcntl
+        fd = os.open(self.path / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            return False
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._lock_fd = fd
+        return True
+
+    def acquire(self) -> None:
+        if not self.try_acquire():
+            pid = (self.path / LOCK).read_text().strip() or "?"
+            raise RunFolderError(f"run {self.path.name} is being written by another process (pid {pid})")
+
+    def release(self) -> None:
+        if self._journal is not None:
+            self._journal.close()
+            self._journal = None
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)  # closing the file drops the flock
+            self._lock_fd = None
+
+    # -- manifest ------------------------------------------------------------------------
+    def write_manifest(self, **changes) -> None:
+        self.manifest.update(jsonable(changes))
+        write_atomic(self.path / MANIFEST, json.dumps(self.manifest, indent=1) + "\n")
+
+    @property
+    def status(self) -> str:
+        return self.manifest.get("status", "?")
+
+    def start_attempt(self, **info) -> int:
+        attempts = self.manifest.setdefault("attempts", [])
+        attempts.append({"started": now_iso(), "stopped": None, "status": RUNNING, **jsonable(info)})
+        self.write_manifest(status=RUNNING, reason=None, stopped=None)
+        return len(attempts)
+
+    def finish(self, status: str, reason: str | None = None, **changes) -> None:
+        self._close_attempt(status, reason)
+        self.write_manifest(status=status, reason=reason, stopped=now_iso(), **changes)
+
+    def _close_attempt(self, status, reason) -> None:
+        attempts = self.manifest.get("attempts") or []
+        if attempts and attempts[-1].get("status") == RUNNING:
+            attempts[-1].update(stopped=now_iso(), status=status, reason=reason)
+
+    # -- journal -------------------------------------------------------------------------
+    def open_journal(self) -> None:
+        """Open the journal for appending (repairing a line torn by a crash) and continue its numbering."""
+        path = self.path / JOURNAL
+        torn = _truncate_torn_line(path)
+        records = self.records()
+        self._seq = records[-1]["seq"] if records else 0
+        self._journal = open(path, "a", encoding="utf-8")
+        if torn:
+            self.append("journal_repaired", bytes_dropped=torn,
+                        text=f"dropped a torn last line of {torn} bytes left by a crash")
+
+    def append(self, kind: str, **fields) -> dict:
+        """Write one record and make it durable (flush + fsync) before returning it."""
+        self._seq += 1
+        record = {"seq": self._seq, "kind": kind, "time": now_iso(), **jsonable(fields)}
+        self._journal.write(json.dumps(record, allow_nan=False, separators=(",", ":")) + "\n")
+        self._journal.flush()
+        os.fsync(self._journal.fileno())
+        if os.environ.get(TRACE):
+            print(f"tenslab-trace: journal seq={self._seq} kind={kind}", file=sys.stderr, flush=True)
+        return record
+
+    def records(self) -> list[dict]:
+        """Every complete record of the journal (a torn last line, left by a crash, is skipped)."""
+        path = self.path / JOURNAL
+        if not path.exists():
+            return []
+        out = []
+        with open(path, encoding="utf-8") as f:
+            for line in f:
+                if not line.endswith("\n"):
+                    break  # torn by a crash mid-write: never acknowledged, so nothing was lost
+                out.append(json.loads(line))
+        return out
+
+    # -- samples -------------------------------------------------------------------------
+    def samples(self):
+        """The samples as a pandas DataFrame, one row per edge per sample (from the journal)."""
+        return samples_frame(self.records(), self.manifest["edges"])
+
+    def compact(self) -> Path:
+        """Write samples.parquet from the journal (atomically); the journal stays as the record."""
+        frame = self.samples()
+        fd, tmp = tempfile.mkstemp(dir=self.path, prefix=f".{SAMPLES}.", suffix=".tmp")
+        os.fchmod(fd, FILE_MODE)
+        os.close(fd)
+        try:
+            frame.to_parquet(tmp, index=False)
+            with open(tmp, "rb") as f:
+                os.fsync(f.fileno())
+            os.replace(tmp, self.path / SAMPLES)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return self.path / SAMPLES
+
+
+def samples_frame(records: list[dict], edges: list[str]):
+    import pandas as pd
+    samples = [r for r in records if r["kind"] == "sample"]
+    n, m = len(edges), len(samples)
+    columns = {name: np.repeat(np.array([s.get(name) for s in samples], dtype=object), n)
+               for name in SAMPLE_FIELDS}
+    columns["edge"] = np.tile(np.array(edges, dtype=object), m)
+    columns["edge_index"] = np.tile(np.arange(n), m)
+    for name in PER_EDGE:
+        columns[name] = (np.concatenate([per_edge(s.get(name), n) for s in samples]) if m
+                         else np.zeros(0))
+    frame = pd.DataFrame(columns)
+    types = {"seq": "int64", "attempt": "int64", "t": "float64", "elapsed_s": "float64", "step": "int64",
+             "repeat": "int64", "sub": "int64", "part": "int64", "poll": "int64", "settled": "boolean"}
+    return frame.astype({k: v for k, v in types.items() if k in frame})
+
+
+def _truncate_torn_line(path: Path) -> int:
+    """Cut a last line without its newline (a crash mid-write); returns the bytes dropped."""
+    if not path.exists():
+        return 0
+    with open(path, "rb+") as f:
+        data = f.read()
+        if not data or data.endswith(b"\n"):
+            return 0
+        keep = data.rfind(b"\n") + 1
+        f.truncate(keep)
+        f.flush()
+        os.fsync(f.fileno())
+        return len(data) - keep
+
+
+def list_runs(runs_dir: Path) -> list[RunFolder]:
+    """Every run folder in `runs_dir`, oldest first (dead "running" runs are marked interrupted)."""
+    runs_dir = Path(runs_dir)
+    if not runs_dir.is_dir():
+        return []
+    out = []
+    for path in sorted(runs_dir.iterdir()):
+        if (path / MANIFEST).exists():
+            try:
+                out.append(RunFolder.open(path))
+            except RunFolderError:
+                continue
+    return out
