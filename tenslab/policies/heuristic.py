@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import numpy as np
+from numba import njit
 
 from ..errors import TenslabError
 from .polygons import beyond, find_polygon, labels as _labels, polygon_sides
@@ -116,26 +117,75 @@ def axis_frames(positions: np.ndarray, cand: Candidates) -> tuple[np.ndarray, np
 
     positions [B, N, 3] -> (along [B, M], inward [B, M]); inward is the signed distance.
     """
-    x = np.asarray(positions, dtype=float)
-    com = x.mean(axis=1)  # equal node masses
-    corners = x[:, cand.polygons]  # [B, K, n, 3]
-    centroid = corners.mean(axis=2)
-    normal = np.cross(corners, np.roll(corners, -1, axis=2)).sum(axis=2)  # Newell: twice the area vector
-    normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
-    n, c = normal[:, cand.poly_of], centroid[:, cand.poly_of]  # [B, M, 3]
-
-    def on_plane(p):
-        return p - np.sum((p - c) * n, axis=-1, keepdims=True) * n
-
-    a, b = on_plane(x[:, cand.axes[:, 0]]), on_plane(x[:, cand.axes[:, 1]])
-    g = on_plane(com[:, None, :])
-    u = b - a
-    u /= np.linalg.norm(u, axis=-1, keepdims=True)
-    w = np.cross(n, u)
-    w *= np.sign(np.sum((c - a) * w, axis=-1, keepdims=True))  # towards the inside
-    along = np.sum((g - 0.5 * (a + b)) * u, axis=-1)
-    inward = np.sum((g - a) * w, axis=-1)
+    x = np.ascontiguousarray(positions, dtype=np.float64)
+    along = np.empty((x.shape[0], len(cand.axes)))
+    inward = np.empty_like(along)
+    _axis_frames(x, cand.polygons, cand.poly_of, cand.axes, along, inward)
     return along, inward
+
+
+@njit(cache=True, inline="always")
+def _dot(p, q):
+    return p[0] * q[0] + p[1] * q[1] + p[2] * q[2]
+
+
+@njit(cache=True, inline="always")
+def _onto_plane(p, c, n, out):
+    """out = p projected along n onto the plane through c with unit normal n."""
+    t = (p[0] - c[0]) * n[0] + (p[1] - c[1]) * n[1] + (p[2] - c[2]) * n[2]
+    for i in range(3):
+        out[i] = p[i] - t * n[i]
+
+
+@njit(cache=True)
+def _axis_frames(x, polygons, poly_of, axes, along, inward):
+    """Compiled, allocation-free in the loops: numpy temporaries cost more than the math."""
+    n_nodes, n_sides = x.shape[1], polygons.shape[1]
+    normal = np.empty((polygons.shape[0], 3))
+    centroid = np.empty((polygons.shape[0], 3))
+    work = np.empty((7, 3))
+    com, a, b, g, u, w, r = work[0], work[1], work[2], work[3], work[4], work[5], work[6]
+    for s in range(x.shape[0]):
+        for c in range(3):
+            com[c] = 0.0
+            for i in range(n_nodes):
+                com[c] += x[s, i, c]
+            com[c] /= n_nodes  # equal node masses
+        for k in range(polygons.shape[0]):
+            normal[k] = 0.0
+            centroid[k] = 0.0
+            for i in range(n_sides):  # Newell's normal: twice the polygon's area vector
+                p, q = x[s, polygons[k, i]], x[s, polygons[k, (i + 1) % n_sides]]
+                normal[k, 0] += p[1] * q[2] - p[2] * q[1]
+                normal[k, 1] += p[2] * q[0] - p[0] * q[2]
+                normal[k, 2] += p[0] * q[1] - p[1] * q[0]
+                for c in range(3):
+                    centroid[k, c] += p[c] / n_sides
+            norm = np.sqrt(_dot(normal[k], normal[k]))
+            for c in range(3):
+                normal[k, c] /= norm
+        for m in range(axes.shape[0]):
+            nk, ck = normal[poly_of[m]], centroid[poly_of[m]]
+            _onto_plane(x[s, axes[m, 0]], ck, nk, a)
+            _onto_plane(x[s, axes[m, 1]], ck, nk, b)
+            _onto_plane(com, ck, nk, g)
+            for c in range(3):
+                u[c] = b[c] - a[c]
+            norm = np.sqrt(_dot(u, u))
+            for c in range(3):
+                u[c] /= norm
+            w[0] = nk[1] * u[2] - nk[2] * u[1]  # in the plane, perpendicular to the axis
+            w[1] = nk[2] * u[0] - nk[0] * u[2]
+            w[2] = nk[0] * u[1] - nk[1] * u[0]
+            for c in range(3):
+                r[c] = ck[c] - a[c]
+            sign = 1.0 if _dot(r, w) >= 0.0 else -1.0  # w points to the inside
+            for c in range(3):
+                r[c] = g[c] - 0.5 * (a[c] + b[c])
+            along[s, m] = _dot(r, u)
+            for c in range(3):
+                r[c] = g[c] - a[c]
+            inward[s, m] = sign * _dot(r, w)
 
 
 def evaluate(positions: np.ndarray, cand: Candidates, converged: np.ndarray | None = None) -> Heuristic:
