@@ -17,6 +17,7 @@ node order; labels are only for files and people.
 from __future__ import annotations
 
 import dataclasses
+import json
 import tomllib
 from pathlib import Path
 
@@ -49,7 +50,8 @@ class Policy:
     numbering: str | None = None  # numbering the file was written in
     style: str = "lengths_m"
     description: str = ""
-    source: str = ""
+    source: str = ""  # the file it was loaded from, for messages
+    citation: str = ""  # the file's `source` key: where the policy comes from
 
     @property
     def neutral_d(self) -> np.ndarray:
@@ -151,7 +153,7 @@ def policy_from_dict(data: dict, source: str, robot: Robot | None = None) -> Pol
     return Policy(name=head.get("name", Path(source).stem), robot=robot, d=d, neutral=neutral,
                   start_geometry=start, step=step, base=base,
                   axis=tuple(axis) if axis else None, landing=landing, numbering=numbering, style=style,
-                  description=head.get("description", ""), source=source)
+                  description=head.get("description", ""), source=source, citation=head.get("source", ""))
 
 
 def _actuation(table, robot: Robot, numbering, d, fail):
@@ -201,3 +203,79 @@ def _actuation(table, robot: Robot, numbering, d, fail):
                 fail(f"{key}.mirror", f"the mirror image of {item['edge']} is {robot.edge_name(m, numbering)}")
             d[e] = d[m] = length(item["length_m"], f"{key}.length_m")
     return style, d
+
+
+# -- writing -----------------------------------------------------------------------------
+def policy_styles(policy: Policy) -> list[str]:
+    """The actuation styles that can write this policy exactly (lengths_m always can)."""
+    robot, d, neutral = policy.robot, policy.d, policy.neutral_d
+    off = np.abs(d - neutral) > 1e-12
+    styles = []
+    if np.all(np.abs(d[off] - robot.d_min[off]) <= 1e-12):
+        styles.append("actuated")
+    if robot.mirror is not None:
+        mirror = robot.mirror_edges()
+        self_mirror = mirror == np.arange(robot.n_edges)
+        if np.all(np.abs(d - d[mirror]) <= 1e-12) and not np.any(off & self_mirror):
+            styles.append("mirror_pairs_m")
+    return [*styles, "lengths_m"]
+
+
+def policy_to_toml(policy: Policy, numbering: str | None = None, style: str | None = None,
+                   comments: tuple[str, ...] = ()) -> str:
+    """The policy as a policy file (docs/policy-format.md), node labels in `numbering`."""
+    robot = policy.robot
+    numbering = numbering or policy.numbering or robot.numbering
+    possible = policy_styles(policy)
+    style = style or (policy.style if policy.style in possible else "lengths_m")
+    if style not in possible:
+        raise PolicyFileError(f"policy {policy.name}: cannot be written as {style!r} (possible: {', '.join(possible)})")
+    neutral = policy.neutral_d
+    if np.ptp(neutral) > 1e-12:
+        raise PolicyFileError(f"policy {policy.name}: a policy file holds one neutral length for every edge")
+
+    def text(value):
+        return _toml_value(value)
+
+    def nodes(poly):
+        return [robot.label(v, numbering) for v in poly]
+
+    lines = [f"# {line}" if line else "#" for c in comments for line in c.splitlines()]
+    lines.append("[policy]")
+    head = {"name": policy.name, "description": policy.description, "source": policy.citation,
+            "robot": robot.name, "numbering": numbering, "step": policy.step,
+            "base": policy.base and nodes(policy.base), "axis": policy.axis and nodes(policy.axis),
+            "landing": policy.landing and nodes(policy.landing), "neutral_m": float(neutral[0]),
+            "start_geometry": policy.start_geometry}
+    lines += [f"{key} = {text(value)}" for key, value in head.items() if value not in (None, "")]
+    name = lambda e: robot.edge_name(e, numbering)  # noqa: E731
+    if style == "actuated":
+        lines += ["", "[actuation]", f"actuated = {text([name(e) for e in policy.actuated_edges()])}"]
+    elif style == "lengths_m":  # a sub-table: TOML 1.0 inline tables must fit on one line
+        lines += ["", "[actuation.lengths_m]"]
+        lines += [f"{text(name(e))} = {text(float(policy.d[e]))}" for e in range(robot.n_edges)]
+    else:
+        mirror = robot.mirror_edges()
+        lines += ["", "[actuation]", "mirror_pairs_m = ["]
+        lines += [f"    {{ edge = {text(name(e))}, mirror = {text(name(int(mirror[e])))}, "
+                  f"length_m = {text(float(policy.d[e]))} }}," for e in range(robot.n_edges) if e < mirror[e]]
+        lines.append("]")
+    return "\n".join(lines) + "\n"
+
+
+def _toml_value(value) -> str:
+    if isinstance(value, str):
+        return json.dumps(value)  # a JSON string with ASCII escapes is a TOML basic string
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    return str(value)
+
+
+def write_policy(policy: Policy, path: str | Path, numbering: str | None = None, style: str | None = None,
+                 comments: tuple[str, ...] = ()) -> Path:
+    """Write a policy file; reading it back gives the same actuation (tests check it)."""
+    path = Path(path)
+    path.write_text(policy_to_toml(policy, numbering, style, comments))
+    return path

@@ -48,10 +48,12 @@ class Candidates:
         return int(self.axes[m, 0]), int(self.axes[m, 1])
 
 
-def candidates(robot, step: str | None = None, base=None, axis=None, numbering=None) -> Candidates:
+def candidates(robot, step: str | None = None, base=None, axis=None, numbering=None,
+               kind: str | None = None) -> Candidates:
     """Candidates of a step: fixed base and axis, a fixed base (any of its axes), or all bases.
 
     step: a step type of the robot ("CO", "PD", ...); None allows any side of `base`.
+    kind: with neither step nor base, every polygon of this type with every side.
     base, axis: node indices (any order; an axis given as (b, a) is reported as given).
     numbering: the numbering error messages name nodes in.
     """
@@ -61,8 +63,9 @@ def candidates(robot, step: str | None = None, base=None, axis=None, numbering=N
     if base is None:
         if axis is not None:
             raise TenslabError("an axis needs a base polygon")
-        if base_type is None:
-            raise TenslabError("give a step type or a base polygon")
+        base_type = base_type or kind
+        if base_type not in robot.polygons:
+            raise TenslabError(f"give a step type or a base polygon (polygon types: {', '.join(robot.polygons)})")
         polys = [tuple(p) for p in robot.polygons[base_type]]
     else:
         poly = find_polygon(robot, base, numbering)

@@ -125,7 +125,8 @@ def apply_symmetry(policy: Policy, g, name: str | None = None) -> Policy:
     return dataclasses.replace(
         policy, name=name or f"{policy.name}-mapped", d=d, neutral=neutral, base=_polygon(robot, nodes(policy.base)),
         axis=nodes(policy.axis), landing=_polygon(robot, nodes(policy.landing)),
-        description=f"{policy.name} mapped by a symmetry of {robot.name}", source="")
+        description=f"{policy.name} mapped by a symmetry of {robot.name}", source="",
+        citation=f"{policy.citation or policy.name}, mapped by symmetry")
 
 
 def _polygon(robot, poly):
