@@ -40,7 +40,7 @@ def main():
 
 
 def _register():
-    from . import relax_cmd  # noqa: F401  (each module adds its commands to `main`)
+    from . import policy_cmd, relax_cmd, search_cmd  # noqa: F401  (each module adds its commands to `main`)
 
 
 _register()

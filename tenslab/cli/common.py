@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 
 import click
@@ -64,3 +65,103 @@ def edges_json(robot, result, numbering=None) -> dict:
 def emit_json(obj) -> None:
     json.dump(obj, sys.stdout, indent=1, allow_nan=False)
     sys.stdout.write("\n")
+
+
+# -- solver options, shared by every command that relaxes -------------------------------------
+def solver_options(f):
+    """--tol and --max-iter (defaults: the solver's)."""
+    f = click.option("--max-iter", type=int, default=None, help="Iteration budget per relaxation (default 20000).")(f)
+    return click.option("--tol", type=float, default=None,
+                        help="Largest residual force on any node at convergence, N (default 1e-6).")(f)
+
+
+def solver_kwargs(tol, max_iter) -> dict:
+    from ..relax import DEFAULT_MAX_ITER, DEFAULT_TOL
+    return {"tol": DEFAULT_TOL if tol is None else tol, "max_iter": DEFAULT_MAX_ITER if max_iter is None else max_iter}
+
+
+# -- polygons, heuristic, landing, policies ----------------------------------------------------
+def parse_nodes(robot, text, numbering=None, what="--base", size=None) -> tuple[int, ...] | None:
+    """"0 8 9" or "0,8,9" (labels in `numbering`) -> node indices; None for None."""
+    if text is None:
+        return None
+    parts = str(text).replace(",", " ").split()
+    if not parts or not all(p.lstrip("-").isdigit() for p in parts):
+        raise TenslabError(f"{what}: {text!r} is not a list of node labels like \"0 8 9\"")
+    if size is not None and len(parts) != size:
+        raise TenslabError(f"{what}: {text!r}: expected {size} node labels")
+    try:
+        return tuple(robot.node(int(p), numbering) for p in parts)
+    except TenslabError as exc:
+        raise TenslabError(f"{what}: {exc}") from None
+
+
+def nodes_json(robot, nodes, numbering=None) -> list[int] | None:
+    return None if nodes is None else [robot.label(int(v), numbering) for v in nodes]
+
+
+def heuristic_json(robot, heuristic, i=0, numbering=None) -> dict:
+    value = float(heuristic.value[i])
+    return {"value_m": value if math.isfinite(value) else None, "base": nodes_json(robot, heuristic.base(i), numbering),
+            "axis": nodes_json(robot, heuristic.axis(i), numbering),
+            "gcom_m": [float(v) for v in heuristic.gcom[i]],
+            "gcom_frame": "x along the axis from its first node (origin: axis midpoint), y into the base polygon"}
+
+
+def landing_json(robot, landing, numbering=None) -> dict:
+    return {"landing": [nodes_json(robot, p, numbering) for p in landing.polygons],
+            "landing_kinds": list(landing.kinds), "landing_axes": [nodes_json(robot, a, numbering) for a in landing.axes],
+            "landing_margins_m": list(landing.margins), "at_rest": landing.at_rest,
+            "step_sequence": landing.step_name(robot), "landing_message": landing.message}
+
+
+def actuated_json(robot, policy, numbering=None) -> dict:
+    return {robot.edge_name(e, numbering): d for e, d in policy.actuated_edges().items()}
+
+
+def replay_json(replay, numbering=None) -> dict:
+    """The `tenslab relax --json` shape, extended with the heuristic, landing and actuated edges."""
+    policy, robot = replay.policy, replay.policy.robot
+    return {"robot": robot.name, "numbering": numbering or robot.numbering, "policy": policy.name,
+            "step": policy.step, "expected_landing": nodes_json(robot, policy.landing, numbering),
+            "heuristic": heuristic_json(robot, replay.heuristic, 0, numbering),
+            "heuristic_min_over_type": heuristic_json(robot, replay.heuristic_min, 0, numbering),
+            **landing_json(robot, replay.landing, numbering),
+            "actuated_edges": actuated_json(robot, policy, numbering),
+            "edges": edges_json(robot, replay.result, numbering), **replay.energies(),
+            "solver": solver_json(replay.result), "problems": replay.problems()}
+
+
+def load_policy_arg(name, robot=None):
+    from ..policies import load_policy
+    return load_policy(name, robot)
+
+
+def echo_replay(replay, numbering=None, edges=False) -> None:
+    """A person's view of a replayed policy: heuristic, landing, actuation, energies, solver."""
+    policy, robot = replay.policy, replay.policy.robot
+    num = numbering or robot.numbering
+    h = replay.heuristic
+    click.echo(f"{policy.name}: {robot.name}, step {policy.step or '-'}, numbering {num}")
+    click.echo(f"heuristic: {h.value[0] * 100:+.2f} cm on base {nodes_json(robot, h.base(0), num)} "
+               f"axis {nodes_json(robot, h.axis(0), num)}; GCoM ({h.gcom[0, 0] * 100:+.2f}, {h.gcom[0, 1] * 100:+.2f}) cm")
+    m = replay.heuristic_min
+    click.echo(f"lowest over the base type: {m.value[0] * 100:+.2f} cm on base {nodes_json(robot, m.base(0), num)} "
+               f"axis {nodes_json(robot, m.axis(0), num)}")
+    seq = " -> ".join(str(nodes_json(robot, p, num)) for p in replay.landing.polygons)
+    click.echo(f"landing ({replay.landing.step_name(robot)}): {seq}; {replay.landing.message}")
+    if policy.landing is not None:
+        click.echo(f"expected landing: {nodes_json(robot, policy.landing, num)}")
+    off = actuated_json(robot, policy, num)
+    click.echo(f"actuated edges (off the {policy.neutral_d[0] * 100:g} cm neutral): " +
+               (", ".join(f"{k}={v * 100:.1f}" for k, v in off.items()) if off else "none"))
+    if edges:
+        r = replay.result
+        click.echo(f"{'edge':>7} {'d cm':>6} {'length cm':>10} {'tension N':>10}")
+        for e in range(robot.n_edges):
+            click.echo(f"{robot.edge_name(e, num):>7} {r.d[e] * 100:6.1f} {r.lengths[e] * 100:10.2f} {r.tensions[e]:10.2f}")
+    en = replay.energies()
+    click.echo(f"potential energy: {en['energy_J']['springs']:.3f} J (springs), {en['energy_J']['paper_edge']:.3f} J "
+               f"(paper_edge); actuation energy {en['actuation_energy_J']['springs']:+.3f} J (springs), "
+               f"{en['actuation_energy_J']['paper_edge']:+.3f} J (paper_edge)")
+    click.echo(f"solver: {replay.result.message}")

@@ -31,7 +31,7 @@ from ..relax import DEFAULT_MAX_ITER, DEFAULT_TOL
 from .files import Policy
 from .polygons import beyond, find_polygon, polygon_sides
 from .replay import Replay, replay
-from .symmetry import apply_symmetry, symmetries
+from .symmetry import map_policy
 
 KINDS = ("forward", "left", "right")
 STRAIGHT_DEG = 15.0
@@ -110,14 +110,8 @@ def _step(policies, base, side, tol, max_iter) -> list[tuple[Policy, Replay]]:
 
 def map_onto(policy: Policy, base, side) -> Policy:
     """The policy mapped onto base polygon `base` with its axis on `side` (either orientation)."""
-    robot = policy.robot
-    target, want = frozenset(base), frozenset(side)
-    for g in symmetries(robot):
-        if frozenset(int(g[v]) for v in policy.base) == target and \
-                frozenset(int(g[v]) for v in policy.axis) == want:
-            return apply_symmetry(policy, g, name=f"{policy.name}-on-{'-'.join(map(str, _names(robot, base)))}")
-    raise TenslabError(f"no symmetry of {robot.name} maps policy {policy.name} onto base {_names(robot, base)} "
-                       f"with axis {_names(robot, side)}")
+    name = f"{policy.name}-on-{'-'.join(map(str, _names(policy.robot, base)))}"
+    return map_policy(policy, base, side, name=name)
 
 
 def _onward_side(robot, poly, crossed, goal_type):

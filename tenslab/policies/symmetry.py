@@ -74,19 +74,21 @@ def edge_permutation(robot, g) -> np.ndarray:
 
 
 def find_symmetry(robot, base, axis, new_base, new_axis) -> np.ndarray:
-    """The symmetry taking base polygon -> new_base and axis (a, b) -> new_axis (a', b') in order.
+    """The symmetry taking base polygon -> new_base and axis (a, b) -> new_axis (a', b').
 
     The base and the ordered axis fix the symmetry: on both robots only the identity fixes
     a polygon's nodes (tests check it), and a symmetry of a polygon that fixes two adjacent
-    vertices fixes them all. So mapping back with the arguments swapped gives the inverse.
+    vertices fixes them all. If no symmetry maps a -> a' and b -> b', the reversed axis
+    (b', a') is tried; where both exist (an open triangle's missing edge: the two policies
+    are mirror images) the order given chooses. Mapping back with the arguments swapped
+    gives the inverse.
     """
     base, new_base = frozenset(base), frozenset(new_base)
-    matches = [g for g in symmetries(robot)
-               if frozenset(int(g[v]) for v in base) == new_base
-               and (int(g[axis[0]]), int(g[axis[1]])) == tuple(new_axis)]
-    if not matches:
-        raise TenslabError(_no_symmetry_message(robot, base, axis, new_base, new_axis))
-    return matches[0]
+    for target in (tuple(new_axis), tuple(new_axis)[::-1]):
+        for g in symmetries(robot):
+            if frozenset(int(g[v]) for v in base) == new_base and (int(g[axis[0]]), int(g[axis[1]])) == target:
+                return g
+    raise TenslabError(_no_symmetry_message(robot, base, axis, new_base, new_axis))
 
 
 def _no_symmetry_message(robot, base, axis, new_base, new_axis) -> str:
