@@ -30,7 +30,7 @@ import numpy as np
 from numba import njit
 
 from ..errors import TenslabError
-from .polygons import beyond, find_polygon, labels as _labels, polygon_sides
+from .polygons import a_kind as _a, beyond, find_polygon, labels as _labels, polygon_sides
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,7 +71,7 @@ def candidates(robot, step: str | None = None, base=None, axis=None, numbering=N
         poly = find_polygon(robot, base, numbering)
         kind = robot.polygon_type(poly)
         if base_type is not None and kind != base_type:
-            raise TenslabError(f"base {_labels(robot, base, numbering)} is a {kind}; a {step} step starts on a {base_type}")
+            raise TenslabError(f"base {_labels(robot, base, numbering)} is {_a(kind)}; {step} steps start on {_a(base_type)}")
         polys = [poly]
     rows, poly_of, axes = [], [], []
     for k, poly in enumerate(polys):
@@ -85,7 +85,7 @@ def candidates(robot, step: str | None = None, base=None, axis=None, numbering=N
                 if axis is not None:
                     raise TenslabError(
                         f"axis {_labels(robot, axis, numbering)} of base {_labels(robot, poly, numbering)} leads to "
-                        f"{'no polygon' if nxt is None else 'a ' + nxt[0]}; a {step} step lands on a {landing_type}")
+                        f"{'no polygon' if nxt is None else _a(nxt[0])}; {step} steps land on {_a(landing_type)}")
                 continue
             poly_of.append(k)
             axes.append(side)

@@ -43,3 +43,8 @@ def find_polygon(robot, nodes, numbering=None) -> tuple[int, ...]:
 def labels(robot, nodes, numbering=None) -> list[int]:
     """Node indices -> labels in `numbering` (default: the robot's own)."""
     return [robot.label(int(v), numbering) for v in nodes]
+
+
+def a_kind(kind: str) -> str:
+    """ "an open_triangle", "a closed_triangle": for messages."""
+    return ("an " if kind[:1] in "aeiou" else "a ") + kind

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import TenslabError
 from .files import Policy
-from .polygons import find_polygon, labels
+from .polygons import a_kind as _a, find_polygon, labels
 
 
 @functools.lru_cache(maxsize=None)
@@ -96,7 +96,7 @@ def _no_symmetry_message(robot, base, axis, new_base, new_axis) -> str:
     if new_kind is None:
         return f"{sorted(labels(robot, new_base))} is not an outer polygon of {robot.name}"
     if kind != new_kind:
-        return (f"no symmetry of {robot.name} maps a {kind} onto a {new_kind} "
+        return (f"no symmetry of {robot.name} maps {_a(kind)} onto {_a(new_kind)} "
                 f"({sorted(labels(robot, new_base))})")
     return (f"no symmetry of {robot.name} maps axis {labels(robot, axis)} of its base onto "
             f"{labels(robot, new_axis)} of {sorted(labels(robot, new_base))}: "
