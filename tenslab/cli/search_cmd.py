@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import click
@@ -140,7 +141,9 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
     num = numbering or robot.numbering
     out = out or f"mgmc-{step.lower()}-seed{seed}"
     show = sys.stderr.isatty() if progress is None else progress
-    with click.progressbar(length=generations, label=f"MGMC {step} {generations}x{samples}", file=sys.stderr) as bar:
+    bar = click.progressbar(length=generations, label=f"MGMC {step} {generations}x{samples}", file=sys.stderr) \
+        if show else contextlib.nullcontext()
+    with bar:
         update = (lambda j: bar.update(1)) if show else None
         result = run(robot, step, generations=generations, samples=samples, delta=delta_cm / 100.0, seed=seed,
                      start_geometry=start_geometry, mirror_pairs=mirror_pairs, name=Path(out).name, progress=update,
