@@ -6,17 +6,6 @@ import pytest
 from tenslab.errors import TenslabError
 from tenslab.policies.heuristic import axis_frames, candidates, evaluate
 from tenslab.relax import relax
-from tenslab.robots import load_robot
-
-
-@pytest.fixture(scope="module")
-def six():
-    return load_robot("six-rod")
-
-
-@pytest.fixture(scope="module")
-def twelve():
-    return load_robot("twelve-rod")
 
 
 def reference_triangle_distances(x, cand):

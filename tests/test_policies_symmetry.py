@@ -84,7 +84,7 @@ def test_mapped_policy_scores_the_same_heuristic():
     robot = pol.robot
     mapped = [map_policy(pol, b, s) for b, s in every_target(pol)]
     d = np.stack([pol.d] + [m.d for m in mapped])
-    batch = relax(robot, d, pol.start_positions, tol=1e-10, max_iter=200_000)
+    batch = relax(robot, d, pol.start_positions)  # from the symmetric start: the rotated run
     assert batch.converged.all()
     own = [evaluate(batch.positions[i:i + 1], candidates(robot, "CO", p.base, p.axis)).value[0]
            for i, p in enumerate([pol] + mapped)]

@@ -8,17 +8,6 @@ import pytest
 from tenslab.policies.greedy import greedy
 from tenslab.policies.mgmc import STAT_COLUMNS, mgmc, plot_stats, write_stats_csv
 from tenslab.policies.replay import replay
-from tenslab.robots import load_robot
-
-
-@pytest.fixture(scope="module")
-def six():
-    return load_robot("six-rod")
-
-
-@pytest.fixture(scope="module")
-def twelve():
-    return load_robot("twelve-rod")
 
 
 def small(robot, step, seed=1, **kw):

@@ -11,6 +11,13 @@ from . import common
 from . import main
 
 POLICY_ARG = click.argument("policy_file", metavar="POLICY")
+
+
+def replay_options(f):
+    """POLICY, --numbering, --tol, --max-iter, --json: what every replaying command takes."""
+    for option in (common.json_option, common.solver_options, common.numbering_option, POLICY_ARG):
+        f = option(f)
+    return f
 POLICY_HELP = ("POLICY is a policy .toml file or a shipped policy: table1-co, table1-oc, table1-oo, table1-pd, "
                "table1-dp, table2-mgmc-co, table4-mgmc-pd, table4-mgmc-dp, neutral-six-rod, "
                "neutral-twelve-rod-16cm, neutral-twelve-rod-12cm.")
@@ -34,12 +41,9 @@ def _replayed(policy_file, numbering, tol, max_iter):
 
 
 @policy.command()
-@POLICY_ARG
+@replay_options
 @click.option("--edges", is_flag=True, help="Also print every edge's length and tension.")
-@common.numbering_option
-@common.solver_options
-@common.json_option
-def show(policy_file, edges, numbering, tol, max_iter, as_json):
+def show(policy_file, numbering, tol, max_iter, as_json, edges):
     """Replay a policy: heuristic, predicted landing, actuated edges, energies.
 
     \b
@@ -55,10 +59,7 @@ def show(policy_file, edges, numbering, tol, max_iter, as_json):
 
 
 @policy.command()
-@POLICY_ARG
-@common.numbering_option
-@common.solver_options
-@common.json_option
+@replay_options
 def check(policy_file, numbering, tol, max_iter, as_json):
     """Check a policy: it loads, its relaxation converges, its heuristic is <= 0, and it is
     predicted to land where the file says. Exit status 1 if any of this fails."""
@@ -74,10 +75,7 @@ def check(policy_file, numbering, tol, max_iter, as_json):
 
 
 @policy.command()
-@POLICY_ARG
-@common.numbering_option
-@common.solver_options
-@common.json_option
+@replay_options
 def predict(policy_file, numbering, tol, max_iter, as_json):
     """Predict the step: quasi-static tipping from the base until the shape comes to rest."""
     rep, num = _replayed(policy_file, numbering, tol, max_iter)
