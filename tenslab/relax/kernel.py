@@ -7,17 +7,26 @@ The scheme is PAPER.md's kinetic-damping DR (eqs 3-9, 12-14) with the rods treat
 exact constraints instead of eq 13's explicit rod force:
 
 * spring forces (eq 9 with eqs 10/11 folded into an effective spring per edge: tension
-  k_eff * max(L - rest, 0), rest = d + sum of the springs' l0);
-* the rod removes the part of its end forces that would stretch or compress it; what
-  remains is the residual force that drives the motion and measures equilibrium;
-* velocity update (eqs 3, 5), with the along-rod relative velocity removed;
-* position update (eq 4), then each rod is projected back to its exact length about its
-  midpoint (exact in one pass: every node is on exactly one rod and both ends of a rod have
-  the same mass). Taken literally, eq 13 lets rods drift by millimetres (see
-  `tenslab.relax.literal`), which moves the equilibrium;
+  k_eff * max(L - rest, 0), rest = d + sum of the springs' l0), plus a constant load per
+  node (gravity, when the scene has it);
+* constraints take their share of the forces: for each rod (every node is on exactly one
+  rod, so the rods are independent blocks) the forces at its two ends are projected onto
+  the motions the rod allows (its length fixed; with a ground, z >= 0 at an end that
+  touches it, released when the ground would have to pull). What remains is the residual
+  force that drives the motion and measures equilibrium;
+* velocity update (eqs 3, 5), projected the same way;
+* position update (eq 4), then each rod is put back to its exact length about its
+  midpoint and nothing is left below the ground. Taken literally, eq 13 lets rods drift by
+  millimetres (see `tenslab.relax.literal`), which moves the equilibrium;
 * kinetic damping (eq 6): when the kinetic energy drops, the peak was passed: the
   configuration is moved back to the estimated peak (Barnes' correction, a quadratic fit
   through the last three energies) and every velocity is zeroed, restarting with eq 5.
+
+Edges and rods are rows (a, b, mirrored). mirrored = 1 means the far end b is the mirror
+image of node b in the plane x = 0 and receives nothing: that is how the half-model of a
+mirror-symmetric robot is written (only one node of each mirror pair is simulated; a rod
+from a node to its own image is the row (a, a, 1)). The full model has mirrored = 0
+everywhere.
 """
 
 from __future__ import annotations
@@ -32,107 +41,173 @@ CONVERGED, MAX_ITER, DIVERGED, NOT_FINITE = 0, 1, 2, 3
 FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 
+CONTACT = 1e-12  # m: a node at z <= CONTACT touches the ground
+
+
 @njit(cache=True, inline="always", fastmath=FAST)
-def _between(x, a, b):
-    """Vector from node a to node b and its length."""
-    dx = x[b, 0] - x[a, 0]
+def _between(x, a, b, mirrored):
+    """Vector from node a to node b (or to b's mirror image in x = 0) and its length."""
+    bx = -x[b, 0] if mirrored else x[b, 0]
+    dx = bx - x[a, 0]
     dy = x[b, 1] - x[a, 1]
     dz = x[b, 2] - x[a, 2]
     return dx, dy, dz, math.sqrt(dx * dx + dy * dy + dz * dz)
 
 
 @njit(cache=True, inline="always", fastmath=FAST)
-def _push(arr, a, b, c, dx, dy, dz):
-    """arr[a] += c * (dx, dy, dz); arr[b] -= the same: an equal and opposite pair."""
-    arr[a, 0] += c * dx
-    arr[a, 1] += c * dy
-    arr[a, 2] += c * dz
-    arr[b, 0] -= c * dx
-    arr[b, 1] -= c * dy
-    arr[b, 2] -= c * dz
+def _edge_forces(x, edges, k, rest, load, forces):
+    """Spring forces (eq 9) plus the constant load on every node."""
+    for i in range(x.shape[0]):
+        for c in range(3):
+            forces[i, c] = load[c]
+    for e in range(edges.shape[0]):
+        i, j, mirrored = edges[e, 0], edges[e, 1], edges[e, 2]
+        dx, dy, dz, length = _between(x, i, j, mirrored)
+        stretch = length - rest[e]
+        if stretch > 0.0 and length > 0.0:
+            t = k[e] * stretch / length  # pulls i towards j (and j towards i)
+            forces[i, 0] += t * dx
+            forces[i, 1] += t * dy
+            forces[i, 2] += t * dz
+            if not mirrored:
+                forces[j, 0] -= t * dx
+                forces[j, 1] -= t * dy
+                forces[j, 2] -= t * dz
 
 
 @njit(cache=True, inline="always", fastmath=FAST)
-def _residual_forces(x, rods, edges, k, rest, forces):
-    """Residual force per node after the rods have taken their axial share; returns max |R_i|."""
-    forces[:] = 0.0
-    for e in range(edges.shape[0]):
-        i, j = edges[e, 0], edges[e, 1]
-        dx, dy, dz, length = _between(x, i, j)
-        stretch = length - rest[e]
-        if stretch > 0.0 and length > 0.0:
-            _push(forces, i, j, k[e] * stretch / length, dx, dy, dz)  # eq 9: pulls i towards j
+def _solve3(a00, a01, a02, a11, a12, a22, r0, r1, r2):
+    """Solve a symmetric 3x3 system by Cramer's rule."""
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    return ((c00 * r0 + c01 * r1 + c02 * r2) / det,
+            (c01 * r0 + c11 * r1 + c12 * r2) / det,
+            (c02 * r0 + c12 * r1 + c22 * r2) / det)
+
+
+@njit(cache=True, inline="always", fastmath=FAST)
+def _constrain(x, f, rods, ground, contact, unilateral):
+    """Project f (forces or velocities) at every rod's ends onto the motions it allows.
+
+    Rows of the rod block: its length (-e at a, +e at b) and, where an end touches the
+    ground, z at that end. With `unilateral` (forces) a contact whose reaction would pull
+    the node down is released, and `contact` records the contacts kept; velocities are
+    projected with those contacts. Returns the largest |f| left on a node.
+    """
     worst = 0.0
     for r in range(rods.shape[0]):
-        a, b = rods[r, 0], rods[r, 1]
-        ex, ey, ez, norm = _between(x, a, b)
+        a, b, mirrored = rods[r, 0], rods[r, 1], rods[r, 2]
+        ex, ey, ez, norm = _between(x, a, b, mirrored)
         if norm > 0.0:
             ex, ey, ez = ex / norm, ey / norm, ez / norm
-        # the rod carries the antisymmetric axial part of its end forces (eqs 12-14)
-        fa = forces[a, 0] * ex + forces[a, 1] * ey + forces[a, 2] * ez
-        fb = forces[b, 0] * ex + forces[b, 1] * ey + forces[b, 2] * ez
-        _push(forces, a, b, -0.5 * (fa - fb), ex, ey, ez)
+        if mirrored:  # a rod from a to its own image lies along x: it takes the x part
+            f[a, 0] = 0.0
+            if ground and (x[a, 2] <= CONTACT if unilateral else contact[a]):
+                keep = f[a, 2] < 0.0 or not unilateral
+                if keep:
+                    f[a, 2] = 0.0
+                contact[a] = keep
+            elif unilateral:
+                contact[a] = False
+        else:
+            ca = ground and (x[a, 2] <= CONTACT if unilateral else contact[a])
+            cb = ground and (x[b, 2] <= CONTACT if unilateral else contact[b])
+            for _ in range(3):  # active set: drop a contact that would pull, solve again
+                l0, l1, l2 = _solve3(2.0, -ez if ca else 0.0, ez if cb else 0.0,
+                                     1.0, 0.0, 1.0,
+                                     (f[b, 0] - f[a, 0]) * ex + (f[b, 1] - f[a, 1]) * ey + (f[b, 2] - f[a, 2]) * ez,
+                                     f[a, 2] if ca else 0.0, f[b, 2] if cb else 0.0)
+                if unilateral and ca and l1 > 0.0:
+                    ca = False
+                elif unilateral and cb and l2 > 0.0:
+                    cb = False
+                else:
+                    break
+            f[a, 0] += l0 * ex
+            f[a, 1] += l0 * ey
+            f[a, 2] += l0 * ez - l1
+            f[b, 0] -= l0 * ex
+            f[b, 1] -= l0 * ey
+            f[b, 2] -= l0 * ez + l2
+            if unilateral:
+                contact[a] = ca
+                contact[b] = cb
         for n in (a, b):
-            f2 = forces[n, 0] ** 2 + forces[n, 1] ** 2 + forces[n, 2] ** 2
+            f2 = f[n, 0] ** 2 + f[n, 1] ** 2 + f[n, 2] ** 2
             if f2 > worst:
                 worst = f2
     return math.sqrt(worst)
 
 
 @njit(cache=True, inline="always", fastmath=FAST)
-def _project_rods(x, rods, rod_length):
-    """Put every rod back to its exact length about its midpoint."""
+def _project_positions(x, rods, rod_length, ground):
+    """Every rod back to its exact length about its midpoint; nothing below the ground."""
     for r in range(rods.shape[0]):
-        a, b = rods[r, 0], rods[r, 1]
-        ex, ey, ez, norm = _between(x, a, b)
+        a, b, mirrored = rods[r, 0], rods[r, 1], rods[r, 2]
+        if mirrored:
+            x[a, 0] = 0.5 * rod_length[r] if x[a, 0] >= 0.0 else -0.5 * rod_length[r]
+            continue
+        ex, ey, ez, norm = _between(x, a, b, 0)
         if norm > 0.0:  # coincident ends have no direction to restore; forces separate them
-            _push(x, a, b, 0.5 * (norm - rod_length[r]) / norm, ex, ey, ez)
-
-
-@njit(cache=True, inline="always", fastmath=FAST)
-def _remove_axial_velocity(x, v, rods):
-    """Rigid rods: the ends of a rod have the same velocity along it."""
-    for r in range(rods.shape[0]):
-        a, b = rods[r, 0], rods[r, 1]
-        ex, ey, ez, norm = _between(x, a, b)
-        if norm > 0.0:
-            ex, ey, ez = ex / norm, ey / norm, ez / norm
-            c = 0.5 * ((v[b, 0] - v[a, 0]) * ex + (v[b, 1] - v[a, 1]) * ey + (v[b, 2] - v[a, 2]) * ez)
-            _push(v, a, b, c, ex, ey, ez)
+            s = 0.5 * (norm - rod_length[r]) / norm
+            sa, sb = s, s
+            if ground:  # an end on the ground stays there: the other end takes the correction
+                on_a, on_b = x[a, 2] <= CONTACT, x[b, 2] <= CONTACT
+                if on_a and not on_b:
+                    sa, sb = 0.0, 2.0 * s
+                elif on_b and not on_a:
+                    sa, sb = 2.0 * s, 0.0
+            x[a, 0] += sa * ex
+            x[a, 1] += sa * ey
+            x[a, 2] += sa * ez
+            x[b, 0] -= sb * ex
+            x[b, 1] -= sb * ey
+            x[b, 2] -= sb * ez
+    if ground:
+        for i in range(x.shape[0]):
+            if x[i, 2] < 0.0:
+                x[i, 2] = 0.0
 
 
 @njit(cache=True, fastmath=FAST)
-def relax_one(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup):
+def relax_one(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground):
     """Relax positions `x` [n_nodes, 3] in place.
 
     Returns (status, iterations, kinetic-energy resets, final max residual force in N).
     `blowup` is the distance from the start's centroid beyond which the run counts as
-    diverged.
+    diverged; `load` [3] is a constant force on every node; `ground` adds z >= 0 contact.
     """
     n = x.shape[0]
     v = np.zeros_like(x)
     forces = np.empty_like(x)
+    contact = np.zeros(n, dtype=np.bool_)
     cx, cy, cz = 0.0, 0.0, 0.0
     for i in range(n):
         cx += x[i, 0] / n
         cy += x[i, 1] / n
         cz += x[i, 2] / n
-    _project_rods(x, rods, rod_length)
+    _project_positions(x, rods, rod_length, ground)
     ke_prev, ke_prev2 = 0.0, 0.0
     fresh = True  # velocities were just zeroed: next update is eq 5's half step
     resets = 0
-    residual = _residual_forces(x, rods, edges, k, rest, forces)
+    _edge_forces(x, edges, k, rest, load, forces)
+    residual = _constrain(x, forces, rods, ground, contact, True)
     for it in range(max_iter):
         if not math.isfinite(residual):
             return NOT_FINITE, it, resets, residual
         if residual < tol:
             return CONVERGED, it, resets, residual
         h = 0.5 * dt / mass if fresh else dt / mass
-        ke = 0.0
         for i in range(n):
             for c in range(3):
                 v[i, c] += h * forces[i, c]
-        _remove_axial_velocity(x, v, rods)
+        _constrain(x, v, rods, ground, contact, False)
+        ke = 0.0
         for i in range(n):
             ke += v[i, 0] ** 2 + v[i, 1] ** 2 + v[i, 2] ** 2
         ke *= 0.5 * mass
@@ -146,7 +221,6 @@ def relax_one(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blow
             for i in range(n):
                 for c in range(3):
                     x[i, c] -= back * (v[i, c] - h * forces[i, c])
-            _project_rods(x, rods, rod_length)
             v[:] = 0.0
             fresh = True
             resets += 1
@@ -155,23 +229,24 @@ def relax_one(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blow
             for i in range(n):
                 for c in range(3):
                     x[i, c] += dt * v[i, c]
-            _project_rods(x, rods, rod_length)
             fresh = False
             ke_prev2, ke_prev = ke_prev, ke
+        _project_positions(x, rods, rod_length, ground)
         for i in range(n):
             d2 = (x[i, 0] - cx) ** 2 + (x[i, 1] - cy) ** 2 + (x[i, 2] - cz) ** 2
             if not d2 < blowup * blowup:  # also catches NaN
                 return DIVERGED if math.isfinite(d2) else NOT_FINITE, it + 1, resets, residual
-        residual = _residual_forces(x, rods, edges, k, rest, forces)
+        _edge_forces(x, edges, k, rest, load, forces)
+        residual = _constrain(x, forces, rods, ground, contact, True)
     return MAX_ITER, max_iter, resets, residual
 
 
-def _relax_batch(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup,
+def _relax_batch(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground,
                  status, iterations, resets, residual):
     """`relax_one` over a batch: x [B, n_nodes, 3], k and rest [B, n_edges], dt [B]."""
     for b in prange(x.shape[0]):
         s, it, nr, res = relax_one(x[b], rods, edges, k[b], rest[b], rod_length, mass, dt[b],
-                                   tol, max_iter, blowup)
+                                   tol, max_iter, blowup, load, ground)
         status[b] = s
         iterations[b] = it
         resets[b] = nr

@@ -83,10 +83,16 @@ def _rod_coordinates(robot, x):
 
 
 def relax_reference(robot, d, x0=None, *, k_eff=None, l0_sum=None, rod_length=None, gtol=1e-11,
-                    newton_steps=8) -> ReferenceResult:
-    """Equilibrium for actuation d [n_edges] by energy minimisation, from x0 (default initial)."""
+                    newton_steps=8, scene=None) -> ReferenceResult:
+    """Equilibrium for actuation d [n_edges] by energy minimisation, from x0 (default initial).
+
+    With a scene that has gravity and ground (tenslab.relax.scene), the weight's potential
+    energy is added and z >= 0 at every node is an inequality constraint (SLSQP).
+    """
     fun = _Energy(robot, d, k_eff, l0_sum, rod_length)
     q = _rod_coordinates(robot, robot.initial_positions if x0 is None else np.asarray(x0, float))
+    if scene is not None and (scene.gravity or scene.ground):
+        return _with_ground(robot, fun, q, scene)
     result = minimize(fun, q, jac=True, method="BFGS", options={"gtol": gtol, "maxiter": 20_000})
     q = result.x
     q = _newton_polish(fun, q, newton_steps, gtol)
@@ -120,3 +126,44 @@ def hessian(fun, q, h=1e-6):
     eye = np.eye(len(q))
     hess = np.array([(fun(q + h * eye[i])[1] - fun(q - h * eye[i])[1]) / (2 * h) for i in range(len(q))])
     return 0.5 * (hess + hess.T)
+
+
+def _with_ground(robot, fun, q, scene):
+    """Spring energy + m g z (with gravity) subject to z >= 0 (with ground), by SLSQP."""
+    from scipy.optimize import minimize as _minimize
+    from .scene import GRAVITY
+
+    weight = robot.node_mass * GRAVITY / np.mean(fun.k_given) if scene.gravity else 0.0  # k was scaled
+
+    def total(q):
+        e, g = fun(q)
+        x, jac = _z_and_jacobian(fun, q)
+        return e + weight * x.sum(), g + weight * jac.sum(axis=0)
+
+    constraints = [{"type": "ineq", "fun": lambda q: _z_and_jacobian(fun, q)[0],
+                    "jac": lambda q: _z_and_jacobian(fun, q)[1]}] if scene.ground else []
+    result = _minimize(total, q, jac=True, method="SLSQP", constraints=constraints,
+                       options={"ftol": 1e-16, "maxiter": 5000})
+    x = fun.positions(result.x)
+    lengths = np.linalg.norm(x[robot.edges[:, 1]] - x[robot.edges[:, 0]], axis=1)
+    energy, _ = total(result.x)
+    return ReferenceResult(x, lengths, float(energy * np.mean(fun.k_given)), float("nan"), bool(result.success),
+                           f"SLSQP: {result.message}")
+
+
+def _z_and_jacobian(fun, q):
+    """Heights of every node and their gradients with respect to q."""
+    robot, n_rods = fun.robot, fun.n_rods
+    c, w = q.reshape(2, n_rods, 3)
+    norm = np.linalg.norm(w, axis=1)
+    u = w / norm[:, None]
+    half = fun.half[:, 0]
+    z = np.empty(robot.n_nodes)
+    jac = np.zeros((robot.n_nodes, len(q)))
+    du_z = (np.eye(3)[2][None, :] - u[:, 2:3] * u) / norm[:, None]  # d u_z / d w
+    for r, (a, b) in enumerate(robot.rods):
+        for node, sign in ((a, -1.0), (b, 1.0)):
+            z[node] = c[r, 2] + sign * half[r] * u[r, 2]
+            jac[node, 3 * r + 2] = 1.0
+            jac[node, 3 * n_rods + 3 * r: 3 * n_rods + 3 * r + 3] = sign * half[r] * du_z[r]
+    return z, jac

@@ -18,6 +18,7 @@ import numpy as np
 from ..errors import TenslabError
 from . import kernel
 from .kernel import CONVERGED, DIVERGED, MAX_ITER, NOT_FINITE
+from .scene import FORM_FINDING, GRAVITY, Scene, check_mirror_symmetric, tables, unfold
 
 DEFAULT_TOL = 1e-6  # N, largest residual force on any node
 DEFAULT_MAX_ITER = 20_000
@@ -77,6 +78,7 @@ class RelaxBatch:
     tol: float
     max_iter: int
     seconds: float  # wall time of the whole batch
+    scene: Scene = FORM_FINDING
 
     @functools.cached_property
     def lengths(self) -> np.ndarray:
@@ -179,7 +181,8 @@ class RelaxResult:
 
 
 def relax(robot, d, x0=None, *, tol: float = DEFAULT_TOL, max_iter: int = DEFAULT_MAX_ITER,
-          dt: float | np.ndarray | None = None, k_eff=None, l0_sum=None, rod_length=None) -> RelaxBatch:
+          dt: float | np.ndarray | None = None, k_eff=None, l0_sum=None, rod_length=None,
+          scene: Scene = FORM_FINDING) -> RelaxBatch:
     """Relax `robot` for actuation `d` ([n_edges] or [batch, n_edges], m).
 
     x0: start positions [n_nodes, 3] or [batch, n_nodes, 3] (default: the robot's initial
@@ -187,6 +190,7 @@ def relax(robot, d, x0=None, *, tol: float = DEFAULT_TOL, max_iter: int = DEFAUL
     DT_SAFETY x the stability bound). k_eff, l0_sum: per-edge effective stiffness and summed
     rest length overriding the robot's springs, broadcastable to [batch, n_edges].
     rod_length: per-rod lengths overriding the robot's (broadcastable to [n_rods]).
+    scene: what is modelled besides the springs and rods (scene.py; default free-floating).
     """
     d = np.asarray(d, dtype=np.float64)
     if d.ndim == 1:
@@ -208,22 +212,33 @@ def relax(robot, d, x0=None, *, tol: float = DEFAULT_TOL, max_iter: int = DEFAUL
         raise TenslabError(f"relax: time step dt must be positive and finite, got {dt!r}")
     blowup = 100.0 * float(np.max(rods_len))
 
+    rods_t, edges_t, source, kept = tables(robot, scene)
+    if scene.mirror_half:
+        check_mirror_symmetric(robot, d, x)
+    xs = np.ascontiguousarray(x[:, kept]) if scene.mirror_half else x
+    ks = np.ascontiguousarray(k[:, source]) if scene.mirror_half else k
+    rests = np.ascontiguousarray(rest[:, source]) if scene.mirror_half else rest
+    load = np.array([0.0, 0.0, -robot.node_mass * GRAVITY if scene.gravity else 0.0])
+
     status = np.empty(n_batch, np.int64)
     iterations = np.empty(n_batch, np.int64)
     resets = np.empty(n_batch, np.int64)
     residual = np.empty(n_batch, np.float64)
     t0 = time.perf_counter()
     run = kernel.relax_many if n_batch >= kernel.PARALLEL_FROM else kernel.relax_serial
-    run(x, robot.rods, robot.edges, k, rest, rods_len, robot.node_mass, step,
-        float(tol), int(max_iter), blowup, status, iterations, resets, residual)
+    run(xs, rods_t, edges_t, ks, rests, rods_len, robot.node_mass, step, float(tol), int(max_iter), blowup,
+        load, scene.ground, status, iterations, resets, residual)
     seconds = time.perf_counter() - t0
+    if scene.mirror_half:
+        x = unfold(robot, xs)
 
     bad = status >= DIVERGED
     if bad.any():
         x[bad] = np.broadcast_to(start, x.shape)[bad]  # never hand out a blown-up shape
     return RelaxBatch(robot=robot, d=d, positions=x, k_eff=k, rest=rest, rod_lengths=rods_len,
                       status=status, iterations=iterations, resets=resets, residual=residual,
-                      dt=step, dt_bound=bound, tol=float(tol), max_iter=int(max_iter), seconds=seconds)
+                      dt=step, dt_bound=bound, tol=float(tol), max_iter=int(max_iter), seconds=seconds,
+                      scene=scene)
 
 
 def _check_inputs(d, k, rest, rods_len, x0_ok):
