@@ -117,7 +117,8 @@ def _constrain(x, f, rods, ground, contact, unilateral):
         else:
             ca = ground and (x[a, 2] <= CONTACT if unilateral else contact[a])
             cb = ground and (x[b, 2] <= CONTACT if unilateral else contact[b])
-            for _ in range(3):  # active set: drop a contact that would pull, solve again
+            l0, l1, l2 = 0.5 * ((f[b, 0] - f[a, 0]) * ex + (f[b, 1] - f[a, 1]) * ey + (f[b, 2] - f[a, 2]) * ez), 0.0, 0.0
+            for _ in range(3 if ca or cb else 0):  # active set: drop a contact that would pull, solve again
                 l0, l1, l2 = _solve3(2.0, -ez if ca else 0.0, ez if cb else 0.0,
                                      1.0, 0.0, 1.0,
                                      (f[b, 0] - f[a, 0]) * ex + (f[b, 1] - f[a, 1]) * ey + (f[b, 2] - f[a, 2]) * ez,
