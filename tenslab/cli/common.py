@@ -83,19 +83,6 @@ def emit_json(obj) -> None:
     sys.stdout.write("\n")
 
 
-# -- solver options, shared by every command that relaxes -------------------------------------
-def solver_options(f):
-    """--tol and --max-iter (defaults: the solver's)."""
-    f = click.option("--max-iter", type=int, default=None, help="Iteration budget per relaxation (default 20000).")(f)
-    return click.option("--tol", type=float, default=None,
-                        help="Largest residual force on any node at convergence, N (default 1e-6).")(f)
-
-
-def solver_kwargs(tol, max_iter) -> dict:
-    from ..relax import DEFAULT_MAX_ITER, DEFAULT_TOL
-    return {"tol": DEFAULT_TOL if tol is None else tol, "max_iter": DEFAULT_MAX_ITER if max_iter is None else max_iter}
-
-
 # -- polygons, heuristic, landing, policies ----------------------------------------------------
 def parse_nodes(robot, text, numbering=None, what="--base", size=None) -> tuple[int, ...] | None:
     """"0 8 9" or "0,8,9" (labels in `numbering`) -> node indices; None for None."""

@@ -34,7 +34,7 @@ def search_options(f):
         click.option("--mirror-pairs/--all-edges", default=None,
                      help="Actuate an edge and its mirror image together (default: on for spool robots, as the paper)."),
         click.option("--out", "out", metavar="PREFIX", help="Write PREFIX.toml (the policy) and, for MGMC, .csv and .png."),
-        common.solver_options,
+        common.accuracy_options,
         common.json_option,
     ]):
         f = option(f)
@@ -55,9 +55,9 @@ def _setup(robot_name, step, base, axis, numbering, neutral_cm):
     return robot, dict(base=base_nodes, axis=axis_nodes, neutral=neutral, numbering=numbering)
 
 
-def _report(result, numbering, tol, max_iter, extra) -> dict:
+def _report(result, numbering, accuracy, tol, max_iter, extra) -> dict:
     from ..policies.replay import replay
-    rep = replay(result.policy, **common.solver_kwargs(tol, max_iter))
+    rep = replay(result.policy, **common.solver_options(accuracy, tol, max_iter))
     return {**common.replay_json(rep, numbering), **extra}, rep
 
 
@@ -72,7 +72,7 @@ def _write_policy(result, out, numbering, comment):
 @search_options
 @click.option("--cold-start", is_flag=True, help="Relax every child from the start geometry, not its parent's equilibrium.")
 @click.option("--max-evaluations", type=int, default=20_000, show_default=True, help="Give up after this many relaxations.")
-def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mirror_pairs, out, tol, max_iter,
+def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mirror_pairs, out, accuracy, tol, max_iter,
            as_json, cold_start, max_evaluations):
     """Greedy best-first search: fully actuate one more edge (or mirror pair) per expansion.
 
@@ -86,7 +86,7 @@ def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, 
     robot, where = _setup(robot_name, step, base, axis, numbering, neutral_cm)
     result = run(robot, step, start_geometry=start_geometry, mirror_pairs=mirror_pairs, warm_start=not cold_start,
                  max_evaluations=max_evaluations, name=Path(out).name if out else None,
-                 **where, **common.solver_kwargs(tol, max_iter))
+                 **where, **common.solver_options(accuracy, tol, max_iter))
     num = numbering or robot.numbering
     units = result.space.units
     order = [" ".join(robot.edge_name(e, num) for e in units[u]) for u in result.order]
@@ -96,7 +96,7 @@ def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, 
                    "search_value_m": result.search_value, "seconds": result.seconds}
     path = _write_policy(result, out, num, f"tenslab search greedy --step {step}: {result.evaluations} evaluations "
                                            f"({result.evaluations_one_by_one} one by one)") if out and result.found else None
-    out_json, rep = _report(result, num, tol, max_iter, {"evaluations": result.evaluations, "search": search_info,
+    out_json, rep = _report(result, num, accuracy, tol, max_iter, {"evaluations": result.evaluations, "search": search_info,
                                                          "output": str(path) if path else None})
     if as_json:
         common.emit_json(out_json)
@@ -119,7 +119,7 @@ def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, 
 @click.option("--delta-cm", type=float, default=1.0, show_default=True, help="Half-width of later generations' sampling, cm.")
 @click.option("--seed", type=int, default=1, show_default=True, help="Random seed: a run is reproducible from it.")
 @click.option("--progress/--no-progress", default=None, help="Progress bar on stderr (default: when stderr is a terminal).")
-def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mirror_pairs, out, tol, max_iter,
+def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mirror_pairs, out, accuracy, tol, max_iter,
          as_json, generations, samples, delta_cm, seed, progress):
     """Multi-generation Monte Carlo: sample around the best actuation so far.
 
@@ -147,7 +147,7 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
         update = (lambda j: bar.update(1)) if show else None
         result = run(robot, step, generations=generations, samples=samples, delta=delta_cm / 100.0, seed=seed,
                      start_geometry=start_geometry, mirror_pairs=mirror_pairs, name=Path(out).name, progress=update,
-                     **where, **common.solver_kwargs(tol, max_iter))
+                     **where, **common.solver_options(accuracy, tol, max_iter))
     path = _write_policy(result, out, num, f"tenslab search mgmc --step {step} --generations {generations} --samples "
                                            f"{samples} --delta-cm {delta_cm:g} --seed {seed}: heuristic "
                                            f"{result.value * 100:+.2f} cm")
@@ -159,7 +159,7 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
     search_info = {"kind": "mgmc", "generations": generations, "samples": samples, "delta_m": delta_cm / 100.0,
                    "seed": seed, "evaluations": result.evaluations, "non_converged": result.non_converged,
                    "mirror_pairs": result.space.mirror_pairs, "seconds": result.seconds, "per_generation": stats}
-    out_json, rep = _report(result, num, tol, max_iter, {
+    out_json, rep = _report(result, num, accuracy, tol, max_iter, {
         "evaluations": result.evaluations, "search": search_info,
         "output": {"policy": str(path), "csv": str(csv_path), "plot": str(png_path)}})
     if as_json:

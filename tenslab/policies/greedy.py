@@ -12,6 +12,10 @@ Counts: ``evaluations`` is every relaxation run (root + whole batches of childre
 ``evaluations_one_by_one`` what the paper's one-by-one search makes (root + children in
 table order, stopping at the first child <= 0). An actuated set reached a second time
 through another parent is neither relaxed nor counted again.
+
+Ties: on a symmetric robot many children are images of each other and score the same
+up to solver noise (~1e-9 m at 1e-6 N). Heuristics are compared in steps of `tie_m`, and
+equal ones go in generation (table) order, so the path does not hang on rounding.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from .space import Scored, SearchSpace, search_space
 from .stepping import Landing
 
 DEFAULT_MAX_EVALUATIONS = 20_000
+TIE_M = 1e-8  # heuristics closer than this are equal: symmetric children differ only by solver noise
 
 
 @dataclasses.dataclass
@@ -55,7 +60,7 @@ class GreedyResult:
 def greedy(robot, step: str, *, base=None, axis=None, neutral=None, start_geometry: str | None = None,
            mirror_pairs: bool | None = None, warm_start: bool = True, tol: float = DEFAULT_TOL,
            max_iter: int = DEFAULT_MAX_ITER, max_evaluations: int = DEFAULT_MAX_EVALUATIONS,
-           numbering=None, name: str | None = None) -> GreedyResult:
+           tie_m: float = TIE_M, numbering=None, name: str | None = None) -> GreedyResult:
     """Best-first greedy search for a `step` policy (see module docstring).
 
     base, axis: node indices; None scores the minimum over the step's candidates (fixed base,
@@ -80,7 +85,7 @@ def greedy(robot, step: str, *, base=None, axis=None, neutral=None, start_geomet
     one_by_one = 1
     found = None  # (mask, scored batch, index)
     best = (float(root.value[0]), root_mask, root, 0)
-    frontier = [(float(root.value[0]), 0, root_mask, root.batch.positions[0])]
+    frontier = [(0.0, 0, root_mask, root.batch.positions[0])]
     counter, expansions = 1, 0
     if root.value[0] <= 0.0:
         found = (root_mask, root, 0)
@@ -107,7 +112,7 @@ def greedy(robot, step: str, *, base=None, axis=None, neutral=None, start_geomet
         if values[i] < best[0]:
             best = (float(values[i]), masks[i], scored, i)
         for i in np.flatnonzero(np.isfinite(values)):
-            heapq.heappush(frontier, (float(values[i]), counter, masks[i], scored.batch.positions[i]))
+            heapq.heappush(frontier, (round(float(values[i]) / tie_m), counter, masks[i], scored.batch.positions[i]))
             counter += 1
 
     mask, scored, i = found if found is not None else best[1:]
