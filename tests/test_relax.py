@@ -149,3 +149,13 @@ def test_energy_conventions(six):
     assert r.energy_paper_edge == pytest.approx(np.sum(0.5 * 1193.0 * (r.lengths - 0.038) ** 2), rel=1e-12)
     neutral = relax(six, six.d_neutral)[0]
     assert r.energy_springs > neutral.energy_springs  # actuating stores energy
+
+
+def test_select_keeps_per_robot_arrays(six):
+    """A batch of 6 samples on the six-rod (6 rods): select must not slice the rod lengths."""
+    d = np.random.default_rng(8).uniform(six.d_min, six.d_max, (6, six.n_edges))
+    batch = relax(six, d)
+    one = batch.select(4)
+    assert len(one) == 1 and one.rod_lengths.shape == (6,)
+    np.testing.assert_array_equal(one.lengths[0], batch.lengths[4])
+    assert one[0].message == batch[4].message

@@ -56,7 +56,7 @@ def replay(policy: Policy, tol: float = DEFAULT_TOL, max_iter: int = DEFAULT_MAX
     robot = policy.robot
     d = np.stack([policy.d, policy.neutral_d])
     batch = relax(robot, d, policy.start_positions, tol=tol, max_iter=max_iter)
-    shape, neutral = _one(batch, 0), _one(batch, 1)
+    shape, neutral = batch.select(0), batch.select(1)
     converged = shape.converged
     lowest = _lowest(shape.positions, converged, _type_candidates(robot, policy.step))
     if policy.base is not None:
@@ -77,12 +77,3 @@ def _type_candidates(robot, step):
 def _lowest(positions, converged, cands) -> Heuristic:
     scored = [evaluate(positions, c, converged) for c in cands]
     return min(scored, key=lambda h: h.value[0])
-
-
-def _one(batch, i):
-    """Sample i of a RelaxBatch as a RelaxBatch of one (energies and JSON helpers take batches)."""
-    fields = {f.name: getattr(batch, f.name) for f in dataclasses.fields(batch)}
-    for name, value in fields.items():
-        if isinstance(value, np.ndarray) and value.shape[:1] == (len(batch),):
-            fields[name] = value[i:i + 1]
-    return type(batch)(**fields)

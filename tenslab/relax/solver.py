@@ -121,6 +121,16 @@ class RelaxBatch:
     def __len__(self) -> int:
         return len(self.d)
 
+    def select(self, index) -> "RelaxBatch":
+        """The samples at `index` (an int, slice or index array) as a batch of their own."""
+        index = [index] if isinstance(index, (int, np.integer)) else index
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        for name in self._PER_SAMPLE:
+            fields[name] = fields[name][index]
+        return RelaxBatch(**fields)
+
+    _PER_SAMPLE = ("d", "positions", "k_eff", "rest", "status", "iterations", "resets", "residual", "dt", "dt_bound")
+
     def __getitem__(self, i: int) -> "RelaxResult":
         return RelaxResult(self, int(i))
 
