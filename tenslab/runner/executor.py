@@ -143,12 +143,14 @@ class Executor:
         if self.robot is None:
             return
         d = np.asarray(msg.d, dtype=float)
-        self._attempt(msg, "command", lambda: self.robot.command(d, msg.ramp_speed))
-        self.record("command", unit=msg.unit.key, stage=msg.stage, part=msg.part, d_m=d,
-                    ramp_speed_m_per_s=msg.ramp_speed)
-        self._ramp_s = 0.0 if self.commanded is None else float(np.max(np.abs(d - self.commanded))) / msg.ramp_speed
+        # settling is judged from the moment the ramp began, and never before it can have ended
+        # (a driver may return while its firmware still ramps)
         self._commanded_at = self.clock()
+        self._ramp_s = 0.0 if self.commanded is None else float(np.max(np.abs(d - self.commanded))) / msg.ramp_speed
+        self._attempt(msg, "command", lambda: self.robot.command(d, msg.ramp_speed))
         self.commanded = d
+        self.record("command", unit=msg.unit.key, stage=msg.stage, part=msg.part, d_m=d,
+                    ramp_speed_m_per_s=msg.ramp_speed, seconds=self.clock() - self._commanded_at)
 
     def _settle(self, msg: Msg):
         """Read until every edge length stays within the tolerance for hold_s (or time out)."""

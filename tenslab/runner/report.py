@@ -46,7 +46,9 @@ def build_report(manifest: dict, records: list[dict]) -> str:
             comparison = res["comparison"]
             if comparison:
                 all_errors.append(per_edge(comparison["error_percent"], len(edges)))
-            lines += [f"- {e['stage']}: {e['text']}" for e in events if e["unit"] == key and e["part"] == part]
+            tipping = [f"- {e['stage']}: {e['text']}" for e in events if e["unit"] == key and e["part"] == part]
+            lines += [""] + tipping if tipping else []
+            lines.append("")
         others = [(stage, res) for (unit, stage, _), res in results.items() if unit == key and stage != DEFORMATION]
         if any(res["comparison"] or res["settled"] for _, res in others):
             lines += ["", "| stage | " + " | ".join(_SUMMARY_HEAD) + " |", "|---|" + "---:|" * len(_SUMMARY_HEAD)]
@@ -96,8 +98,10 @@ def _deformation(res, part, edges, start) -> list[str]:
     out += [f"| {edges[e]} | {d[e] * 100:.1f} | {predicted[e] * 100:.2f} | {_cm(measured[e])} | {_pct(errors[e])} |"
             for e in range(n)]
     out += ["", "Error % = |measured - predicted| / predicted x 100 (as the paper's Table 3): " + _figures(c)]
-    if res["settled"] is not None and not res["settled"]["settled"]:
-        out += ["", f"**Not settled** when measured: {res['settled'].get('text', '')}."]
+    if res["settled"] is not None:
+        s = res["settled"]
+        out += ["", f"Settled in {s['seconds']:.2f} s." if s["settled"]
+                else f"**Not settled** when measured: {s.get('text', '')}."]
     return out
 
 

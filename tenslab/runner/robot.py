@@ -21,65 +21,55 @@ class Reading:
     lengths: np.ndarray  # [E] node-to-node edge lengths, m
     actuator: np.ndarray | None = None  # [E] actuator / string lengths, m
     tension: np.ndarray | None = None  # [E] N, if the firmware estimates it
-    moving: bool | None = None  # the firmware's own "still ramping" flag, if it has one
+    moving: bool | None = None  # the firmware's own "still moving" flag, if it has one
 
 
 class DriverRobot:
     """A robot reached through tenslab.drivers (any pyserial URL: sim://, socket://, /dev/tty...)."""
 
-    def __init__(self, driver, robot):
-        self.driver, self.robot = driver, robot
+    def __init__(self, driver):
+        self.driver = driver
 
     @classmethod
     def open(cls, url: str, robot) -> "DriverRobot":
-        from ..drivers import RobotDriver
-        return cls(RobotDriver.open(url, robot), robot)
+        from ..drivers import connect
+        return cls(connect(url, robot))
 
     @property
     def info(self) -> dict:
-        """The firmware's handshake (protocol version, robot type, channels, limits)."""
-        return dict(getattr(self.driver, "info", {}) or {})
+        """The firmware's handshake (protocol version, robot type, serial, channels, limits)."""
+        info = self.driver.handshake.as_dict()
+        channels = info.pop("channels")
+        return info | {"n_channels": len(channels)}
 
-    def prepare(self) -> None:
-        """Clear a latched emergency stop left by an earlier, interrupted attempt of the run."""
-        self.driver.clear_estop()
+    def prepare(self, resumed: bool) -> None:
+        """Resuming: clear the emergency stop the interrupted attempt latched to leave the robot safe.
+
+        A new run clears nothing: a latch someone else set (an e-stop pressed) refuses the
+        first command, and the run stops saying so.
+        """
+        if resumed and self.driver.status().latches:
+            self.driver.clear()
 
     def command(self, d: np.ndarray, ramp_speed: float) -> None:
-        self.driver.command(np.asarray(d, dtype=float), ramp_speed=ramp_speed)
+        """Ramp to d (the driver checks every limit first); the executor's settle loop waits."""
+        self.driver.command(np.asarray(d, dtype=float), ramp_speed=ramp_speed, wait=False)
 
     def read(self) -> Reading:
+        from ..drivers import DriverError
         m = self.driver.measure()
-        return Reading(t=time.monotonic(), lengths=_array(_get(m, "lengths")),
-                       actuator=_maybe(_get(m, "positions", "actuator")), tension=_maybe(_get(m, "tensions")),
-                       moving=_get(m, "moving"))
+        if m.status.latches or m.status.faults.any():  # an e-stop, a watchdog trip or a stall
+            raise DriverError(self.driver._latch_message(m.status))
+        return Reading(t=time.monotonic(), lengths=m.edge_lengths, actuator=m.d, tension=m.tensions,
+                       moving=bool(m.status.moving.any()))
 
     def safe_state(self) -> str:
         """Emergency stop: the firmware halts every actuator and refuses motion until cleared."""
         self.driver.estop()
-        return "emergency stop latched (actuators halted; cleared when the run is resumed)"
+        return "emergency stop latched (actuators halted; --resume clears it)"
 
     def stats(self) -> dict:
-        stats = getattr(self.driver, "stats", None)
-        if stats is None and hasattr(self.driver, "link"):
-            stats = self.driver.link.stats
-        return dataclasses.asdict(stats) if dataclasses.is_dataclass(stats) else dict(stats or {})
+        return dataclasses.asdict(self.driver.link.stats)
 
     def close(self) -> None:
         self.driver.close()
-
-
-def _get(obj, *names):
-    for name in names:
-        if isinstance(obj, dict) and name in obj:
-            return obj[name]
-        if hasattr(obj, name):
-            return getattr(obj, name)
-    return None
-
-
-def _array(values) -> np.ndarray:
-    return np.asarray(values, dtype=float)
-
-
-def _maybe(values):
-    return None if values is None else _array(values)

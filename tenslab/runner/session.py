@@ -150,7 +150,7 @@ def _connect(experiment, factory, executor, run, resumed):
         raise RunStopped(FAILED, f"cannot open {experiment.port}: {exc}") from exc
     executor.robot = robot
     run.write_manifest(firmware=robot.info)
-    robot.prepare()  # an earlier attempt may have left an emergency stop latched
+    robot.prepare(resumed)  # an interrupted attempt left its emergency stop latched
     return robot
 
 
