@@ -84,7 +84,7 @@ class Dashboard:
             self._prediction(r)
         elif kind == "sample":
             self._sample(r)
-        elif kind in ("stage", "settled", "fault", "event", "stopped", "unit_start", "run_end", "comparison"):
+        elif kind in ("stage", "settled", "fault", "link", "event", "stopped", "unit_start", "run_end", "comparison"):
             self._event(r)
 
     def _prediction(self, r: dict) -> None:
@@ -185,6 +185,8 @@ def event_text(r: dict) -> tuple[str, str]:
     where = f"step {r.get('unit')}" + (f" {r['stage']}" if r.get("stage") else "")
     if kind == "fault":
         return f"{where}: FAULT in {r['action']}: {r['error']}: {r['message']} -> {r['outcome']}", "ERROR"
+    if kind == "link":
+        return f"{where}: link trouble during {r['action']} (recovered by the link): {r['text']}", "WARN"
     if kind == "stopped":
         return f"stopped: {r['reason']}; robot: {r['safe_state']}", "WARN"
     if kind == "settled":

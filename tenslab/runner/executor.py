@@ -26,6 +26,11 @@ from .predict import Predictor
 from .robot import Reading
 
 
+# Link counters that mean trouble (tenslab.drivers.LinkStats); a change is logged with the step it hit.
+LINK_TROUBLE = ("retries", "timeouts", "naks", "bad_frames", "garbage_bytes", "stale_replies", "failed",
+                "disconnects", "reconnects", "firmware_resets", "heartbeat_failures")
+
+
 class RunStopped(Exception):
     """The run cannot go on; `status` is how the run ends ("failed" or "interrupted")."""
 
@@ -71,6 +76,13 @@ class Executor:
         self.settled = None  # did the stage in progress settle (None: not waited for)
         self._ramp_s, self._commanded_at = 0.0, clock()
         self.position: dict = {}
+        self._link: dict = {}  # the link's counters at the last look
+        self.attach(robot)
+
+    def attach(self, robot) -> None:
+        """The robot to run against (None: the solver alone)."""
+        self.robot = robot
+        self._link = robot.stats() if robot is not None else {}
 
     # -- the loop ------------------------------------------------------------------------
     def run(self, plan) -> None:
@@ -245,6 +257,17 @@ class Executor:
                                                f"{what} failed: {exc}") from exc
                 if not retry:
                     raise _Retry() from exc
+            finally:
+                self._link_changes(msg, what, poll)
+
+    def _link_changes(self, msg: Msg, what: str, poll) -> None:
+        """Record what the link went through (retries, reconnects, ...) since the last look, with the step."""
+        stats = self.robot.stats()
+        changed = {k: stats[k] - self._link.get(k, 0) for k in LINK_TROUBLE if stats.get(k, 0) != self._link.get(k, 0)}
+        self._link = stats
+        if changed:
+            self.record("link", unit=msg.unit.key, stage=msg.stage, part=msg.part, poll=poll, action=what,
+                        changes=changed, text=", ".join(f"{k} +{v}" for k, v in changed.items()))
 
     def _sample(self, msg: Msg, phase: str, reading: Reading, source: str, poll: int, positions=None):
         predicted = self.prediction.lengths

@@ -44,7 +44,7 @@ class Progress:
         elif kind == "sample" and r["phase"] == "settle":
             waited = time.monotonic() - (self._settle_start or self.t0)
             self._status(f"settling: {waited:4.1f} s, poll {r['poll']}")
-        elif kind in ("settled", "fault", "comparison", "event", "stopped"):
+        elif kind in ("settled", "fault", "link", "comparison", "event", "stopped"):
             text, _level = event_text(r)
             self._write("    " + text.split(": ", 1)[-1] if kind != "stopped" else text)
         elif kind == "run_end":

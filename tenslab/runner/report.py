@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .compare import summary
+from .executor import LINK_TROUBLE
 from .store import per_edge
 
 DEFORMATION = "deformation"
@@ -144,7 +145,11 @@ def _header(m: dict, records: list[dict]) -> list[str]:
                      f"{len(m.get('attempts') or [])} attempt(s)")
     n_samples = sum(r["kind"] == "sample" for r in records)
     faults = [r for r in records if r["kind"] == "fault"]
-    lines.append(f"- {n_samples} samples, {len(faults)} faults")
+    recovered = sum(r["kind"] == "link" for r in records)
+    lines.append(f"- {n_samples} samples, {len(faults)} faults, {recovered} link troubles recovered by the link")
+    link = {k: v for k, v in (m.get("link") or {}).items() if k in LINK_TROUBLE and v}
+    if link:
+        lines.append("- link (last attempt): " + ", ".join(f"{k} {v}" for k, v in link.items()))
     for f in faults[-10:]:
         lines.append(f"  - fault at step {f['unit']} stage {f['stage']} ({f['action']}): {f['error']}: "
                      f"{f['message']} -> {f['outcome']}")

@@ -148,7 +148,7 @@ def _connect(experiment, factory, executor, run, resumed):
         raise RunStopped(FAILED, f"cannot reach the robot on {experiment.port}: {exc}") from exc
     except OSError as exc:
         raise RunStopped(FAILED, f"cannot open {experiment.port}: {exc}") from exc
-    executor.robot = robot
+    executor.attach(robot)
     run.write_manifest(firmware=robot.info)
     robot.prepare(resumed)  # an interrupted attempt left its emergency stop latched
     return robot

@@ -1,0 +1,73 @@
+"""Helpers of the runner tests: small fast experiments, a recording reader, the sim's URLs."""
+
+from __future__ import annotations
+
+import itertools
+import textwrap
+from pathlib import Path
+
+import numpy as np
+
+_names = itertools.count(1)
+
+
+def sim_url(speed=0.2, **options) -> str:
+    """A fresh simulated six-rod (its own name: no state shared with other tests)."""
+    extra = "".join(f"&{k}={v}" for k, v in options.items())
+    return f"sim://six-rod?seed=1&speed={speed}{extra}&name=runner-test-{next(_names)}"
+
+
+def experiment_text(port: str, steps: str = 'policy = "table2-mgmc-co"', *, hold=0.1, poll=0.02, tol=0.005,
+                    timeout=5.0, retries=3, source="firmware", extra="") -> str:
+    """A fast Table 3 style experiment (short settle) on `port`."""
+    return textwrap.dedent(f"""\
+        [experiment]
+        name = "test"
+        robot = "six-rod"
+        port = "{port}"
+
+        [motion]
+        ramp_speed_m_per_s = 0.2
+
+        [settle]
+        tolerance_m = {tol}
+        hold_s = {hold}
+        timeout_s = {timeout}
+        poll_s = {poll}
+
+        [measure]
+        source = "{source}"
+
+        [faults]
+        retries = {retries}
+        {extra}
+        """) + "".join(f"\n[[steps]]\n{textwrap.dedent(s)}\n" for s in ([steps] if isinstance(steps, str) else steps))
+
+
+def write_experiment(tmp_path: Path, text: str, name="test.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def recording_scalars(path) -> dict[str, np.ndarray]:
+    """{entity path: [[journal seq, value], ...] of its Scalars}, read back with rerun's own reader."""
+    from rerun.chunk import RrdReader
+    out: dict[str, list] = {}
+    for chunk in RrdReader(path).stream().to_chunks():
+        batch = chunk.to_record_batch()
+        if "Scalars:scalars" not in batch.schema.names:
+            continue
+        seqs = batch.column("journal").to_pylist()
+        values = batch.column("Scalars:scalars").to_pylist()
+        out.setdefault(chunk.entity_path, []).extend((q, v[0]) for q, v in zip(seqs, values) if v)
+    return {k: np.array(sorted(v)) for k, v in out.items()}
+
+
+def recording_entities(path) -> dict[str, set]:
+    """{entity path: set of component columns} of a recording."""
+    from rerun.chunk import RrdReader
+    out: dict[str, set] = {}
+    for chunk in RrdReader(path).stream().to_chunks():
+        out.setdefault(chunk.entity_path, set()).update(chunk.to_record_batch().schema.names)
+    return out
