@@ -1,0 +1,141 @@
+"""The plan (messages, stages, chaining, resuming) and dry runs against the solver alone."""
+
+import csv
+
+import numpy as np
+import pytest
+from conftest import SHARED
+from runner_helpers import experiment_text, write_experiment
+
+from tenslab.experiments.loader import load_experiment
+from tenslab.policies import load_policy
+from tenslab.relax import relax
+from tenslab.runner.compare import error_percent, summary
+from tenslab.runner.plan import plan
+from tenslab.runner.session import dry_run
+
+
+def _messages(experiment, done=frozenset()):
+    """Drive a plan with no machinery at all: (kind, unit key, stage, part) of every message."""
+    gen = plan(experiment, done)
+    out, reply = [], None
+    while True:
+        try:
+            msg = gen.send(reply)
+        except StopIteration:
+            return out
+        out.append((msg.kind, msg.unit.key, msg.stage, msg.part))
+        reply = None
+
+
+STEPS = ['chain = ["table2-mgmc-co", "table1-oc"]\nrecover = false', 'policy = "table1-co"']
+
+
+def test_a_chain_deforms_once_per_policy_and_a_step_without_recovery_chains_into_the_next(tmp_path):
+    exp = load_experiment(write_experiment(tmp_path, experiment_text("none", STEPS, source="manual").replace(
+        'source = "manual"', 'source = "manual"\nfile = "table3"')))
+    msgs = _messages(exp)
+    held = ["predict", "command", "settle", "measure", "compare"]
+    expected = [("begin", "1.1.1", None, 0)]
+    expected += [(k, "1.1.1", "rest", 0) for k in held]
+    expected += [(k, "1.1.1", "deformation", 1) for k in held]
+    expected += [(k, "1.1.1", "deformation", 2) for k in held]
+    expected += [("end", "1.1.1", None, 0), ("begin", "2.1.1", None, 0)]
+    expected += [(k, "2.1.1", "deformation", 1) for k in held]  # no rest stage: step 1 did not recover
+    expected += [(k, "2.1.1", "recovery", 0) for k in held]
+    expected += [("end", "2.1.1", None, 0)]
+    assert msgs == expected
+
+
+def test_a_resumed_plan_skips_the_steps_done_and_starts_from_rest(tmp_path):
+    exp = load_experiment(write_experiment(tmp_path, experiment_text("none", STEPS, source="manual").replace(
+        'source = "manual"', 'source = "manual"\nfile = "table3"')))
+    msgs = _messages(exp, done=frozenset({"1.1.1"}))
+    assert msgs[0] == ("begin", "2.1.1", None, 0)
+    assert msgs[1] == ("predict", "2.1.1", "rest", 0)  # the robot's state is unknown: bring it to neutral
+
+
+def test_repeat_makes_one_unit_per_repeat(tmp_path):
+    exp = load_experiment(write_experiment(tmp_path, experiment_text("none", 'policy = "table1-co"\nrepeat = 3',
+                                                                     source="manual").replace(
+        'source = "manual"', 'source = "manual"\nfile = "table3"')))
+    assert [u.key for u in exp.units] == ["1.1.1", "1.2.1", "1.3.1"]
+
+
+def test_dry_run_predicts_what_the_solver_predicts_and_measures_nothing():
+    exp = load_experiment("table3")
+    out = dry_run(exp)
+    assert out.run is None
+    policy = load_policy("table2-mgmc-co")
+    expected = relax(exp.robot, policy.d, policy.start_positions)[0].lengths
+    rows = _report_rows(out.report)
+    assert len(rows) == exp.robot.n_edges
+    for e, name in enumerate(exp.robot.edge_names()):
+        assert rows[name][1] == pytest.approx(expected[e] * 100, abs=0.005)
+        assert rows[name][0] == pytest.approx(policy.d[e] * 100, abs=0.05)
+    assert "No measurement" in out.report
+
+
+def test_dry_run_of_the_manual_table3_compares_with_the_papers_measurements():
+    """Measured column = the paper's Table 3 as typed in; error % computed as the paper does."""
+    exp = load_experiment("table3-manual")
+    out = dry_run(exp)
+    with open(SHARED / "table3_edge_lengths.csv", newline="") as f:
+        paper = {r["edge"]: float(r["measured_cm"]) for r in csv.DictReader(f)}
+    rows = _report_rows(out.report)
+    policy = load_policy("table2-mgmc-co")
+    predicted = relax(exp.robot, policy.d, policy.start_positions)[0].lengths
+    errors = []
+    for e, name in enumerate(exp.robot.edge_names()):
+        d_cm, pred_cm, meas_cm, err = rows[name]
+        assert meas_cm == pytest.approx(paper[name], abs=1e-9)
+        expected = abs(paper[name] / 100 - predicted[e]) / predicted[e] * 100
+        assert err == pytest.approx(expected, abs=0.005)
+        errors.append(expected)
+    # the paper's max error is 5.25 % (against its own simulation); tenslab's prediction is as close
+    assert max(errors) == pytest.approx(5.02, abs=0.05)
+    assert f"max {max(errors):.2f}" in out.report
+
+
+def test_ground_scene_dry_run_predicts_each_landing_as_the_next_parts_base():
+    exp = load_experiment("forward-roll")
+    records = []
+
+    class Keep:
+        def handle(self, r):
+            records.append(r)
+
+    dry_run(exp, sinks=[Keep()])
+    deformations = [r for r in records if r["kind"] == "prediction" and r["stage"] == "deformation"]
+    assert len(deformations) == 6
+    for r in deformations:
+        assert r["heuristic_m"] < 0  # every deformation tips the robot: the GCoM left the base
+    strikes = [r for r in records if r["kind"] == "event" and r["stage"] == "strike"]
+    bases = [sorted(exp.robot.label(v) for v in p.base) for u in exp.units for p in u.parts]
+    landed = [sorted(r["data"]["polygon"]) for r in strikes]
+    assert landed[:-1] == bases[1:]  # each strike lands where the next part starts
+    kinds = [r["data"]["kind"] for r in strikes]
+    assert kinds == ["open_triangle", "closed_triangle"] * 3  # three COC steps
+    assert not any(r["kind"] == "sample" for r in records)
+
+
+def test_error_percent_and_summary_are_the_papers():
+    measured, predicted = np.array([43.2, 44.6, np.nan]), np.array([43.1, 43.3, 42.0])
+    e = error_percent(measured, predicted)
+    np.testing.assert_allclose(e[:2], [0.1 / 43.1 * 100, 1.3 / 43.3 * 100])
+    assert np.isnan(e[2])
+    s = summary(e)
+    assert s["n_edges"] == 2 and s["max_percent"] == pytest.approx(1.3 / 43.3 * 100)
+    assert s["rms_percent"] == pytest.approx(np.sqrt(np.mean(e[:2] ** 2)))
+
+
+def _report_rows(report: str) -> dict[str, list[float]]:
+    """edge -> numbers of its row in the report's first Table-3 style table."""
+    rows = {}
+    for line in report.splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if len(cells) >= 3 and cells[0].count("-") == 1 and cells[0].replace("-", "").isdigit():
+            if cells[0] in rows:
+                break
+            rows[cells[0]] = [float(c) if c not in ("-", "") else np.nan for c in cells[1:]]
+    return rows

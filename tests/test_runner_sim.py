@@ -1,0 +1,296 @@
+"""Runs on the simulated robot, through the whole serial stack (real pyserial, no mock of the link).
+
+End to end (files, predicted = solver, measured = firmware, error % as the paper's), the main
+job on the command line, a SIGKILL part-way and --resume, Ctrl-C (SIGINT) and the robot's
+safe state, injected link faults, a cable pulled for good, a firmware reset.
+"""
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+from runner_helpers import experiment_text, recording_entities, recording_scalars, sim_url, write_experiment
+
+from tenslab.cli import main
+from tenslab.experiments.loader import load_experiment
+from tenslab.policies import load_policy
+from tenslab.relax import relax
+from tenslab.runner import session
+from tenslab.runner.robot import DriverRobot
+from tenslab.runner.store import RunFolder
+
+sim_mod = pytest.importorskip("tenslab.sim")
+ROOT = Path(__file__).resolve().parents[1]
+RUN_FILES = ("manifest.json", "journal.jsonl", "samples.parquet", "report.md", "recording.rrd", "experiment.toml")
+
+
+class SpyRobot(DriverRobot):
+    """The real driver; keeps every reading it hands to the executor, to compare with the journal."""
+
+    def __init__(self, driver):
+        super().__init__(driver)
+        self.readings = []
+
+    def read(self):
+        reading = super().read()
+        self.readings.append(reading)
+        return reading
+
+
+def _spy_factory(spies):
+    def factory(url, robot):
+        from tenslab.drivers import connect
+        spies.append(SpyRobot(connect(url, robot)))
+        return spies[-1]
+    return factory
+
+
+class Trigger:
+    """A sink that calls `action` once, at the first record `when(record)` accepts."""
+
+    def __init__(self, when, action):
+        self.when, self.action, self.fired = when, action, False
+
+    def handle(self, r):
+        if not self.fired and self.when(r):
+            self.fired = True
+            self.action()
+
+
+def _first_settle_sample(stage):
+    return lambda r: r["kind"] == "sample" and r["stage"] == stage and r["phase"] == "settle"
+
+
+def test_table3_end_to_end(tmp_path):
+    exp = load_experiment(write_experiment(tmp_path, experiment_text(sim_url())))
+    spies = []
+    out = session.start(exp, runs_dir=tmp_path / "runs", robot_factory=_spy_factory(spies))
+    assert out.status == "completed", out.reason
+    folder = out.run.path
+    for name in RUN_FILES:
+        assert (folder / name).stat().st_size > 0, name
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["status"] == "completed" and manifest["units_done"] == 1
+    assert manifest["firmware"]["serial"].startswith("SIM-six-rod")
+
+    records = out.run.records()
+    samples = [r for r in records if r["kind"] == "sample"]
+    # every sample is exactly what the driver read from the firmware, in order (poll k = k-th reading)
+    readings = spies[0].readings
+    assert [s["poll"] for s in samples] == list(range(1, len(readings) + 1))
+    for s in samples:
+        np.testing.assert_array_equal(s["measured_m"], readings[s["poll"] - 1].lengths)
+
+    policy = load_policy("table2-mgmc-co")
+    predicted = relax(exp.robot, policy.d, policy.start_positions)[0].lengths
+    (measure,) = [s for s in samples if s["stage"] == "deformation" and s["phase"] == "measure"]
+    measured = np.array(measure["measured_m"])
+    np.testing.assert_allclose(measure["predicted_m"], predicted, rtol=0, atol=1e-12)
+    errors = np.abs(measured - predicted) / predicted * 100
+    rows = _report_rows(out.report)
+    for e, name in enumerate(exp.robot.edge_names()):
+        d_cm, pred_cm, meas_cm, err = rows[name]
+        assert pred_cm == pytest.approx(round(predicted[e] * 100, 2), abs=1e-9)
+        assert meas_cm == pytest.approx(round(measured[e] * 100, 2), abs=1e-9)
+        assert err == pytest.approx(round(errors[e], 2), abs=1e-9)
+    assert f"max {errors.max():.2f}, mean {errors.mean():.2f}, rms {np.sqrt(np.mean(errors ** 2)):.2f}" in out.report
+    assert errors.max() < 5.0  # the sim's hidden springs deviate by <= 5 %: errors of the paper's size
+
+    frame = pd.read_parquet(folder / "samples.parquet")
+    assert len(frame) == len(samples) * exp.robot.n_edges
+    rows_pq = frame[(frame.stage == "deformation") & (frame.phase == "measure")].sort_values("edge_index")
+    np.testing.assert_array_equal(rows_pq.measured_m.to_numpy(), measured)
+    np.testing.assert_allclose(rows_pq.error_percent.to_numpy(), errors, rtol=1e-12)
+
+    # the recording, read back with rerun's own reader: one series per edge, every sample in it
+    scalars = recording_scalars(folder / "recording.rrd")
+    for e, name in enumerate(exp.robot.edge_names()):
+        for series in (f"/lengths/{name}/measured", f"/lengths/{name}/predicted", f"/error/{name}"):
+            assert len(scalars[series]) == len(samples), series
+        values = scalars[f"/lengths/{name}/measured"]
+        np.testing.assert_allclose(values[:, 1], [s["measured_m"][e] * 100 for s in samples], rtol=1e-6)
+        np.testing.assert_array_equal(values[:, 0], [s["seq"] for s in samples])
+    entities = recording_entities(folder / "recording.rrd")
+    assert {"/robot/predicted/cables", "/robot/predicted/rods", "/robot/measured/cables", "/report"} <= set(entities)
+    assert not any(p.startswith("/robot/ground") or p.startswith("/heuristic") for p in entities)  # form-finding
+
+
+def test_the_main_job_and_the_run_commands(tmp_path):
+    """`tenslab run` with no argument: the shipped Table 3 on the simulated six-rod; then runs, report."""
+    url = load_experiment("table3").port
+    sim_mod.discard(url)  # a freshly powered robot
+    runs = str(tmp_path / "runs")
+    result = CliRunner().invoke(main, ["run", "--runs-dir", runs, "-q"])
+    assert result.exit_code == 0, result.output
+    rows = _report_rows(result.output)
+    assert len(rows) == 24
+    assert "measured cm (firmware)" in result.output and "max " in result.output
+    (folder,) = Path(runs).iterdir()
+    listed = CliRunner().invoke(main, ["runs", "--runs-dir", runs])
+    assert re.search(rf"{folder.name}\s+completed\s+1/1", listed.output)
+    again = CliRunner().invoke(main, ["report", folder.name, "--runs-dir", runs])
+    assert again.exit_code == 0 and again.output == (folder / "report.md").read_text()
+    sim_mod.discard(url)
+
+
+def test_the_readme_starts_with_the_main_job():
+    lines = [ln.strip() for ln in (ROOT / "README.md").read_text().splitlines() if ln.startswith("    python3 -m venv")]
+    assert lines[0].endswith("&& .venv/bin/tenslab run")
+    assert lines[1].endswith("python -m pytest -q")
+
+
+def _serve(speed=0.2):
+    from tenslab.robots import load_robot
+    from tenslab.sim import SimConfig, SimRobot
+    from tenslab.sim.server import SimServer
+    sim = SimRobot(load_robot("six-rod"), SimConfig(seed=3, speed=speed))
+    return sim, SimServer(sim).start()
+
+
+def _child(exp_path, runs):
+    env = {**os.environ, "TENSLAB_TRACE": "1"}
+    return subprocess.Popen([sys.executable, "-m", "tenslab.cli", "run", str(exp_path), "--runs-dir", str(runs), "-q"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def _until(child, n_samples):
+    """(seq, kind) of every record the child made durable, up to its n-th sample."""
+    acknowledged = []
+    for line in child.stderr:
+        m = re.match(r"tenslab-trace: journal seq=(\d+) kind=(\w+)", line)
+        if m:
+            acknowledged.append((int(m[1]), m[2]))
+            if sum(k == "sample" for _, k in acknowledged) >= n_samples:
+                return acknowledged
+    raise AssertionError(f"the child ended early (exit {child.wait()})")
+
+
+def test_sigkill_part_way_loses_nothing_and_resume_finishes(tmp_path):
+    sim, server = _serve()
+    try:
+        text = experiment_text(server.url, 'policy = "table2-mgmc-co"\nrepeat = 2')
+        runs = tmp_path / "runs"
+        child = _child(write_experiment(tmp_path, text), runs)
+        acknowledged = _until(child, 15)
+        child.send_signal(signal.SIGKILL)
+        assert child.wait(timeout=30) == -signal.SIGKILL
+        (folder,) = runs.iterdir()
+
+        run = RunFolder.open(folder)  # readable; the dead run is marked interrupted where it stopped
+        manifest = json.loads((folder / "manifest.json").read_text())
+        assert manifest["status"] == "interrupted" and "killed" in manifest["reason"]
+        assert manifest["position"]["unit"] in ("1.1.1", "1.2.1") and manifest["position"]["stage"]
+        seqs = [r["seq"] for r in run.records()]
+        assert seqs == list(range(1, len(seqs) + 1))
+        assert {s for s, _ in acknowledged} <= set(seqs)  # nothing acknowledged before the kill is lost
+        report = CliRunner().invoke(main, ["report", str(folder)])
+        assert "interrupted" in report.output and "stopped at: step" in report.output
+
+        result = CliRunner().invoke(main, ["run", "--resume", str(folder), "-q"])
+        assert result.exit_code == 0, result.output
+        manifest = json.loads((folder / "manifest.json").read_text())
+        assert manifest["status"] == "completed" and manifest["units_done"] == 2
+        assert [a["status"] for a in manifest["attempts"]] == ["interrupted", "completed"]
+        frame = pd.read_parquet(folder / "samples.parquet")
+        before = {s for s, k in acknowledged if k == "sample"}
+        assert before <= set(frame.seq)  # the first attempt's samples are in the table too
+        assert set(frame.attempt) == {1, 2}
+        assert "(not finished)" not in result.output and result.output.count("### Policy table2-mgmc-co") == 2
+    finally:
+        server.stop()
+
+
+def test_ctrl_c_puts_the_robot_in_its_safe_state_and_the_run_resumes(tmp_path):
+    sim, server = _serve()
+    try:
+        runs = tmp_path / "runs"
+        child = _child(write_experiment(tmp_path, experiment_text(server.url)), runs)
+        _until(child, 10)
+        child.send_signal(signal.SIGINT)
+        child.stderr.read()
+        assert child.wait(timeout=30) == 130
+        assert "ESTOP" in sim.firmware.latches  # the firmware's safe state
+        (folder,) = runs.iterdir()
+        manifest = json.loads((folder / "manifest.json").read_text())
+        assert manifest["status"] == "interrupted" and "Ctrl-C" in manifest["reason"]
+        stopped = [r for r in RunFolder.open(folder).records() if r["kind"] == "stopped"]
+        assert "emergency stop" in stopped[0]["safe_state"]
+
+        result = CliRunner().invoke(main, ["run", "--resume", str(folder), "-q"])
+        assert result.exit_code == 0, result.output
+        assert "ESTOP" not in sim.firmware.latches
+        assert json.loads((folder / "manifest.json").read_text())["status"] == "completed"
+    finally:
+        server.stop()
+
+
+def _polls_accounted_for(records):
+    """Every sensor reading asked for is a sample or a fault: the samples have no silent gap."""
+    polls = sorted(r["poll"] for r in records if r["kind"] in ("sample", "fault") and r.get("poll"))
+    return polls == list(range(1, len(polls) + 1))
+
+
+def test_link_faults_are_logged_with_their_step_and_the_run_completes(tmp_path):
+    url = sim_url(drop=0.03, corrupt=0.001)
+    exp = load_experiment(write_experiment(tmp_path, experiment_text(url)))
+    out = session.start(exp, runs_dir=tmp_path / "runs")
+    records = out.run.records()
+    assert _polls_accounted_for(records)
+    link = [r for r in records if r["kind"] == "link"]
+    if out.status == "completed":
+        assert link and all(r["unit"] == "1.1.1" and r["stage"] for r in link)
+        assert out.run.manifest["link"]["retries"] > 0
+        assert "link troubles recovered" in out.report
+    else:  # allowed: a safe stop with the reason
+        assert out.status == "failed" and out.reason and any(r["kind"] == "stopped" for r in records)
+
+
+def test_a_cable_pulled_for_good_stops_the_run_safely_and_it_resumes(tmp_path):
+    url = sim_url()
+    exp = load_experiment(write_experiment(tmp_path, experiment_text(url, retries=0)))
+    sim = sim_mod.attach(url)
+    pull = Trigger(_first_settle_sample("deformation"), lambda: sim.unplug(4.0))
+    out = session.start(exp, runs_dir=tmp_path / "runs", progress=pull)
+    assert out.status == "failed"
+    assert "step 1.1.1" in out.reason and "stage deformation" in out.reason and "read (settle) failed" in out.reason
+    records = out.run.records()
+    (fault,) = [r for r in records if r["kind"] == "fault"]
+    assert fault["stage"] == "deformation" and fault["error"] == "LinkDown" and fault["outcome"] == "stop"
+    assert _polls_accounted_for(records)
+    assert out.run.manifest["position"]["stage"] == "deformation"
+    (stopped,) = [r for r in records if r["kind"] == "stopped"]
+    # the e-stop went out once the cable was back (the link kept trying for its reconnect time)
+    assert "emergency stop latched" in stopped["safe_state"] and "ESTOP" in sim.firmware.latches
+    resumed = session.resume(out.run.path)
+    assert resumed.status == "completed", resumed.reason
+
+
+def test_a_firmware_reset_stops_the_run_at_once(tmp_path):
+    url = sim_url()
+    exp = load_experiment(write_experiment(tmp_path, experiment_text(url)))
+    sim = sim_mod.attach(url)
+    reset = Trigger(_first_settle_sample("deformation"), sim.reset_firmware)
+    out = session.start(exp, runs_dir=tmp_path / "runs", progress=reset)
+    assert out.status == "failed" and "RESET" in out.reason and "deformation" in out.reason
+    faults = [r for r in out.run.records() if r["kind"] == "fault"]
+    assert len(faults) == 1 and faults[0]["outcome"] == "stop"  # a firmware refusal is not retried
+
+
+def _report_rows(report: str) -> dict[str, list[float]]:
+    """edge -> numbers of its row in the report's first Table-3 style table."""
+    rows = {}
+    for line in report.splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if len(cells) >= 3 and cells[0].count("-") == 1 and cells[0].replace("-", "").isdigit():
+            if cells[0] in rows:
+                break
+            rows[cells[0]] = [float(c) if c not in ("-", "") else np.nan for c in cells[1:]]
+    return rows
