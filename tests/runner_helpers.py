@@ -64,6 +64,17 @@ def recording_scalars(path) -> dict[str, np.ndarray]:
     return {k: np.array(sorted(v)) for k, v in out.items()}
 
 
+def recording_values(path, entity: str, column: str) -> list:
+    """(journal seq, value) of everything logged to one component of one entity, in journal order."""
+    from rerun.chunk import RrdReader
+    out = []
+    for chunk in RrdReader(path).stream().to_chunks():
+        batch = chunk.to_record_batch()
+        if chunk.entity_path == entity and column in batch.schema.names and "journal" in batch.schema.names:
+            out += zip(batch.column("journal").to_pylist(), batch.column(column).to_pylist())
+    return sorted(out, key=lambda p: p[0])
+
+
 def recording_entities(path) -> dict[str, set]:
     """{entity path: set of component columns} of a recording."""
     from rerun.chunk import RrdReader
@@ -71,3 +82,15 @@ def recording_entities(path) -> dict[str, set]:
     for chunk in RrdReader(path).stream().to_chunks():
         out.setdefault(chunk.entity_path, set()).update(chunk.to_record_batch().schema.names)
     return out
+
+
+def report_rows(report: str) -> dict[str, list[float]]:
+    """edge -> the numbers of its row in a report's first Table-3 style table (NaN for "-")."""
+    rows = {}
+    for line in report.splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if len(cells) >= 3 and cells[0].count("-") == 1 and cells[0].replace("-", "").isdigit():
+            if cells[0] in rows:
+                break
+            rows[cells[0]] = [float(c) if c not in ("-", "") else np.nan for c in cells[1:]]
+    return rows

@@ -5,7 +5,7 @@ import csv
 import numpy as np
 import pytest
 from conftest import SHARED
-from runner_helpers import experiment_text, write_experiment
+from runner_helpers import report_rows as _report_rows, experiment_text, write_experiment
 
 from tenslab.experiments.loader import load_experiment
 from tenslab.policies import load_policy
@@ -129,13 +129,30 @@ def test_error_percent_and_summary_are_the_papers():
     assert s["rms_percent"] == pytest.approx(np.sqrt(np.mean(e[:2] ** 2)))
 
 
-def _report_rows(report: str) -> dict[str, list[float]]:
-    """edge -> numbers of its row in the report's first Table-3 style table."""
-    rows = {}
-    for line in report.splitlines():
-        cells = [c.strip() for c in line.strip("|").split("|")]
-        if len(cells) >= 3 and cells[0].count("-") == 1 and cells[0].replace("-", "").isdigit():
-            if cells[0] in rows:
-                break
-            rows[cells[0]] = [float(c) if c not in ("-", "") else np.nan for c in cells[1:]]
-    return rows
+def test_ground_scene_recording_holds_the_base_the_gcom_and_the_heuristic(tmp_path):
+    """The paper's hand measurements, no robot: the ground scene logs what form-finding does not."""
+    from runner_helpers import recording_entities, recording_scalars, recording_values
+    from tenslab.runner import session
+    text = experiment_text("none", source="manual").replace(
+        'source = "manual"', 'source = "manual"\nfile = "table3"\n\n[scene]\nmodel = "ground"')
+    exp = load_experiment(write_experiment(tmp_path, text))
+    out = session.start(exp, runs_dir=tmp_path / "runs")
+    assert out.status == "completed", out.reason
+    path = out.run.path / "recording.rrd"
+    entities = recording_entities(path)
+    assert {"/robot/ground/base", "/robot/ground/axis", "/robot/ground/gcom", "/robot/ground/gcom_measured",
+            "/robot/measured/cables"} <= set(entities)
+    (prediction,) = [r for r in out.run.records() if r["kind"] == "prediction" and r["stage"] == "deformation"]
+    heuristic = recording_scalars(path)["/heuristic/predicted"]
+    assert prediction["heuristic_m"] * 100 in heuristic[:, 1]
+    assert prediction["heuristic_m"] < 0  # the Table 2 policy tips the robot over its base edge
+    # the drawing agrees with the heuristic: on the ground plane (z = 0, x along the rotation axis)
+    # the GCoM lies |heuristic| from the axis
+    at = prediction["seq"]
+    (axis,) = [v for q, v in recording_values(path, "/robot/ground/axis", "LineStrips3D:strips") if q == at]
+    (gcom,) = [v for q, v in recording_values(path, "/robot/ground/gcom", "Points3D:positions") if q == at]
+    (a, b), (g,) = np.array(axis[0]), np.array(gcom)
+    assert a[1] == pytest.approx(b[1], abs=1e-6) and g[2] == 0.0
+    assert abs(g[1] - a[1]) == pytest.approx(abs(prediction["heuristic_m"]), abs=1e-5)
+    measured = recording_scalars(path)["/heuristic/measured"][:, 1]
+    assert len(measured) == 1 and measured[0] < 0  # the hand-measured shape tips too

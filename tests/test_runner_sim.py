@@ -5,6 +5,7 @@ job on the command line, a SIGKILL part-way and --resume, Ctrl-C (SIGINT) and th
 safe state, injected link faults, a cable pulled for good, a firmware reset.
 """
 
+import io
 import json
 import os
 import re
@@ -17,13 +18,14 @@ import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
-from runner_helpers import experiment_text, recording_entities, recording_scalars, sim_url, write_experiment
+from runner_helpers import report_rows as _report_rows, experiment_text, recording_entities, recording_scalars, sim_url, write_experiment
 
 from tenslab.cli import main
 from tenslab.experiments.loader import load_experiment
 from tenslab.policies import load_policy
 from tenslab.relax import relax
 from tenslab.runner import session
+from tenslab.runner.progress import Progress
 from tenslab.runner.robot import DriverRobot
 from tenslab.runner.store import RunFolder
 
@@ -71,9 +73,16 @@ def _first_settle_sample(stage):
 
 def test_table3_end_to_end(tmp_path):
     exp = load_experiment(write_experiment(tmp_path, experiment_text(sim_url())))
-    spies = []
-    out = session.start(exp, runs_dir=tmp_path / "runs", robot_factory=_spy_factory(spies))
+    spies, shown = [], io.StringIO()
+    out = session.start(exp, runs_dir=tmp_path / "runs", robot_factory=_spy_factory(spies),
+                        progress=Progress(len(exp.units), stream=shown, live=False))
     assert out.status == "completed", out.reason
+    lines = shown.getvalue().splitlines()
+    stages = [ln.split("] ", 1)[1].strip() for ln in lines if "] " in ln]
+    assert stages[0].startswith("step 1/1 [1.1.1]")
+    assert [s for s in stages if s in ("rest", "deformation (table2-mgmc-co)", "recovery")] == [
+        "rest", "deformation (table2-mgmc-co)", "recovery"]
+    assert sum(s.startswith("settled in") for s in stages) == 3 and stages[-1] == "run completed"
     folder = out.run.path
     for name in RUN_FILES:
         assert (folder / name).stat().st_size > 0, name
@@ -282,15 +291,3 @@ def test_a_firmware_reset_stops_the_run_at_once(tmp_path):
     assert out.status == "failed" and "RESET" in out.reason and "deformation" in out.reason
     faults = [r for r in out.run.records() if r["kind"] == "fault"]
     assert len(faults) == 1 and faults[0]["outcome"] == "stop"  # a firmware refusal is not retried
-
-
-def _report_rows(report: str) -> dict[str, list[float]]:
-    """edge -> numbers of its row in the report's first Table-3 style table."""
-    rows = {}
-    for line in report.splitlines():
-        cells = [c.strip() for c in line.strip("|").split("|")]
-        if len(cells) >= 3 and cells[0].count("-") == 1 and cells[0].replace("-", "").isdigit():
-            if cells[0] in rows:
-                break
-            rows[cells[0]] = [float(c) if c not in ("-", "") else np.nan for c in cells[1:]]
-    return rows

@@ -106,8 +106,9 @@ def _read_compare(path: Path, robot, numbering):
 
 
 def _compare_fields(row, predicted_m):
+    from ..runner.compare import error_percent
     fields = {"measured_m": row["measured_cm"] / 100.0,
-              "error_percent": abs(row["measured_cm"] / 100.0 - predicted_m) / predicted_m * 100.0}
+              "error_percent": float(error_percent(row["measured_cm"] / 100.0, predicted_m))}
     if "simulated_cm" in row:
         fields["paper_simulated_m"] = row["simulated_cm"] / 100.0
     return fields

@@ -200,7 +200,8 @@ class Executor:
         source = self.exp.measure_source
         if source == "firmware":
             if self.robot is not None:
-                self._read(msg, "measure")
+                while self._read(msg, "measure") is None:
+                    pass  # a failed reading was logged; _read stops the run once retries are used up
             return
         found = self.exp.measurements.lookup(msg.unit.step, msg.part or None, msg.stage)
         if found is not None:
