@@ -54,8 +54,8 @@ class Dashboard:
         self.path = str(path)
         self.rec = rr.RecordingStream("tenslab", recording_id=recording_id)
         bp = blueprint(scene)
-        if spawn:
-            rr.spawn(connect=False)
+        self.spawned = spawn and _spawn_viewer(self.rec)
+        if self.spawned:  # the file and the viewer get the same stream
             self.rec.set_sinks(rr.FileSink(self.path), rr.GrpcSink(), default_blueprint=bp)
         else:
             self.rec.save(self.path, default_blueprint=bp)
@@ -164,8 +164,35 @@ class Dashboard:
     def close(self, report: str | None = None) -> None:
         if report:
             self.rec.log("report", self.rr.TextDocument(report, media_type="text/markdown"), static=True)
-        self.rec.flush()
+        try:
+            self.rec.flush(timeout_sec=10.0)
+        except RuntimeError as exc:  # the viewer went away; the file sink has what it got
+            _warn(f"the rerun viewer could not be reached ({exc}); if {self.path} is incomplete, "
+                  f"`tenslab report RUN --recording` rebuilds it from the journal")
         self.rec.disconnect()
+
+
+def _spawn_viewer(rec) -> bool:
+    """Start a rerun viewer; False (and a warning) where none can start, e.g. without a display."""
+    import shutil
+    import sys
+    from pathlib import Path
+
+    import rerun as rr
+    # the viewer pip installs beside this Python, also when the venv is not on PATH
+    beside = Path(sys.executable).with_name("rerun")
+    executable = str(beside) if beside.exists() else shutil.which("rerun")
+    try:
+        rr.spawn(connect=False, hide_welcome_screen=True, executable_path=executable, recording=rec)
+        return True
+    except Exception as exc:  # noqa: BLE001 (no viewer is no reason to lose a run)
+        _warn(f"cannot start a rerun viewer ({exc}); the recording is saved to the run folder only")
+        return False
+
+
+def _warn(text: str) -> None:
+    import sys
+    print(f"tenslab: warning: {text}", file=sys.stderr)
 
 
 def tension_colours(tensions, fallback) -> np.ndarray:
