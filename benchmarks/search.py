@@ -20,6 +20,7 @@ import numba
 from tenslab.policies.greedy import greedy
 from tenslab.policies import space
 from tenslab.policies.mgmc import mgmc
+from tenslab.relax.presets import ACCURACY
 from tenslab.relax import solver
 from tenslab.robots import load_robot
 
@@ -75,10 +76,13 @@ def main():
     g, g_time = measure("greedy six-rod CO base (0 8 9)", lambda: greedy(robot, "CO", base=base), args.repeats)
     print(f"  batches of <= {robot.n_edges} children, {g.expansions} expansions, heuristic {g.value * 100:+.2f} cm, "
           f"target <= 50 ms: {'met' if g_time <= 0.05 else 'NOT met'}")
-    m, m_time = measure("MGMC six-rod CO 30 x 500",
-                        lambda: mgmc(robot, "CO", generations=30, samples=500, delta=0.01, seed=1), args.repeats)
-    print(f"  batches of 500, heuristic {m.value * 100:+.2f} cm, target <= 500 ms: "
-          f"{'met' if m_time <= 0.5 else 'NOT met'}")
+    for preset in ("fast", "balanced"):  # `tenslab search mgmc` defaults to fast (docs/solver-accuracy.md)
+        options = ACCURACY[preset]
+        m, m_time = measure(f"MGMC six-rod CO 30 x 500, accuracy {preset} (tol {options['tol']:g} N)",
+                            lambda: mgmc(robot, "CO", generations=30, samples=500, delta=0.01, seed=1, **options),
+                            args.repeats)
+        print(f"  batches of 500, heuristic {m.value * 100:+.4f} cm, target <= 500 ms: "
+              f"{'met' if m_time <= 0.5 else 'NOT met'}")
 
 
 if __name__ == "__main__":

@@ -19,14 +19,20 @@ def robot_option(required=True):
 
 
 numbering_option = click.option("--numbering", default=None, metavar="NAME", help=NUMBERING_HELP)
-def accuracy_options(fn):
-    """--accuracy preset plus --tol / --max-iter overrides, for every command that relaxes."""
-    fn = click.option("--max-iter", type=int, default=None, help="Solver iteration budget (overrides --accuracy).")(fn)
-    fn = click.option("--tol", type=float, default=None,
-                      help="Solver tolerance: largest residual force on any node, N (overrides --accuracy).")(fn)
-    return click.option("--accuracy", type=click.Choice(["fast", "balanced", "precise"]), default="balanced",
-                        show_default=True,
-                        help="Solver preset trading speed for accuracy (see docs/solver-accuracy.md).")(fn)
+def accuracy_options_with(default: str):
+    """--accuracy preset (default `default`) plus --tol / --max-iter overrides."""
+    def decorate(fn):
+        fn = click.option("--max-iter", type=int, default=None, help="Solver iteration budget (overrides --accuracy).")(fn)
+        fn = click.option("--tol", type=float, default=None,
+                          help="Solver tolerance: largest residual force on any node, N (overrides --accuracy).")(fn)
+        return click.option("--accuracy", type=click.Choice(["fast", "balanced", "precise"]), default=default,
+                            show_default=True,
+                            help="Solver preset trading speed for accuracy: fast 1e-3 N, balanced 1e-6 N, "
+                                 "precise 1e-9 N (measured errors: docs/solver-accuracy.md).")(fn)
+    return decorate
+
+
+accuracy_options = accuracy_options_with("balanced")  # for every command that relaxes
 
 
 def solver_options(accuracy, tol, max_iter) -> dict:

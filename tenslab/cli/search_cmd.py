@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 from pathlib import Path
 
 import click
@@ -22,7 +23,7 @@ def search():
     """
 
 
-def search_options(f):
+def search_options(f, accuracy="balanced"):
     for option in reversed([
         common.robot_option(),
         click.option("--step", required=True, metavar="STEP", help="Step type: CO, OC, OO (six-rod), PD, DP (twelve-rod)."),
@@ -34,7 +35,7 @@ def search_options(f):
         click.option("--mirror-pairs/--all-edges", default=None,
                      help="Actuate an edge and its mirror image together (default: on for spool robots, as the paper)."),
         click.option("--out", "out", metavar="PREFIX", help="Write PREFIX.toml (the policy) and, for MGMC, .csv and .png."),
-        common.accuracy_options,
+        common.accuracy_options_with(accuracy),
         common.json_option,
     ]):
         f = option(f)
@@ -57,7 +58,9 @@ def _setup(robot_name, step, base, axis, numbering, neutral_cm):
 
 def _report(result, numbering, accuracy, tol, max_iter, extra) -> dict:
     from ..policies.replay import replay
-    rep = replay(result.policy, **common.solver_options(accuracy, tol, max_iter))
+    # A fast search's answer is still reported (and comparable with `policy show`) at balanced or better.
+    report_accuracy = "balanced" if accuracy == "fast" and tol is None else accuracy
+    rep = replay(result.policy, **common.solver_options(report_accuracy, tol, max_iter))
     return {**common.replay_json(rep, numbering), **extra}, rep
 
 
@@ -113,7 +116,7 @@ def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, 
 
 
 @search.command()
-@search_options
+@functools.partial(search_options, accuracy="fast")  # 15,000 relaxations; fast's heuristic error <= 0.04 mm
 @click.option("--generations", type=click.IntRange(min=1), required=True, help="Generations (paper: 30 six-rod, 25 twelve-rod).")
 @click.option("--samples", type=click.IntRange(min=1), required=True, help="Samples per generation (paper: 500, 100).")
 @click.option("--delta-cm", type=float, default=1.0, show_default=True, help="Half-width of later generations' sampling, cm.")

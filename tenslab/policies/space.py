@@ -15,6 +15,7 @@ import numpy as np
 
 from ..errors import TenslabError
 from ..relax import DEFAULT_MAX_ITER, DEFAULT_TOL, relax
+from ..relax.scene import FORM_FINDING, Scene, mirror_symmetric_start
 from .files import Policy
 from .heuristic import Candidates, Heuristic, candidates, evaluate
 from .stepping import Landing, predict_landing
@@ -66,6 +67,10 @@ class SearchSpace:
         self.unit_min = self.robot.d_min[first]
         self.unit_max = self.robot.d_max[first]
         self.unit_neutral = self.neutral[first]
+        # Model only what the search needs: mirror-pair actuations from a symmetric start stay
+        # symmetric, so the half-model gives the same shapes for half the work (scene.py).
+        symmetric = self.mirror_pairs and mirror_symmetric_start(self.robot, self.neutral, self.start_positions)
+        self.scene = Scene(mirror_half=True) if symmetric else FORM_FINDING
 
     @property
     def start_positions(self) -> np.ndarray:
@@ -80,7 +85,8 @@ class SearchSpace:
 
     def score(self, d: np.ndarray, x0=None, count: bool = True) -> Scored:
         """Relax a batch of actuations [B, E] (from x0, default the start geometry) and score it."""
-        batch = relax(self.robot, d, self.start_positions if x0 is None else x0, tol=self.tol, max_iter=self.max_iter)
+        batch = relax(self.robot, d, self.start_positions if x0 is None else x0, tol=self.tol, max_iter=self.max_iter,
+                      scene=self.scene)
         if count:
             self.relaxations += len(batch)
             self.non_converged += int(np.count_nonzero(~batch.converged))

@@ -96,6 +96,16 @@ def reflect(x: np.ndarray) -> np.ndarray:
     return x * np.array([-1.0, 1.0, 1.0])
 
 
+def mirror_symmetric_start(robot, d, x0) -> bool:
+    """Can the half-model run: a mirror map without fixed nodes, symmetric d and start?"""
+    try:
+        _half_tables(robot)
+        check_mirror_symmetric(robot, np.atleast_2d(d), x0)
+    except TenslabError:
+        return False
+    return True
+
+
 def check_mirror_symmetric(robot, d, x0):
     mirror_e = robot.mirror_edges()
     if np.max(np.abs(d - d[:, mirror_e])) > 1e-12:
