@@ -154,7 +154,13 @@ class Robot:
         """Edge permutation induced by the mirror map."""
         if self.mirror is None:
             raise TenslabError(f"robot {self.name!r} has no mirror map")
-        return np.array([self.edge_index(self.mirror[a], self.mirror[b]) for a, b in self.edges])
+        return self._mirror_edges
+
+    @functools.cached_property
+    def _mirror_edges(self) -> np.ndarray:
+        perm = np.array([self.edge_index(self.mirror[a], self.mirror[b]) for a, b in self.edges])
+        perm.flags.writeable = False
+        return perm
 
     def with_springs(self, spring_k=None, spring_l0=None, name_suffix="") -> "Robot":
         """A copy with other spring parameters ([n_edges, springs_per_edge] or broadcastable)."""
