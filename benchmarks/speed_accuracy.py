@@ -111,6 +111,9 @@ def plot(rows, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    colours = {}
+    for r in rows:  # one colour per solver and mode, the same in both panels
+        colours.setdefault(f"{r['solver']}, {r['mode']}", f"C{len(colours)}")
     for ax, robot in zip(axes, ("six-rod", "twelve-rod")):
         groups = {}
         for r in rows:
@@ -118,12 +121,13 @@ def plot(rows, path):
                 groups.setdefault(f"{r['solver']}, {r['mode']}", []).append(r)
         for label, rs in groups.items():
             ax.loglog([max(r["edge_error_m"], 1e-16) for r in rs], [r["us_per_solve"] for r in rs],
-                      "o-" if len(rs) > 1 else "s", label=label)
+                      "o-" if len(rs) > 1 else "s", color=colours[label], label=label)
         ax.set_title(robot)
         ax.set_xlabel("largest edge-length error, m")
         ax.grid(True, which="both", alpha=0.3)
     axes[0].set_ylabel("time per solve, us")
-    axes[1].legend(fontsize=7)
+    handles = {h.get_label(): h for ax in axes for h in ax.get_lines()}
+    axes[1].legend(handles.values(), handles.keys(), fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 
