@@ -291,3 +291,18 @@ def test_a_firmware_reset_stops_the_run_at_once(tmp_path):
     assert out.status == "failed" and "RESET" in out.reason and "deformation" in out.reason
     faults = [r for r in out.run.records() if r["kind"] == "fault"]
     assert len(faults) == 1 and faults[0]["outcome"] == "stop"  # a firmware refusal is not retried
+
+
+def test_an_actuation_the_driver_would_refuse_stops_the_run_before_anything_moves(tmp_path):
+    """A robot file allowing 31 cm on a robot whose actuators end at 30 cm: caught before the first command."""
+    from tenslab.robots import DATA as ROBOTS
+    text = (ROBOTS / "six-rod.toml").read_text()
+    assert "max_m = 0.30" in text
+    (tmp_path / "long.toml").write_text(text.replace("max_m = 0.30", "max_m = 0.31"))
+    (tmp_path / "p.toml").write_text('[policy]\nrobot = "six-rod"\n[actuation.lengths_m]\n"1-5" = 0.305\n')
+    url = sim_url()
+    exp_text = experiment_text(url, 'policy = "p.toml"').replace('robot = "six-rod"', 'robot = "long.toml"')
+    out = session.start(load_experiment(write_experiment(tmp_path, exp_text)), runs_dir=tmp_path / "runs")
+    assert out.status == "failed" and "preflight" in out.reason and "edge 1-5" in out.reason
+    assert sim_mod.attach(url).firmware.stats.motion_commands == 0  # nothing was commanded
+    assert not any(r["kind"] == "sample" for r in out.run.records())

@@ -51,6 +51,10 @@ class DriverRobot:
         if resumed and self.driver.status().latches:
             self.driver.clear()
 
+    def check(self, d: np.ndarray) -> None:
+        """LengthOutOfRange if the driver would refuse d (its calibrated ranges); sends nothing."""
+        self.driver.units(np.asarray(d, dtype=float))
+
     def command(self, d: np.ndarray, ramp_speed: float) -> None:
         """Ramp to d (the driver checks every limit first); the executor's settle loop waits."""
         self.driver.command(np.asarray(d, dtype=float), ramp_speed=ramp_speed, wait=False)

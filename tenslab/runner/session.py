@@ -115,6 +115,7 @@ def _execute(run: RunFolder, experiment, done, solver, spawn, progress, robot_fa
         try:
             if experiment.port is not None:
                 robot = _connect(experiment, robot_factory or DriverRobot.open, executor, run, resumed)
+                _preflight(experiment, robot, done)
             executor.record("run_start", attempt=attempt, resumed=resumed, done=sorted(done),
                             port=experiment.port, firmware=robot.info if robot else None)
             executor.run(plan(experiment, done))
@@ -152,6 +153,20 @@ def _connect(experiment, factory, executor, run, resumed):
     run.write_manifest(firmware=robot.info)
     robot.prepare(resumed)  # an interrupted attempt left its emergency stop latched
     return robot
+
+
+def _preflight(experiment, robot, done) -> None:
+    """Every actuation of the plan within the driver's calibrated ranges, before anything moves."""
+    for unit in experiment.units:
+        if unit.key in done:
+            continue
+        for policy in unit.parts:
+            for what, d in (("actuation", policy.d), ("neutral", policy.neutral_d)):
+                try:
+                    robot.check(d)
+                except TenslabError as exc:
+                    raise RunStopped(FAILED, f"preflight, step {unit.key} ({unit.name}), policy {policy.name} "
+                                             f"{what}: {exc}; nothing was commanded") from exc
 
 
 def _finish(run: RunFolder, status, reason, robot) -> str:
