@@ -156,3 +156,48 @@ def test_ground_scene_recording_holds_the_base_the_gcom_and_the_heuristic(tmp_pa
     assert abs(g[1] - a[1]) == pytest.approx(abs(prediction["heuristic_m"]), abs=1e-5)
     measured = recording_scalars(path)["/heuristic/measured"][:, 1]
     assert len(measured) == 1 and measured[0] < 0  # the hand-measured shape tips too
+
+
+def test_a_mocap_run_compares_the_captured_lengths_and_draws_the_capture(tmp_path):
+    """Node positions captured (here: the predicted shape, moved and with 2 mm of noise) -> lengths, errors."""
+    from runner_helpers import recording_values
+    from tenslab.runner import session
+    exp0 = load_experiment("table3")
+    policy = load_policy("table2-mgmc-co")
+    shape = relax(exp0.robot, policy.d, policy.start_positions)[0]
+    rng = np.random.default_rng(5)
+    x = shape.positions @ np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]]) + [2.0, 1.0, 0.3]
+    x = x + rng.normal(0, 0.002, x.shape)
+    rows = "".join(f"{exp0.robot.label(n)},{x[n, 0]:.17g},{x[n, 1]:.17g},{x[n, 2]:.17g}\n" for n in range(12))
+    (tmp_path / "capture.csv").write_text("node,x_m,y_m,z_m\n" + rows)
+    text = experiment_text("none", source="mocap").replace('source = "mocap"', 'source = "mocap"\nfile = "capture.csv"')
+    out = session.start(load_experiment(write_experiment(tmp_path, text)), runs_dir=tmp_path / "runs")
+    assert out.status == "completed"
+    (comparison,) = [r for r in out.run.records() if r["kind"] == "comparison"]  # deformation only: one frame
+    captured = np.linalg.norm(x[exp0.robot.edges[:, 1]] - x[exp0.robot.edges[:, 0]], axis=1)
+    np.testing.assert_allclose(comparison["measured_m"], captured, rtol=1e-12)
+    np.testing.assert_allclose(comparison["error_percent"], np.abs(captured - shape.lengths) / shape.lengths * 100)
+    assert comparison["source"] == "mocap" and comparison["max_percent"] < 2.0
+    (drawn,) = recording_values(out.run.path / "recording.rrd", "/robot/measured/rods", "LineStrips3D:strips")
+    drawn_rods = np.array(drawn[1])  # the capture itself, moved onto the prediction: rods of 65 cm
+    np.testing.assert_allclose(np.linalg.norm(drawn_rods[:, 1] - drawn_rods[:, 0], axis=1), 0.65, atol=0.01)
+
+
+def test_a_calibration_file_changes_the_springs_the_solver_predicts_with(tmp_path):
+    pytest.importorskip("tenslab.calibration.files")
+    (tmp_path / "cal.toml").write_text('[calibration]\nformat = "tenslab-calibration"\nformat_version = 1\n'
+                                       'kind = "bench"\nrobot = "six-rod"\n\n[springs."*"]\n'
+                                       'k_N_per_m = 1300.0\nl0_m = 0.040\n')
+    text = experiment_text("none", source="manual").replace(
+        'source = "manual"', 'source = "manual"\nfile = "table3"').replace(
+        'robot = "six-rod"', 'robot = "six-rod"\ncalibration = "cal.toml"')
+    exp = load_experiment(write_experiment(tmp_path, text))
+    assert exp.calibration["file"].endswith("cal.toml") and len(exp.calibration["sha256"]) == 64
+    np.testing.assert_array_equal(exp.robot.spring_k, 1300.0)
+    policy = load_policy("table2-mgmc-co")
+    expected = relax(exp.robot.with_springs(1300.0, 0.040), policy.d, policy.start_positions)[0].lengths
+    nominal = relax(exp.robot.with_springs(1193.0, 0.038), policy.d, policy.start_positions)[0].lengths
+    rows = _report_rows(dry_run(exp).report)
+    got = np.array([rows[name][1] for name in exp.robot.edge_names()]) / 100
+    np.testing.assert_allclose(got, expected, atol=5e-5)
+    assert np.abs(expected - nominal).max() > 1e-3  # the calibration makes a visible difference

@@ -147,6 +147,8 @@ def test_the_main_job_and_the_run_commands(tmp_path):
     assert re.search(rf"{folder.name}\s+completed\s+1/1", listed.output)
     again = CliRunner().invoke(main, ["report", folder.name, "--runs-dir", runs])
     assert again.exit_code == 0 and again.output == (folder / "report.md").read_text()
+    done = CliRunner().invoke(main, ["run", "--resume", folder.name, "--runs-dir", runs])
+    assert done.exit_code != 0 and "already completed" in done.output
     sim_mod.discard(url)
 
 
@@ -306,3 +308,21 @@ def test_an_actuation_the_driver_would_refuse_stops_the_run_before_anything_move
     assert out.status == "failed" and "preflight" in out.reason and "edge 1-5" in out.reason
     assert sim_mod.attach(url).firmware.stats.motion_commands == 0  # nothing was commanded
     assert not any(r["kind"] == "sample" for r in out.run.records())
+
+
+@pytest.mark.parametrize("on_timeout", ["continue", "abort"])
+def test_a_settle_timeout_measures_anyway_or_stops(tmp_path, on_timeout):
+    """A tolerance below the sensors' noise (1 mm) never settles."""
+    text = experiment_text(sim_url(), tol=1e-6, timeout=0.3).replace(
+        "poll_s = 0.02", f'poll_s = 0.02\non_timeout = "{on_timeout}"')
+    out = session.start(load_experiment(write_experiment(tmp_path, text)), runs_dir=tmp_path / "runs")
+    settled = [r for r in out.run.records() if r["kind"] == "settled"]
+    assert settled and not any(r["settled"] for r in settled)
+    if on_timeout == "continue":
+        assert out.status == "completed" and len(settled) == 3
+        assert "**Not settled** when measured: not settled within 0.3 s" in out.report
+        measures = [r for r in out.run.records() if r["kind"] == "sample" and r["phase"] == "measure"]
+        assert [m["settled"] for m in measures] == [False] * 3
+    else:
+        assert out.status == "failed" and "did not settle within 0.3 s" in out.reason and len(settled) == 1
+        assert out.run.manifest["position"]["stage"] == "rest"
