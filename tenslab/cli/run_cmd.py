@@ -65,7 +65,7 @@ def run(experiment, resume_spec, dry_run, port, spawn, quiet, list_only, runs_di
     exp = load_experiment(experiment or DEFAULT_EXPERIMENT, port=port, **options)
     progress = None if quiet else Progress(len(exp.units))
     if dry_run:
-        outcome = session.dry_run(exp, solver=options, sinks=[progress] if progress else [])
+        outcome = session.dry_run(exp, solver=options, accuracy=accuracy, sinks=[progress] if progress else [])
         click.echo(outcome.report, nl=False)
         return
     outcome = session.start(exp, runs_dir=_runs_dir(runs_dir), solver=options, accuracy=accuracy, spawn=spawn,

@@ -35,12 +35,12 @@ class Outcome:
     report: str
 
 
-def dry_run(experiment: Experiment, *, solver: dict | None = None, sinks=()) -> Outcome:
+def dry_run(experiment: Experiment, *, solver: dict | None = None, accuracy: str | None = None, sinks=()) -> Outcome:
     """The plan against the solver alone: predictions (and file measurements), no robot, no folder."""
     from .report import build_report
     journal = MemoryJournal()
     Executor(experiment, _predictor(experiment, solver or {}), journal, sinks=sinks).run(plan(experiment))
-    manifest = _manifest(experiment, solver or {}, accuracy=None) | {"status": "dry run", "id": "(dry run)"}
+    manifest = _manifest(experiment, solver or {}, accuracy) | {"status": "dry run", "id": "(dry run)"}
     return Outcome(None, "dry run", None, build_report(manifest, journal.records()))
 
 
