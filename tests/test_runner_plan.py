@@ -201,3 +201,20 @@ def test_a_calibration_file_changes_the_springs_the_solver_predicts_with(tmp_pat
     got = np.array([rows[name][1] for name in exp.robot.edge_names()]) / 100
     np.testing.assert_allclose(got, expected, atol=5e-5)
     assert np.abs(expected - nominal).max() > 1e-3  # the calibration makes a visible difference
+
+
+def test_a_failing_display_is_dropped_and_logged_and_the_run_goes_on(tmp_path):
+    from tenslab.runner import session
+
+    class Broken:
+        def handle(self, r):
+            if r["kind"] == "prediction":
+                raise RuntimeError("viewer gone")
+
+    text = experiment_text("none", source="manual").replace('source = "manual"', 'source = "manual"\nfile = "table3"')
+    out = session.start(load_experiment(write_experiment(tmp_path, text)), runs_dir=tmp_path / "runs",
+                        progress=Broken())
+    assert out.status == "completed"
+    (failed,) = [r for r in out.run.records() if r["kind"] == "sink_failed"]
+    assert failed["sink"] == "Broken" and "viewer gone" in failed["error"]
+    assert sum(r["kind"] == "comparison" for r in out.run.records()) == 1

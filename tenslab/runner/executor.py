@@ -112,8 +112,13 @@ class Executor:
     def record(self, kind: str, **fields) -> dict:
         fields.setdefault("t", time.time())  # wall clock: one time line over every attempt of a run
         rec = self.journal.append(kind, **fields)
-        for sink in self.sinks:
-            sink.handle(rec)
+        for sink in list(self.sinks):
+            try:
+                sink.handle(rec)
+            except Exception as exc:  # noqa: BLE001 (a display is never worth a run: the journal has it all)
+                self.sinks.remove(sink)
+                self.record("sink_failed", sink=type(sink).__name__, error=f"{type(exc).__name__}: {exc}",
+                            text="dropped; `tenslab report RUN --recording` rebuilds the recording from the journal")
         return rec
 
     def safe_stop(self, reason: str) -> None:
