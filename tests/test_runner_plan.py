@@ -81,13 +81,16 @@ def test_dry_run_of_the_manual_table3_compares_with_the_papers_measurements():
     exp = load_experiment("table3-manual")
     out = dry_run(exp)
     with open(SHARED / "table3_edge_lengths.csv", newline="") as f:
-        paper = {r["edge"]: float(r["measured_cm"]) for r in csv.DictReader(f)}
+        table = list(csv.DictReader(f))
+    paper = {r["edge"]: float(r["measured_cm"]) for r in table}
     rows = _report_rows(out.report)
+    for r in table:  # the paper's own columns, shown beside (measure.reference = "table3")
+        assert rows[r["edge"]][4:] == [float(r["simulated_cm"]), float(r["measured_cm"])]
     policy = load_policy("table2-mgmc-co")
     predicted = relax(exp.robot, policy.d, policy.start_positions)[0].lengths
     errors = []
     for e, name in enumerate(exp.robot.edge_names()):
-        d_cm, pred_cm, meas_cm, err = rows[name]
+        d_cm, pred_cm, meas_cm, err = rows[name][:4]
         assert meas_cm == pytest.approx(paper[name], abs=1e-9)
         expected = abs(paper[name] / 100 - predicted[e]) / predicted[e] * 100
         assert err == pytest.approx(expected, abs=0.005)

@@ -106,7 +106,7 @@ def test_table3_end_to_end(tmp_path):
     errors = np.abs(measured - predicted) / predicted * 100
     rows = _report_rows(out.report)
     for e, name in enumerate(exp.robot.edge_names()):
-        d_cm, pred_cm, meas_cm, err = rows[name]
+        d_cm, pred_cm, meas_cm, err = rows[name][:4]
         assert pred_cm == pytest.approx(round(predicted[e] * 100, 2), abs=1e-9)
         assert meas_cm == pytest.approx(round(measured[e] * 100, 2), abs=1e-9)
         assert err == pytest.approx(round(errors[e], 2), abs=1e-9)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from ..errors import TenslabError
 from . import DATA
-from .measurements import load_measurements
+from .measurements import load_measurements, load_reference
 from .schema import SECTIONS, STEP_KEYS, STEP_KINDS, ExperimentFileError, check_table
 
 NO_PORT = "none"
@@ -62,6 +62,7 @@ class Experiment:
     settle: Settle
     measure_source: str
     measurements: object  # .measurements.Measurements or None
+    reference: dict | None  # {"file", "edges": {name: {simulated_cm, measured_cm}}}: shown beside, not compared
     scene: str
     fault_retries: int
     units: tuple[Unit, ...]
@@ -75,7 +76,7 @@ class Experiment:
         return {"name": self.name, "file": self.source, "sha256": self.sha256, "robot": self.robot_spec,
                 "port": self.port, "calibration": self.calibration, "scene": self.scene,
                 "measure": {"source": self.measure_source,
-                            "file": getattr(self.measurements, "source", None)},
+                            "file": getattr(self.measurements, "source", None)}, "reference": self.reference,
                 "units": [{"key": u.key, "name": u.name, "parts": [p.name for p in u.parts]} for u in self.units]}
 
 
@@ -126,6 +127,7 @@ def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | 
             raise ExperimentFileError(f"{source}: key 'experiment.numbering': {exc}") from None
     measure = sec["measure"]
     measurements = _measurements(measure, robot, numbering, base_dir, source)
+    reference = _reference(measure["reference"], robot, numbering, base_dir, source)
     port_url = port if port is not None else head["port"]
     port_url = f"sim://{robot.name.split('+')[0]}" if port_url is None else port_url
     solver = {k: v for k, v in (("tol", tol), ("max_iter", max_iter)) if v is not None}
@@ -141,6 +143,7 @@ def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | 
         base_dir=base_dir, robot_spec=head["robot"], robot=robot, numbering=numbering,
         port=None if port_url == NO_PORT else port_url, calibration=calibration,
         settle=Settle(**sec["settle"]), measure_source=measure["source"], measurements=measurements,
+        reference=reference,
         scene=sec["scene"]["model"], fault_retries=sec["faults"]["retries"], units=units)
 
 
@@ -166,6 +169,20 @@ def _robot(head, base_dir, source):
         raise ExperimentFileError(f"{source}: key 'experiment.calibration': {exc}") from None
 
 
+def _data_path(file: str, base_dir: Path) -> Path:
+    return DATA / "table3-edge-lengths.csv" if file == "table3" else base_dir / file
+
+
+def _reference(file, robot, numbering, base_dir, source):
+    if file is None:
+        return None
+    path = _data_path(file, base_dir)
+    try:
+        return {"file": str(path), "edges": load_reference(path, robot, numbering)}
+    except TenslabError as exc:
+        raise ExperimentFileError(f"{source}: key 'measure.reference': {exc}") from None
+
+
 def _measurements(measure, robot, numbering, base_dir, source):
     kind, file = measure["source"], measure["file"]
     if kind == "firmware":
@@ -175,7 +192,7 @@ def _measurements(measure, robot, numbering, base_dir, source):
         return None
     if file is None:
         raise ExperimentFileError(f"{source}: key 'measure.file' is missing: source {kind!r} reads a CSV file")
-    path = DATA / "table3-edge-lengths.csv" if file == "table3" else base_dir / file
+    path = _data_path(file, base_dir)
     try:
         return load_measurements(kind, path, robot, numbering)
     except TenslabError as exc:

@@ -19,6 +19,7 @@ from .schema import MEASURED_STAGES
 
 KEY_COLUMNS = ("step", "part", "stage")
 COLUMNS = {"manual": ("edge", "measured_cm"), "mocap": ("node", "x_m", "y_m", "z_m")}
+REFERENCE_COLUMNS = ("simulated_cm", "measured_cm")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,4 +124,17 @@ def _positions(items, robot, numbering, path) -> np.ndarray:
         line = items[0][0]
         raise TenslabError(f"{path}, line {line}: the positions from this line on lack node(s) "
                            f"{', '.join(map(str, missing))}: a mocap frame needs every node")
+    return out
+
+
+def load_reference(path: Path, robot, numbering=None) -> dict:
+    """{edge name: {"simulated_cm": .., "measured_cm": ..}} of a Table-3 style CSV (either column may be absent)."""
+    rows = _read(path, ("edge",))
+    out = {}
+    for line, row in rows:
+        try:
+            name = robot.edge_name(robot.parse_edge(row["edge"], numbering), numbering)
+        except TenslabError as exc:
+            raise TenslabError(f"{path}, line {line}: column 'edge': {exc}") from None
+        out[name] = {c: _number(row, c, path, line) for c in REFERENCE_COLUMNS if (row.get(c) or "").strip()}
     return out

@@ -65,6 +65,8 @@ SECTIONS: dict[str, tuple[Key, ...]] = {
         Key("source", "str", "firmware", "where measured edge lengths come from", choices=SOURCES),
         Key("file", "str", None, "mocap: CSV of node positions; manual: CSV of edge lengths typed in by hand "
                                  "(\"table3\" is the paper's Table 3, shipped)"),
+        Key("reference", "str", None, "a Table-3 style CSV (edge, simulated_cm, measured_cm) shown beside every "
+                                      "deformation for comparison (\"table3\": the paper's)"),
     ),
     "scene": (
         Key("model", "str", "form-finding", "form-finding: the shape alone; ground: also the base polygon, "

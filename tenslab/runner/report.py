@@ -43,7 +43,7 @@ def build_report(manifest: dict, records: list[dict]) -> str:
         for (unit, stage, part), res in results.items():
             if unit != key or stage != DEFORMATION:
                 continue
-            lines += _deformation(res, part, edges, start)
+            lines += _deformation(res, part, edges, start, manifest["experiment"].get("reference"))
             comparison = res["comparison"]
             if comparison:
                 all_errors.append(per_edge(comparison["error_percent"], len(edges)))
@@ -79,7 +79,7 @@ def _settled(res) -> str:
     return f"yes ({s['seconds']:.1f} s)" if s["settled"] else f"NO ({s.get('text', 'timed out')})"
 
 
-def _deformation(res, part, edges, start) -> list[str]:
+def _deformation(res, part, edges, start, reference=None) -> list[str]:
     p, c = res["prediction"], res["comparison"]
     n = len(edges)
     d, predicted = per_edge(p["d_m"], n), per_edge(p["lengths_m"], n)
@@ -90,20 +90,34 @@ def _deformation(res, part, edges, start) -> list[str]:
     if p.get("heuristic_m") is not None:
         out += [f"Heuristic on the base: {p['heuristic_m'] * 100:+.2f} cm "
                 f"(GCoM {'outside' if p['heuristic_m'] < 0 else 'inside'} the base polygon).", ""]
+    head, cells = ["edge", "d cm", "predicted cm"], [[edges[e], f"{d[e] * 100:.1f}", f"{predicted[e] * 100:.2f}"]
+                                                     for e in range(n)]
+    if c is not None:
+        measured, errors = per_edge(c["measured_m"], n), per_edge(c["error_percent"], n)
+        head += [f"measured cm ({c['source']})", "error %"]
+        for e in range(n):
+            cells[e] += [_cm(measured[e]), _pct(errors[e])]
+    if reference:  # shown beside, for comparison: e.g. the paper's simulated and measured lengths
+        head += ["reference simulated cm", "reference measured cm"]
+        for e in range(n):
+            row = reference["edges"].get(edges[e], {})
+            cells[e] += [_number(row.get("simulated_cm")), _number(row.get("measured_cm"))]
+    out += ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
+    out += ["| " + " | ".join(row) + " |" for row in cells]
+    if reference:
+        out += ["", f"Reference: {reference['file']}."]
     if c is None:
-        out += ["| edge | d cm | predicted cm |", "|---|---:|---:|"]
-        out += [f"| {edges[e]} | {d[e] * 100:.1f} | {predicted[e] * 100:.2f} |" for e in range(n)]
         return out + ["", "No measurement (dry run, or none in the measurement file)."]
-    measured, errors = per_edge(c["measured_m"], n), per_edge(c["error_percent"], n)
-    out += [f"| edge | d cm | predicted cm | measured cm ({c['source']}) | error % |", "|---|---:|---:|---:|---:|"]
-    out += [f"| {edges[e]} | {d[e] * 100:.1f} | {predicted[e] * 100:.2f} | {_cm(measured[e])} | {_pct(errors[e])} |"
-            for e in range(n)]
     out += ["", "Error % = |measured - predicted| / predicted x 100 (as the paper's Table 3): " + _figures(c)]
     if res["settled"] is not None:
         s = res["settled"]
         out += ["", f"Settled in {s['seconds']:.2f} s." if s["settled"]
                 else f"**Not settled** when measured: {s.get('text', '')}."]
     return out
+
+
+def _number(value) -> str:
+    return "-" if value is None else f"{value:.1f}"  # the paper's precision
 
 
 def _figures(s) -> str:
