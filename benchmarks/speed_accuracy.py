@@ -106,6 +106,16 @@ def print_rows(rows):
               f"{r['iterations']:6.0f} {r['edge_error_m']:11.1e} {r['heuristic_error_m']:11.1e}")
 
 
+def markdown(rows) -> str:
+    """The table as Markdown, for docs/solver-accuracy.md."""
+    out = ["| robot | solver | tol N | mode | us / solve | iterations | edge error m | heuristic error m |",
+           "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['robot']} | {r['solver']} | {r['tol_N']:.0e} | {r['mode']} | {r['us_per_solve']:.1f} | "
+                   f"{r['iterations']:.0f} | {r['edge_error_m']:.1e} | {r['heuristic_error_m']:.1e} |")
+    return "\n".join(out).replace("| nan |", "| - |")
+
+
 def plot(rows, path):
     import matplotlib
     matplotlib.use("Agg")
@@ -138,6 +148,7 @@ def main():
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--csv", default=None)
     parser.add_argument("--plot", default=None)
+    parser.add_argument("--markdown", default=None, help="Also write the table as Markdown to this file.")
     args = parser.parse_args()
     print(f"cores: {os.cpu_count()}, batch: {args.batch}, repeats: {args.repeats} (medians)")
     rng = np.random.default_rng(7)
@@ -162,6 +173,9 @@ def main():
             writer.writerows(rows)
     if args.plot:
         plot(rows, args.plot)
+    if args.markdown:
+        with open(args.markdown, "w") as f:
+            f.write(markdown(rows) + "\n")
 
 
 if __name__ == "__main__":
