@@ -1,0 +1,393 @@
+"""The link: requests and replies over any pyserial port (docs/protocol.md, "Host behaviour").
+
+    >>> link = Link.open("sim://six-rod?seed=1")      # or socket://127.0.0.1:7777, /dev/ttyACM0
+    >>> link.request("STAT").fields["st"]
+    'READY'
+
+One request is in flight at a time (the firmware answers in order; a microcontroller needs
+one receive buffer). A reader thread decodes everything the port delivers: the reply whose
+id matches completes the request, replies to ids no longer waited for (late duplicates of a
+retry) are counted and dropped, id-0 frames are telemetry and events. A request either
+returns a `Reply`, raises `FirmwareError` (the firmware said no) or raises a `LinkError`:
+exactly one outcome each.
+
+Idempotent commands (protocol.IDEMPOTENT) are sent again, with the same id, after a timeout
+or at once after a damaged frame arrives (a NAK: the firmware reports frames it rejected,
+the host's own decoder reports damaged replies). When the port fails, the link reopens it
+through its port factory, repeats the handshake and notices a firmware reset by its boot
+number. A heartbeat thread sends PING when the link has been quiet for a quarter of the
+firmware's watchdog time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+
+from . import protocol
+from .codec import BadFrame, Decoder, Frame, encode
+from .errors import FirmwareError, LinkDown, LinkError, LinkTimeout
+from .ports import open_port
+
+PortError = OSError  # pyserial's SerialException is an OSError; so are socket and pty failures
+
+
+@dataclasses.dataclass
+class LinkStats:
+    """Counters of one link's life (all since it was created)."""
+
+    requests: int = 0  # commands asked of the link
+    replied: int = 0  # ... that ended with a reply (OK or a firmware error)
+    failed: int = 0  # ... that ended with a LinkError
+    attempts: int = 0  # frames sent: first tries and retries
+    retries: int = 0
+    timeouts: int = 0  # attempts that waited out their timeout
+    naks: int = 0  # attempts cut short by a damaged frame
+    bad_frames: int = 0  # damaged frames received (checksum, framing, length)
+    garbage_bytes: int = 0  # bytes outside any frame
+    stale_replies: int = 0  # replies to an id no longer waited for
+    unsolicited: int = 0  # id-0 frames (telemetry, events)
+    disconnects: int = 0
+    reconnects: int = 0
+    firmware_resets: int = 0  # boot number changed
+    heartbeats: int = 0
+    heartbeat_failures: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class Reply:
+    """A successful reply: positional values and ``key=value`` fields, as strings."""
+
+    verb: str  # the request's verb
+    frame: Frame
+    values: tuple[str, ...]
+    fields: dict
+
+    @classmethod
+    def of(cls, verb: str, frame: Frame) -> "Reply":
+        values, fields = protocol.split_fields(frame.args)
+        return cls(verb, frame, tuple(values), fields)
+
+
+class _Pending:
+    def __init__(self, frame_id: int):
+        self.id = frame_id
+        self.reply: Frame | None = None
+        self.nak = False
+
+
+class Link:
+    """Requests over a port made by `port_factory()` (an open pyserial-like port)."""
+
+    def __init__(self, port_factory, *, timeout: float = 0.25, retries: int = 3,
+                 heartbeat: float | bool | None = None, reconnect_timeout: float = 3.0,
+                 read_timeout: float = 0.01):
+        """timeout: per attempt, s. retries: extra attempts of an idempotent command.
+        heartbeat: PING interval in s; None: a quarter of the firmware's watchdog; False: off.
+        reconnect_timeout: how long to keep reopening a failed port before LinkDown."""
+        if timeout <= 0 or retries < 0 or reconnect_timeout < 0:
+            raise ValueError("timeout must be > 0, retries and reconnect_timeout >= 0")
+        self._factory = port_factory
+        self.timeout, self.retries, self.reconnect_timeout = timeout, retries, reconnect_timeout
+        self._read_timeout = read_timeout
+        self.stats = LinkStats()
+        self.hello: dict = {}
+        self.boot: int | None = None
+        self.telemetry: tuple[float, Frame] | None = None  # (host time, latest TEL frame)
+        self.events: list[tuple[float, Frame]] = []  # unsolicited frames other than TEL, latest last
+        self.listeners: list = []  # callables(frame) run on the reader thread for id-0 frames
+        self._lock = threading.RLock()  # one request at a time
+        self._cond = threading.Condition()  # guards the fields below; signals replies and faults
+        self._pending: _Pending | None = None
+        self._port = None
+        self._generation = 0
+        self._down = True
+        self._down_reason: Exception | None = None
+        self._closed = False
+        self._next_id = 0
+        self._last_tx = time.monotonic()
+        self._stop = threading.Event()
+        with self._lock:
+            self._connect(deadline=time.monotonic())  # first open: one try, then fail loudly
+        self.heartbeat = self._heartbeat_interval(heartbeat)
+        self._heartbeat_thread = None
+        if self.heartbeat:
+            self._heartbeat_thread = threading.Thread(target=self._heartbeat_loop, name="tenslab-heartbeat",
+                                                      daemon=True)
+            self._heartbeat_thread.start()
+
+    @classmethod
+    def open(cls, url: str, *, baudrate: int = 115200, **kwargs) -> "Link":
+        """A link over a pyserial URL or device path (sim://, socket://, /dev/tty...)."""
+        return cls(lambda: open_port(url, baudrate=baudrate), **kwargs)
+
+    # -- requests ----------------------------------------------------------------------
+    def request(self, verb: str, *args, timeout: float | None = None, idempotent: bool | None = None) -> Reply:
+        """Send one command and return its reply; FirmwareError or LinkError otherwise."""
+        idempotent = verb in protocol.IDEMPOTENT if idempotent is None else idempotent
+        timeout = self.timeout if timeout is None else timeout
+        with self._lock:
+            self.stats.requests += 1
+            try:
+                frame = self._transact(verb, args, timeout, 1 + self.retries if idempotent else 1)
+            except LinkError:
+                self.stats.failed += 1
+                raise
+            self.stats.replied += 1
+        if frame.verb == "ER":
+            raise _firmware_error(verb, frame)
+        return Reply.of(verb, frame)
+
+    def _transact(self, verb, args, timeout, attempts) -> Frame:
+        if self._closed:
+            raise LinkError(f"{verb}: the link is closed")
+        frame_id = self._new_id()
+        data = encode(frame_id, verb, *args)
+        outcome = "not sent"
+        for attempt in range(attempts):
+            if attempt:
+                self.stats.retries += 1
+            self._ensure_connected()
+            outcome = self._exchange(frame_id, data, timeout)
+            if isinstance(outcome, Frame):
+                return outcome
+        if outcome == "down":
+            raise LinkDown(f"{verb} #{frame_id}: the port failed ({self._down_reason}); "
+                           f"{'not retried (not idempotent)' if attempts == 1 else f'{attempts} attempts'}")
+        raise LinkTimeout(f"{verb} #{frame_id}: no valid reply after {attempts} attempt(s) of {timeout:g} s "
+                          f"(last: {outcome})" + ("; not retried (not idempotent)" if attempts == 1 else ""))
+
+    def _new_id(self) -> int:
+        self._next_id = self._next_id % protocol.MAX_ID + 1  # 1..MAX_ID; 0 is the firmware's own
+        return self._next_id
+
+    def _exchange(self, frame_id: int, data: bytes, timeout: float):
+        """One attempt: a reply Frame, or "timeout" / "nak" / "down"."""
+        pending = _Pending(frame_id)
+        with self._cond:
+            if self._down:
+                return "down"
+            port, self._pending = self._port, pending
+        try:
+            self.stats.attempts += 1
+            try:
+                port.write(data)
+                self._last_tx = time.monotonic()
+            except PortError as exc:
+                self._mark_down(port, exc)
+            deadline = time.monotonic() + timeout
+            with self._cond:
+                while pending.reply is None and not pending.nak and not self._down:
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        self.stats.timeouts += 1
+                        return "timeout"
+                    self._cond.wait(left)
+                if pending.reply is not None:
+                    return pending.reply
+                if pending.nak:
+                    self.stats.naks += 1
+                    return "nak"
+                return "down"
+        finally:
+            with self._cond:
+                self._pending = None
+
+    # -- the port and its reader -------------------------------------------------------
+    def _ensure_connected(self) -> None:
+        if self._down:
+            self._connect(deadline=time.monotonic() + self.reconnect_timeout)
+            self.stats.reconnects += 1
+
+    def _connect(self, deadline: float) -> None:
+        """Open a port and shake hands, retrying until `deadline`; LinkDown if it cannot."""
+        self._drop_port()
+        pause, reason = 0.01, None
+        while True:
+            try:
+                port = self._factory()
+            except PortError as exc:
+                reason = exc
+            else:
+                self._start_reader(port)
+                try:
+                    self._shake_hands()
+                    return
+                except LinkError as exc:
+                    reason = exc
+                    self._drop_port()
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise LinkDown(f"could not open the port: {reason}")
+            time.sleep(min(pause, left))
+            pause = min(2 * pause, 0.2)
+
+    def _shake_hands(self) -> None:
+        frame_id = self._new_id()
+        data = encode(frame_id, "HELLO")
+        for _ in range(1 + self.retries):
+            frame = self._exchange(frame_id, data, self.timeout)
+            if frame == "down":
+                raise LinkDown(f"the port failed during the handshake ({self._down_reason})")
+            if isinstance(frame, Frame):
+                break
+        else:
+            raise LinkTimeout(f"no valid reply to HELLO after {1 + self.retries} attempts of {self.timeout:g} s: "
+                              f"is a tenslab firmware (protocol v{protocol.PROTOCOL_VERSION}) on this port?")
+        if frame.verb != "OK":
+            raise _firmware_error("HELLO", frame)
+        fields = protocol.split_fields(frame.args)[1]
+        if fields.get("proto") != str(protocol.PROTOCOL_VERSION):
+            raise LinkError(f"the firmware speaks protocol {fields.get('proto')!r}; "
+                            f"this host speaks {protocol.PROTOCOL_VERSION}")
+        self.hello = fields
+        self._note_boot(fields.get("boot"))
+
+    def _start_reader(self, port) -> None:
+        with self._cond:
+            self._port, self._down, self._down_reason = port, False, None
+            self._generation += 1
+            generation = self._generation
+        port.timeout = self._read_timeout
+        threading.Thread(target=self._read_loop, args=(port, generation), name="tenslab-link-reader",
+                         daemon=True).start()
+
+    def _drop_port(self) -> None:
+        with self._cond:
+            port, self._port, self._down = self._port, None, True
+            self._generation += 1
+            self._cond.notify_all()
+        if port is not None:
+            try:
+                port.close()
+            except Exception:  # a failed port may fail to close too; it is gone either way
+                pass
+
+    def _mark_down(self, port, exc: Exception) -> None:
+        with self._cond:
+            if port is self._port and not self._down:
+                self._down, self._down_reason = True, exc
+                self.stats.disconnects += 1
+                self._cond.notify_all()
+
+    def _read_loop(self, port, generation: int) -> None:
+        decoder = Decoder()
+        while True:
+            with self._cond:
+                if generation != self._generation or self._closed:
+                    return
+            try:
+                data = port.read(max(1, port.in_waiting))
+            except Exception as exc:  # SerialException, OSError, or a port closed under us
+                self._mark_down(port, exc)
+                return
+            if data:
+                garbage = decoder.garbage_bytes
+                items = decoder.feed(data)
+                self.stats.garbage_bytes += decoder.garbage_bytes - garbage
+                self._dispatch(items)
+
+    def _dispatch(self, items) -> None:
+        unsolicited = []
+        with self._cond:
+            for item in items:
+                pending = self._pending
+                if isinstance(item, BadFrame):
+                    self.stats.bad_frames += 1
+                    if pending is not None:
+                        pending.nak = True
+                elif item.id == protocol.UNSOLICITED_ID:
+                    self.stats.unsolicited += 1
+                    if item.verb == "ER" and item.args[:1] == (str(int(protocol.Err.BADFRAME)),) and pending:
+                        pending.nak = True  # the firmware rejected a frame: most likely ours
+                    unsolicited.append(item)
+                elif pending is not None and item.id == pending.id and item.verb in ("OK", "ER"):
+                    pending.reply = item
+                else:
+                    self.stats.stale_replies += 1
+            self._cond.notify_all()
+        for frame in unsolicited:
+            self._unsolicited(frame)
+
+    def _unsolicited(self, frame: Frame) -> None:
+        now = time.time()
+        if frame.verb == "TEL":
+            self.telemetry = (now, frame)
+        else:
+            self.events = [*self.events[-99:], (now, frame)]
+            if frame.verb == "EV" and frame.args[:1] == ("BOOT",):
+                self._note_boot(protocol.split_fields(frame.args)[1].get("boot"))
+        for listener in list(self.listeners):
+            listener(frame)
+
+    def _note_boot(self, boot) -> None:
+        if boot is None:
+            return
+        if self.boot is not None and str(boot) != str(self.boot):
+            self.stats.firmware_resets += 1
+        self.boot = boot
+
+    # -- heartbeat ---------------------------------------------------------------------
+    def _heartbeat_interval(self, heartbeat) -> float:
+        if heartbeat is False or heartbeat == 0:
+            return 0.0
+        if heartbeat is None or heartbeat is True:
+            watchdog_s = float(self.hello.get("wd", 1000)) / 1000.0
+            return min(max(watchdog_s / 4.0, 0.02), 1.0)
+        return float(heartbeat)
+
+    def _heartbeat_loop(self) -> None:
+        while not self._stop.wait(self.heartbeat / 4.0):
+            if time.monotonic() - self._last_tx < self.heartbeat:
+                continue
+            if not self._lock.acquire(blocking=False):
+                continue  # a request is in flight: the link is not quiet
+            try:
+                self.request("PING")
+                self.stats.heartbeats += 1
+            except LinkError:
+                self.stats.heartbeat_failures += 1
+            except Exception:  # noqa: BLE001 (the heartbeat must never die of a firmware error)
+                self.stats.heartbeat_failures += 1
+            finally:
+                self._lock.release()
+
+    def pause_heartbeat(self, paused: bool = True) -> None:
+        """Stop (or resume) sending heartbeats, e.g. to let the watchdog trip on purpose."""
+        if paused:
+            self._stop.set()
+            if self._heartbeat_thread is not None:
+                self._heartbeat_thread.join()
+            self._heartbeat_thread = None
+        elif self.heartbeat and self._heartbeat_thread is None:
+            self._stop = threading.Event()
+            self._heartbeat_thread = threading.Thread(target=self._heartbeat_loop, daemon=True)
+            self._heartbeat_thread.start()
+
+    # -- lifetime ----------------------------------------------------------------------
+    def close(self) -> None:
+        self.pause_heartbeat()
+        with self._lock:
+            self._closed = True
+            self._drop_port()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    @property
+    def connected(self) -> bool:
+        return not self._down
+
+
+def _firmware_error(verb: str, frame: Frame) -> FirmwareError:
+    args = frame.args
+    try:
+        code = int(args[0])
+    except (IndexError, ValueError):
+        code = int(protocol.Err.INTERNAL)
+    name = args[1] if len(args) > 1 else "?"
+    return FirmwareError(verb, code, name, " ".join(args[2:]))

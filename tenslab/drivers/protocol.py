@@ -1,0 +1,76 @@
+"""Wire protocol v1: the constants both ends share (docs/protocol.md is the specification).
+
+The framing itself is in `codec.py`; this module holds what the frames mean: verbs, error
+codes, which commands a host may retry, and the small value encodings (hex channel masks,
+``key=value`` fields) used in replies.
+"""
+
+from __future__ import annotations
+
+import enum
+
+PROTOCOL_VERSION = 1
+MAX_FRAME = 512  # bytes from "$" to the end-of-line, inclusive; 48 channels of "-300000" fit
+MAX_CHANNELS = 48
+MAX_ID = 65535
+UNSOLICITED_ID = 0  # frames the firmware sends on its own (telemetry, events) carry id 0
+
+TELEMETRY_MIN_MS = 20
+TELEMETRY_MAX_MS = 60_000
+NO_VALUE = "-"  # a reading a channel has no sensor for
+
+
+class Err(enum.IntEnum):
+    """Error codes of ``ER <code> <NAME> [detail]`` replies."""
+
+    BADFRAME = 1  # checksum, framing or length (unsolicited, id 0: the id cannot be trusted)
+    SYNTAX = 2  # arguments malformed or of the wrong count
+    UNKNOWN = 3  # unknown verb
+    RANGE = 4  # a value outside the channel's limits
+    CHANNEL = 5  # no such channel
+    ESTOP = 6  # motion refused: emergency stop latched
+    WDOG = 7  # motion refused: the watchdog tripped
+    FAULT = 8  # motion refused: a channel fault (stall) latched
+    RESET = 9  # motion refused: the firmware (re)booted and the host has not acknowledged it
+    INTERNAL = 10
+
+
+# Latched conditions refuse motion until CLEAR; each has the error code it refuses with.
+LATCHES = {"ESTOP": Err.ESTOP, "WDOG": Err.WDOG, "FAULT": Err.FAULT, "RESET": Err.RESET}
+
+# Verbs a host may send again after a timeout: repeating them leaves the robot as one copy
+# would (SET/SETALL are absolute, reads have no effect). CLEAR is the exception: a retry
+# could clear an emergency stop raised between the two copies.
+IDEMPOTENT = frozenset({"HELLO", "CHAN", "SET", "SETALL", "HOLD", "POS", "LEN", "CUR", "STAT",
+                        "PING", "ESTOP", "TELEM"})
+REQUESTS = IDEMPOTENT | {"CLEAR"}
+MOTION = frozenset({"SET", "SETALL"})  # refused while a latch is set
+
+
+def split_fields(args) -> tuple[list[str], dict[str, str]]:
+    """(positional values, {key: value}) of a frame's arguments (``key=value`` are fields)."""
+    values, fields = [], {}
+    for arg in args:
+        key, sep, value = arg.partition("=")
+        if sep:
+            fields[key] = value
+        else:
+            values.append(arg)
+    return values, fields
+
+
+def mask_to_hex(flags) -> str:
+    """Channel flags -> hex mask, channel i is bit i (e.g. [1, 0, 1] -> "5")."""
+    value = 0
+    for i, flag in enumerate(flags):
+        if flag:
+            value |= 1 << i
+    return f"{value:x}"
+
+
+def hex_to_mask(text: str, n: int) -> list[bool]:
+    """Hex mask -> n channel flags; ValueError if it is not hex or names a channel >= n."""
+    value = int(text, 16)
+    if value < 0 or value >> n:
+        raise ValueError(f"channel mask {text!r} names channels beyond {n}")
+    return [bool(value >> i & 1) for i in range(n)]

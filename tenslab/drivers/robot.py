@@ -1,0 +1,262 @@
+"""The robot-level driver: a whole actuation vector in, every measurement out.
+
+    >>> driver = RobotDriver(Link.open("sim://six-rod?seed=1"))
+    >>> driver.command(d, ramp_speed=0.02)     # m, m/s: validated, ramped, waits until settled
+    >>> m = driver.measure()                   # m.d, m.edge_lengths, m.currents_mA, m.tensions, m.status
+
+`command` checks every length against its edge's range before it sends anything, then moves
+all edges together along a straight line from where they are to the target (each edge's
+share of the way is the same at every instant) at no more than `ramp_speed` for the edge
+that moves most, sending a SETALL every `ramp_interval` s, and waits until the firmware
+reports that nothing moves. It raises (a DriverError) when a guard trips, a latch (ESTOP,
+WDOG, FAULT, RESET) refuses motion, or the link fails; a runner reports that with the step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+from ..errors import TenslabError
+from . import protocol
+from .edges import ChannelInfo, SpoolMotorEdge, edge_for
+from .errors import DriverError, GuardTripped, LinkError
+from .link import Link
+
+KIND_OF_ROBOT = {"linear-actuator": "lin", "spool": "spool"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Handshake:
+    """What the firmware says it is (HELLO and CHAN); a calibration file records it."""
+
+    protocol: int
+    robot: str
+    firmware: str
+    serial: str
+    boot: int
+    watchdog_s: float
+    watchdog_action: str
+    max_frame: int
+    channels: tuple[ChannelInfo, ...]
+
+    @property
+    def n_channels(self) -> int:
+        return len(self.channels)
+
+    def as_dict(self) -> dict:
+        out = dataclasses.asdict(self)
+        out["channels"] = [dataclasses.asdict(ch) for ch in self.channels]
+        return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Status:
+    firmware_ms: int
+    state: str  # READY | MOVING | ESTOP | WDOG | FAULT | RESET
+    latches: tuple[str, ...]
+    moving: np.ndarray  # [channels] bool
+    faults: np.ndarray  # [channels] bool: stall latched
+    boot: int
+    bad_frames: int  # frames the firmware rejected since boot
+
+    @classmethod
+    def from_fields(cls, fields: dict, n: int) -> "Status":
+        try:
+            latch = fields["latch"]
+            return cls(int(fields["t"]), fields["st"], () if latch == protocol.NO_VALUE else tuple(latch.split(",")),
+                       np.array(protocol.hex_to_mask(fields["mv"], n)), np.array(protocol.hex_to_mask(fields["flt"], n)),
+                       int(fields["boot"]), int(fields["bad"]))
+        except (KeyError, ValueError) as exc:
+            raise DriverError(f"malformed STAT reply {fields}: {exc}") from None
+
+
+@dataclasses.dataclass(frozen=True)
+class Measurement:
+    """One reading of everything, SI units (NaN where a channel has no such sensor)."""
+
+    time: float  # host clock (time.time()) when the reading began
+    firmware_ms: dict  # {"POS": ms, "LEN": ms, "CUR": ms} firmware time of each reading
+    units: np.ndarray  # [E] actuator positions, firmware units
+    d: np.ndarray  # [E] actuation through each edge's calibration, m
+    edge_lengths: np.ndarray  # [E] node-to-node lengths from the edge-length sensors, m
+    currents_mA: np.ndarray  # [E]
+    tensions: np.ndarray  # [E] from motor current (spool edges), N
+    status: Status
+
+
+class RobotDriver:
+    """Drive a robot over a `Link`: handshake, validated ramped commands, measurements."""
+
+    def __init__(self, link: Link, robot=None, calibrations=None, *, ramp_interval: float = 0.05,
+                 max_tension_N: float | None = None, clear_reset: bool = True):
+        """robot: a Robot, a shipped name or file, or None (the robot the firmware names).
+        calibrations: {edge index: calibration} or a sequence (None: nominal).
+        clear_reset: acknowledge a fresh boot (RESET as the only latch) on connecting; an
+        emergency stop is never cleared here."""
+        from ..robots import load_robot
+        self.link = link
+        self.handshake = self._handshake()
+        self.robot = load_robot(robot or self.handshake.robot) if robot is None or isinstance(robot, str) else robot
+        self._check_robot()
+        calibrations = dict(enumerate(calibrations)) if isinstance(calibrations, (list, tuple)) else (calibrations or {})
+        extra = {} if max_tension_N is None else {"max_tension_N": max_tension_N}
+        self.edges = [edge_for(ch, calibrations.get(e), limits=(self.robot.d_min[e], self.robot.d_max[e]), link=link,
+                               name=self.robot.edge_name(e), **(extra if ch.kind == "spool" else {}))
+                      for e, ch in enumerate(self.handshake.channels)]
+        self.ramp_interval = ramp_interval
+        if clear_reset and self.status().latches == ("RESET",):
+            self.clear()
+
+    def _handshake(self) -> Handshake:
+        hello = self.link.request("HELLO").fields
+        try:
+            n = int(hello["ch"])
+            channels = tuple(ChannelInfo.from_fields(self.link.request("CHAN", i).fields) for i in range(n))
+            return Handshake(int(hello["proto"]), hello["robot"], hello["fw"], hello["sn"], int(hello["boot"]),
+                             int(hello["wd"]) / 1000.0, hello["wdmode"], int(hello["maxlen"]), channels)
+        except (KeyError, ValueError) as exc:
+            raise DriverError(f"malformed HELLO reply {hello}: {exc}") from None
+
+    def _check_robot(self) -> None:
+        robot, hs = self.robot, self.handshake
+        if hs.n_channels != robot.n_edges:
+            raise TenslabError(f"firmware {hs.serial} reports {hs.n_channels} channels; robot {robot.name!r} has "
+                               f"{robot.n_edges} edges")
+        kind = KIND_OF_ROBOT[robot.edge_kind]
+        for e, ch in enumerate(hs.channels):
+            if ch.kind != kind:
+                raise TenslabError(f"firmware channel {e} is {ch.kind!r}; robot {robot.name!r} has {kind!r} edges")
+            if ch.edge and ch.edge != robot.edge_name(e):
+                raise TenslabError(f"firmware channel {e} drives edge {ch.edge}; robot {robot.name!r} has edge "
+                                   f"{robot.edge_name(e)} there (another numbering or robot file?)")
+
+    # -- commands ----------------------------------------------------------------------
+    def units(self, d) -> list[int]:
+        """Firmware units of a whole actuation vector; LengthOutOfRange names the first bad edge."""
+        d = np.asarray(d, dtype=float)
+        if d.shape != (len(self.edges),):
+            raise DriverError(f"an actuation for {self.robot.name!r} has {len(self.edges)} lengths, not {d.shape}")
+        return [edge.to_units(v) for edge, v in zip(self.edges, d)]
+
+    def set_all(self, d) -> None:
+        """One SETALL of a whole vector (validated first); the actuators go at their own speed."""
+        self.link.request("SETALL", *self.units(d))
+
+    def command(self, d, ramp_speed: float = 0.01, *, wait: bool = True, timeout: float | None = None) -> None:
+        """Move to actuation d (m) along a ramp of at most `ramp_speed` (m/s); see the module docstring."""
+        if not ramp_speed > 0:
+            raise DriverError(f"ramp_speed must be > 0 m/s, not {ramp_speed}")
+        target = np.asarray(d, dtype=float)
+        self.units(target)  # every length is checked before anything is sent
+        lo, hi = np.array([e.range_m for e in self.edges]).T
+        start = np.clip(self.positions(), lo, hi)
+        speed = min(ramp_speed, min(e.speed_m_s for e in self.edges))
+        distance = float(np.max(np.abs(target - start)))
+        steps = max(1, math.ceil(distance / (speed * self.ramp_interval)))
+        t0 = time.monotonic()
+        for k in range(1, steps + 1):
+            self.set_all(start + (target - start) * (k / steps))
+            self._guard()
+            pause = t0 + k * self.ramp_interval - time.monotonic()
+            if k < steps and pause > 0:
+                time.sleep(pause)
+        if wait:
+            slowest = min(e.speed_m_s for e in self.edges)
+            self.wait_settled(timeout if timeout is not None else 1.0 + 2.0 * distance / slowest)
+
+    def wait_settled(self, timeout: float, poll: float = 0.02) -> Status:
+        """Poll until nothing moves; GuardTripped on a stall, a latch or when `timeout` s pass."""
+        deadline = time.monotonic() + timeout
+        while True:
+            status = self.status()
+            if status.faults.any() or status.latches:
+                raise GuardTripped(self._latch_message(status))
+            self._guard()
+            if not status.moving.any():
+                return status
+            if time.monotonic() > deadline:
+                self.hold()
+                moving = [self.edges[i].name for i in np.flatnonzero(status.moving)]
+                raise GuardTripped(f"edges {', '.join(moving)} still moving after {timeout:.3g} s: told to hold")
+            time.sleep(poll)
+
+    def _latch_message(self, status: Status) -> str:
+        stalled = [self.edges[i].name for i in np.flatnonzero(status.faults)]
+        text = f"firmware {status.state}: latched {', '.join(status.latches) or '-'}"
+        return text + (f"; stalled: {', '.join(stalled)}" if stalled else "") + " (clear() to go on)"
+
+    def _guard(self) -> None:
+        """The over-tension / stall guard of spool edges, from motor current; holds before raising."""
+        if not any(isinstance(e, SpoolMotorEdge) for e in self.edges):
+            return
+        currents = self._reading("CUR")[1]
+        try:
+            for edge, current in zip(self.edges, currents):
+                edge.check(current)
+        except GuardTripped:
+            self.hold()
+            raise
+
+    def hold(self) -> None:
+        """Stop every actuator where it is (no latch)."""
+        self.link.request("HOLD")
+
+    def estop(self) -> None:
+        """Emergency stop: motion stops and stays refused until `clear()`."""
+        self.link.request("ESTOP")
+
+    def clear(self) -> None:
+        """Clear every latch (ESTOP, WDOG, FAULT, RESET); never retried by the link."""
+        self.link.request("CLEAR")
+
+    # -- readings ----------------------------------------------------------------------
+    def _reading(self, verb: str) -> tuple[int, np.ndarray]:
+        reply = self.link.request(verb)
+        if len(reply.values) != len(self.edges):
+            raise LinkError(f"{verb} reply has {len(reply.values)} values for {len(self.edges)} channels")
+        try:
+            values = np.array([math.nan if v == protocol.NO_VALUE else float(v) for v in reply.values])
+            return int(reply.fields["t"]), values
+        except (KeyError, ValueError) as exc:
+            raise DriverError(f"malformed {verb} reply {reply.frame}: {exc}") from None
+
+    def positions(self) -> np.ndarray:
+        """Present actuation, m (POS through the calibrations)."""
+        units = self._reading("POS")[1]
+        return np.array([e.to_metres(u) for e, u in zip(self.edges, units)])
+
+    def status(self) -> Status:
+        return Status.from_fields(self.link.request("STAT").fields, len(self.edges))
+
+    def measure(self) -> Measurement:
+        """Positions, edge lengths, motor currents and tensions, and the status, in one call."""
+        started = time.time()
+        (t_pos, units), (t_len, lengths_um), (t_cur, currents) = (self._reading(v) for v in ("POS", "LEN", "CUR"))
+        return Measurement(
+            time=started, firmware_ms={"POS": t_pos, "LEN": t_len, "CUR": t_cur}, units=units,
+            d=np.array([e.to_metres(u) for e, u in zip(self.edges, units)]), edge_lengths=lengths_um * 1e-6,
+            currents_mA=currents, tensions=np.array([e.tension(c) for e, c in zip(self.edges, currents)]),
+            status=self.status())
+
+    def close(self) -> None:
+        self.link.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def connect(url: str, robot=None, calibrations=None, **link_options) -> RobotDriver:
+    """A RobotDriver over a new Link to `url` (sim://..., socket://..., a device path)."""
+    link = Link.open(url, **link_options)
+    try:
+        return RobotDriver(link, robot, calibrations)
+    except BaseException:
+        link.close()
+        raise

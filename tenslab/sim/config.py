@@ -1,0 +1,79 @@
+"""Settings of a simulated robot, from a ``sim://`` URL's query or the `tenslab sim serve` options.
+
+    sim://six-rod?seed=1&speed=0.05&corrupt=0.01&drop=0.01
+
+The robot is the URL's host part (a shipped robot) or path (a robot file:
+``sim:///path/to/robot.toml``). Opening the same URL again in one process reaches the same
+simulated robot (a cable plugged back in); ``name=`` tells apart robots otherwise alike.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import urllib.parse
+
+from ..errors import TenslabError
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    seed: int = 0  # hidden parameters, noise and faults
+    speed: float = 0.02  # m/s: how fast actuators / spools move
+    watchdog: float = 1.0  # s of host silence before the watchdog trips
+    watchdog_action: str = "hold"  # what a tripped watchdog does: hold | release
+    stall_time: float = 0.2  # s a driven channel may make no progress before it is a FAULT
+    noise: float = 1e-3  # m: standard deviation of the edge-length sensors
+    position_noise: float = 2e-5  # m: of linear actuators' position sensors
+    current_noise: float = 2.0  # mA
+    sensors: str = "all"  # edge-length sensors fitted: all | none
+    corrupt: float = 0.0  # probability that a byte is corrupted (each direction)
+    drop: float = 0.0  # probability that a frame is lost (each direction)
+    delay: float = 0.0  # probability that the firmware is slow to answer ...
+    delay_s: float = 0.3  # ... by this many seconds
+    lenient: bool = False  # accept frames without a checksum (a person typing)
+    name: str = ""
+
+    def __post_init__(self):
+        for key in ("corrupt", "drop", "delay"):
+            if not 0.0 <= getattr(self, key) <= 1.0:
+                raise TenslabError(f"sim option {key}={getattr(self, key)}: a probability is in [0, 1]")
+        for key in ("speed", "watchdog", "stall_time"):
+            if not getattr(self, key) > 0:
+                raise TenslabError(f"sim option {key}={getattr(self, key)}: must be > 0")
+        for key in ("noise", "position_noise", "current_noise", "delay_s"):
+            if getattr(self, key) < 0:
+                raise TenslabError(f"sim option {key}={getattr(self, key)}: must be >= 0")
+        if self.watchdog_action not in ("hold", "release"):
+            raise TenslabError(f"sim option watchdog_action={self.watchdog_action!r}: hold or release")
+        if self.sensors not in ("all", "none"):
+            raise TenslabError(f"sim option sensors={self.sensors!r}: all or none")
+
+    @classmethod
+    def from_options(cls, options: dict) -> "SimConfig":
+        """From {key: text}; TenslabError naming an unknown key or a bad value."""
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        values = {}
+        for key, text in options.items():
+            if key not in fields:
+                raise TenslabError(f"unknown sim option {key!r} (known: {', '.join(fields)})")
+            kind = type(fields[key].default)
+            try:
+                if kind is bool:
+                    values[key] = str(text).lower() in ("1", "true", "yes", "on")
+                else:
+                    values[key] = kind(text)
+            except ValueError:
+                raise TenslabError(f"sim option {key}={text!r}: not a {kind.__name__}") from None
+        return cls(**values)
+
+
+def parse_url(url: str) -> tuple[str, SimConfig]:
+    """(robot name or file, SimConfig) of a sim:// URL."""
+    parts = urllib.parse.urlsplit(url)
+    if parts.scheme.lower() != "sim":
+        raise TenslabError(f"{url!r} is not a sim:// URL")
+    robot = parts.netloc or parts.path
+    if not robot:
+        raise TenslabError(f"{url!r}: name a robot, e.g. sim://six-rod?seed=1")
+    options = dict(urllib.parse.parse_qsl(parts.query, keep_blank_values=True))
+    return robot, SimConfig.from_options(options)

@@ -1,0 +1,327 @@
+"""The simulated firmware: wire protocol v1 (docs/protocol.md) in front of the physical twin.
+
+A state machine with an explicit clock: every call passes the time `t` (seconds, any
+origin), so tests can drive it with made-up times and transports with time.monotonic().
+`feed(data, t)` takes bytes from the host and returns the frames to send back;
+`advance(t)` returns what the firmware sends on its own (telemetry, events) up to t.
+Timed behaviour (watchdog, stall detection, telemetry) happens at its exact time, however
+seldom the firmware is called.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+
+import numpy as np
+
+from .. import __version__
+from ..drivers import protocol
+from ..drivers.codec import BadFrame, Decoder, encode
+from ..drivers.edges import NOMINAL_COUNTS_PER_REV, NOMINAL_SPOOL_RADIUS_M, ChannelInfo, edge_for
+from ..drivers.protocol import Err
+from .config import SimConfig
+from .motion import Motion
+from .twin import Twin, hidden_parameters
+
+FIRMWARE = f"tenslab-sim/{__version__}"
+_INTEGER = re.compile(r"-?[0-9]{1,9}\Z")
+
+
+class _Refused(Exception):
+    def __init__(self, code: Err, *detail):
+        super().__init__(code.name)
+        self.code, self.detail = code, [str(d) for d in detail]
+
+
+@dataclasses.dataclass
+class FirmwareStats:
+    frames: int = 0  # valid frames received
+    bad_frames: int = 0  # rejected frames (checksum, framing, no checksum)
+    garbage_bytes: int = 0
+    range_refused: int = 0  # motion commands refused because a value was out of range
+    motion_commands: int = 0  # SET / SETALL accepted
+    boots: int = 0
+
+
+def channel_table(robot, config: SimConfig) -> list[ChannelInfo]:
+    """The firmware's channels: one per edge, in the robot file's edge order."""
+    sensor = config.sensors == "all"
+    channels = []
+    for e in range(robot.n_edges):
+        lo_m, hi_m = float(robot.d_min[e]), float(robot.d_max[e])
+        if robot.edge_kind == "linear-actuator":
+            info = ChannelInfo(e, "lin", round(lo_m * 1e6), round(hi_m * 1e6), round(config.speed * 1e6),
+                               robot.edge_name(e), sensor)
+        else:
+            per_count = 2 * math.pi * NOMINAL_SPOOL_RADIUS_M / NOMINAL_COUNTS_PER_REV
+            info = ChannelInfo(e, "spool", 0, round((hi_m - lo_m) / per_count), max(1, round(config.speed / per_count)),
+                               robot.edge_name(e), sensor, NOMINAL_COUNTS_PER_REV, NOMINAL_SPOOL_RADIUS_M, lo_m)
+        channels.append(info)
+    return channels
+
+
+class Firmware:
+    """One simulated robot's firmware and physics. Not thread-safe: callers serialise."""
+
+    def __init__(self, robot, config: SimConfig = SimConfig(), t: float = 0.0):
+        if robot.n_edges > protocol.MAX_CHANNELS:
+            raise ValueError(f"robot {robot.name!r} has {robot.n_edges} edges; protocol v1 carries {protocol.MAX_CHANNELS}")
+        self.robot, self.config = robot, config
+        self.channels = channel_table(robot, config)
+        self.hidden = hidden_parameters(robot, config.seed)
+        self.rng = np.random.default_rng([config.seed, 7])
+        start = robot.geometries.get("neutral_12cm") if robot.edge_kind == "spool" else None
+        self.twin = Twin(robot, self.hidden, self.rng, length_noise_m=config.noise,
+                         current_noise_mA=config.current_noise, start=start)
+        true = [self.hidden.calibration(ch) for ch in self.channels]
+        nominal = [edge_for(ch) for ch in self.channels]
+        # true d = scale * units + zero (both calibrations are affine in the units)
+        self._scale = np.array([c.metres(1.0) - c.metres(0.0) for c in true])
+        self._zero = np.array([c.metres(0.0) for c in true])
+        self.serial = f"SIM-{robot.name}-{config.seed:04d}"
+        self.stats = FirmwareStats()
+        self.motion = Motion([edge.to_units(robot.d_neutral[i]) for i, edge in enumerate(nominal)],
+                             [ch.speed for ch in self.channels], t)
+        self._lo = np.array([ch.lo for ch in self.channels])
+        self._hi = np.array([ch.hi for ch in self.channels])
+        self.boot = 0
+        self.latches: set[str] = set()
+        self.faults = np.zeros(robot.n_edges, bool)  # channels whose stall latched FAULT
+        self._handlers = {"HELLO": self._hello, "CHAN": self._chan, "SET": self._set, "SETALL": self._setall,
+                          "HOLD": self._hold, "POS": self._pos, "LEN": self._len, "CUR": self._cur,
+                          "STAT": self._stat, "PING": self._ping, "ESTOP": self._estop, "CLEAR": self._clear,
+                          "TELEM": self._telem}
+        self._power_on(t)
+
+    # -- life cycle --------------------------------------------------------------------
+    def _power_on(self, t: float) -> list[bytes]:
+        """Boot: motion stopped, RESET latched (ESTOP survives a reset: it is a hardware latch)."""
+        self.boot += 1
+        self.stats.boots += 1
+        self.boot_time = t
+        self.latches = {"RESET"} | (self.latches & {"ESTOP"})
+        self.faults[:] = False
+        self.decoder = Decoder(allow_unchecked=True)
+        self.motion.hold(t)
+        self.last_rx = -math.inf  # the watchdog is armed by the first valid frame after boot
+        self.telemetry_period = 0.0
+        self.next_telemetry = math.inf
+        return [encode(0, "EV", "BOOT", f"boot={self.boot}", f"fw={FIRMWARE}")]
+
+    def reset(self, t: float) -> list[bytes]:
+        """A firmware reset (brown-out, crash): state is lost, the actuators stay where they are."""
+        out = self.advance(t)
+        return out + self._power_on(t)
+
+    def jam(self, channel: int, t: float, jammed: bool = True) -> list[bytes]:
+        """Jam (or free) a channel's motor: an injected stall."""
+        out = self.advance(t)
+        self.motion.jam(channel, t, jammed)
+        return out
+
+    def ms(self, t: float) -> int:
+        return int(round((t - self.boot_time) * 1000))
+
+    # -- input -------------------------------------------------------------------------
+    def feed(self, data: bytes, t: float) -> list[bytes]:
+        out = self.advance(t)
+        before = self.decoder.garbage_bytes
+        for item in self.decoder.feed(data):
+            out += self._receive(item, t)
+        self.stats.garbage_bytes += self.decoder.garbage_bytes - before
+        return out
+
+    def _receive(self, item, t: float) -> list[bytes]:
+        if isinstance(item, BadFrame):
+            return self._bad(item.reason)
+        if not item.checked and not (self.config.lenient or item.verb == "ESTOP"):
+            return self._bad("no-checksum")  # only ESTOP works without a checksum
+        self.stats.frames += 1
+        self.last_rx = t
+        if item.id == protocol.UNSOLICITED_ID:
+            return [encode(0, "ER", int(Err.SYNTAX), Err.SYNTAX.name, "id-0-is-the-firmware's")]
+        handler = self._handlers.get(item.verb)
+        try:
+            if handler is None:
+                raise _Refused(Err.UNKNOWN, item.verb)
+            return [encode(item.id, "OK", *handler(list(item.args), t))]
+        except _Refused as refusal:
+            return [encode(item.id, "ER", int(refusal.code), refusal.code.name, *refusal.detail)]
+
+    def _bad(self, reason: str) -> list[bytes]:
+        self.stats.bad_frames += 1
+        return [encode(0, "ER", int(Err.BADFRAME), Err.BADFRAME.name, reason)]
+
+    # -- timed behaviour ---------------------------------------------------------------
+    def advance(self, t: float) -> list[bytes]:
+        """Run the watchdog, stall detection and telemetry up to time t; their frames."""
+        out = []
+        while True:
+            armed = math.isfinite(self.last_rx) and "WDOG" not in self.latches
+            watchdog = self.last_rx + self.config.watchdog if armed else math.inf
+            stall = self.motion.stall_detected_at(self.config.stall_time)
+            due = min(watchdog, stall, self.next_telemetry)
+            if due > t:
+                return out
+            if due == watchdog:
+                out += self._watchdog_trip(due)
+            elif due == stall:
+                out += self._stall(due)
+            else:
+                out += self._telemetry(due, t)
+
+    def _watchdog_trip(self, t: float) -> list[bytes]:
+        self.latches.add("WDOG")
+        self.motion.hold(t)
+        if self.config.watchdog_action == "release" and self.robot.edge_kind == "spool":
+            self.motion.set_targets(t, self._hi)  # unpowered spools pay their strings out
+        return [encode(0, "EV", "WDOG", f"t={self.ms(t)}", f"quiet={self.ms(t) - self.ms(self.last_rx)}",
+                       f"action={self.config.watchdog_action}")]
+
+    def _stall(self, t: float) -> list[bytes]:
+        jammed = self.motion.jammed(t)
+        self.faults |= jammed
+        self.latches.add("FAULT")
+        self.motion.hold(t)
+        return [encode(0, "EV", "STALL", f"t={self.ms(t)}", f"ch={int(np.flatnonzero(jammed)[0])}",
+                       f"flt={protocol.mask_to_hex(self.faults)}")]
+
+    def _telemetry(self, due: float, t: float) -> list[bytes]:
+        behind = math.floor((t - due) / self.telemetry_period)  # a late firmware sends one, not a backlog
+        self.next_telemetry = due + (behind + 1) * self.telemetry_period
+        now = due + behind * self.telemetry_period
+        return [encode(0, "TEL", f"t={self.ms(now)}", f"st={self._state(now)}",
+                       f"mv={protocol.mask_to_hex(self.motion.driven(now))}", *self._positions(now))]
+
+    # -- state -------------------------------------------------------------------------
+    def _state(self, t: float) -> str:
+        for latch in protocol.LATCHES:
+            if latch in self.latches:
+                return latch
+        return "MOVING" if self.motion.driven(t).any() else "READY"
+
+    def _refuse_if_latched(self) -> None:
+        for latch, code in protocol.LATCHES.items():
+            if latch in self.latches:
+                raise _Refused(code, "CLEAR-first")
+
+    def true_d(self, t: float) -> np.ndarray:
+        """The actuators' true lengths now, m (what the twin relaxes with)."""
+        return self._zero + self._scale * self.motion.positions(t)
+
+    def _positions(self, t: float) -> list[str]:
+        units = self.motion.positions(t)
+        if self.robot.edge_kind == "linear-actuator" and self.config.position_noise:
+            units = units + self.rng.normal(0.0, self.config.position_noise * 1e6, units.shape)
+        return [str(int(round(u))) for u in np.clip(units, self._lo, self._hi)]
+
+    # -- commands (each returns the OK reply's arguments or raises _Refused) -------------
+    def _hello(self, args, t):
+        _count(args, 0)
+        return [f"proto={protocol.PROTOCOL_VERSION}", f"robot={self.robot.name}", f"ch={len(self.channels)}",
+                f"fw={FIRMWARE}", f"sn={self.serial}", f"boot={self.boot}",
+                f"wd={round(self.config.watchdog * 1000)}", f"wdmode={self.config.watchdog_action}",
+                f"maxlen={protocol.MAX_FRAME}"]
+
+    def _chan(self, args, t):
+        _count(args, 1)
+        return self.channels[self._channel(args[0])].to_fields()
+
+    def _channel(self, text: str) -> int:
+        i = _int(text)
+        if not 0 <= i < len(self.channels):
+            raise _Refused(Err.CHANNEL, f"ch={i}", f"channels=0..{len(self.channels) - 1}")
+        return i
+
+    def _set(self, args, t):
+        _count(args, 2)
+        self._refuse_if_latched()
+        i, value = self._channel(args[0]), _int(args[1])
+        self._check_range(i, value)
+        targets = self.motion.target.copy()
+        targets[i] = value
+        self._move(t, targets)
+        return []
+
+    def _setall(self, args, t):
+        _count(args, len(self.channels))
+        self._refuse_if_latched()
+        values = [_int(a) for a in args]
+        for i, value in enumerate(values):
+            self._check_range(i, value)
+        self._move(t, values)
+        return []
+
+    def _check_range(self, i: int, value: int) -> None:
+        if not self._lo[i] <= value <= self._hi[i]:
+            self.stats.range_refused += 1
+            raise _Refused(Err.RANGE, f"ch={i}", f"value={value}", f"min={self._lo[i]}", f"max={self._hi[i]}")
+
+    def _move(self, t, targets) -> None:
+        self.stats.motion_commands += 1
+        self.motion.set_targets(t, targets)
+
+    def _hold(self, args, t):
+        _count(args, 0)
+        self.motion.hold(t)
+        return []
+
+    def _pos(self, args, t):
+        _count(args, 0)
+        return [f"t={self.ms(t)}", *self._positions(t)]
+
+    def _len(self, args, t):
+        _count(args, 0)
+        if self.config.sensors == "none":
+            return [f"t={self.ms(t)}", *([protocol.NO_VALUE] * len(self.channels))]
+        lengths = self.twin.sensed_lengths(self.true_d(t))
+        return [f"t={self.ms(t)}", *(str(int(round(v * 1e6))) for v in lengths)]
+
+    def _cur(self, args, t):
+        _count(args, 0)
+        currents = self.twin.motor_currents(self.true_d(t), self.motion.driven(t), self.motion.jammed(t))
+        return [f"t={self.ms(t)}", *(str(int(round(c))) for c in currents)]
+
+    def _stat(self, args, t):
+        _count(args, 0)
+        latched = ",".join(latch for latch in protocol.LATCHES if latch in self.latches) or protocol.NO_VALUE
+        return [f"t={self.ms(t)}", f"st={self._state(t)}", f"latch={latched}",
+                f"mv={protocol.mask_to_hex(self.motion.driven(t))}", f"flt={protocol.mask_to_hex(self.faults)}",
+                f"boot={self.boot}", f"bad={self.stats.bad_frames}"]
+
+    def _ping(self, args, t):
+        return []
+
+    def _estop(self, args, t):
+        self.latches.add("ESTOP")
+        self.motion.hold(t)
+        return []
+
+    def _clear(self, args, t):
+        _count(args, 0)
+        self.latches.clear()
+        self.faults[:] = False
+        return []
+
+    def _telem(self, args, t):
+        _count(args, 1)
+        period_ms = _int(args[0])
+        if period_ms and not protocol.TELEMETRY_MIN_MS <= period_ms <= protocol.TELEMETRY_MAX_MS:
+            raise _Refused(Err.RANGE, f"value={period_ms}", f"min={protocol.TELEMETRY_MIN_MS}",
+                           f"max={protocol.TELEMETRY_MAX_MS}")
+        self.telemetry_period = period_ms / 1000.0
+        self.next_telemetry = t + self.telemetry_period if period_ms else math.inf
+        return []
+
+
+def _count(args, n: int) -> None:
+    if len(args) != n:
+        raise _Refused(Err.SYNTAX, f"expected-{n}-arguments", f"got-{len(args)}")
+
+
+def _int(text: str) -> int:
+    if not _INTEGER.match(text):
+        raise _Refused(Err.SYNTAX, f"not-an-integer:{text[:16]}")
+    return int(text)

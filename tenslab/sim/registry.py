@@ -1,0 +1,44 @@
+"""The simulated robots of this process, one per sim:// URL.
+
+Opening a URL again reaches the robot it reached before (the firmware kept running, as a
+real one does while its cable is out); `discard` forgets one, `discard_all` every one.
+"""
+
+from __future__ import annotations
+
+import threading
+import urllib.parse
+
+from .config import parse_url
+from .hub import SimRobot
+
+_SIMS: dict[str, SimRobot] = {}
+_LOCK = threading.Lock()
+
+
+def _key(url: str) -> str:
+    parts = urllib.parse.urlsplit(url)
+    query = sorted(urllib.parse.parse_qsl(parts.query, keep_blank_values=True))
+    return f"sim://{parts.netloc or parts.path}?{urllib.parse.urlencode(query)}"
+
+
+def attach(url: str) -> SimRobot:
+    """The simulated robot of a sim:// URL, started on first use; TenslabError for a bad URL."""
+    key = _key(url)
+    with _LOCK:
+        sim = _SIMS.get(key)
+        if sim is None:
+            from ..robots import load_robot
+            robot_name, config = parse_url(url)
+            sim = _SIMS[key] = SimRobot(load_robot(robot_name), config)
+        return sim
+
+
+def discard(url: str) -> None:
+    with _LOCK:
+        _SIMS.pop(_key(url), None)
+
+
+def discard_all() -> None:
+    with _LOCK:
+        _SIMS.clear()
