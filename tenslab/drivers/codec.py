@@ -13,6 +13,7 @@ calls for the link and the firmware.
 
 from __future__ import annotations
 
+import binascii
 import dataclasses
 import re
 
@@ -56,25 +57,9 @@ class BadFrame:
     data: bytes
 
 
-def _crc_table() -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else crc << 1
-        table.append(crc & 0xFFFF)
-    return tuple(table)
-
-
-_TABLE = _crc_table()
-
-
 def crc16(data: bytes) -> int:
     """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, not reflected; crc16(b"123456789") == 0x29B1."""
-    crc = 0xFFFF
-    for byte in data:
-        crc = ((crc << 8) & 0xFFFF) ^ _TABLE[(crc >> 8) ^ byte]
-    return crc
+    return binascii.crc_hqx(data, 0xFFFF)  # the standard library's C implementation of exactly this CRC
 
 
 def encode(frame_id: int, verb: str, *args) -> bytes:

@@ -157,11 +157,13 @@ class RobotDriver:
         speed = min(ramp_speed, min(e.speed_m_s for e in self.edges))
         distance = float(np.max(np.abs(target - start)))
         steps = max(1, math.ceil(distance / (speed * self.ramp_interval)))
-        t0 = time.monotonic()
         for k in range(1, steps + 1):
+            sent = time.monotonic()
             self.set_all(start + (target - start) * (k / steps))
             self._guard()
-            pause = t0 + k * self.ramp_interval - time.monotonic()
+            # pace from this step, never catch up: after a late step the next one still waits a
+            # whole interval, so no edge ever goes faster than ramp_speed on average
+            pause = sent + self.ramp_interval - time.monotonic()
             if k < steps and pause > 0:
                 time.sleep(pause)
         if wait:

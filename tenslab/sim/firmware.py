@@ -10,6 +10,7 @@ seldom the firmware is called.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 import re
@@ -86,6 +87,7 @@ class Firmware:
                              [ch.speed for ch in self.channels], t)
         self._lo = np.array([ch.lo for ch in self.channels])
         self._hi = np.array([ch.hi for ch in self.channels])
+        self.motion_log = collections.deque(maxlen=10_000)  # (t, targets) of every accepted SET / SETALL
         self.boot = 0
         self.latches: set[str] = set()
         self.faults = np.zeros(robot.n_edges, bool)  # channels whose stall latched FAULT
@@ -189,7 +191,7 @@ class Firmware:
                        f"flt={protocol.mask_to_hex(self.faults)}")]
 
     def _telemetry(self, due: float, t: float) -> list[bytes]:
-        behind = math.floor((t - due) / self.telemetry_period)  # a late firmware sends one, not a backlog
+        behind = math.floor((t - due) / self.telemetry_period + 1e-9)  # a late firmware sends one, not a backlog
         self.next_telemetry = due + (behind + 1) * self.telemetry_period
         now = due + behind * self.telemetry_period
         return [encode(0, "TEL", f"t={self.ms(now)}", f"st={self._state(now)}",
@@ -261,6 +263,7 @@ class Firmware:
 
     def _move(self, t, targets) -> None:
         self.stats.motion_commands += 1
+        self.motion_log.append((t, np.array(targets, dtype=int)))
         self.motion.set_targets(t, targets)
 
     def _hold(self, args, t):

@@ -215,6 +215,14 @@ class SimRobot:
             self._send(self.firmware.jam(channel, now, jammed), now)
             self._cond.notify_all()
 
+    def noise_to_host(self, data: bytes) -> None:
+        """Bytes on the line towards the host that no firmware sent (noise, a half frame)."""
+        with self._cond:
+            now = self.clock()
+            self._pump(now)
+            self._queue.append((max(now, self._queue[-1][0]) if self._queue else now, bytes(data)))
+            self._cond.notify_all()
+
     def true_d(self) -> np.ndarray:
         """The actuators' true lengths now, m."""
         with self._cond:
