@@ -81,7 +81,7 @@ def test_split_resynchronises_after_garbage_and_broken_frames():
     frames = [i for i in items if isinstance(i, Frame)]
     bad = [i for i in items if isinstance(i, BadFrame)]
     assert [f.id for f in frames] == [1, 4, 5]
-    assert [b.reason for b in bad] == ["crc", "interrupted"]
+    assert [b.reason for b in bad] == ["garbage", "crc", "interrupted"]
     assert tail == b"$6 HEL"
     assert garbage == len(b"noise\xff\x00")
 
@@ -151,3 +151,17 @@ def test_a_corrupted_byte_never_yields_a_frame_that_was_not_sent(sent, data):
     for item in split(bytes(stream))[0]:
         if isinstance(item, Frame):
             assert item in sent  # CRC-16 catches every error within 16 bits
+
+
+def test_garbage_arriving_in_pieces_is_one_damaged_line():
+    """A frame whose "$" was damaged arrives byte by byte over a socket: one report, not one a byte."""
+    decoder, items = Decoder(), []
+    for byte in b"#5 OK t=1 2 3*ABCD\n":
+        items += decoder.feed(bytes([byte]))
+    assert items == [BadFrame("garbage", b"#5 OK t=1 2 3*ABCD")]
+    assert decoder.feed(encode(6, "OK")) == [Frame(6, "OK")]
+
+
+def test_a_frame_whose_end_of_line_was_damaged_is_rejected_without_waiting():
+    items, tail, _ = split(encode(6, "OK").replace(b"\n", b"\x0b"))
+    assert [type(i) for i in items] == [BadFrame] and tail == b""

@@ -122,25 +122,42 @@ def decode(line: bytes, *, allow_unchecked: bool = False) -> Frame:
     return Frame(int(frame_id), verb, tuple(tokens[2:]), checked)
 
 
-def _garbage(data: bytes) -> int:
-    return len(data) - data.count(b"\r") - data.count(b"\n")
+def _skip(items: list, run: bytes) -> int:
+    """Bytes outside any frame: a "garbage" BadFrame if there is more than ends of line; their count."""
+    n = len(run) - run.count(b"\r") - run.count(b"\n")
+    if n:
+        items.append(BadFrame("garbage", run.strip(b"\r\n")[:64]))
+    return n
 
 
 def split(buffer: bytes, *, allow_unchecked: bool = False) -> tuple[list, bytes, int]:
     """Cut a byte stream into frames: (items, tail, garbage).
 
-    items: `Frame`s and `BadFrame`s in stream order; tail: an unfinished frame to prepend
-    to the next bytes; garbage: how many bytes outside any frame were skipped (ends of line
-    not counted). An overlong unfinished frame is rejected at once rather than kept.
+    items: `Frame`s and `BadFrame`s in stream order (a run of bytes outside any frame is one
+    BadFrame "garbage", reported once its line has ended: most often a frame whose "$" was
+    damaged); tail: an unfinished line to prepend to the next bytes; garbage: how many bytes
+    outside any frame were skipped (ends of line not counted). An unfinished line is
+    rejected as soon as it is known to be bad or too long.
     """
     items, garbage, i = [], 0, 0
     while True:
         start = buffer.find(b"$", i)
         if start < 0:
-            return items, b"", garbage + _garbage(buffer[i:])
-        garbage += _garbage(buffer[i:start])
+            rest = buffer[i:]
+            done = max(rest.rfind(b"\n"), rest.rfind(b"\r")) + 1  # garbage waits for its end of line ...
+            if len(rest) - done + len(_EOL) > MAX_FRAME:
+                done = len(rest)  # ... unless it is too long to be a line
+            return items, rest[done:], garbage + _skip(items, rest[:done])
+        garbage += _skip(items, buffer[i:start])
         end = _END.search(buffer, start + 1)
         if end is None:
+            star = buffer.find(b"*", start + 1)
+            if star >= 0 and len(buffer) - star > 5:
+                # a frame ends 4 hex digits after its "*": its end of line was damaged, reject it
+                # (with the byte that should have ended it) now rather than wait for the next one
+                items.append(BadFrame("checksum-format", buffer[start:star + 6][:64]))
+                i = star + 6
+                continue
             if len(buffer) - start + len(_EOL) > MAX_FRAME:
                 items.append(BadFrame("too-long", buffer[start:start + 64]))
                 return items, b"", garbage

@@ -44,7 +44,7 @@ class LinkStats:
     retries: int = 0
     timeouts: int = 0  # attempts that waited out their timeout
     naks: int = 0  # attempts cut short by a damaged frame
-    bad_frames: int = 0  # damaged frames received (checksum, framing, length)
+    bad_frames: int = 0  # damaged frames (checksum, framing, length) and runs of garbage received
     garbage_bytes: int = 0  # bytes outside any frame
     stale_replies: int = 0  # replies to an id no longer waited for
     unsolicited: int = 0  # id-0 frames (telemetry, events)

@@ -115,10 +115,13 @@ class RobotDriver:
         hello = self.link.request("HELLO").fields
         try:
             n = int(hello["ch"])
-            channels = tuple(ChannelInfo.from_fields(self.link.request("CHAN", i).fields) for i in range(n))
+        except (KeyError, ValueError):
+            raise DriverError(f"malformed HELLO reply {hello}: no channel count") from None
+        channels = tuple(ChannelInfo.from_fields(self.link.request("CHAN", i).fields) for i in range(n))
+        try:
             return Handshake(int(hello["proto"]), hello["robot"], hello["fw"], hello["sn"], int(hello["boot"]),
                              int(hello["wd"]) / 1000.0, hello["wdmode"], int(hello["maxlen"]), channels)
-        except (KeyError, ValueError) as exc:
+        except (KeyError, ValueError) as exc:  # (only the parsing above: no request in here)
             raise DriverError(f"malformed HELLO reply {hello}: {exc}") from None
 
     def _check_robot(self) -> None:
