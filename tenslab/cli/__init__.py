@@ -41,6 +41,8 @@ def main():
 
 def _register():
     from . import relax_cmd  # noqa: F401  (each module adds its commands to `main`)
+    from . import hardware_cmd  # noqa: F401
+    from . import sim_cmd  # noqa: F401
 
 
 _register()

@@ -88,6 +88,25 @@ class Measurement:
     status: Status
 
 
+def read_handshake(link: Link) -> Handshake:
+    """HELLO and every CHAN: what the firmware is (reads only; changes nothing)."""
+    hello = link.request("HELLO").fields
+    try:
+        n = int(hello["ch"])
+    except (KeyError, ValueError):
+        raise DriverError(f"malformed HELLO reply {hello}: no channel count") from None
+    channels = tuple(ChannelInfo.from_fields(link.request("CHAN", i).fields) for i in range(n))
+    try:
+        return Handshake(int(hello["proto"]), hello["robot"], hello["fw"], hello["sn"], int(hello["boot"]),
+                         int(hello["wd"]) / 1000.0, hello["wdmode"], int(hello["maxlen"]), channels)
+    except (KeyError, ValueError) as exc:  # (only the parsing: no request in here)
+        raise DriverError(f"malformed HELLO reply {hello}: {exc}") from None
+
+
+def read_status(link: Link, n_channels: int) -> Status:
+    return Status.from_fields(link.request("STAT").fields, n_channels)
+
+
 class RobotDriver:
     """Drive a robot over a `Link`: handshake, validated ramped commands, measurements."""
 
@@ -99,7 +118,7 @@ class RobotDriver:
         emergency stop is never cleared here."""
         from ..robots import load_robot
         self.link = link
-        self.handshake = self._handshake()
+        self.handshake = read_handshake(link)
         self.robot = load_robot(robot or self.handshake.robot) if robot is None or isinstance(robot, str) else robot
         self._check_robot()
         calibrations = dict(enumerate(calibrations)) if isinstance(calibrations, (list, tuple)) else (calibrations or {})
@@ -110,19 +129,6 @@ class RobotDriver:
         self.ramp_interval = ramp_interval
         if clear_reset and self.status().latches == ("RESET",):
             self.clear()
-
-    def _handshake(self) -> Handshake:
-        hello = self.link.request("HELLO").fields
-        try:
-            n = int(hello["ch"])
-        except (KeyError, ValueError):
-            raise DriverError(f"malformed HELLO reply {hello}: no channel count") from None
-        channels = tuple(ChannelInfo.from_fields(self.link.request("CHAN", i).fields) for i in range(n))
-        try:
-            return Handshake(int(hello["proto"]), hello["robot"], hello["fw"], hello["sn"], int(hello["boot"]),
-                             int(hello["wd"]) / 1000.0, hello["wdmode"], int(hello["maxlen"]), channels)
-        except (KeyError, ValueError) as exc:  # (only the parsing above: no request in here)
-            raise DriverError(f"malformed HELLO reply {hello}: {exc}") from None
 
     def _check_robot(self) -> None:
         robot, hs = self.robot, self.handshake
@@ -155,8 +161,7 @@ class RobotDriver:
             raise DriverError(f"ramp_speed must be > 0 m/s, not {ramp_speed}")
         target = np.asarray(d, dtype=float)
         self.units(target)  # every length is checked before anything is sent
-        lo, hi = np.array([e.range_m for e in self.edges]).T
-        start = np.clip(self.positions(), lo, hi)
+        start = self.present_actuation()
         speed = min(ramp_speed, min(e.speed_m_s for e in self.edges))
         distance = float(np.max(np.abs(target - start)))
         steps = max(1, math.ceil(distance / (speed * self.ramp_interval)))
@@ -234,8 +239,14 @@ class RobotDriver:
         units = self._reading("POS")[1]
         return np.array([e.to_metres(u) for e, u in zip(self.edges, units)])
 
+    def present_actuation(self) -> np.ndarray:
+        """Where the actuators are, m, within their ranges (sensor noise can read just outside):
+        the start of a ramp, or a vector to change a few edges of."""
+        lo, hi = np.array([e.range_m for e in self.edges]).T
+        return np.clip(self.positions(), lo, hi)
+
     def status(self) -> Status:
-        return Status.from_fields(self.link.request("STAT").fields, len(self.edges))
+        return read_status(self.link, len(self.edges))
 
     def measure(self) -> Measurement:
         """Positions, edge lengths, motor currents and tensions, and the status, in one call."""

@@ -1,0 +1,147 @@
+"""`tenslab ports`, `probe`, `move`, `estop`: talking to a robot (or the simulated one) over a port.
+
+A port is anything pyserial opens: a device (/dev/ttyACM0, COM3), socket://127.0.0.1:7777
+(`tenslab sim serve`), or sim://six-rod?seed=1 (a simulated robot inside this command).
+"""
+
+from __future__ import annotations
+
+import click
+
+from . import common
+from . import main
+
+PORT_HELP = "The robot's port: a device (/dev/ttyACM0), socket://127.0.0.1:7777 or sim://six-rod."
+
+
+def port_option(f):
+    f = click.option("--timeout", type=float, default=0.25, show_default=True,
+                     help="Seconds to wait for each reply before trying again.")(f)
+    return click.option("--port", "url", required=True, metavar="URL", help=PORT_HELP)(f)
+
+
+@main.command()
+@common.json_option
+def ports(as_json):
+    """List this machine's serial ports."""
+    from ..drivers import list_ports
+
+    found = list_ports()
+    if as_json:
+        common.emit_json({"ports": found})
+        return
+    for p in found:
+        click.echo(f"{p['device']:<20} {p['description']:<40} {p['hwid']}")
+    if not found:
+        click.echo("no serial ports found")
+    click.echo("also: sim://six-rod?seed=1 (a simulated robot in-process), "
+               "socket://127.0.0.1:7777 (tenslab sim serve --port 7777)")
+
+
+@main.command()
+@port_option
+@common.json_option
+def probe(url, timeout, as_json):
+    """Handshake with the firmware and show its channels and status (changes nothing).
+
+    \b
+    Example:
+      tenslab probe --port sim://six-rod
+    """
+    from ..drivers import Link
+    from ..drivers.edges import edge_for
+    from ..drivers.robot import read_handshake, read_status
+
+    with Link.open(url, timeout=timeout, heartbeat=False) as link:
+        hs = read_handshake(link)
+        status = read_status(link, hs.n_channels)
+        units = [int(v) for v in link.request("POS").values]
+    positions = [edge_for(ch).to_metres(u) for ch, u in zip(hs.channels, units)]  # nominal calibration
+    if as_json:
+        common.emit_json({"port": url, "handshake": hs.as_dict(), "positions_m": positions,
+                          "status": {"state": status.state, "latches": list(status.latches),
+                                     "moving": status.moving.tolist(), "faults": status.faults.tolist(),
+                                     "boot": status.boot, "bad_frames": status.bad_frames}})
+        return
+    click.echo(f"port      {url}")
+    click.echo(f"robot     {hs.robot} ({hs.n_channels} channels), protocol {hs.protocol}")
+    click.echo(f"firmware  {hs.firmware}, serial {hs.serial}, boot {hs.boot}")
+    click.echo(f"watchdog  {hs.watchdog_s * 1000:.0f} ms ({hs.watchdog_action})")
+    click.echo(f"status    {status.state}; latched: {', '.join(status.latches) or 'none'}; "
+               f"moving: {_channels(status.moving)}; stalled: {_channels(status.faults)}; "
+               f"bad frames: {status.bad_frames}")
+    click.echo(f"{'ch':>3} {'edge':>6} {'kind':>5} {'min':>8} {'max':>8} {'unit':>4} {'speed/s':>8} "
+               f"{'position':>8} {'cm':>7}  length sensor")
+    for ch, u, m in zip(hs.channels, units, positions):
+        click.echo(f"{ch.index:>3} {ch.edge or '-':>6} {ch.kind:>5} {ch.lo:>8} {ch.hi:>8} {ch.unit:>4} "
+                   f"{ch.speed:>8} {u:>8} {m * 100:>7.2f}  {'yes' if ch.length_sensor else 'no'}")
+
+
+def _channels(mask) -> str:
+    picked = [str(i) for i, flag in enumerate(mask) if flag]
+    return ",".join(picked) if picked else "none"
+
+
+@main.command()
+@port_option
+@common.robot_option(required=False)
+@common.numbering_option
+@click.option("--ramp-speed", type=float, default=1.0, show_default=True, metavar="CM/S",
+              help="Speed of the edge that moves most; the others keep in step.")
+@click.option("--no-wait", is_flag=True, help="Return once the ramp is sent, without waiting to settle.")
+@click.argument("lengths", nargs=-1, required=True, metavar="EDGE=CM...")
+@common.json_option
+def move(url, timeout, robot_name, numbering, ramp_speed, no_wait, lengths, as_json):
+    """Move edges to lengths in cm (the others stay), e.g. tenslab move --port URL 1-5=25 2-7=22.
+
+    Lengths are checked against each edge's range before anything is sent. Without --robot
+    the robot is the one the firmware names.
+    """
+    from ..drivers import connect
+
+    with connect(url, robot_name, timeout=timeout) as driver:
+        items = [part for item in lengths for part in item.replace(",", " ").split()]
+        targets = common.parse_assignments_cm(driver.robot, items, numbering, what="move")
+        d = driver.present_actuation()
+        for e, metres in targets.items():
+            d[e] = metres
+        driver.command(d, ramp_speed=ramp_speed / 100.0, wait=not no_wait)
+        m = driver.measure()
+    names = {e: driver.robot.edge_name(e, numbering) for e in targets}
+    if as_json:
+        common.emit_json({"port": url, "edges": {names[e]: {
+            "target_m": float(d[e]), "d_m": float(m.d[e]), "length_m": _number(m.edge_lengths[e]),
+            "tension_N": _number(m.tensions[e])} for e in targets}, "state": m.status.state})
+        return
+    click.echo(f"{'edge':>6} {'target cm':>9} {'now cm':>7} {'length cm':>9}")
+    for e in targets:
+        length = "-" if m.edge_lengths[e] != m.edge_lengths[e] else f"{m.edge_lengths[e] * 100:.2f}"
+        click.echo(f"{names[e]:>6} {d[e] * 100:>9.2f} {m.d[e] * 100:>7.2f} {length:>9}")
+    click.echo(f"state: {m.status.state}")
+
+
+def _number(x: float):
+    return None if x != x else float(x)  # NaN (no sensor) -> null
+
+
+@main.command()
+@port_option
+@click.option("--clear", is_flag=True, help="Clear the emergency stop (and every other latch) instead.")
+def estop(url, timeout, clear):
+    """Emergency stop: every actuator stops and motion is refused until cleared.
+
+    \b
+    Examples:
+      tenslab estop --port /dev/ttyACM0
+      tenslab estop --port /dev/ttyACM0 --clear
+    """
+    from ..drivers import Link
+    from ..drivers.robot import read_status
+
+    with Link.open(url, timeout=timeout, heartbeat=False) as link:
+        link.request("CLEAR" if clear else "ESTOP")
+        status = read_status(link, int(link.hello.get("ch", 0)))
+    if clear:
+        click.echo(f"cleared; state {status.state}")
+    else:
+        click.echo(f"emergency stop latched; state {status.state} (tenslab estop --port {url} --clear to go on)")
