@@ -278,7 +278,7 @@ class Link:
                 if generation != self._generation or self._closed:
                     return
             try:
-                data = port.read(max(1, port.in_waiting))
+                data = self._read_available(port)
             except Exception as exc:  # SerialException, OSError, or a port closed under us
                 self._mark_down(port, exc)
                 return
@@ -287,6 +287,21 @@ class Link:
                 items = decoder.feed(data)
                 self.stats.garbage_bytes += decoder.garbage_bytes - garbage
                 self._dispatch(items)
+
+    def _read_available(self, port) -> bytes:
+        """Wait up to the read timeout for a byte, then take whatever else has arrived.
+
+        (pyserial's socket:// reports in_waiting as 0 or 1, so `read(in_waiting)` would read a
+        reply byte by byte; a non-blocking read takes the rest in one call on every port type.)
+        """
+        data = port.read(1)
+        if data:
+            port.timeout = 0
+            try:
+                data += port.read(4 * protocol.MAX_FRAME)
+            finally:
+                port.timeout = self._read_timeout
+        return data
 
     def _dispatch(self, items) -> None:
         unsolicited = []
