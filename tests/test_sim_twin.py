@@ -50,8 +50,10 @@ def test_twin_relaxes_with_the_hidden_springs(six):
     d = six.d_neutral.copy()
     d[[0, 5, 17]] = [0.22, 0.25, 0.27]
     got = twin.equilibrium(d)
-    # reference: the solver on a robot built with the hidden springs, from its own cold start
-    reference = relax(six.with_springs(hidden.spring_k, hidden.spring_l0), d)[0]
+    # reference: the solver given the two cords of each edge in series (PAPER.md eq 10) by hand,
+    # from its own cold start
+    k1, k2 = hidden.spring_k.T
+    reference = relax(six, d, k_eff=k1 * k2 / (k1 + k2), l0_sum=hidden.spring_l0.sum(axis=1))[0]
     nominal = relax(six, d)[0]
     assert got.converged and reference.converged
     assert np.abs(got.lengths - reference.lengths).max() < 1e-5

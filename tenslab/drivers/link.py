@@ -235,8 +235,8 @@ class Link:
         else:
             raise LinkTimeout(f"no valid reply to HELLO after {1 + self.retries} attempts of {self.timeout:g} s: "
                               f"is a tenslab firmware (protocol v{protocol.PROTOCOL_VERSION}) on this port?")
-        if frame.verb != "OK":
-            raise _firmware_error("HELLO", frame)
+        if frame.verb != "OK":  # a LinkError, not a FirmwareError: the link cannot be used at all
+            raise LinkError(f"the firmware refused the handshake: {_firmware_error('HELLO', frame)}")
         fields = protocol.split_fields(frame.args)[1]
         if fields.get("proto") != str(protocol.PROTOCOL_VERSION):
             raise LinkError(f"the firmware speaks protocol {fields.get('proto')!r}; "

@@ -179,7 +179,7 @@ class Firmware:
         self.motion.hold(t)
         if self.config.watchdog_action == "release" and self.robot.edge_kind == "spool":
             self.motion.set_targets(t, self._hi)  # unpowered spools pay their strings out
-        return [encode(0, "EV", "WDOG", f"t={self.ms(t)}", f"quiet={self.ms(t) - self.ms(self.last_rx)}",
+        return [encode(0, "EV", "WDOG", f"t={self.ms(t)}", f"quiet={round((t - self.last_rx) * 1000)}",
                        f"action={self.config.watchdog_action}")]
 
     def _stall(self, t: float) -> list[bytes]:

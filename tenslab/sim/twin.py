@@ -52,14 +52,6 @@ class HiddenParameters:
     newton_per_mA: np.ndarray  # [E] tension per mA of motor current above the offset (spool)
     current_offset_mA: np.ndarray  # [E] motor current at zero tension (spool)
 
-    @property
-    def k_eff(self) -> np.ndarray:
-        return 1.0 / np.sum(1.0 / self.spring_k, axis=1)
-
-    @property
-    def l0_sum(self) -> np.ndarray:
-        return np.sum(self.spring_l0, axis=1)
-
     def calibration(self, channel: ChannelInfo):
         """The true calibration of a channel: what a perfect calibration would find."""
         e = channel.index
@@ -94,6 +86,7 @@ class Twin:
     def __init__(self, robot, hidden: HiddenParameters, rng: np.random.Generator, *,
                  length_noise_m: float = 1e-3, current_noise_mA: float = 2.0, start=None):
         self.robot, self.hidden, self.rng = robot, hidden, rng
+        self.true_robot = robot.with_springs(hidden.spring_k, hidden.spring_l0, name_suffix=" (true springs)")
         self.length_noise_m, self.current_noise_mA = length_noise_m, current_noise_mA
         self._x = robot.initial_positions if start is None else start
         self._d: np.ndarray | None = None
@@ -105,7 +98,7 @@ class Twin:
         """The RelaxResult for true lengths d_true (cached while d_true does not change)."""
         d_true = np.asarray(d_true, float)
         if self._d is None or not np.array_equal(d_true, self._d):
-            result = relax(self.robot, d_true, self._x, k_eff=self.hidden.k_eff, l0_sum=self.hidden.l0_sum)[0]
+            result = relax(self.true_robot, d_true, self._x)[0]
             self.relaxations += 1
             if result.converged:
                 self._x = result.positions  # warm start the next relaxation
