@@ -33,7 +33,7 @@ def serve(robot_name, tcp_port, pty, seed, speed, watchdog, corrupt, drop, lenie
     \b
     Examples:
       tenslab sim serve --robot six-rod --port 7777     # then: tenslab probe --port socket://127.0.0.1:7777
-      tenslab sim serve --robot twelve-rod --pty --lenient
+      tenslab sim serve --robot twelve-rod --pty --lenient --watchdog 600   # typing by hand
     """
     from ..errors import TenslabError
     from ..sim import SimConfig, SimRobot
@@ -55,7 +55,8 @@ def serve(robot_name, tcp_port, pty, seed, speed, watchdog, corrupt, drop, lenie
     firmware = simulated.firmware
     click.echo(f"simulated {robot.name} (serial {firmware.serial}) on {where}", err=True)
     click.echo(f"  tenslab probe --port {where}" if not pty else
-               f"  python -m serial.tools.miniterm --eol LF {where}   (type: $1 ESTOP)", err=True)
+               f"  python -m serial.tools.miniterm --eol LF {where}   (type: $1 ESTOP; the watchdog trips "
+               f"{watchdog:g} s after the last frame)", err=True)
     try:
         server.serve_forever()
     except KeyboardInterrupt:

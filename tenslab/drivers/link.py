@@ -93,7 +93,7 @@ class Link:
         self._read_timeout = read_timeout
         self.stats = LinkStats()
         self.hello: dict = {}
-        self.boot: int | None = None
+        self.boot: str | None = None  # the firmware's boot number, as it said it
         self.telemetry: tuple[float, Frame] | None = None  # (host time, latest TEL frame)
         self.events: list[tuple[float, Frame]] = []  # unsolicited frames other than TEL, latest last
         self.listeners: list = []  # callables(frame) run on the reader thread for id-0 frames

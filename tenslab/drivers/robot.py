@@ -119,7 +119,8 @@ class RobotDriver:
         from ..robots import load_robot
         self.link = link
         self.handshake = read_handshake(link)
-        self.robot = load_robot(robot or self.handshake.robot) if robot is None or isinstance(robot, str) else robot
+        robot = self.handshake.robot if robot is None else robot
+        self.robot = load_robot(robot) if isinstance(robot, str) else robot
         self._check_robot()
         calibrations = dict(enumerate(calibrations)) if isinstance(calibrations, (list, tuple)) else (calibrations or {})
         extra = {} if max_tension_N is None else {"max_tension_N": max_tension_N}
