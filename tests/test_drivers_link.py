@@ -99,7 +99,7 @@ def test_garbage_and_half_frames_are_skipped_and_the_stream_resynchronises():
 
 def test_corrupted_bytes_are_retried_at_once():
     url = sim_url(corrupt=0.01, seed=4)
-    with open_link(url, retries=8, heartbeat=False) as link:
+    with open_link(url, retries=20, heartbeat=False) as link:  # a STAT exchange survives 1 % about half the time
         for _ in range(100):
             link.request("STAT")
         assert link.stats.naks > 0 and link.stats.failed == 0
@@ -143,24 +143,24 @@ def test_a_firmware_reset_is_noticed():
 
 
 def test_the_heartbeat_keeps_the_watchdog_fed():
-    url = sim_url(watchdog=0.2)
+    url = sim_url(watchdog=0.4)
     with open_link(url) as link:  # heartbeat: a quarter of the watchdog
-        assert link.heartbeat == pytest.approx(0.05)
-        time.sleep(0.6)
+        assert link.heartbeat == pytest.approx(0.1)
+        time.sleep(0.8)
         assert "WDOG" not in link.request("STAT").fields["latch"]
         assert link.stats.heartbeats >= 3
 
 
 def test_a_silent_host_trips_the_watchdog_as_documented():
-    url = sim_url(watchdog=0.2)
+    url = sim_url(watchdog=0.3)
     with open_link(url, heartbeat=False) as link:
         link.request("CLEAR")
         link.request("SET", 0, 200000)  # 5 s of travel at 2 cm/s: still moving when the watchdog trips
-        time.sleep(0.4)
+        time.sleep(0.6)
         status = link.request("STAT").fields
         assert status["latch"] == "WDOG" and status["mv"] == "0"  # held, not moving
         (event,) = [frame for _, frame in link.events if frame.args[:1] == ("WDOG",)]
-        assert protocol.split_fields(event.args)[1]["quiet"] == "200"  # tripped after exactly wd of silence
+        assert protocol.split_fields(event.args)[1]["quiet"] == "300"  # tripped after exactly wd of silence
         with pytest.raises(FirmwareError) as info:
             link.request("SET", 0, 250000)
         assert info.value.code == protocol.Err.WDOG

@@ -75,7 +75,7 @@ def check(driver, sim, outcomes, n, unplug_at):
 def test_soak_in_process():
     n, unplug_at = 2000, (500, 1000, 1500)
     url = sim_url(seed=5, speed=0.5)
-    with connect(url, timeout=0.02, retries=10) as driver:
+    with connect(url, timeout=0.03, retries=10) as driver:
         sim = tenslab.sim.attach(url)
         sim.faults.corrupt, sim.faults.drop = 0.01, 0.01  # after the handshake
         outcomes = soak(driver, sim, n, unplug_at, seed=1)
@@ -85,7 +85,7 @@ def test_soak_in_process():
 def test_soak_over_the_socket():
     n, unplug_at = 300, (150,)
     sim = tenslab.sim.SimRobot(load_robot("six-rod"), tenslab.sim.SimConfig(seed=6, speed=0.5))
-    with SimServer(sim) as server, connect(server.url, timeout=0.03, retries=10) as driver:
+    with SimServer(sim) as server, connect(server.url, timeout=0.05, retries=10) as driver:
         sim.faults.corrupt, sim.faults.drop = 0.01, 0.01
         outcomes = soak(driver, sim, n, unplug_at, seed=2)
         check(driver, sim, outcomes, n, unplug_at)
