@@ -77,7 +77,7 @@ class Firmware:
         self.twin = Twin(robot, self.hidden, self.rng, length_noise_m=config.noise,
                          current_noise_mA=config.current_noise, start=start)
         true = [self.hidden.calibration(ch) for ch in self.channels]
-        nominal = [edge_for(ch) for ch in self.channels]
+        nominal = [edge_for(ch, limits=(robot.d_min[e], robot.d_max[e])) for e, ch in enumerate(self.channels)]
         # true d = scale * units + zero (both calibrations are affine in the units)
         self._scale = np.array([c.metres(1.0) - c.metres(0.0) for c in true])
         self._zero = np.array([c.metres(0.0) for c in true])
@@ -85,6 +85,9 @@ class Firmware:
         self.stats = FirmwareStats()
         self.motion = Motion([edge.to_units(robot.d_neutral[i]) for i, edge in enumerate(nominal)],
                              [ch.speed for ch in self.channels], t)
+        # the shape at power-on: relaxing now also compiles the solver before any host is
+        # waiting (a first compile takes seconds, in which the watchdog would see silence)
+        self.twin.equilibrium(self.true_d(t))
         self._lo = np.array([ch.lo for ch in self.channels])
         self._hi = np.array([ch.hi for ch in self.channels])
         self.motion_log = collections.deque(maxlen=10_000)  # (t, targets) of every accepted SET / SETALL
