@@ -42,6 +42,7 @@ def test_spool_edge_converts_length_to_counts_through_radius_and_zero():
     per_count = 2 * np.pi * 0.010 / 4096
     assert edge.to_units(0.12) == round(0.04 / per_count)
     assert edge.to_metres(4096) == pytest.approx(0.08 + 2 * np.pi * 0.010)  # one turn of string
+    assert edge.calibration.angle_rad(1024) == pytest.approx(np.pi / 2)
     assert edge.range_m[0] == pytest.approx(0.08) and edge.range_m[1] == pytest.approx(0.16, abs=per_count)
 
 

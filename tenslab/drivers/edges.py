@@ -146,6 +146,10 @@ class SpoolCalibration:
     def metres(self, counts: float) -> float:
         return self.zero_m + self.metres_per_count * counts
 
+    def angle_rad(self, counts: float) -> float:
+        """The spool's angle from its zero: the string paid out is radius x angle."""
+        return 2.0 * math.pi * counts / self.counts_per_rev
+
     def units(self, metres: float) -> float:
         return (metres - self.zero_m) / self.metres_per_count
 
