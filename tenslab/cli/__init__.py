@@ -40,7 +40,8 @@ def main():
 
 
 def _register():
-    from . import policy_cmd, relax_cmd, search_cmd  # noqa: F401  (each module adds its commands to `main`)
+    # each module adds its commands to `main`
+    from . import hardware_cmd, policy_cmd, relax_cmd, search_cmd, sim_cmd  # noqa: F401
 
 
 _register()
