@@ -24,16 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-
-def median_time(fn, repeats, warm=True):
-    if warm:
-        fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+sys.path.insert(0, str(Path(__file__).parent))
+from solver import median_time  # noqa: E402  (one timing helper for the benchmarks: warm once, then median)
 
 
 def main():
