@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 
 import numpy as np
 from scipy.optimize import brentq
@@ -24,18 +23,9 @@ from tenslab.policies.heuristic import candidates, evaluate
 from tenslab.policies.replay import replay
 from tenslab.relax import relax
 from tenslab.relax.scene import Scene, place_on
+from timing import median_time
 
 STANDING = Scene(gravity=True, ground=True)
-
-
-def median_time(fn, repeats):
-    fn()
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t0)
-    return float(np.median(out))
 
 
 def standing(policy, d, base, x0=None):

@@ -24,18 +24,9 @@ from tenslab.relax import relax
 from tenslab.relax.literal import relax_literal
 from tenslab.relax.reference import relax_reference
 from tenslab.robots import load_robot
+from timing import median_time
 
 TOLERANCES = (1e-3, 1e-6, 1e-9)
-
-
-def median_time(fn, repeats):
-    fn()  # warm (JIT, caches)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
 
 
 def bench_robot(name, batch, repeats, rng):

@@ -29,20 +29,11 @@ from tenslab.relax.literal import relax_literal
 from tenslab.relax.reference import relax_reference
 from tenslab.relax.scene import Scene
 from tenslab.robots import load_robot
+from timing import median_time
 
 TOLERANCES = [10.0 ** -p for p in range(1, 10)]
 MAIN_STEP = {"six-rod": "CO", "twelve-rod": "PD"}
 HALF = Scene(mirror_half=True)
-
-
-def median_time(fn, repeats):
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
 
 
 def heuristic(robot, positions, converged):
