@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from solver import median_time  # noqa: E402  (one timing helper for the benchmarks: warm once, then median)
+from timing import median_time  # noqa: E402  (the benchmarks' one timing helper)
 
 
 def main():
