@@ -66,7 +66,6 @@ class Executor:
                  clock=time.monotonic, sleep=time.sleep):
         self.exp, self.predictor, self.journal, self.robot = experiment, predictor, journal, robot
         self.sinks, self.attempt, self.clock, self.sleep = list(sinks), attempt, clock, sleep
-        self.edges = experiment.robot.edge_names(experiment.numbering)
         self.t0 = clock()
         self.poll = 0  # sensor readings asked for, over the whole attempt
         self.failures = 0  # readings/commands failed in a row
@@ -211,7 +210,7 @@ class Executor:
         found = self.exp.measurements.lookup(msg.unit.step, msg.part or None, msg.stage)
         if found is not None:
             lengths, positions = found
-            self._sample(msg, "measure", Reading(t=self.clock(), lengths=lengths), source, poll=0,
+            self._sample(msg, "measure", Reading(lengths=lengths), source, poll=0,
                          positions=positions)
 
     def _compare(self, msg: Msg):

@@ -8,7 +8,6 @@ robot model's edge order.
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
 
@@ -17,7 +16,6 @@ import numpy as np
 class Reading:
     """One reading of the robot's sensors; NaN where an edge has no sensor."""
 
-    t: float  # host clock (time.monotonic), s
     lengths: np.ndarray  # [E] node-to-node edge lengths, m
     actuator: np.ndarray | None = None  # [E] actuator / string lengths, m
     tension: np.ndarray | None = None  # [E] N, if the firmware estimates it
@@ -64,7 +62,7 @@ class DriverRobot:
         m = self.driver.measure()
         if m.status.latches or m.status.faults.any():  # an e-stop, a watchdog trip or a stall
             raise DriverError(self.driver._latch_message(m.status))
-        return Reading(t=time.monotonic(), lengths=m.edge_lengths, actuator=m.d, tension=m.tensions,
+        return Reading(lengths=m.edge_lengths, actuator=m.d, tension=m.tensions,
                        moving=bool(m.status.moving.any()))
 
     def safe_state(self) -> str:

@@ -94,15 +94,14 @@ def _predictor(experiment: Experiment, solver: dict) -> Predictor:
 def _execute(run: RunFolder, experiment, done, solver, spawn, progress, robot_factory, resumed=False) -> Outcome:
     from .dashboard import Dashboard
     from .robot import DriverRobot
-    from .report import build_report
     solver = {k: run.manifest["solver"][k] for k in ("tol", "max_iter")} | solver
     previous = run.records()
-    run.open_journal()
     board = None
     robot = None
     status, reason = FAILED, "the run did not start"
     restore = _on_sigterm()
     try:
+        run.open_journal()
         board = Dashboard(run.path / "recording.rrd", experiment.robot, experiment.numbering, experiment.scene,
                           recording_id=run.path.name, spawn=spawn)
         for r in previous:  # a resumed run's recording starts with everything the journal already holds
