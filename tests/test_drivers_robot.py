@@ -277,3 +277,24 @@ def test_measure_from_another_thread_while_commanding():
         driver.command(d, ramp_speed=0.2)
         thread.join()
         assert not errors and len(readings) == 10
+
+
+def test_range_ends_within_half_a_firmware_unit_are_accepted(fresh_sims):
+    """A spool's last encoder count is 15.9997 cm: the paper's 16 cm strings must still go
+    (to that count), and a length a whole unit beyond it must not."""
+    from tenslab.drivers import connect
+    from tenslab.drivers.errors import LengthOutOfRange
+    from tenslab.policies import load_policy
+
+    driver = connect(sim_url("twelve-rod"))
+    try:
+        edge = driver.edges[0]
+        lo, hi = edge.range_m
+        assert hi < 0.16  # the quantised end of the range
+        assert edge.to_units(0.16) == edge.channel.hi
+        unit = abs(edge.to_metres(1) - edge.to_metres(0))
+        with pytest.raises(LengthOutOfRange):
+            edge.to_units(hi + 1.5 * unit)
+        driver.units(load_policy("table4-mgmc-pd").d)  # has 16 cm strings: every one accepted
+    finally:
+        driver.close()

@@ -215,9 +215,12 @@ class _Edge:
         """Firmware units for a length; LengthOutOfRange (nothing sent) outside `range_m`."""
         metres = float(metres)
         lo, hi = self.range_m
-        if not (math.isfinite(metres) and lo - 1e-9 <= metres <= hi + 1e-9):
-            raise LengthOutOfRange(f"edge {self.name}: {metres * 100:.4g} cm is outside its calibrated range "
-                                   f"[{lo * 100:.4g}, {hi * 100:.4g}] cm")
+        # A firmware limit is a whole number of units (encoder counts, um): a length within half
+        # a unit of it is that limit (16 cm on a spool whose last count is 15.9997 cm).
+        half_unit = 0.5 * abs(self.to_metres(1) - self.to_metres(0)) + 1e-12
+        if not (math.isfinite(metres) and lo - half_unit <= metres <= hi + half_unit):
+            raise LengthOutOfRange(f"edge {self.name}: {metres * 100:.6g} cm is outside its calibrated range "
+                                   f"[{lo * 100:.6g}, {hi * 100:.6g}] cm")
         units = round(self._calibration.units(metres))
         return min(max(units, self.channel.lo), self.channel.hi)  # rounding never leaves the firmware's range
 
