@@ -221,3 +221,25 @@ def test_a_failing_display_is_dropped_and_logged_and_the_run_goes_on(tmp_path):
     (failed,) = [r for r in out.run.records() if r["kind"] == "sink_failed"]
     assert failed["sink"] == "Broken" and "viewer gone" in failed["error"]
     assert sum(r["kind"] == "comparison" for r in out.run.records()) == 1
+
+
+def test_standing_scene_predicts_the_shape_under_its_own_weight(tmp_path):
+    """scene.model = "standing": the prediction is the robot standing on the policy's base
+    under gravity (relax scene gravity + ground), not the free-floating shape."""
+    from tenslab.policies.replay import replay
+    from tenslab.relax.scene import Scene, place_on
+
+    manual = experiment_text("none", ['policy = "table1-oc"'], source="manual").replace(
+        'source = "manual"', 'source = "manual"\nfile = "table3"')
+    free = dry_run(load_experiment(write_experiment(tmp_path, manual)))
+    standing = dry_run(load_experiment(write_experiment(tmp_path, manual + '\n[scene]\nmodel = "standing"\n')))
+    policy = load_policy("table1-oc")
+    rep = replay(policy)
+    x0 = place_on(rep.result.positions, rep.heuristic.base(0))
+    expected = relax(policy.robot, policy.d, x0, scene=Scene(gravity=True, ground=True))[0].lengths
+    free_rows, standing_rows = _report_rows(free.report), _report_rows(standing.report)
+    names = policy.robot.edge_names()
+    moved = max(abs(standing_rows[n][1] - free_rows[n][1]) for n in names)
+    assert moved > 0.5  # cm: the weight matters
+    for e, name in enumerate(names):
+        assert standing_rows[name][1] == pytest.approx(expected[e] * 100, abs=0.005)

@@ -14,7 +14,8 @@ from ..errors import TenslabError
 
 REQUIRED = object()
 SOURCES = ("firmware", "mocap", "manual")
-SCENES = ("form-finding", "ground")
+SCENES = ("form-finding", "ground", "standing")
+GROUND_SCENES = ("ground", "standing")  # scenes with a ground: base polygon, GCoM, heuristic, landing
 ON_TIMEOUT = ("continue", "abort")
 PRIMITIVES = ("forward", "left", "right")
 # The stages of a step (PAPER.md "Steps"); the measured ones are those the robot holds still in.
@@ -70,7 +71,9 @@ SECTIONS: dict[str, tuple[Key, ...]] = {
     ),
     "scene": (
         Key("model", "str", "form-finding", "form-finding: the shape alone; ground: also the base polygon, "
-                                            "the GCoM, the heuristic and the predicted landing", choices=SCENES),
+                                            "the GCoM, the heuristic and the predicted landing; standing: as "
+                                            "ground, with the shape standing on its base under its own weight "
+                                            "(gravity and ground contact in the solver)", choices=SCENES),
     ),
     "faults": (
         Key("retries", "int", 3, "consecutive failed sensor readings tolerated (each logged) before the run "

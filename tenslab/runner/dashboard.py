@@ -22,6 +22,7 @@ import datetime
 
 import numpy as np
 
+from ..experiments.schema import GROUND_SCENES
 from .shape import align, fit_to_lengths, ground_frame
 from .store import per_edge
 
@@ -35,7 +36,7 @@ def blueprint(scene: str):
     import rerun.blueprint as rrb
     series = [rrb.TimeSeriesView(origin="lengths", name="edge lengths (cm)"),
               rrb.TimeSeriesView(origin="error", name="error % (|measured - predicted| / predicted)")]
-    if scene == "ground":
+    if scene in GROUND_SCENES:
         series.append(rrb.TimeSeriesView(origin="heuristic", name="heuristic (cm)"))
     return rrb.Blueprint(
         rrb.Horizontal(
@@ -91,7 +92,7 @@ class Dashboard:
         self.prediction = r
         x = np.asarray(r["positions_m"], dtype=float)
         self.frame = None
-        if self.scene == "ground" and r.get("base"):
+        if self.scene in GROUND_SCENES and r.get("base"):
             self.frame = ground_frame(x, r["base"], r.get("axis"))
         self._shape("robot/predicted", x, per_edge(r["tensions_N"], len(self.edges)), ROD_COLOUR)
         if self.frame is not None:

@@ -18,6 +18,7 @@ import dataclasses
 from typing import Any, Iterator
 
 from ..experiments.loader import Experiment, Unit
+from ..experiments.schema import GROUND_SCENES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,7 +47,7 @@ def plan(experiment: Experiment, done: frozenset[str] = frozenset()) -> Iterator
             yield from _hold(unit, "rest", first, first.neutral_d)
         for n, policy in enumerate(unit.parts, start=1):
             prediction = yield from _hold(unit, "deformation", policy, policy.d, part=n)
-            if experiment.scene == "ground":
+            if experiment.scene in GROUND_SCENES:
                 yield from _tipping(unit, n, policy, prediction)
         if unit.recover:
             last = unit.parts[-1]

@@ -3,7 +3,9 @@
 Only what the experiment's scene needs is modelled (DESIGN.md "Model only what a scene
 requires"): form-finding relaxes the shape alone (PAPER.md eqs 3-14); the ground scene
 also scores the heuristic on the policy's base polygon and predicts the quasi-static
-landing sequence (tenslab.policies). Every prediction relaxes from the policy's start
+landing sequence (tenslab.policies); the standing scene predicts the shape standing on
+that base under its own weight (gravity and ground contact, tenslab.relax.scene), its
+heuristic on the base, and keeps the quasi-static landing of the free shape. Every prediction relaxes from the policy's start
 geometry, so a resumed run predicts exactly what the first attempt did, and the predicted
 lengths are those `tenslab relax --policy ...` prints.
 """
@@ -48,6 +50,8 @@ class Predictor:
         d = np.asarray(d, dtype=float)
         if self.scene == "ground":
             return self._on_ground(stage, policy, d)
+        if self.scene == "standing":
+            return self._standing(stage, policy, d)
         from ..relax import relax
         result = relax(self.robot, d, policy.start_positions, **self.solver)[0]
         return self._prediction(stage, d, result)
@@ -66,6 +70,19 @@ class Predictor:
                               "axes": [labels(a) for a in landing.axes], "margins": list(landing.margins),
                               "at_rest": landing.at_rest, "message": landing.message}}
         return self._prediction(stage, d, rep.result, **ground)
+
+    def _standing(self, stage, policy, d) -> Prediction:
+        """The ground prediction, with the shape (and its heuristic) standing under its weight."""
+        from ..policies.heuristic import candidates, evaluate
+        from ..relax import relax
+        from ..relax.scene import Scene, place_on
+        free = self._on_ground(stage, policy, d)
+        start = place_on(free.positions, free.base)
+        result = relax(self.robot, d, start, scene=Scene(gravity=True, ground=True), **self.solver)[0]
+        cand = candidates(self.robot, None, free.base, free.axis)
+        heuristic = float(evaluate(result.positions[None], cand, np.array([result.converged])).value[0])
+        return self._prediction(stage, d, result, heuristic=heuristic, base=free.base, axis=free.axis,
+                                landing=free.landing)
 
     def _labels(self, nodes) -> list[int]:
         return [self.robot.label(int(v), self.numbering) for v in nodes]
