@@ -1,0 +1,1 @@
+"""Calibration: bench spring fits, the in-robot fit, calibration files (docs/calibration.md)."""

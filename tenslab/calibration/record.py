@@ -1,0 +1,215 @@
+"""Recording a calibration schedule: the measurement protocol and the recording file.
+
+A measurer is anything with ``measure(d, repeats) -> Readings``: it puts the robot in each
+actuation of ``d`` [B, E] (m, commanded), lets it settle, and reads every edge ``repeats``
+times. `DriverMeasurer` does it with a robot driver; `synthetic.SolverMeasurer` with the
+solver and hidden parameters. The fit only ever sees a `Recording`, live or loaded from its
+CSV file (format: docs/calibration.md), so a robot session can be fitted again later.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import time
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import pandas as pd
+
+from .files import write_atomic
+from .tables import DataFileError, describe_rows, nan_rows, read_columns, read_csv, text_column
+
+SETS = ("fit", "holdout")
+
+
+@dataclasses.dataclass
+class Readings:
+    lengths: np.ndarray  # [B, R, E] measured node-to-node edge lengths, m
+    tensions: np.ndarray | None = None  # [B, R, E] N (from motor current; NaN where none)
+
+
+class Measurer(Protocol):
+    def measure(self, d: np.ndarray, repeats: int = 1) -> Readings: ...
+
+
+class DriverMeasurer:
+    """The in-robot measurer: commands each actuation through a robot driver.
+
+    The driver needs ``command(d, ramp_speed)`` (rate-limited ramp to the actuation vector,
+    returning when it is reached) and ``measure()`` returning an object (or dict) with
+    ``lengths`` [E] in m and, for spool edges, ``tensions`` [E] in N (None or NaN where
+    there is no reading).
+    """
+
+    def __init__(self, driver, *, ramp_speed: float = 0.01, settle_s: float = 1.0, sleep=time.sleep):
+        self.driver, self.ramp_speed, self.settle_s, self.sleep = driver, ramp_speed, settle_s, sleep
+
+    def measure(self, d, repeats: int = 1) -> Readings:
+        d = np.atleast_2d(np.asarray(d, float))
+        lengths, tensions = [], []
+        for row in d:
+            self.driver.command(row, ramp_speed=self.ramp_speed)
+            self.sleep(self.settle_s)  # let the structure stop swinging before reading
+            reads = [self.driver.measure() for _ in range(repeats)]
+            lengths.append([_field(r, "lengths") for r in reads])
+            tensions.append([_field(r, "tensions", len(row)) for r in reads])
+        tensions = np.array(tensions, float)
+        return Readings(np.array(lengths, float), None if np.isnan(tensions).all() else tensions)
+
+
+def _field(reading, name, size=None):
+    value = reading.get(name) if isinstance(reading, dict) else getattr(reading, name, None)
+    if value is None:
+        return np.full(size, np.nan)
+    return np.asarray(value, float)
+
+
+@dataclasses.dataclass
+class Recording:
+    """Measured readings of a schedule. Arrays over poses B, readings R, edges E; SI units."""
+
+    robot: object
+    d: np.ndarray  # [B, E] commanded actuation
+    lengths: np.ndarray  # [B, R, E]
+    tensions: np.ndarray | None  # [B, R, E] or None
+    sets: np.ndarray  # [B] "fit" | "holdout"
+    labels: np.ndarray  # [B] what each pose is ("neutral", "edge 1-5", "random 3", "policy ...")
+    meta: dict = dataclasses.field(default_factory=dict)  # robot id, firmware serial, date, ...
+    sha256: str = ""  # of the recording's CSV text
+
+    @property
+    def mean_lengths(self) -> np.ndarray:
+        return self.lengths.mean(axis=1)
+
+    @property
+    def mean_tensions(self) -> np.ndarray | None:
+        return None if self.tensions is None else self.tensions.mean(axis=1)
+
+    def select(self, which: str) -> np.ndarray:
+        return self.sets == which
+
+    def to_csv_text(self) -> str:
+        robot = self.robot
+        n_pose, n_read, n_edge = self.lengths.shape
+        names = np.array(robot.edge_names())
+        frame = pd.DataFrame({
+            "pose": np.repeat(np.arange(n_pose), n_read * n_edge),
+            "set": np.repeat(self.sets, n_read * n_edge),
+            "label": np.repeat(self.labels, n_read * n_edge),
+            "reading": np.tile(np.repeat(np.arange(n_read), n_edge), n_pose),
+            "edge": np.tile(names, n_pose * n_read),
+            "d_m": np.repeat(self.d[:, None, :], n_read, axis=1).ravel(),
+            "length_m": self.lengths.ravel()})
+        if self.tensions is not None:
+            frame["tension_N"] = self.tensions.ravel()
+        head = "".join(f"# {k} = {v}\n" for k, v in {"robot": robot.name, "numbering": robot.numbering,
+                                                     **self.meta}.items())
+        out = io.StringIO()
+        frame.to_csv(out, index=False, float_format="%.9g")
+        return head + out.getvalue()
+
+    def save(self, path) -> str:
+        """Write the CSV atomically; returns (and stores) its sha256."""
+        text = self.to_csv_text()
+        write_atomic(path, text)
+        self.sha256 = hashlib.sha256(text.encode()).hexdigest()
+        return self.sha256
+
+
+def record(robot, schedule, measurer: Measurer, repeats: int = 5, meta: dict | None = None) -> Recording:
+    """Run `schedule` on `measurer` (fit poses and held-out poses alike)."""
+    readings = measurer.measure(schedule.d, repeats)
+    rec = Recording(robot=robot, d=np.array(schedule.d, float), lengths=readings.lengths,
+                    tensions=readings.tensions, sets=np.array(schedule.sets), labels=np.array(schedule.labels),
+                    meta=dict(meta or {}))
+    rec.sha256 = hashlib.sha256(rec.to_csv_text().encode()).hexdigest()
+    return rec
+
+
+# -- loading -------------------------------------------------------------------------------
+
+def _header_meta(path: Path) -> dict:
+    meta = {}
+    with open(path, encoding="utf-8", errors="replace") as f:
+        for line in f:
+            if not line.startswith("#"):
+                break
+            key, sep, value = line[1:].partition("=")
+            if sep:
+                meta[key.strip()] = value.strip()
+    return meta
+
+
+def load_recording(path, robot) -> Recording:
+    """Read a recording CSV (docs/calibration.md); DataFileError names the row or column."""
+    path = Path(path)
+    frame = read_csv(path)
+    meta = _header_meta(path)
+    if meta.get("robot", robot.name) != robot.name:
+        raise DataFileError(f"{path}: recorded on robot {meta['robot']!r}, not {robot.name!r}")
+    numbering = meta.pop("numbering", robot.numbering)
+    meta.pop("robot", None)
+    cols = read_columns(path, {"d": "length", "length": "length", "tension": "force"},
+                        optional=("tension",), frame=frame)
+    for name in ("d", "length"):
+        rows = nan_rows(cols[name])
+        if rows:
+            raise DataFileError(f"{path}: column '{name}' is empty, NaN or infinite in data rows "
+                                f"{describe_rows(rows)}; every reading needs a commanded d and a length")
+    edge_text = text_column(path, frame, "edge")
+    try:
+        edge = np.array([robot.parse_edge(t, numbering) for t in edge_text])
+    except Exception as exc:
+        raise DataFileError(f"{path}: column 'edge': {exc}") from None
+    pose = _int_column(path, frame, "pose")
+    reading = _int_column(path, frame, "reading")
+    sets = text_column(path, frame, "set")
+    unknown = sorted(set(sets) - set(SETS))
+    if unknown:
+        raise DataFileError(f"{path}: column 'set': {unknown[0]!r} is not one of {', '.join(SETS)}")
+    labels = text_column(path, frame, "label", required=False)
+    return _assemble(path, robot, pose, reading, edge, sets, labels, cols, meta)
+
+
+def _int_column(path, frame, name):
+    values = pd.to_numeric(pd.Series(text_column(path, frame, name)), errors="coerce")
+    if values.isna().any() or (values % 1 != 0).any():
+        row = int(np.flatnonzero((values.isna() | (values % 1 != 0)).to_numpy())[0])
+        raise DataFileError(f"{path}: column '{name}', data row {row + 1}: not an integer")
+    return values.to_numpy(dtype=int)
+
+
+def _assemble(path, robot, pose, reading, edge, sets, labels, cols, meta) -> Recording:
+    poses, pose_idx = np.unique(pose, return_inverse=True)
+    reads, read_idx = np.unique(reading, return_inverse=True)
+    shape = (len(poses), len(reads), robot.n_edges)
+    count = np.zeros(shape, int)
+    np.add.at(count, (pose_idx, read_idx, edge), 1)
+    if (count != 1).any():
+        b, r, e = np.argwhere(count != 1)[0]
+        what = "missing" if count[b, r, e] == 0 else "given more than once"
+        raise DataFileError(f"{path}: pose {poses[b]}, reading {reads[r]}, edge {robot.edge_name(e)} is {what} "
+                            f"(every pose needs every edge read the same number of times)")
+    lengths = np.empty(shape)
+    lengths[pose_idx, read_idx, edge] = cols["length"]
+    d_all = np.empty(shape)
+    d_all[pose_idx, read_idx, edge] = cols["d"]
+    if np.ptp(d_all, axis=1).max() > 1e-9:
+        b = int(np.argmax(np.ptp(d_all, axis=1).max(axis=1)))
+        raise DataFileError(f"{path}: pose {poses[b]}: the commanded d differs between readings")
+    tensions = None
+    if cols["tension"] is not None and np.isfinite(cols["tension"]).any():
+        tensions = np.full(shape, np.nan)
+        tensions[pose_idx, read_idx, edge] = cols["tension"]
+    first = np.unique(pose_idx, return_index=True)[1]
+    pose_sets = np.empty(len(poses), object)
+    pose_sets[pose_idx] = sets
+    if any(len(set(sets[pose_idx == b])) > 1 for b in range(len(poses))):
+        raise DataFileError(f"{path}: a pose is listed in more than one set")
+    return Recording(robot=robot, d=d_all[:, 0, :], lengths=lengths, tensions=tensions,
+                     sets=pose_sets.astype(str),
+                     labels=(labels[first] if labels is not None else np.array([f"pose {p}" for p in poses])),
+                     meta=meta, sha256=hashlib.sha256(path.read_bytes()).hexdigest())

@@ -1,0 +1,96 @@
+"""Synthetic truth for calibration without hardware: hidden spring and actuator parameters,
+bench samples drawn from them, and a measurer that relaxes the "true" robot with the solver.
+
+`hidden_parameters(robot, seed)` stands in for the simulated robot's own
+(`tenslab.sim.twin.hidden_parameters`): the fit never sees these numbers, tests compare
+against them. `SolverMeasurer` implements the same `measure(d, repeats)` protocol as the
+driver-backed measurer (`tenslab.calibration.record.DriverMeasurer`), so a schedule recorded
+from it and one recorded from a robot go through the same fit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .record import Readings
+
+
+@dataclasses.dataclass(frozen=True)
+class HiddenParameters:
+    """The truth a calibration should find: per-spring k, l0 and per-actuator zero offsets (SI)."""
+
+    spring_k: np.ndarray  # [E, S] N/m
+    spring_l0: np.ndarray  # [E, S] m
+    zero_offset: np.ndarray  # [E] m: true actuator (string) length = commanded + zero_offset
+
+    @property
+    def k_eff(self) -> np.ndarray:
+        return 1.0 / np.sum(1.0 / self.spring_k, axis=1)
+
+    @property
+    def rest_offset(self) -> np.ndarray:
+        """The effective rest length per edge: slack length = commanded d + this."""
+        return self.spring_l0.sum(axis=1) + self.zero_offset
+
+
+def hidden_parameters(robot, seed: int, k_spread: float = 0.05, l0_spread: float = 0.002,
+                      offset_spread: float = 0.002) -> HiddenParameters:
+    """Uniform deviations from the robot's nominal: k x (1 +- k_spread), l0 +- l0_spread m,
+    zero offsets +- offset_spread m; deterministic in `seed`."""
+    rng = np.random.default_rng([seed, 5])  # stream 5: calibration's own, apart from other seeds
+    shape = robot.spring_k.shape
+    return HiddenParameters(
+        spring_k=robot.spring_k * (1.0 + rng.uniform(-k_spread, k_spread, shape)),
+        spring_l0=robot.spring_l0 + rng.uniform(-l0_spread, l0_spread, shape),
+        zero_offset=rng.uniform(-offset_spread, offset_spread, robot.n_edges))
+
+
+def bench_samples(k: float, l0: float, seed: int, *, n: int = 80, stretch_max: float = 0.05,
+                  slack_below: float = 0.01, force_noise: float = 0.1, length_noise: float = 1e-4,
+                  outlier_fraction: float = 0.05, outlier_force: float = 8.0) -> tuple[np.ndarray, np.ndarray]:
+    """A load-cell run: lengths from l0 - slack_below to l0 + stretch_max, Gaussian noise on
+    force and length, and a fraction of gross outliers (slips and spikes up to outlier_force N)."""
+    rng = np.random.default_rng(seed)
+    true_length = np.sort(rng.uniform(l0 - slack_below, l0 + stretch_max, n))
+    force = k * np.maximum(true_length - l0, 0.0) + rng.normal(0.0, force_noise, n)
+    length = true_length + rng.normal(0.0, length_noise, n)
+    bad = rng.choice(n, size=max(1, int(round(outlier_fraction * n))), replace=False)
+    force[bad] += rng.uniform(-outlier_force, outlier_force, len(bad))
+    return length, force
+
+
+class SolverMeasurer:
+    """Measures a robot with hidden parameters by relaxing it: `measure(d, repeats)` -> Readings.
+
+    Lengths get Gaussian noise of `length_noise` m per reading; spool edges also report
+    tension (from "motor current") with `tension_noise` N when `tensions` is set.
+    """
+
+    def __init__(self, robot, truth: HiddenParameters, *, seed: int = 0, length_noise: float = 1e-3,
+                 tensions: bool = False, tension_noise: float = 0.2, tol: float = 1e-9):
+        self.robot, self.truth, self.tol = robot, truth, tol
+        self.length_noise, self.tension_noise = length_noise, tension_noise
+        self.tensions = tensions
+        self.rng = np.random.default_rng(seed)
+
+    def exact(self, d):
+        """The noise-free relaxed batch of the true robot for commanded d [B, E]."""
+        from ..relax import relax
+        truth = self.truth
+        batch = relax(self.robot, d + truth.zero_offset, tol=self.tol, k_eff=truth.k_eff,
+                      l0_sum=truth.spring_l0.sum(axis=1))
+        if not batch.converged.all():
+            raise RuntimeError(f"true robot did not relax: {batch[int(np.argmin(batch.converged))].message}")
+        return batch
+
+    def measure(self, d, repeats: int = 1) -> Readings:
+        d = np.atleast_2d(np.asarray(d, float))
+        batch = self.exact(d)
+        shape = (len(d), repeats, self.robot.n_edges)
+        lengths = batch.lengths[:, None, :] + self.rng.normal(0.0, self.length_noise, shape)
+        tensions = None
+        if self.tensions:
+            tensions = batch.tensions[:, None, :] + self.rng.normal(0.0, self.tension_noise, shape)
+        return Readings(lengths=lengths, tensions=tensions)
