@@ -1,10 +1,35 @@
-"""Calibration files (TOML, docs/calibration.md): writing atomically, loading with checks."""
+"""Calibration files (TOML, format: docs/calibration.md): building, atomic writing, loading,
+and applying a calibration to the robot model so that the solver predicts with it.
+
+Two kinds share one layout: ``kind = "bench"`` holds spring fits (``[springs.ID]``), and
+``kind = "in-robot"`` holds every edge's effective spring and actuator zero offset
+(``[edges."A-B"]``). Unknown quantities are left out, never written as a guess.
+"""
 
 from __future__ import annotations
 
+import dataclasses
+import datetime
+import hashlib
+import math
 import os
 import tempfile
+import tomllib
 from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..errors import TenslabError
+
+FORMAT = "tenslab-calibration"
+FORMAT_VERSION = 1
+KINDS = ("bench", "in-robot")
+ANY_SPRING = "*"
+
+
+class CalibrationFileError(TenslabError):
+    """A calibration file is missing, malformed, or does not fit the robot."""
 
 
 def write_atomic(path, data: str | bytes) -> Path:
@@ -12,7 +37,7 @@ def write_atomic(path, data: str | bytes) -> Path:
     a temporary file in the same directory (same file system), fsync, then os.replace."""
     path = Path(path)
     raw = data.encode() if isinstance(data, str) else data
-    fd, tmp = tempfile.mkstemp(dir=path.parent or ".", prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(raw)
@@ -23,3 +48,238 @@ def write_atomic(path, data: str | bytes) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def file_sha256(path) -> str:
+    """The hash a run manifest records for a calibration (or data) file."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+# -- building ------------------------------------------------------------------------------
+
+def _header(kind: str, robot_name: str, meta: dict) -> dict:
+    head = {"format": FORMAT, "format_version": FORMAT_VERSION, "kind": kind, "robot": robot_name,
+            "robot_id": str(meta.get("robot_id", "")),
+            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "tenslab_version": __version__,
+            "firmware_serial": str(meta.get("firmware_serial", "")),
+            "firmware_version": str(meta.get("firmware_version", "")),
+            "data_file": str(meta.get("data_file", "")), "data_sha256": str(meta.get("data_sha256", ""))}
+    return head
+
+
+def _finite(mapping: dict) -> dict:
+    """Drop unknown (NaN / inf / None) values: a file leaves out what it does not know."""
+    def ok(v):
+        if v is None:
+            return False
+        if isinstance(v, float):
+            return math.isfinite(v)
+        if isinstance(v, list):
+            return all(ok(x) for x in v)
+        return True
+    return {k: v for k, v in mapping.items() if ok(v)}
+
+
+def bench_document(fits, meta: dict | None = None, robot_name: str = "") -> dict:
+    """A bench calibration: one [springs.ID] table per SpringFit."""
+    meta = dict(meta or {})
+    doc = {"calibration": _header("bench", robot_name, meta), "springs": {}}
+    for fit in fits:
+        doc["springs"][fit.spring] = _finite(fit.summary())
+        doc["springs"][fit.spring].pop("spring")
+    return doc
+
+
+def in_robot_document(fit, meta: dict | None = None) -> dict:
+    """An in-robot calibration from an `InRobotFit` (tenslab.calibration.fit)."""
+    meta = dict(meta or {})
+    robot, prior, ident = fit.robot, fit.prior, fit.ident
+    head = _header("in-robot", robot.name, meta)
+    head["numbering"] = robot.numbering
+    head["prior"] = prior.source
+    ratio = fit.k_eff / prior.k_eff  # the fit changes the edge's springs by one common factor
+    offsets = fit.rest - prior.l0_sum
+    separated = prior.l0_measured
+    scale = "spool tensions (motor current)" if fit.tension_data else (
+        "bench" if prior.k_measured.all() else prior.source)
+    rms = {f"rms_{which}_{model}_m": value for which, row in fit.rms.items() for model, value in row.items()}
+    doc = {"calibration": head,
+           "fit": _finite({
+               "method": "robust (soft-L1) least squares on predicted minus measured mean edge lengths"
+                         + (" and spool tensions" if fit.tension_data else "")
+                         + ", through the relaxation solver; standard errors from the Jacobian, "
+                           "scaled by sqrt(chi2/dof) when above 1",
+               "n_poses_fit": fit.n_poses["fit"], "n_poses_holdout": fit.n_poses["holdout"],
+               "n_readings_per_pose": fit.n_readings, "length_sigma_m": fit.data_fit.length_sigma,
+               "length_sigma_source": fit.data_fit.sigma_source, "chi2_per_dof": ident.chi2_per_dof,
+               "stiffness_scale_from": scale, **rms, "function_evaluations": fit.nfev, "seconds": fit.seconds,
+               "not_identified": fit.not_identified, "weakest_directions": ident.weakest}),
+           "actuators": {"kind": robot.edge_kind,
+                         "zero_offset": "true actuator (string) length = commanded length + zero_offset_m"},
+           "edges": {}}
+    for e, name in enumerate(robot.edge_names()):
+        k_id = "absolute" if (fit.tension_data or prior.k_measured.all()) else "relative"
+        l0_se = prior.spring_l0_se[e]
+        doc["edges"][name] = _finite({
+            "k_eff_N_per_m": float(fit.k_eff[e]), "k_eff_se_N_per_m": float(fit.k_eff_se[e]),
+            "k_identified": k_id if ident.logk_identified[e] else "no",
+            "rest_m": float(fit.rest[e]),
+            "rest_se_m": float(ident.rest_se[e]) if ident.rest_identified[e] else None,
+            "rest_identified": bool(ident.rest_identified[e]),
+            "spring_k_N_per_m": [float(k) for k in prior.spring_k[e] * ratio[e]],
+            "spring_l0_m": [float(v) for v in prior.spring_l0[e]],
+            "spring_l0_se_m": [float(v) for v in l0_se] if separated[e] else None,
+            "zero_offset_m": float(offsets[e]),
+            "zero_offset_se_m": float(np.hypot(ident.rest_se[e], np.sqrt(np.sum(l0_se ** 2))))
+            if separated[e] and ident.rest_identified[e] else None,
+            "zero_offset_separated": bool(separated[e]),
+        })
+    return doc
+
+
+def save_calibration(doc: dict, path) -> str:
+    """Write a calibration document atomically; returns the file's sha256."""
+    import tomli_w
+    text = tomli_w.dumps(doc)
+    write_atomic(path, text)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+# -- loading -------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class Calibration:
+    doc: dict
+    path: str
+    sha256: str
+
+    @property
+    def kind(self) -> str:
+        return self.doc["calibration"]["kind"]
+
+    @property
+    def robot(self) -> str:
+        return self.doc["calibration"].get("robot", "")
+
+    @property
+    def header(self) -> dict:
+        return self.doc["calibration"]
+
+
+def load_calibration(path) -> Calibration:
+    """Read and check a calibration file; CalibrationFileError names the file and key."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+        doc = tomllib.loads(raw.decode())
+    except FileNotFoundError:
+        raise CalibrationFileError(f"{path}: no such calibration file") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise CalibrationFileError(f"{path}: not valid TOML: {exc}") from None
+    head = doc.get("calibration")
+    if not isinstance(head, dict) or head.get("format") != FORMAT:
+        raise CalibrationFileError(f"{path}: key 'calibration.format': not a tenslab calibration file "
+                                   f"(expected format = \"{FORMAT}\")")
+    if head.get("format_version") != FORMAT_VERSION:
+        raise CalibrationFileError(f"{path}: key 'calibration.format_version': {head.get('format_version')!r} "
+                                   f"is not supported (this tenslab reads {FORMAT_VERSION})")
+    if head.get("kind") not in KINDS:
+        raise CalibrationFileError(f"{path}: key 'calibration.kind': {head.get('kind')!r} is not one of "
+                                   f"{', '.join(KINDS)}")
+    section = "springs" if head["kind"] == "bench" else "edges"
+    need = ("k_N_per_m", "l0_m") if section == "springs" else ("k_eff_N_per_m", "rest_m", "spring_k_N_per_m",
+                                                                "spring_l0_m", "zero_offset_m")
+    table = doc.get(section)
+    if not isinstance(table, dict) or not table:
+        raise CalibrationFileError(f"{path}: missing table [{section}]")
+    for name, entry in table.items():
+        for key in need:
+            if key not in entry:
+                raise CalibrationFileError(f"{path}: key '{section}.{name}.{key}' is missing")
+            values = entry[key] if isinstance(entry[key], list) else [entry[key]]
+            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                       and (v > 0 or key == "zero_offset_m") for v in values):
+                raise CalibrationFileError(f"{path}: key '{section}.{name}.{key}': {entry[key]!r} is not a "
+                                           f"positive number" + (" list" if isinstance(entry[key], list) else ""))
+    return Calibration(doc=doc, path=str(path), sha256=hashlib.sha256(raw).hexdigest())
+
+
+# -- applying ------------------------------------------------------------------------------
+
+def _spring_targets(robot, spring_id: str, where: str) -> list[tuple[int, int]]:
+    """(edge, spring) slots a bench spring id stands for: '*', 'A-B' or 'A-B/S' (S from 1)."""
+    if spring_id == ANY_SPRING:
+        return [(e, s) for e in range(robot.n_edges) for s in range(robot.springs_per_edge)]
+    edge_text, _, number = spring_id.partition("/")
+    try:
+        e = robot.parse_edge(edge_text)
+    except TenslabError as exc:
+        raise CalibrationFileError(f"{where}: spring id {spring_id!r}: {exc} (ids are '*', 'A-B' or 'A-B/S')") from None
+    if not number:
+        if robot.springs_per_edge != 1:
+            raise CalibrationFileError(f"{where}: spring id {spring_id!r}: edge {edge_text} has "
+                                       f"{robot.springs_per_edge} springs; name one as {edge_text}/1 .. "
+                                       f"{edge_text}/{robot.springs_per_edge}")
+        return [(e, 0)]
+    if not number.isdigit() or not 1 <= int(number) <= robot.springs_per_edge:
+        raise CalibrationFileError(f"{where}: spring id {spring_id!r}: spring number must be 1.."
+                                   f"{robot.springs_per_edge}")
+    return [(e, int(number) - 1)]
+
+
+def bench_prior(robot, cal: Calibration):
+    """The in-robot fit's prior from a bench calibration: its springs where given, nominal elsewhere."""
+    from .fit import Prior
+    if cal.kind != "bench":
+        raise CalibrationFileError(f"{cal.path}: a prior must be a bench calibration, this one is {cal.kind!r}")
+    shape = robot.spring_k.shape
+    k, l0 = robot.spring_k.copy(), robot.spring_l0.copy()
+    k_se, l0_se = np.full(shape, np.nan), np.full(shape, np.nan)
+    springs = cal.doc["springs"]
+    # a specific spring id wins over '*'
+    for spring_id in sorted(springs, key=lambda s: s != ANY_SPRING):
+        entry = springs[spring_id]
+        for e, s in _spring_targets(robot, spring_id, cal.path):
+            k[e, s], l0[e, s] = entry["k_N_per_m"], entry["l0_m"]
+            k_se[e, s] = entry.get("k_se_N_per_m", np.nan)
+            l0_se[e, s] = 0.0 if entry.get("l0_fixed") else entry.get("l0_se_m", np.nan)
+    return Prior(k, l0, k_se, l0_se, source=f"bench ({Path(cal.path).name})")
+
+
+def apply_calibration(robot, cal: Calibration, offsets: bool = True):
+    """The robot model with the calibration's springs, so that `relax` predicts with it.
+
+    An in-robot calibration also shifts each edge's rest length by its actuator zero offset
+    (folded into the springs' l0, split evenly: the solver only sees their sum), so that
+    predictions are for the lengths the driver *commands*. Pass offsets=False when the
+    driver itself corrects its commands with the zero offsets.
+    """
+    if cal.robot and cal.robot != robot.name:
+        raise CalibrationFileError(f"{cal.path}: calibration is for robot {cal.robot!r}, not {robot.name!r}")
+    suffix = f"+cal:{cal.sha256[:8]}"
+    if cal.kind == "bench":
+        prior = bench_prior(robot, cal)
+        return robot.with_springs(prior.spring_k, prior.spring_l0, name_suffix=suffix)
+    numbering = cal.header.get("numbering", robot.numbering)
+    edges = cal.doc["edges"]
+    k, l0 = robot.spring_k.copy(), robot.spring_l0.copy()
+    seen = set()
+    for name, entry in edges.items():
+        try:
+            e = robot.parse_edge(name, numbering)
+        except TenslabError as exc:
+            raise CalibrationFileError(f"{cal.path}: key 'edges.{name}': {exc}") from None
+        for key in ("spring_k_N_per_m", "spring_l0_m"):
+            if len(entry[key]) != robot.springs_per_edge:
+                raise CalibrationFileError(f"{cal.path}: key 'edges.{name}.{key}': {len(entry[key])} values, "
+                                           f"edge has {robot.springs_per_edge} springs")
+        k[e], l0[e] = entry["spring_k_N_per_m"], entry["spring_l0_m"]
+        if offsets:
+            l0[e] += entry["zero_offset_m"] / robot.springs_per_edge
+        seen.add(e)
+    missing = [robot.edge_name(e, numbering) for e in range(robot.n_edges) if e not in seen]
+    if missing:
+        raise CalibrationFileError(f"{cal.path}: table [edges] lacks edge(s) {', '.join(missing[:5])}"
+                                   + (" ..." if len(missing) > 5 else ""))
+    return robot.with_springs(k, l0, name_suffix=suffix)

@@ -339,7 +339,7 @@ def identifiability(robot, model, data, c, u, force_data: bool) -> Identifiabili
     for i in np.argsort(sv)[: min(3, len(sv))]:
         if keep[i]:
             raw = to_raw @ (vt[i] * units)
-            weakest.append(f"standard error {inflation / sv[i]:.3g} (mm or %) along "
+            weakest.append(f"standard error {inflation / sv[i]:.3g} (unit: 1 mm of rest length, 1 % of k) along "
                            f"{describe_direction(robot, raw / np.max(np.abs(raw)))}")
     return Identifiability(rest_se=rest_se, logk_se=logk_se, rest_identified=rest_se < REST_THRESHOLD,
                            logk_identified=logk_se < LOGK_THRESHOLD, scale_identified=force_data,
@@ -419,7 +419,6 @@ def fit_recording(rec, prior: Prior | None = None) -> InRobotFit:
         layout = new
         c = np.where(layout.free_rest, c, c0)
         u = np.where(layout.free_logk, u, 0.0)
-        u = u - layout.basis @ (layout.basis.T @ u) + layout.basis @ (layout.basis.T @ u)  # stays in gauge
         c, u, result = _solve(model, data, layout, c0, u0, layout.pack(c, u, u0))
         nfev += 0 if result is None else result.nfev
         ident = identifiability(robot, model, data, c, u, force_data)

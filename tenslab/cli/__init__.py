@@ -41,6 +41,7 @@ def main():
 
 def _register():
     from . import relax_cmd  # noqa: F401  (each module adds its commands to `main`)
+    from . import calibrate_cmd  # noqa: F401
 
 
 _register()
