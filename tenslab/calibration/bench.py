@@ -122,10 +122,13 @@ def _checked_samples(length, force, where):
 
 def _initial_guess(length, force, l0, where):
     """Theil-Sen line through the clearly loaded samples: robust to outliers, no tuning."""
-    loaded = force > 0.25 * np.percentile(force, 95)
-    if np.percentile(force, 95) <= 0 or loaded.sum() < 2 or np.ptp(length[loaded]) == 0:
-        raise BenchFitError(f"{where}: all slack: no sample carries force (95th percentile "
-                            f"{np.percentile(force, 95):.3g} N); the spring was never stretched")
+    # noise from neighbouring samples (sorted by length), before any model is fitted
+    noise = robust_sigma(np.diff(force[np.argsort(length)])) / np.sqrt(2.0)
+    high = np.percentile(force, 95)
+    loaded = force > 0.25 * high
+    if high <= 10 * noise or loaded.sum() < 2 or np.ptp(length[loaded]) == 0:
+        raise BenchFitError(f"{where}: all slack: no sample carries force above the noise (95th percentile "
+                            f"{high:.3g} N, noise {noise:.3g} N); the spring was never stretched")
     slope, intercept, _, _ = stats.theilslopes(force[loaded], length[loaded])
     if slope <= 0:
         raise BenchFitError(f"{where}: force does not grow with length (slope {slope:.3g} N/m); "
@@ -245,10 +248,11 @@ def plot_fits(fits: list[SpringFit], path) -> Path:
         top.legend(loc="upper left", fontsize=8)
         bottom.axhline(0.0, color="black", lw=0.8)
         bottom.plot(fit.length[~bad] * 1e3, fit.residuals[~bad], ".", color="tab:blue")
-        if bad.any():
-            bottom.plot(fit.length[bad] * 1e3, fit.residuals[bad], "x", color="tab:red")
         limit = 6 * max(fit.residual_sigma, 1e-12)
-        bottom.set_ylim(-limit, limit)  # outliers beyond the band are clipped, not rescaling it
+        if bad.any():  # drawn at the band's edge: the band shows the noise, not the outliers' size
+            bottom.plot(fit.length[bad] * 1e3, np.clip(fit.residuals[bad], -0.95 * limit, 0.95 * limit), "x",
+                        color="tab:red")
+        bottom.set_ylim(-limit, limit)
         bottom.set_xlabel("spring length [mm]")
         bottom.set_ylabel("fit - data [N]")
     fig.tight_layout()

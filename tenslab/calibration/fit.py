@@ -261,8 +261,8 @@ def _stack_jac(data: Data, d_len, d_ten):
     return np.vstack(parts)
 
 
-def _solve(model, data, layout, c0, u0, theta0):
-    """Robust least squares over the free parameters; returns (c, u, scipy result)."""
+def _solve(model, data, layout, c0, u0, theta0, loss="soft_l1"):
+    """Least squares (robust by default) over the free parameters; returns (c, u, scipy result)."""
     def fun(theta):
         c, u = layout.unpack(theta, c0, u0)
         batch = model.solve(c, u)
@@ -276,8 +276,8 @@ def _solve(model, data, layout, c0, u0, theta0):
     if layout.n_free == 0:
         return c0, u0, None
     scale = np.concatenate([np.full(int(layout.free_rest.sum()), 1e-3), np.full(layout.basis.shape[1], 0.02)])
-    result = optimize.least_squares(fun, theta0, jac=jac, loss="soft_l1", f_scale=ROBUST_SCALE, x_scale=scale,
-                                    method="trf", tr_solver="lsmr", xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=50)
+    result = optimize.least_squares(fun, theta0, jac=jac, loss=loss, f_scale=ROBUST_SCALE, x_scale=scale,
+                                    method="trf", tr_solver="lsmr", xtol=1e-8, ftol=1e-6, gtol=1e-8, max_nfev=50)
     c, u = layout.unpack(result.x, c0, u0)
     return c, u, result
 
@@ -408,7 +408,9 @@ def fit_recording(rec, prior: Prior | None = None) -> InRobotFit:
     # round 1: rest lengths only (they are what lengths determine best), then look at the
     # full model's Jacobian there; free what it identifies, fix the rest at the prior; repeat
     layout = Layout(n_edge, np.ones(n_edge, bool), np.zeros(n_edge, bool), gauge=not force_data)
-    c, u, result = _solve(model, data, layout, c0, u0, layout.pack(c0, u0, u0))
+    # plain least squares first: far from the solution every residual is large, where a robust
+    # loss only slows the steps down; the robust loss takes over from there
+    c, u, result = _solve(model, data, layout, c0, u0, layout.pack(c0, u0, u0), loss="linear")
     nfev, rounds = result.nfev, 1
     ident = identifiability(robot, model, data, c, u, force_data)
     for rounds in range(2, MAX_ROUNDS + 1):

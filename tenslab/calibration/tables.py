@@ -74,6 +74,11 @@ def read_columns(path: str | Path, quantities: dict[str, str], optional: tuple[s
     out = {}
     for name, dimension in quantities.items():
         if name not in found:
+            unknown_unit = [h for h in frame.columns if str(h).strip().lower().startswith(name + "_")]
+            if unknown_unit:
+                unit = str(unknown_unit[0]).strip()[len(name) + 1:]
+                raise DataFileError(f"{path}: column '{unknown_unit[0]}': unit '{unit}' is not a {dimension} "
+                                    f"unit (allowed: {', '.join(UNITS[dimension])})")
             if name in optional:
                 out[name] = None
                 continue
