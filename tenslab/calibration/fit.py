@@ -38,7 +38,10 @@ REST_THRESHOLD = 1e-3  # m: a rest length with a larger standard error is report
 LOGK_THRESHOLD = 0.02  # relative stiffness with a larger standard error (2 %) is not identified
 DEFAULT_LENGTH_SIGMA = 1e-3  # m per reading, when the recording has a single reading per pose
 DEFAULT_TENSION_SIGMA = 0.5  # N per reading, likewise
-NULL_RTOL = 1e-7  # singular values below this x the largest span an exact null direction
+# singular values below this x the largest span a null direction: forward differences leave
+# ~1e-6 in an exact one (six-rod: uniform ln k), and 1e-4 already means a standard error in
+# the hundreds of mm or % along it
+NULL_RTOL = 1e-4
 ROBUST_SCALE = 3.0  # soft-L1 loss: residuals beyond ~3 standard errors count less
 MAX_ROUNDS = 3
 
@@ -459,7 +462,7 @@ def _not_identified(robot, prior, ident, force_data) -> list[str]:
     """Plain-language list of what this fit could not determine (and so did not guess)."""
     names = robot.edge_names()
     out = []
-    if not force_data:
+    if not force_data and not prior.k_measured.all():
         out.append("overall stiffness scale: every k scaled by one factor leaves the relaxed shape unchanged; "
                    f"kept at the {prior.source} value")
     separated = prior.l0_measured

@@ -108,7 +108,7 @@ class Recording:
         head = "".join(f"# {k} = {v}\n" for k, v in {"robot": robot.name, "numbering": robot.numbering,
                                                      **self.meta}.items())
         out = io.StringIO()
-        frame.to_csv(out, index=False, float_format="%.9g")
+        frame.to_csv(out, index=False)  # shortest round-trip floats: the file is exactly what was fitted
         return head + out.getvalue()
 
     def save(self, path) -> str:

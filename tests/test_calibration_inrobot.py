@@ -1,0 +1,262 @@
+"""In-robot fit on a solver-simulated robot with seeded hidden parameters (the stand-in for
+tenslab.sim until it lands): recovery, identifiability, held-out error, refusals."""
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from tenslab.calibration.bench import fit_spring
+from tenslab.calibration.files import bench_document, bench_prior, load_calibration, save_calibration
+from tenslab.calibration.fit import InRobotFitError, fit_recording, identifiability, EdgeModel, prepare_data
+from tenslab.calibration.record import DriverMeasurer, Readings, load_recording, record
+from tenslab.calibration.schedule import build_schedule, safe_box
+from tenslab.calibration.synthetic import SolverMeasurer, bench_samples, hidden_parameters
+from tenslab.cli import main
+from tenslab.relax import relax
+from tenslab.robots import load_robot
+
+REPEATS = 5
+
+
+def simulate(robot_name, seed=1, tensions=False, schedule=None):
+    robot = load_robot(robot_name)
+    truth = hidden_parameters(robot, seed)
+    measurer = SolverMeasurer(robot, truth, seed=seed, tensions=tensions)
+    rec = record(robot, schedule or build_schedule(robot), measurer, repeats=REPEATS)
+    return robot, truth, measurer, rec
+
+
+@pytest.fixture(scope="module")
+def six():
+    robot, truth, measurer, rec = simulate("six-rod")
+    return robot, truth, measurer, rec, fit_recording(rec)
+
+
+@pytest.fixture(scope="module")
+def twelve():
+    robot, truth, measurer, rec = simulate("twelve-rod", tensions=True)
+    return robot, truth, measurer, rec, fit_recording(rec)
+
+
+def report(name, robot, truth, measurer, rec, fit):
+    rest_err = (fit.rest - truth.rest_offset) * 1e3
+    hold = rec.select("holdout")
+    exact = measurer.exact(rec.d[hold]).lengths
+    calibrated = relax(robot, rec.d[hold], tol=1e-9, k_eff=fit.k_eff, l0_sum=fit.rest).lengths
+    vs_truth = np.sqrt(np.mean((calibrated - exact) ** 2)) * 1e3
+    row = fit.rms["holdout"]
+    print(f"\n{name}: {fit.n_poses['fit']} fit poses, {fit.n_poses['holdout']} held out, {REPEATS} readings; "
+          f"{fit.nfev} evaluations, {fit.seconds:.1f} s")
+    print(f"  effective rest length error: max {np.abs(rest_err).max():.2f} mm, rms "
+          f"{np.sqrt(np.mean(rest_err ** 2)):.2f} mm; largest standard error {fit.ident.rest_se.max() * 1e3:.2f} mm")
+    print(f"  held-out rms predicted - measured (mean of {REPEATS} readings): nominal {row['nominal'] * 1e3:.2f} mm, "
+          f"calibrated {row['calibrated'] * 1e3:.2f} mm: {row['nominal'] / row['calibrated']:.1f}x; "
+          f"calibrated vs noise-free truth {vs_truth:.2f} mm")
+    for text in fit.not_identified:
+        print(f"  not identified: {text}")
+    return rest_err
+
+
+def test_six_rod_recovers_rest_lengths_and_cuts_error(six):
+    robot, truth, measurer, rec, fit = six
+    rest_err = report("six-rod (lengths only)", *six)
+    assert fit.ident.rest_identified.all()
+    assert np.abs(rest_err).max() < 2.0  # acceptance: every effective rest length within 2 mm
+    row = fit.rms["holdout"]
+    assert row["nominal"] / row["calibrated"] >= 3.0  # acceptance: held-out error cut 3x
+    # relative stiffness: against the truth's, both relative to their geometric means
+    rel_true = np.log(truth.k_eff / robot.k_eff)
+    rel_true -= rel_true.mean()
+    ok = fit.ident.logk_identified
+    print(f"  relative stiffness identified on {ok.sum()} of {robot.n_edges} edges; max error "
+          f"{np.abs(fit.logk - rel_true)[ok].max():.2%}")
+    assert np.all(np.abs(fit.logk - rel_true)[ok] < 4 * fit.ident.logk_se[ok])
+
+
+def test_six_rod_names_what_lengths_cannot_tell(six):
+    fit = six[-1]
+    text = " | ".join(fit.not_identified)
+    assert "overall stiffness scale" in text
+    assert "zero offset vs spring l0" in text
+    assert np.exp(np.mean(fit.logk)) == pytest.approx(1.0, abs=1e-9)  # the scale is the prior's, not a guess
+
+
+def test_twelve_rod_with_spool_tensions(twelve):
+    robot, truth, measurer, rec, fit = twelve
+    rest_err = report("twelve-rod (lengths + spool tensions)", *twelve)
+    assert fit.ident.rest_identified.all() and np.abs(rest_err).max() < 2.0
+    row = fit.rms["holdout"]
+    assert row["nominal"] / row["calibrated"] >= 3.0
+    # force data fixes the stiffness scale: absolute k per edge
+    k_err = fit.k_eff / truth.k_eff - 1
+    print(f"  absolute k_eff error: max {np.abs(k_err).max():.2%} (standard errors up to "
+          f"{np.nanmax(fit.k_eff_se / fit.k_eff):.2%})")
+    assert fit.ident.scale_identified and not any("stiffness scale" in t for t in fit.not_identified)
+    assert np.abs(k_err).max() < 0.05
+
+
+def test_uniform_stiffness_scale_is_an_exact_null_direction(six):
+    """Physics behind the report: scaling every k leaves the shape; the Jacobian finds it unaided."""
+    robot, truth, measurer, rec, fit = six
+    d = rec.d[:5]
+    base = relax(robot, d, tol=1e-10, k_eff=truth.k_eff, l0_sum=truth.rest_offset)
+    scaled = relax(robot, d, tol=1e-10, k_eff=1.37 * truth.k_eff, l0_sum=truth.rest_offset)
+    print(f"\nmax length change when every k is scaled by 1.37: {np.abs(scaled.lengths - base.lengths).max():.1e} m")
+    assert np.abs(scaled.lengths - base.lengths).max() < 1e-9
+    # without the gauge (pretend force data were there), the singular values must show the null
+    data = prepare_data(rec, "fit")
+    model = EdgeModel(robot, data.d, fit.prior.k_eff)
+    ident = identifiability(robot, model, data, fit.rest, fit.logk, force_data=True)
+    print(f"null directions found: {ident.null_directions}")
+    assert len(ident.null_directions) == 1
+    assert "ln k" in ident.null_directions[0] and "rest" not in ident.null_directions[0]
+    assert np.isinf(ident.logk_se).all() and not ident.logk_identified.any()
+    assert ident.rest_identified.all()
+
+
+def test_poor_schedule_reports_instead_of_guessing():
+    """Three poses cannot fix 24 relative stiffnesses: they are named and left at the prior."""
+    robot = load_robot("six-rod")
+    full = build_schedule(robot)
+    few = type(full)(d=full.d[[0, 1, 30, 31, -1]], sets=("fit",) * 4 + ("holdout",),
+                     labels=("neutral", "edge 1-5", "random 5", "random 6", "holdout"), margin=full.margin, seed=0)
+    robot, truth, measurer, rec = simulate("six-rod", schedule=few)
+    fit = fit_recording(rec)
+    bad = ~fit.ident.logk_identified
+    print(f"\nfour poses: relative stiffness not identified on {bad.sum()} of 24 edges; rest not identified on "
+          f"{(~fit.ident.rest_identified).sum()}")
+    assert bad.sum() >= 12
+    assert np.all(fit.logk[bad] == 0.0)
+    assert any("relative stiffness" in t for t in fit.not_identified)
+
+
+def test_bench_prior_separates_zero_offsets(tmp_path):
+    """With every spring's l0 and k from the bench, zero offsets and absolute k come out."""
+    robot, truth, measurer, rec = simulate("six-rod", seed=2)
+    fits = []
+    for e in range(robot.n_edges):
+        for s in range(robot.springs_per_edge):
+            length, force = bench_samples(truth.spring_k[e, s], truth.spring_l0[e, s], seed=1000 + 2 * e + s)
+            fits.append(fit_spring(length, force, spring=f"{robot.edge_name(e)}/{s + 1}", n_bootstrap=20))
+    path = tmp_path / "bench.toml"
+    save_calibration(bench_document(fits, robot_name=robot.name), path)
+    prior = bench_prior(robot, load_calibration(path))
+    fit = fit_recording(rec, prior)
+    offset_err = (fit.rest - prior.l0_sum - truth.zero_offset) * 1e3
+    k_err = fit.k_eff / truth.k_eff - 1
+    print(f"\nbench prior: zero offset error max {np.abs(offset_err).max():.2f} mm; absolute k error max "
+          f"{np.abs(k_err).max():.2%}; not identified: {fit.not_identified}")
+    assert np.abs(offset_err).max() < 2.0
+    assert np.abs(k_err).max() < 0.03
+    assert not any("zero offset" in t or "stiffness scale" in t for t in fit.not_identified)
+
+
+def test_schedule_is_safe_and_deterministic():
+    for name in ("six-rod", "twelve-rod"):
+        robot = load_robot(name)
+        sched = build_schedule(robot, seed=4)
+        low, high = safe_box(robot)
+        assert np.all(sched.d >= low - 1e-15) and np.all(sched.d <= high + 1e-15)
+        assert np.array_equal(sched.d, build_schedule(robot, seed=4).d)
+        assert not np.array_equal(sched.d, build_schedule(robot, seed=5).d)
+        fit_poses = sched.d[np.array(sched.sets) == "fit"]
+        assert len(fit_poses) == 2 * robot.n_edges + 1
+        held = sched.d[np.array(sched.sets) == "holdout"]
+        assert not any(np.allclose(h, f) for h in held for f in fit_poses)
+        assert any(label.startswith("policy ") for label in sched.labels)
+
+
+class SolverBackedDriver:
+    """Stands in for tenslab.drivers' RobotDriver (command/measure) until it lands; not the serial link."""
+
+    def __init__(self, measurer):
+        self.measurer, self.commands, self.current = measurer, [], None
+
+    def command(self, d, ramp_speed):
+        self.commands.append((np.array(d), ramp_speed))
+        self.current = np.array(d)
+
+    def measure(self):
+        readings = self.measurer.measure(self.current[None, :], 1)
+        return {"lengths": readings.lengths[0, 0], "tensions": None}
+
+
+def test_driver_measurer_runs_the_schedule_in_order():
+    robot = load_robot("six-rod")
+    measurer = SolverMeasurer(robot, hidden_parameters(robot, 1), seed=0)
+    driver = SolverBackedDriver(measurer)
+    sched = build_schedule(robot, n_random=2, n_holdout_random=1)
+    rec = record(robot, sched, DriverMeasurer(driver, ramp_speed=0.02, settle_s=0.0), repeats=3)
+    assert [tuple(c) for c, _ in driver.commands] == [tuple(d) for d in sched.d]
+    assert {speed for _, speed in driver.commands} == {0.02}
+    assert rec.lengths.shape == (len(sched), 3, robot.n_edges) and rec.tensions is None
+    exact = measurer.exact(sched.d).lengths
+    assert np.abs(rec.mean_lengths - exact).max() < 5e-3  # 1 mm noise, mean of 3
+
+
+def test_recording_round_trip(tmp_path, six):
+    robot, truth, measurer, rec, fit = six
+    path = tmp_path / "rec.csv"
+    digest = rec.save(path)
+    back = load_recording(path, robot)
+    assert back.sha256 == digest
+    assert np.array_equal(back.lengths, rec.lengths) and np.array_equal(back.d, rec.d)
+    assert list(back.sets) == list(rec.sets) and list(back.labels) == list(rec.labels)
+
+
+def write_recording(tmp_path, case):
+    robot, truth, measurer, rec = simulate("six-rod", schedule=build_schedule(
+        load_robot("six-rod"), n_random=2, n_holdout_random=1))
+    if case == "all_slack":
+        robot, rec.d[:] = load_robot("twelve-rod"), 0.16
+        rec = type(rec)(robot=robot, d=np.full((6, 48), 0.16), lengths=np.full((6, REPEATS, 48), 0.1),
+                        tensions=None, sets=np.array(["fit"] * 6), labels=np.array(["x"] * 6))
+    path = tmp_path / "rec.csv"
+    rec.save(path)
+    text = path.read_text()
+    if case == "nan":
+        lines = text.splitlines()
+        lines[10] = ",".join(lines[10].split(",")[:-1] + ["nan"])
+        text = "\n".join(lines) + "\n"
+    elif case == "mm_as_m":
+        import pandas as pd
+        frame = pd.read_csv(path, comment="#")
+        frame["length_m"] *= 1000
+        text = frame.to_csv(index=False)
+    elif case == "few":
+        import pandas as pd
+        frame = pd.read_csv(path, comment="#")
+        text = frame[frame["pose"] < 2].to_csv(index=False)
+    elif case == "no_length":
+        text = text.replace("length_m", "size_m")
+    path.write_text(text)
+    return path, robot
+
+
+@pytest.mark.parametrize("case, message", [
+    ("nan", "NaN"), ("mm_as_m", "wrong units"), ("few", "at least 3"), ("no_length", "no column 'length'"),
+    ("all_slack", "every edge is slack"),
+])
+def test_bad_recording_is_an_error_and_writes_nothing(tmp_path, case, message):
+    path, robot = write_recording(tmp_path, case)
+    out = tmp_path / "cal.toml"
+    result = CliRunner().invoke(main, ["calibrate", "fit", str(path), "--robot", robot.name, "--out", str(out)])
+    print(result.output)
+    assert result.exit_code != 0 and result.output.startswith("Error: ") and message in result.output
+    assert not out.exists()
+
+
+def test_cli_simulate_fit_show(tmp_path):
+    data, out = tmp_path / "rec.csv", tmp_path / "cal.toml"
+    runner = CliRunner()
+    result = runner.invoke(main, ["calibrate", "simulate", "--robot", "six-rod", "--out", str(data), "--repeats", "3"])
+    assert result.exit_code == 0, result.output
+    result = runner.invoke(main, ["calibrate", "fit", str(data), "--robot", "six-rod", "--out", str(out)])
+    print(result.output)
+    assert result.exit_code == 0, result.output
+    assert "holdout poses: nominal" in result.output
+    assert "not identified" in result.output and "overall stiffness scale" in result.output
+    cal = load_calibration(out)
+    assert cal.header["data_sha256"] == load_recording(data, load_robot("six-rod")).sha256
+    result = runner.invoke(main, ["calibrate", "show", str(out)])
+    assert result.exit_code == 0 and "in-robot calibration of six-rod" in result.output
