@@ -108,3 +108,31 @@ def test_write_atomic_replaces_whole_file_and_leaves_no_temp(tmp_path):
     with pytest.raises(TypeError):
         write_atomic(path, 12345)  # not str or bytes: fails before replacing
     assert path.read_text() == "new contents" and os.listdir(tmp_path) == ["cal.toml"]
+
+
+def test_relax_cli_predicts_with_a_calibration(six_cal):
+    import json
+    from click.testing import CliRunner
+    from tenslab.cli import main
+    robot, shift, factor, path, digest = six_cal
+    runner = CliRunner()
+    args = ["relax", "--robot", "six-rod", "--policy", "table2-mgmc-co", "--json", "--tol", "1e-9"]
+    nominal = json.loads(runner.invoke(main, args).output)
+    result = runner.invoke(main, args + ["--calibration", str(path)])
+    assert result.exit_code == 0, result.output
+    calibrated = json.loads(result.output)
+    from tenslab.policies import load_policy
+    policy = load_policy("table2-mgmc-co")
+    expected = relax(robot, policy.d, policy.start_positions, tol=1e-9, k_eff=robot.k_eff * factor,
+                     l0_sum=robot.l0_sum + shift).lengths[0]
+    got = np.array([calibrated["edges"][name]["length_m"] for name in robot.edge_names()])
+    assert np.abs(got - expected).max() < 1e-9
+    assert calibrated["robot"] == f"six-rod+cal:{digest[:8]}"
+    moved = max(abs(calibrated["edges"][n]["length_m"] - nominal["edges"][n]["length_m"]) for n in robot.edge_names())
+    assert moved > 5e-4  # the calibration changed the prediction
+
+
+def test_manifest_entry_names_file_and_hash(six_cal):
+    from tenslab.calibration.files import manifest_entry
+    entry = manifest_entry(load_calibration(six_cal[3]))
+    assert entry["sha256"] == six_cal[4] and entry["firmware_serial"] == "SN-42" and entry["kind"] == "in-robot"

@@ -205,6 +205,14 @@ def load_calibration(path) -> Calibration:
     return Calibration(doc=doc, path=str(path), sha256=hashlib.sha256(raw).hexdigest())
 
 
+def manifest_entry(cal: Calibration) -> dict:
+    """What a run manifest records about the calibration it predicted with."""
+    head = cal.header
+    return {"path": cal.path, "sha256": cal.sha256, "kind": cal.kind, "robot": head.get("robot", ""),
+            "robot_id": head.get("robot_id", ""), "date": head.get("date", ""),
+            "firmware_serial": head.get("firmware_serial", ""), "data_sha256": head.get("data_sha256", "")}
+
+
 # -- applying ------------------------------------------------------------------------------
 
 def _spring_targets(robot, spring_id: str, where: str) -> list[tuple[int, int]]:

@@ -22,11 +22,13 @@ from . import main
               help="CSV with columns edge, measured_cm (and optionally simulated_cm, the paper's): "
                    "adds measured length and error % relative to the prediction, as the paper's Table 3. "
                    "'table3' is the paper's Table 3, shipped.")
+@click.option("--calibration", "calibration_path", metavar="CAL.toml", type=click.Path(dir_okay=False),
+              help="Predict with a calibration file's springs and zero offsets (tenslab calibrate).")
 @common.numbering_option
 @click.option("--tol", type=float, default=None, help="Largest residual force on any node at convergence, N (default 1e-6).")
 @click.option("--max-iter", type=int, default=None, help="Iteration budget (default 20000).")
 @common.json_option
-def relax(robot_name, policy, lengths, more_lengths, compare, numbering, tol, max_iter, as_json):
+def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, numbering, tol, max_iter, as_json):
     """Relax the robot for an actuation and print each edge's predicted length.
 
     \b
@@ -41,6 +43,9 @@ def relax(robot_name, policy, lengths, more_lengths, compare, numbering, tol, ma
     from ..relax.energy import actuation_energies, energies
 
     robot, d, neutral_d, x0, label = _actuation(robot_name, policy, [*lengths, *more_lengths], numbering)
+    if calibration_path:
+        from ..calibration.files import apply_calibration, load_calibration
+        robot = apply_calibration(robot, load_calibration(calibration_path))
     options = dict(tol=DEFAULT_TOL if tol is None else tol, max_iter=DEFAULT_MAX_ITER if max_iter is None else max_iter)
     batch = solve(robot, d, x0, **options)
     neutral = solve(robot, neutral_d, x0, **options)
