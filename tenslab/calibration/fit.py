@@ -1,23 +1,27 @@
-"""The in-robot fit: each edge's effective rest length and relative stiffness from measured
-edge lengths (and spool tensions), through the solver.
+"""The in-robot fit: each edge's effective rest length, relative stiffness and actuator
+conversion from measured edge lengths (and spool tensions), through the solver.
 
-What edge lengths can tell apart (docs/calibration.md):
+What the data can tell apart (docs/calibration.md):
 
-* per edge the model sees one effective spring: tension k_e * max(L - d - c_e, 0) with
-  c_e = sum of the springs' l0 + the actuator's zero offset. Lengths fix c_e, never its two
-  parts: the zero offset and l0 are told apart only by a bench measurement of l0;
+* per edge the model sees one effective spring: tension k_e * max(L - rest_e, 0) with
+  rest_e = d + c_e + g_e (d - d_ref_e): c_e = the springs' l0 + the actuator's zero offset
+  (at d_ref, mid-range), g_e the actuator's gain error (a spool radius off by g_e). Lengths
+  fix c_e, never its two parts: the zero offset and l0 are told apart only by a bench l0;
 * scaling every k by one factor leaves the relaxed shape unchanged (forces scale, the rods
-  are rigid), so lengths give stiffness only relative to the others; the overall scale
-  comes from force data: a bench fit, or spool tensions (motor current);
+  are rigid): lengths give stiffness only relative to the others. Spool tensions read
+  through motor current give k times the current constant, so they fix the overall scale
+  only together with an assumption about the constants (right on average) or a bench k;
 * relative stiffness shows where tensions vary enough between poses; whether it does is
   read off the fit's Jacobian, not assumed.
 
-Parameters: c_e (m) and u_e = ln(k_e / k_prior_e). Without force data the u are kept at
-zero mean (the geometric mean of k stays the prior's): that is the gauge of the exact null
-direction, removed by an orthonormal basis of zero-sum vectors. Residuals are predicted
-minus measured mean lengths (tensions) over the fit poses, in units of their standard error.
-The Jacobian is forward differences in one batched relax call (perturbations x poses),
-warm-started from the current equilibria, at a tight force tolerance.
+Parameters, in blocks of one value per edge (`BLOCKS`): rest c_e (m), logk u_e =
+ln(k_e / k_prior_e), gain g_e, tgain a_e and toffset b_e of the tension reading (measured =
+exp(a_e) * true + b_e). One block carries the gauge of the exact null direction (the
+overall scale), removed by an orthonormal basis of zero-sum vectors. Residuals are
+predicted minus measured mean lengths (tensions) over the fit poses, in standard errors.
+Predictions are one batched relax call (warm-started from the previous equilibria, tight
+force tolerance); the Jacobian with respect to c and u is exact, by implicit
+differentiation of the equilibria (`sensitivity.py`); g, a and b enter in closed form.
 """
 
 from __future__ import annotations
@@ -30,20 +34,22 @@ from scipy import optimize
 
 from ..errors import TenslabError
 from ..relax import relax
+from .sensitivity import sensitivities
 
 TOL = 1e-9  # N: tight, so that finite differences of lengths are clean
-STEP_REST = 1e-5  # m, finite-difference step of c
-STEP_LOGK = 1e-4  # finite-difference step of ln k
-REST_THRESHOLD = 1e-3  # m: a rest length with a larger standard error is reported as not identified
-LOGK_THRESHOLD = 0.02  # relative stiffness with a larger standard error (2 %) is not identified
+BLOCKS = ("rest", "logk", "gain", "tgain", "toffset")
+LABELS = {"rest": "rest", "logk": "ln k", "gain": "gain", "tgain": "ln tension gain", "toffset": "tension offset"}
+UNITS = {"rest": 1e-3, "logk": 0.01, "gain": 0.01, "tgain": 0.01, "toffset": 0.1}  # 1 mm, 1 %, 0.1 N
+UNIT_TEXT = "1 mm of rest length, 1 % of k, gain or tension gain, 0.1 N of tension offset"
+# a parameter whose standard error exceeds its threshold is reported as not identified
+THRESHOLDS = {"rest": 1e-3, "logk": 0.02, "gain": 0.005, "tgain": 0.02, "toffset": 0.5}
 DEFAULT_LENGTH_SIGMA = 1e-3  # m per reading, when the recording has a single reading per pose
 DEFAULT_TENSION_SIGMA = 0.5  # N per reading, likewise
-# singular values below this x the largest span a null direction: forward differences leave
-# ~1e-6 in an exact one (six-rod: uniform ln k), and 1e-4 already means a standard error in
-# the hundreds of mm or % along it
+# singular values below this x the largest span a null direction (an exact one comes out at
+# ~1e-8 of the largest; 1e-4 already means a standard error of thousands of units along it)
 NULL_RTOL = 1e-4
 ROBUST_SCALE = 3.0  # soft-L1 loss: residuals beyond ~3 standard errors count less
-MAX_ROUNDS = 3
+MAX_ROUNDS = 4
 
 
 class InRobotFitError(TenslabError):
@@ -83,42 +89,105 @@ def nominal_prior(robot) -> Prior:
     return Prior(robot.spring_k.copy(), robot.spring_l0.copy(), nan, nan.copy(), "nominal")
 
 
-# -- the model: lengths (and tensions) of the fit poses as a function of (c, u) ---------------
+def reference_d(robot) -> np.ndarray:
+    """The actuation at which c_e is the rest offset: mid-range, so gain and offset decorrelate."""
+    return 0.5 * (robot.d_min + robot.d_max)
+
+
+# -- parameters: blocks of one value per edge, flattened block by block ---------------------
+
+def prior_vector(prior: Prior) -> np.ndarray:
+    n = len(prior.l0_sum)
+    return np.concatenate([prior.l0_sum, np.zeros(4 * n)])
+
+
+def split(raw: np.ndarray, n_edge: int) -> dict[str, np.ndarray]:
+    return {name: raw[i * n_edge:(i + 1) * n_edge] for i, name in enumerate(BLOCKS)}
+
+
+def zero_sum_basis(n: int) -> np.ndarray:
+    """Orthonormal [n, n-1] basis of vectors summing to zero."""
+    q, _ = np.linalg.qr(np.eye(n) - 1.0 / n)
+    return q[:, : n - 1]
+
+
+@dataclasses.dataclass
+class Layout:
+    """Which parameters are free, and the gauge: raw = anchor + M theta, M orthonormal."""
+
+    free: dict[str, np.ndarray]  # block -> [E] bool
+    gauge: str | None  # block whose free values are kept at zero sum (fixed mean)
+
+    @property
+    def n_edge(self) -> int:
+        return len(self.free["rest"])
+
+    def matrix(self) -> np.ndarray:
+        n = self.n_edge
+        cols = []
+        for i, name in enumerate(BLOCKS):
+            idx = np.flatnonzero(self.free[name])
+            if len(idx) == 0:
+                continue
+            inner = zero_sum_basis(len(idx)) if name == self.gauge else np.eye(len(idx))
+            block = np.zeros((len(BLOCKS) * n, inner.shape[1]))
+            block[i * n + idx] = inner
+            cols.append(block)
+        return np.hstack(cols) if cols else np.zeros((len(BLOCKS) * n, 0))
+
+
+def full_layout(n_edge: int, gains: bool, tension_edges: np.ndarray, gauge: str | None) -> Layout:
+    on, off = np.ones(n_edge, bool), np.zeros(n_edge, bool)
+    return Layout({"rest": on, "logk": on.copy(), "gain": on.copy() if gains else off,
+                   "tgain": tension_edges.copy(), "toffset": tension_edges.copy()}, gauge)
+
+
+# -- the model -----------------------------------------------------------------------------
 
 class EdgeModel:
-    """Relaxes the poses for parameters (c, u), warm-starting from the last equilibria."""
+    """Relaxes the fit poses for a raw parameter vector, warm-starting from the last equilibria."""
 
-    def __init__(self, robot, d, k_prior):
-        self.robot, self.d, self.k_prior = robot, np.asarray(d, float), np.asarray(k_prior, float)
+    def __init__(self, robot, d, k_prior, d_ref):
+        self.robot, self.d, self.k_prior, self.d_ref = robot, np.asarray(d, float), np.asarray(k_prior, float), d_ref
         self.x = None
 
-    def solve(self, c, u):
-        batch = relax(self.robot, self.d, self.x, tol=TOL, k_eff=self.k_prior * np.exp(u),
-                      l0_sum=np.broadcast_to(c, self.d.shape))
+    def rest(self, p: dict) -> np.ndarray:
+        """The solver's l0_sum per pose: slack length minus d."""
+        return p["rest"] + p["gain"] * (self.d - self.d_ref)
+
+    def solve(self, raw):
+        p = split(raw, self.robot.n_edges)
+        batch = relax(self.robot, self.d, self.x, tol=TOL, k_eff=self.k_prior * np.exp(p["logk"]), l0_sum=self.rest(p))
         _require_converged(batch, "fit poses")
         self.x = batch.positions
         return batch
 
-    def jacobian(self, c, u, columns):
-        """d(lengths, tensions)/d(params) for parameter indices `columns` (c: 0..E-1, u: E..2E-1).
+    def predict(self, raw, batch=None):
+        """(lengths [B, E], tension readings [B, E]) for raw parameters."""
+        batch = self.solve(raw) if batch is None else batch
+        p = split(raw, self.robot.n_edges)
+        return batch.lengths, np.exp(p["tgain"]) * batch.tensions + p["toffset"]
 
-        Returns (dL [B, E, P], dT [B, E, P]) by forward differences in one relax call."""
-        base = self.solve(c, u)
+    def jacobian(self, raw, layout: Layout):
+        """d(lengths, tension readings)/d(raw) as ([B, E, 5E], [B, E, 5E]), and the relaxed batch.
+
+        Rest and ln k by implicit differentiation of the equilibrium (sensitivity.py); the
+        gain, tension gain and offset in closed form from those."""
         n_pose, n_edge = self.d.shape
-        columns = np.asarray(columns, int)
-        rest = np.tile(c, (len(columns), n_pose, 1))
-        logk = np.tile(u, (len(columns), n_pose, 1))
-        steps = np.where(columns < n_edge, STEP_REST, STEP_LOGK)
-        for p, (col, h) in enumerate(zip(columns, steps)):
-            (rest if col < n_edge else logk)[p, :, col % n_edge] += h
-        batch = relax(self.robot, np.tile(self.d, (len(columns), 1)), np.tile(self.x, (len(columns), 1, 1)),
-                      tol=TOL, k_eff=self.k_prior * np.exp(logk.reshape(-1, n_edge)),
-                      l0_sum=rest.reshape(-1, n_edge))
-        _require_converged(batch, "finite-difference poses")
-        shape = (len(columns), n_pose, n_edge)
-        d_len = (batch.lengths.reshape(shape) - base.lengths) / steps[:, None, None]
-        d_ten = (batch.tensions.reshape(shape) - base.tensions) / steps[:, None, None]
-        return np.moveaxis(d_len, 0, -1), np.moveaxis(d_ten, 0, -1), base
+        p = split(raw, n_edge)
+        base = self.solve(raw)
+        k = self.k_prior * np.exp(p["logk"])
+        dl_rest, dl_logk, dt_rest, dt_logk = sensitivities(self.robot, base.positions, k, self.d + self.rest(p))
+        lever = (self.d - self.d_ref)[:, None, :]  # gain g_e moves pose b's rest of edge e by d_be - d_ref_e
+        scale = np.exp(p["tgain"])[None, :, None]  # tension readings: exp(a) * T + b
+        d_len = np.concatenate([dl_rest, dl_logk, dl_rest * lever, np.zeros_like(dl_rest), np.zeros_like(dl_rest)], -1)
+        d_ten = np.concatenate([dt_rest, dt_logk, dt_rest * lever], -1) * scale
+        tension_block = np.zeros((n_pose, n_edge, n_edge))
+        diag = np.arange(n_edge)
+        tension_block[:, diag, diag] = np.exp(p["tgain"]) * base.tensions
+        offset_block = np.broadcast_to(np.eye(n_edge), (n_pose, n_edge, n_edge))
+        d_ten = np.concatenate([d_ten, tension_block, offset_block], -1)
+        return d_len, d_ten, base
 
 
 def _require_converged(batch, what):
@@ -142,11 +211,17 @@ class Data:
     length_sigma: float  # per reading
     sigma_source: str
 
+    @property
+    def tension_edges(self) -> np.ndarray:
+        """[E] bool: edges with a tension reading in some pose."""
+        if self.tensions is None:
+            return np.zeros(self.lengths.shape[1], bool)
+        return np.isfinite(self.tensions).any(axis=0)
+
 
 def _pooled_sd(values: np.ndarray) -> float:
     """Within-pose standard deviation over readings [B, R, E], pooled; NaN if one reading."""
-    n_read = values.shape[1]
-    if n_read < 2:
+    if values.shape[1] < 2:
         return float("nan")
     return float(np.sqrt(np.nanmean(np.nanvar(values, axis=1, ddof=1))))
 
@@ -154,11 +229,10 @@ def _pooled_sd(values: np.ndarray) -> float:
 def prepare_data(rec, which: str) -> Data:
     pick = rec.select(which)
     lengths = rec.lengths[pick]
-    sd = _pooled_sd(lengths)
-    source = f"spread of {lengths.shape[1]} readings per pose"
+    n_read = lengths.shape[1]
+    sd, source = _pooled_sd(lengths), f"spread of {n_read} readings per pose"
     if not np.isfinite(sd) or sd <= 0:
         sd, source = DEFAULT_LENGTH_SIGMA, "assumed (one reading per pose)"
-    n_read = lengths.shape[1]
     tensions, t_se = None, float("nan")
     if rec.tensions is not None and np.isfinite(rec.tensions[pick]).any():
         t_sd = _pooled_sd(rec.tensions[pick])
@@ -193,59 +267,6 @@ def check_recording(rec) -> None:
                               f"robot's typical edge length: wrong units or wrong robot?")
 
 
-# -- parameters ----------------------------------------------------------------------------
-
-def zero_sum_basis(n: int) -> np.ndarray:
-    """Orthonormal [n, n-1] basis of vectors summing to zero (the gauge of ln k without force data)."""
-    q, _ = np.linalg.qr(np.eye(n) - 1.0 / n)
-    return q[:, : n - 1]
-
-
-@dataclasses.dataclass
-class Layout:
-    """Which parameters are free and how the free vector maps onto (c, u)."""
-
-    n_edge: int
-    free_rest: np.ndarray  # [E] bool
-    free_logk: np.ndarray  # [E] bool
-    gauge: bool  # u of the free edges kept at zero sum (no force data)
-
-    @property
-    def basis(self) -> np.ndarray:
-        """[E, n_u] map from free stiffness coordinates to u."""
-        cols = np.flatnonzero(self.free_logk)
-        if len(cols) == 0:
-            return np.zeros((self.n_edge, 0))
-        inner = zero_sum_basis(len(cols)) if self.gauge else np.eye(len(cols))
-        out = np.zeros((self.n_edge, inner.shape[1]))
-        out[cols] = inner
-        return out
-
-    @property
-    def n_free(self) -> int:
-        return int(self.free_rest.sum()) + self.basis.shape[1]
-
-    def unpack(self, theta, c0, u0):
-        n_c = int(self.free_rest.sum())
-        c = c0.copy()
-        c[self.free_rest] = theta[:n_c]
-        u = u0 + self.basis @ theta[n_c:]
-        return c, u
-
-    def pack(self, c, u, u0):
-        return np.concatenate([c[self.free_rest], self.basis.T @ (u - u0)])
-
-    def columns(self):
-        """Raw parameter indices needed for the Jacobian (c: 0..E-1, u: E..2E-1)."""
-        return np.concatenate([np.flatnonzero(self.free_rest), self.n_edge + np.flatnonzero(self.free_logk)])
-
-    def reduce(self, jac_raw):
-        """Jacobian wrt raw free columns [n, len(columns)] -> wrt the free vector theta."""
-        n_c = int(self.free_rest.sum())
-        basis_free = self.basis[self.free_logk]
-        return np.hstack([jac_raw[:, :n_c], jac_raw[:, n_c:] @ basis_free])
-
-
 # -- residuals -----------------------------------------------------------------------------
 
 def _stack(data: Data, lengths, tensions):
@@ -253,7 +274,7 @@ def _stack(data: Data, lengths, tensions):
     parts = [((lengths - data.lengths) / data.length_se).ravel()]
     if data.tensions is not None:
         seen = np.isfinite(data.tensions)
-        parts.append(((tensions - data.tensions)[seen]) / data.tension_se)
+        parts.append((tensions - data.tensions)[seen] / data.tension_se)
     return np.concatenate(parts)
 
 
@@ -264,97 +285,88 @@ def _stack_jac(data: Data, d_len, d_ten):
     return np.vstack(parts)
 
 
-def _solve(model, data, layout, c0, u0, theta0, loss="soft_l1"):
-    """Least squares (robust by default) over the free parameters; returns (c, u, scipy result)."""
+def _solve(model, data, layout: Layout, raw0, loss="soft_l1"):
+    """Least squares (robust by default) over the free parameters; returns (raw, scipy result)."""
+    m = layout.matrix()
+    if m.shape[1] == 0:
+        return raw0, None
+    anchor = raw0 - m @ (m.T @ raw0)
+
     def fun(theta):
-        c, u = layout.unpack(theta, c0, u0)
-        batch = model.solve(c, u)
-        return _stack(data, batch.lengths, batch.tensions)
+        return _stack(data, *model.predict(anchor + m @ theta))
 
     def jac(theta):
-        c, u = layout.unpack(theta, c0, u0)
-        d_len, d_ten, _ = model.jacobian(c, u, layout.columns())
-        return layout.reduce(_stack_jac(data, d_len, d_ten))
+        d_len, d_ten, _ = model.jacobian(anchor + m @ theta, layout)
+        return _stack_jac(data, d_len, d_ten) @ m
 
-    if layout.n_free == 0:
-        return c0, u0, None
-    scale = np.concatenate([np.full(int(layout.free_rest.sum()), 1e-3), np.full(layout.basis.shape[1], 0.02)])
-    result = optimize.least_squares(fun, theta0, jac=jac, loss=loss, f_scale=ROBUST_SCALE, x_scale=scale,
-                                    method="trf", tr_solver="lsmr", xtol=1e-8, ftol=1e-6, gtol=1e-8, max_nfev=50)
-    c, u = layout.unpack(result.x, c0, u0)
-    return c, u, result
+    scale = np.abs(m.T) @ np.repeat([UNITS[b] for b in BLOCKS], layout.n_edge)
+    result = optimize.least_squares(fun, m.T @ raw0, jac=jac, loss=loss, f_scale=ROBUST_SCALE, x_scale=scale,
+                                    method="trf", tr_solver="lsmr", xtol=1e-8, ftol=1e-8, gtol=1e-8, max_nfev=100)
+    return anchor + m @ result.x, result
 
 
 # -- identifiability -----------------------------------------------------------------------
 
 @dataclasses.dataclass
 class Identifiability:
-    rest_se: np.ndarray  # [E] m (inf where in an exact null direction)
-    logk_se: np.ndarray  # [E]
-    rest_identified: np.ndarray  # [E] bool
-    logk_identified: np.ndarray  # [E] bool (relative to the geometric mean without force data)
-    scale_identified: bool  # overall stiffness scale (force data)
-    singular_values: np.ndarray  # of the Jacobian in units (mm, %) per standard error
-    null_directions: list[str]  # exact null directions, described
-    weakest: list[str]  # the least determined combinations, described
+    se: dict[str, np.ndarray]  # block -> [E] standard errors (inf where in a null direction, NaN if not fitted)
+    identified: dict[str, np.ndarray]  # block -> [E] bool (False where not fitted)
+    singular_values: np.ndarray  # of the Jacobian in UNITS per standard error
+    null_directions: list[str]
+    weakest: list[str]
     chi2_per_dof: float
     se_inflation: float  # factor applied to the standard errors (sqrt of chi2/dof when > 1)
 
 
-def identifiability(robot, model, data, c, u, force_data: bool) -> Identifiability:
-    """Standard errors of every c_e and u_e from the full model's Jacobian at (c, u)."""
+def identifiability(robot, model, data, raw, layout: Layout) -> Identifiability:
+    """Standard errors of every parameter of `layout` from the Jacobian at `raw`."""
     n_edge = robot.n_edges
-    full = Layout(n_edge, np.ones(n_edge, bool), np.ones(n_edge, bool), gauge=not force_data)
-    d_len, d_ten, base = model.jacobian(c, u, full.columns())
-    jac = full.reduce(_stack_jac(data, d_len, d_ten))
-    resid = _stack(data, base.lengths, base.tensions)
+    m = layout.matrix()
+    d_len, d_ten, base = model.jacobian(raw, layout)
+    jac = _stack_jac(data, d_len, d_ten) @ m
+    resid = _stack(data, *model.predict(raw, base))
     dof = max(len(resid) - jac.shape[1], 1)
     chi2 = float(np.sum(resid ** 2) / dof)
     inflation = max(1.0, np.sqrt(chi2))
 
-    # columns in units of interest (1 mm, 1 %) so singular values compare across kinds
-    units = np.concatenate([np.full(n_edge, 1e-3), np.full(full.basis.shape[1], 0.01)])
-    # eigen-decomposition of the (small) normal matrix instead of an SVD of the tall Jacobian:
-    # same directions, far less BLAS work (which competes with the solver's threads)
+    units_raw = np.repeat([UNITS[b] for b in BLOCKS], n_edge)
+    units = np.sqrt(np.sum((m * units_raw[:, None]) ** 2, axis=0))  # unit of each theta column
     scaled = jac * units
+    # eigen-decomposition of the small normal matrix instead of an SVD of the tall Jacobian:
+    # same directions, far less BLAS work (which competes with the solver's threads)
     eig, vecs = np.linalg.eigh(scaled.T @ scaled)
     order = np.argsort(eig)[::-1]
     sv, vt = np.sqrt(np.clip(eig[order], 0, None)), vecs[:, order].T
     keep = sv > NULL_RTOL * sv[0]
-    cov_scaled = (vt[keep].T / sv[keep] ** 2) @ vt[keep] * inflation ** 2
-    cov = cov_scaled * np.outer(units, units)
-    # back from theta to (c, u): u = basis z
-    to_raw = np.zeros((2 * n_edge, jac.shape[1]))
-    to_raw[:n_edge, :n_edge] = np.eye(n_edge)
-    to_raw[n_edge:, n_edge:] = full.basis
-    cov_raw = to_raw @ cov @ to_raw.T
-    se = np.sqrt(np.clip(np.diag(cov_raw), 0, None))
-    in_null = np.zeros(2 * n_edge, bool)
-    nulls = []
-    for v in vt[~keep]:
-        raw = to_raw @ (v * units)
-        raw /= np.max(np.abs(raw))
-        in_null |= np.abs(raw) > 0.05
-        nulls.append(describe_direction(robot, raw))
-    se[in_null] = np.inf
-    rest_se, logk_se = se[:n_edge], se[n_edge:]
-    weakest = []
-    for i in np.argsort(sv)[: min(3, len(sv))]:
-        if keep[i]:
-            raw = to_raw @ (vt[i] * units)
-            weakest.append(f"standard error {inflation / sv[i]:.3g} (unit: 1 mm of rest length, 1 % of k) along "
-                           f"{describe_direction(robot, raw / np.max(np.abs(raw)))}")
-    return Identifiability(rest_se=rest_se, logk_se=logk_se, rest_identified=rest_se < REST_THRESHOLD,
-                           logk_identified=logk_se < LOGK_THRESHOLD, scale_identified=force_data,
-                           singular_values=sv, null_directions=nulls, weakest=weakest,
-                           chi2_per_dof=chi2, se_inflation=inflation)
+    cov_theta = ((vt[keep].T / sv[keep] ** 2) @ vt[keep]) * np.outer(units, units) * inflation ** 2
+    cov_raw = m @ cov_theta @ m.T
+    se_raw = np.sqrt(np.clip(np.diag(cov_raw), 0, None))
+    in_null = np.zeros(len(se_raw), bool)
+    nulls, weakest = [], []
+    for i in range(len(sv)):
+        if not keep[i]:
+            direction = m @ (vt[i] * units) / units_raw  # in UNITS of each raw parameter
+            direction = direction / np.max(np.abs(direction))
+            in_null |= np.abs(direction) > 0.05
+            nulls.append(describe_direction(robot, direction))
+    for i in np.argsort(sv):
+        if keep[i] and len(weakest) < 3:
+            direction = m @ (vt[i] * units) / units_raw
+            weakest.append(f"standard error {inflation / sv[i]:.3g} (unit: {UNIT_TEXT}) along "
+                           f"{describe_direction(robot, direction / np.max(np.abs(direction)))}")
+    fitted = np.concatenate([layout.free[b] for b in BLOCKS])
+    se_raw = np.where(in_null, np.inf, np.where(fitted, se_raw, np.nan))
+    se = split(se_raw, n_edge)
+    identified = {b: np.nan_to_num(se[b], nan=np.inf) < THRESHOLDS[b] for b in BLOCKS}
+    return Identifiability(se=se, identified=identified, singular_values=sv, null_directions=nulls,
+                           weakest=weakest, chi2_per_dof=chi2, se_inflation=inflation)
 
 
 def describe_direction(robot, raw: np.ndarray, top: int = 4) -> str:
     """'+1.00 rest 1-5, -0.71 ln k 2-7, ...': the largest components of a parameter direction."""
     n_edge = robot.n_edges
     order = np.argsort(-np.abs(raw))[:top]
-    terms = [f"{raw[i]:+.2f} {'rest' if i < n_edge else 'ln k'} {robot.edge_name(i % n_edge)}" for i in order]
+    terms = [f"{raw[i]:+.2f} {LABELS[BLOCKS[i // n_edge]]} {robot.edge_name(i % n_edge)}" for i in order]
     rest = int(np.sum(np.abs(raw) > 0.05)) - len(order)
     return ", ".join(terms) + (f" (+{rest} more)" if rest > 0 else "")
 
@@ -365,28 +377,43 @@ def describe_direction(robot, raw: np.ndarray, top: int = 4) -> str:
 class InRobotFit:
     robot: object
     prior: Prior
-    rest: np.ndarray  # [E] c_e: slack length = d + c_e, m
-    logk: np.ndarray  # [E] u_e = ln(k_e / k_prior_e)
+    params: dict[str, np.ndarray]  # block -> [E], see BLOCKS
+    d_ref: np.ndarray  # [E] actuation at which `rest` holds
     ident: Identifiability
     data_fit: Data
     rms: dict  # {"fit"|"holdout": {"nominal": m, "prior": m, "calibrated": m}}
     not_identified: list[str]
+    scale_from: str  # where the overall stiffness scale comes from
     n_poses: dict
     n_readings: int
     seconds: float
     nfev: int
     rounds: int
-    tension_data: bool
+
+    @property
+    def rest(self) -> np.ndarray:
+        return self.params["rest"]
+
+    @property
+    def logk(self) -> np.ndarray:
+        return self.params["logk"]
 
     @property
     def k_eff(self) -> np.ndarray:
-        return self.prior.k_eff * np.exp(self.logk)
+        return self.prior.k_eff * np.exp(self.params["logk"])
 
     @property
     def k_eff_se(self) -> np.ndarray:
-        """Absolute k standard error: relative error when the scale is fixed, NaN if not identified."""
-        se = self.k_eff * self.ident.logk_se
-        return np.where(self.ident.logk_identified, se, np.nan)
+        """Standard error of k_eff (relative to the overall scale when that is the prior's); NaN if not identified."""
+        return np.where(self.ident.identified["logk"], self.k_eff * self.ident.se["logk"], np.nan)
+
+    @property
+    def tension_data(self) -> bool:
+        return bool(self.data_fit.tension_edges.any())
+
+    def rest_lengths(self, d) -> np.ndarray:
+        """Slack lengths of every edge for commanded actuation d [..., E]."""
+        return np.asarray(d) + self.rest + self.params["gain"] * (np.asarray(d) - self.d_ref)
 
 
 def rms_error(robot, d, measured, k_eff, rest) -> float:
@@ -395,55 +422,76 @@ def rms_error(robot, d, measured, k_eff, rest) -> float:
     return float(np.sqrt(np.mean((batch.lengths - measured) ** 2)))
 
 
-def fit_recording(rec, prior: Prior | None = None) -> InRobotFit:
-    """Fit every identifiable edge parameter of a recording (see module docstring)."""
+def choose_gauge(tension_edges: np.ndarray, prior: Prior, fit_tension_conversion: bool) -> tuple[str | None, str]:
+    """The block carrying the overall-scale gauge, and where the stiffness scale comes from."""
+    if not tension_edges.any():
+        return "logk", "bench" if prior.k_measured.all() else prior.source
+    if not fit_tension_conversion:
+        return None, "spool tensions (motor current, conversion as recorded)"
+    if prior.k_measured.all():
+        return "logk", "bench"
+    return "tgain", "spool tensions (motor current; current constants right on average)"
+
+
+def fit_recording(rec, prior: Prior | None = None, *, gains: bool | None = None,
+                  fit_tension_conversion: bool = True) -> InRobotFit:
+    """Fit every identifiable edge parameter of a recording (see module docstring).
+
+    gains: fit an actuator gain per edge (default: on spool robots, whose spool radius is
+    uncertain; lead screws of linear actuators are not). fit_tension_conversion: fit each
+    spool edge's tension reading (gain and offset of the current-to-tension conversion).
+    """
     t0 = time.perf_counter()
     robot = rec.robot
     check_recording(rec)
     prior = nominal_prior(robot) if prior is None else prior
+    gains = robot.edge_kind == "spool" if gains is None else gains
     data = prepare_data(rec, "fit")
-    force_data = data.tensions is not None
     n_edge = robot.n_edges
-    c0, u0 = prior.l0_sum.copy(), np.zeros(n_edge)
-    model = EdgeModel(robot, data.d, prior.k_eff)
-    _refuse_all_slack(model.solve(c0, u0), robot)
+    tension_edges = data.tension_edges if fit_tension_conversion else np.zeros(n_edge, bool)
+    gauge, scale_from = choose_gauge(data.tension_edges, prior, fit_tension_conversion)
+    d_ref = reference_d(robot)
+    model = EdgeModel(robot, data.d, prior.k_eff, d_ref)
+    raw_prior = prior_vector(prior)
+    _refuse_all_slack(model.solve(raw_prior), robot)
 
-    # round 1: rest lengths only (they are what lengths determine best), then look at the
-    # full model's Jacobian there; free what it identifies, fix the rest at the prior; repeat
-    layout = Layout(n_edge, np.ones(n_edge, bool), np.zeros(n_edge, bool), gauge=not force_data)
-    # plain least squares first: far from the solution every residual is large, where a robust
-    # loss only slows the steps down; the robust loss takes over from there
-    c, u, result = _solve(model, data, layout, c0, u0, layout.pack(c0, u0, u0), loss="linear")
+    # round 1: every parameter the recording could inform, plain least squares from the prior
+    # (far from the solution every residual is large, where a robust loss only slows the
+    # steps). Then the Jacobian there says what the data identifies: free exactly that, put
+    # the rest back to the prior, refit with the robust loss; repeat until the set is stable.
+    full = full_layout(n_edge, gains, tension_edges, gauge)
+    layout = full
+    raw, result = _solve(model, data, layout, raw_prior, loss="linear")
     nfev, rounds = result.nfev, 1
-    ident = identifiability(robot, model, data, c, u, force_data)
+    ident = identifiability(robot, model, data, raw, full)
     for rounds in range(2, MAX_ROUNDS + 1):
-        new = Layout(n_edge, ident.rest_identified.copy(), ident.logk_identified.copy(), gauge=not force_data)
-        if rounds > 2 and np.array_equal(new.free_rest, layout.free_rest) and np.array_equal(
-                new.free_logk, layout.free_logk):
+        new = Layout({b: ident.identified[b] & full.free[b] for b in BLOCKS}, gauge)
+        if rounds > 2 and all(np.array_equal(new.free[b], layout.free[b]) for b in BLOCKS):
             break
         layout = new
-        c = np.where(layout.free_rest, c, c0)
-        u = np.where(layout.free_logk, u, 0.0)
-        c, u, result = _solve(model, data, layout, c0, u0, layout.pack(c, u, u0))
+        fixed = ~np.concatenate([layout.free[b] for b in BLOCKS])
+        raw = np.where(fixed, raw_prior, raw)
+        raw, result = _solve(model, data, layout, raw)
         nfev += 0 if result is None else result.nfev
-        ident = identifiability(robot, model, data, c, u, force_data)
-    rms = _rms_table(rec, prior, c, u)
-    return InRobotFit(robot=robot, prior=prior, rest=c, logk=u, ident=ident, data_fit=data, rms=rms,
-                      not_identified=_not_identified(robot, prior, ident, force_data),
-                      n_poses={s: int(rec.select(s).sum()) for s in ("fit", "holdout")},
+        ident = identifiability(robot, model, data, raw, full)
+    params = split(raw, n_edge)
+    rms = _rms_table(rec, prior, params, d_ref)
+    return InRobotFit(robot=robot, prior=prior, params={b: v.copy() for b, v in params.items()}, d_ref=d_ref,
+                      ident=ident, data_fit=data, rms=rms,
+                      not_identified=_not_identified(robot, prior, ident, full, scale_from),
+                      scale_from=scale_from, n_poses={s: int(rec.select(s).sum()) for s in ("fit", "holdout")},
                       n_readings=int(rec.lengths.shape[1]), seconds=time.perf_counter() - t0, nfev=int(nfev),
-                      rounds=rounds, tension_data=force_data)
+                      rounds=rounds)
 
 
 def _refuse_all_slack(batch, robot):
-    taut = ~batch.slack
-    if not taut.any():
+    if batch.slack.all():
         raise InRobotFitError("every edge is slack in every fit pose (under the prior model): lengths then "
                               "say nothing about springs; use poses that tension the robot "
                               f"(e.g. the neutral of {robot.name})")
 
 
-def _rms_table(rec, prior, c, u) -> dict:
+def _rms_table(rec, prior, params, d_ref) -> dict:
     robot = rec.robot
     nominal = nominal_prior(robot)
     out = {}
@@ -454,28 +502,31 @@ def _rms_table(rec, prior, c, u) -> dict:
         d, measured = rec.d[pick], rec.mean_lengths[pick]
         out[which] = {"nominal": rms_error(robot, d, measured, nominal.k_eff, nominal.l0_sum),
                       "prior": rms_error(robot, d, measured, prior.k_eff, prior.l0_sum),
-                      "calibrated": rms_error(robot, d, measured, prior.k_eff * np.exp(u), c)}
+                      "calibrated": rms_error(robot, d, measured, prior.k_eff * np.exp(params["logk"]),
+                                              params["rest"] + params["gain"] * (d - d_ref))}
     return out
 
 
-def _not_identified(robot, prior, ident, force_data) -> list[str]:
+def _not_identified(robot, prior, ident, full: Layout, scale_from: str) -> list[str]:
     """Plain-language list of what this fit could not determine (and so did not guess)."""
     names = robot.edge_names()
     out = []
-    if not force_data and not prior.k_measured.all():
+    if full.gauge == "logk" and not prior.k_measured.all():
         out.append("overall stiffness scale: every k scaled by one factor leaves the relaxed shape unchanged; "
                    f"kept at the {prior.source} value")
+    if full.gauge == "tgain":
+        out.append("overall stiffness scale vs the motor-current constants: spool tensions give k times the "
+                   "constant; the constants are taken as right on average (geometric mean of the tension gains = 1)")
     separated = prior.l0_measured
     if not separated.all():
         which = "every edge" if not separated.any() else ", ".join(n for n, s in zip(names, separated) if not s)
         out.append(f"zero offset vs spring l0 ({which}): lengths fix only their sum, the effective rest length; "
                    "a bench fit of l0 separates them")
-    for e in np.flatnonzero(~ident.rest_identified):
-        out.append(f"rest length of edge {names[e]} (standard error {ident.rest_se[e] * 1e3:.3g} mm): "
-                   f"kept at the {prior.source} value")
-    bad_k = np.flatnonzero(~ident.logk_identified)
-    if len(bad_k):
-        out.append(f"relative stiffness of {len(bad_k)} edge(s) (standard error above "
-                   f"{LOGK_THRESHOLD:.0%}): {', '.join(names[e] for e in bad_k)}: kept at the {prior.source} value")
-    out.extend(f"exact null direction: {text}" for text in ident.null_directions)
+    for block in BLOCKS:
+        bad = np.flatnonzero(full.free[block] & ~ident.identified[block])
+        if len(bad):
+            out.append(f"{LABELS[block]} of {len(bad)} edge(s) (standard error above {THRESHOLDS[block]:g} "
+                       f"{'m' if block == 'rest' else 'N' if block == 'toffset' else ''}): "
+                       f"{', '.join(names[e] for e in bad)}: kept at the {prior.source if block in ('rest', 'logk') else 'recorded'} value")
+    out.extend(f"null direction: {text}" for text in ident.null_directions)
     return out

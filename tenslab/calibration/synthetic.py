@@ -1,11 +1,13 @@
 """Synthetic truth for calibration without hardware: hidden spring and actuator parameters,
 bench samples drawn from them, and a measurer that relaxes the "true" robot with the solver.
 
-`hidden_parameters(robot, seed)` stands in for the simulated robot's own
-(`tenslab.sim.twin.hidden_parameters`): the fit never sees these numbers, tests compare
-against them. `SolverMeasurer` implements the same `measure(d, repeats)` protocol as the
-driver-backed measurer (`tenslab.calibration.record.DriverMeasurer`), so a schedule recorded
-from it and one recorded from a robot go through the same fit.
+`hidden_parameters(robot, seed)` mirrors the simulated robot's (`tenslab.sim.twin`): per-spring
+k +-5 %, l0 +-2 mm, per-actuator zero offsets +-2 mm, and on spool robots spool radii +-1 %
+(a gain on the string length, about the channel's zero at d_min) and motor-current
+constants +-5 % with +-0.5 N of offset (what a tension read through the nominal conversion
+is off by). The fit never sees these numbers; tests compare against them. `SolverMeasurer`
+implements the same `measure(d, repeats)` protocol as the driver-backed measurer
+(`tenslab.calibration.record.DriverMeasurer`).
 """
 
 from __future__ import annotations
@@ -19,32 +21,45 @@ from .record import Readings
 
 @dataclasses.dataclass(frozen=True)
 class HiddenParameters:
-    """The truth a calibration should find: per-spring k, l0 and per-actuator zero offsets (SI)."""
+    """The truth a calibration should find (SI). True actuator length for a commanded d:
+    d + zero_offset + gain * (d - d_zero); a tension reading: tension_gain * T + tension_offset."""
 
     spring_k: np.ndarray  # [E, S] N/m
     spring_l0: np.ndarray  # [E, S] m
-    zero_offset: np.ndarray  # [E] m: true actuator (string) length = commanded + zero_offset
+    zero_offset: np.ndarray  # [E] m, at d = d_zero
+    gain: np.ndarray  # [E]
+    d_zero: np.ndarray  # [E] m: where the gain pivots (a spool channel's count 0)
+    tension_gain: np.ndarray  # [E] reading / true tension
+    tension_offset: np.ndarray  # [E] N
 
     @property
     def k_eff(self) -> np.ndarray:
         return 1.0 / np.sum(1.0 / self.spring_k, axis=1)
 
-    @property
-    def rest_offset(self) -> np.ndarray:
-        """The effective rest length per edge: slack length = commanded d + this."""
-        return self.spring_l0.sum(axis=1) + self.zero_offset
+    def true_d(self, d) -> np.ndarray:
+        return d + self.zero_offset + self.gain * (d - self.d_zero)
+
+    def rest_at(self, d) -> np.ndarray:
+        """The effective rest offset c_e at actuation d: slack length - d."""
+        return self.spring_l0.sum(axis=1) + self.true_d(d) - d
 
 
 def hidden_parameters(robot, seed: int, k_spread: float = 0.05, l0_spread: float = 0.002,
-                      offset_spread: float = 0.002) -> HiddenParameters:
-    """Uniform deviations from the robot's nominal: k x (1 +- k_spread), l0 +- l0_spread m,
-    zero offsets +- offset_spread m; deterministic in `seed`."""
+                      offset_spread: float = 0.002, gain_spread: float | None = None,
+                      tension_gain_spread: float = 0.05, tension_offset_spread: float = 0.5) -> HiddenParameters:
+    """Uniform deviations from the robot's nominal (module docstring); deterministic in `seed`."""
     rng = np.random.default_rng([seed, 5])  # stream 5: calibration's own, apart from other seeds
-    shape = robot.spring_k.shape
+    shape, n = robot.spring_k.shape, robot.n_edges
+    spool = robot.edge_kind == "spool"
+    gain_spread = (0.01 if spool else 0.0) if gain_spread is None else gain_spread
     return HiddenParameters(
         spring_k=robot.spring_k * (1.0 + rng.uniform(-k_spread, k_spread, shape)),
         spring_l0=robot.spring_l0 + rng.uniform(-l0_spread, l0_spread, shape),
-        zero_offset=rng.uniform(-offset_spread, offset_spread, robot.n_edges))
+        zero_offset=rng.uniform(-offset_spread, offset_spread, n),
+        gain=rng.uniform(-gain_spread, gain_spread, n),
+        d_zero=robot.d_min.copy(),
+        tension_gain=1.0 / (1.0 + rng.uniform(-tension_gain_spread, tension_gain_spread, n)),
+        tension_offset=rng.uniform(-tension_offset_spread, tension_offset_spread, n))
 
 
 def bench_samples(k: float, l0: float, seed: int, *, n: int = 80, stretch_max: float = 0.05,
@@ -64,8 +79,8 @@ def bench_samples(k: float, l0: float, seed: int, *, n: int = 80, stretch_max: f
 class SolverMeasurer:
     """Measures a robot with hidden parameters by relaxing it: `measure(d, repeats)` -> Readings.
 
-    Lengths get Gaussian noise of `length_noise` m per reading; spool edges also report
-    tension (from "motor current") with `tension_noise` N when `tensions` is set.
+    Lengths get Gaussian noise of `length_noise` m per reading; with `tensions`, spool edges
+    also report tension as read through the nominal current conversion (`tension_noise` N).
     """
 
     def __init__(self, robot, truth: HiddenParameters, *, seed: int = 0, length_noise: float = 1e-3,
@@ -79,7 +94,7 @@ class SolverMeasurer:
         """The noise-free relaxed batch of the true robot for commanded d [B, E]."""
         from ..relax import relax
         truth = self.truth
-        batch = relax(self.robot, d + truth.zero_offset, tol=self.tol, k_eff=truth.k_eff,
+        batch = relax(self.robot, truth.true_d(np.atleast_2d(d)), tol=self.tol, k_eff=truth.k_eff,
                       l0_sum=truth.spring_l0.sum(axis=1))
         if not batch.converged.all():
             raise RuntimeError(f"true robot did not relax: {batch[int(np.argmin(batch.converged))].message}")
@@ -92,5 +107,6 @@ class SolverMeasurer:
         lengths = batch.lengths[:, None, :] + self.rng.normal(0.0, self.length_noise, shape)
         tensions = None
         if self.tensions:
-            tensions = batch.tensions[:, None, :] + self.rng.normal(0.0, self.tension_noise, shape)
+            reading = self.truth.tension_gain * batch.tensions + self.truth.tension_offset
+            tensions = reading[:, None, :] + self.rng.normal(0.0, self.tension_noise, shape)
         return Readings(lengths=lengths, tensions=tensions)

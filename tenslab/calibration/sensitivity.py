@@ -1,0 +1,92 @@
+"""Exact derivatives of a relaxed shape's edge lengths and tensions with respect to each
+edge's rest length and ln k, by implicit differentiation of the equilibrium.
+
+At an equilibrium of PAPER.md's model (eq 9 springs, rigid rods) the node forces vanish:
+grad U(x; theta) + G(x)^T lambda = 0 with rod constraints g_r(x) = |x_b - x_a| - R_r = 0.
+Differentiating with respect to a parameter theta:
+
+    [ K + sum_r lambda_r hess g_r   G^T ] [ dx      ]   [ -d(grad U)/d theta ]
+    [ G                             0   ] [ dlambda ] = [  0                 ]
+
+K is the cables' tangent stiffness (axial k n n^T plus geometric T/L (I - n n^T) per taut
+edge). The matrix is singular only along rigid motions, which change no length: the
+minimum-norm solution (pseudo-inverse) is taken. One factorisation per pose serves every
+parameter, so this replaces the finite-difference relax of (parameters x poses) samples.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _outer_blocks(n, tension_over_length, axial):
+    """Per edge 3x3 stiffness axial n n^T + T/L (I - n n^T), shape [..., 3, 3]."""
+    nn = n[..., :, None] * n[..., None, :]
+    eye = np.eye(3)
+    return axial[..., None, None] * nn + tension_over_length[..., None, None] * (eye - nn)
+
+
+def _scatter_pairs(matrix, first, second, blocks):
+    """Add +blocks on (first, first), (second, second) and -blocks on the cross terms of [B, N, N, 3, 3]."""
+    for a, b, sign in ((first, first, 1.0), (second, second, 1.0), (first, second, -1.0), (second, first, -1.0)):
+        np.add.at(matrix, (slice(None), a, b), sign * blocks)
+
+
+def sensitivities(robot, positions, k_eff, rest):
+    """d lengths and d tensions with respect to each edge's rest length and ln k.
+
+    positions [B, N, 3] equilibria; k_eff, rest [B, E] the springs they were relaxed with (rest:
+    the slack length, d + l0_sum).
+    Returns (dL_drest, dL_dlogk, dT_drest, dT_dlogk), each [B, E_measured, E_parameter].
+    """
+    x = np.asarray(positions, float)
+    n_pose, n_node, _ = x.shape
+    n_edge, n_rod = robot.n_edges, len(robot.rods)
+    k = np.broadcast_to(k_eff, (n_pose, n_edge))
+    i, j = robot.edges[:, 0], robot.edges[:, 1]
+    v = x[:, j] - x[:, i]
+    length = np.linalg.norm(v, axis=-1)
+    n = v / length[..., None]
+    taut = length > rest
+    tension = np.where(taut, k * (length - rest), 0.0)
+    k_taut = np.where(taut, k, 0.0)
+
+    # Lagrangian Hessian: cables, then each rod's constraint curvature times its force
+    hess = np.zeros((n_pose, n_node, n_node, 3, 3))
+    _scatter_pairs(hess, i, j, _outer_blocks(n, tension / length, k_taut))
+    grad = np.zeros((n_pose, n_node, 3))
+    np.add.at(grad, (slice(None), j), tension[..., None] * n)
+    np.add.at(grad, (slice(None), i), -tension[..., None] * n)
+    ra, rb = robot.rods[:, 0], robot.rods[:, 1]
+    e = x[:, rb] - x[:, ra]
+    rod_len = np.linalg.norm(e, axis=-1)
+    e = e / rod_len[..., None]
+    lam = -0.5 * (np.sum(grad[:, rb] * e, -1) - np.sum(grad[:, ra] * e, -1))  # least squares of the stationarity
+    _scatter_pairs(hess, ra, rb, _outer_blocks(e, lam / rod_len, np.zeros_like(lam)))
+
+    size = 3 * n_node
+    kkt = np.zeros((n_pose, size + n_rod, size + n_rod))
+    kkt[:, :size, :size] = hess.transpose(0, 1, 3, 2, 4).reshape(n_pose, size, size)
+    rows = np.arange(n_rod)
+    g = np.zeros((n_pose, n_rod, n_node, 3))
+    g[:, rows, rb] = e
+    g[:, rows, ra] = -e
+    kkt[:, size:, :size] = g.reshape(n_pose, n_rod, size)
+    kkt[:, :size, size:] = np.swapaxes(kkt[:, size:, :size], 1, 2)
+
+    # right-hand sides -d(grad U)/d theta: rest r_e lowers T_e by k_e, ln k_e raises it by T_e
+    rhs = np.zeros((n_pose, n_node, 3, 2 * n_edge))
+    cols = np.arange(n_edge)
+    for offset, d_tension in ((0, -k_taut), (n_edge, tension)):
+        force = d_tension[..., None] * n  # d(grad U at node j)/d theta = dT n, at node i the opposite
+        rhs[:, j, :, offset + cols] -= force.transpose(1, 0, 2)
+        rhs[:, i, :, offset + cols] += force.transpose(1, 0, 2)
+    rhs = np.concatenate([rhs.reshape(n_pose, size, 2 * n_edge), np.zeros((n_pose, n_rod, 2 * n_edge))], axis=1)
+    dx = (np.linalg.pinv(kkt, rcond=1e-10, hermitian=True) @ rhs)[:, :size].reshape(n_pose, n_node, 3, 2 * n_edge)
+
+    d_len = np.einsum("bec,becp->bep", n, dx[:, j] - dx[:, i])
+    d_rest_l, d_logk_l = d_len[..., :n_edge], d_len[..., n_edge:]
+    eye = np.eye(n_edge)
+    d_rest_t = k_taut[..., None] * (d_rest_l - eye)
+    d_logk_t = k_taut[..., None] * d_logk_l + eye * tension[..., None]
+    return d_rest_l, d_logk_l, d_rest_t, d_logk_t
