@@ -7,25 +7,30 @@ import pytest
 
 from tenslab.calibration.files import (CalibrationFileError, apply_calibration, file_sha256, in_robot_document,
                                        load_calibration, save_calibration, write_atomic)
-from tenslab.calibration.fit import InRobotFit, Identifiability, Data, nominal_prior
+from tenslab.calibration.fit import Data, Identifiability, InRobotFit, nominal_prior, reference_d
 from tenslab.relax import relax
 from tenslab.robots import load_robot
 
 
-def fake_fit(robot, rest_shift, k_factor):
+def fake_fit(robot, rest_shift, k_factor, gain=None):
     """An InRobotFit with known values (what the fit returns is tested in test_calibration_inrobot)."""
     n = robot.n_edges
-    ident = Identifiability(rest_se=np.full(n, 2e-4), logk_se=np.full(n, 0.01), rest_identified=np.ones(n, bool),
-                            logk_identified=np.r_[np.ones(n - 1, bool), False], scale_identified=False,
-                            singular_values=np.ones(2 * n - 1), null_directions=[], weakest=[], chi2_per_dof=1.0,
-                            se_inflation=1.0)
+    yes = np.ones(n, bool)
+    se = {"rest": np.full(n, 2e-4), "logk": np.full(n, 0.01), "gain": np.full(n, 0.002 if gain is not None else np.nan),
+          "tgain": np.full(n, np.nan), "toffset": np.full(n, np.nan)}
+    identified = {"rest": yes, "logk": np.r_[np.ones(n - 1, bool), False], "gain": yes if gain is not None else ~yes,
+                  "tgain": ~yes, "toffset": ~yes}
+    ident = Identifiability(se=se, identified=identified, singular_values=np.ones(2 * n - 1), null_directions=[],
+                            weakest=[], chi2_per_dof=1.0, se_inflation=1.0)
     prior = nominal_prior(robot)
     data = Data(d=np.zeros((1, n)), lengths=np.zeros((1, n)), length_se=1e-3, tensions=None, tension_se=np.nan,
                 length_sigma=1e-3, sigma_source="test")
-    return InRobotFit(robot=robot, prior=prior, rest=prior.l0_sum + rest_shift, logk=np.log(k_factor), ident=ident,
-                      data_fit=data, rms={"fit": {"nominal": 2e-3, "prior": 2e-3, "calibrated": 5e-4}},
-                      not_identified=["overall stiffness scale"], n_poses={"fit": 1, "holdout": 0}, n_readings=1,
-                      seconds=0.1, nfev=1, rounds=1, tension_data=False)
+    params = {"rest": prior.l0_sum + rest_shift, "logk": np.log(k_factor),
+              "gain": np.zeros(n) if gain is None else gain, "tgain": np.zeros(n), "toffset": np.zeros(n)}
+    return InRobotFit(robot=robot, prior=prior, params=params, d_ref=reference_d(robot), ident=ident, data_fit=data,
+                      rms={"fit": {"nominal": 2e-3, "prior": 2e-3, "calibrated": 5e-4}},
+                      not_identified=["overall stiffness scale"], scale_from="nominal",
+                      n_poses={"fit": 1, "holdout": 0}, n_readings=1, seconds=0.1, nfev=1, rounds=1)
 
 
 @pytest.fixture
@@ -54,15 +59,15 @@ def test_saved_file_loads_and_hash_matches(six_cal):
 def test_apply_calibration_makes_the_solver_predict_with_it(six_cal):
     robot, shift, factor, path, _ = six_cal
     cal = load_calibration(path)
-    calibrated = apply_calibration(robot, cal)
+    calibrated = apply_calibration(robot, cal, offsets=True)
     assert np.allclose(calibrated.k_eff, robot.k_eff * factor, rtol=1e-12)
     assert np.allclose(calibrated.l0_sum, robot.l0_sum + shift, atol=1e-15)
     d = np.tile(robot.d_neutral, (3, 1)) - np.array([[0.0], [0.02], [0.05]])
     with_cal = relax(calibrated, d, tol=1e-9)
     by_hand = relax(robot, d, tol=1e-9, k_eff=robot.k_eff * factor, l0_sum=robot.l0_sum + shift)
     assert np.abs(with_cal.lengths - by_hand.lengths).max() < 1e-10
-    # offsets=False: the driver corrects its commands, the model keeps the springs' own l0
-    springs_only = apply_calibration(robot, cal, offsets=False)
+    # by default the springs are physical (for true lengths: the driver corrects its commands)
+    springs_only = apply_calibration(robot, cal)
     assert np.allclose(springs_only.l0_sum, robot.l0_sum) and np.allclose(springs_only.k_eff, calibrated.k_eff)
     assert calibrated.name.startswith("six-rod+cal:")
 
@@ -123,16 +128,63 @@ def test_relax_cli_predicts_with_a_calibration(six_cal):
     calibrated = json.loads(result.output)
     from tenslab.policies import load_policy
     policy = load_policy("table2-mgmc-co")
-    expected = relax(robot, policy.d, policy.start_positions, tol=1e-9, k_eff=robot.k_eff * factor,
-                     l0_sum=robot.l0_sum + shift).lengths[0]
     got = np.array([calibrated["edges"][name]["length_m"] for name in robot.edge_names()])
+    # a calibrated driver: the lengths are true, only the springs change
+    expected = relax(robot, policy.d, policy.start_positions, tol=1e-9, k_eff=robot.k_eff * factor).lengths[0]
     assert np.abs(got - expected).max() < 1e-9
     assert calibrated["robot"] == f"six-rod+cal:{digest[:8]}"
     moved = max(abs(calibrated["edges"][n]["length_m"] - nominal["edges"][n]["length_m"]) for n in robot.edge_names())
-    assert moved > 5e-4  # the calibration changed the prediction
+    assert moved > 1e-4  # the calibration changed the prediction
+    # a nominal driver: the zero offsets shift every rest length too
+    result = runner.invoke(main, args + ["--calibration", str(path), "--nominal-driver"])
+    got = np.array([json.loads(result.output)["edges"][name]["length_m"] for name in robot.edge_names()])
+    expected = relax(robot, policy.d, policy.start_positions, tol=1e-9, k_eff=robot.k_eff * factor,
+                     l0_sum=robot.l0_sum + shift).lengths[0]
+    assert np.abs(got - expected).max() < 1e-9
 
 
 def test_manifest_entry_names_file_and_hash(six_cal):
     from tenslab.calibration.files import manifest_entry
     entry = manifest_entry(load_calibration(six_cal[3]))
     assert entry["sha256"] == six_cal[4] and entry["firmware_serial"] == "SN-42" and entry["kind"] == "in-robot"
+
+
+def test_conversions_with_gains(tmp_path):
+    """A fitted gain and offset become driver conversions that turn commands into true lengths."""
+    import json
+    import math
+    robot = load_robot("twelve-rod")
+    rng = np.random.default_rng(2)
+    n = robot.n_edges
+    shift, gain = rng.uniform(-2e-3, 2e-3, n), rng.uniform(-0.01, 0.01, n)
+    used = [{"radius_m": 0.010, "zero_m": 0.08, "counts_per_rev": 4096, "newton_per_mA": 0.1,
+             "current_offset_mA": 20.0}] * n
+    fit = fake_fit(robot, shift, np.ones(n), gain=gain)
+    doc = in_robot_document(fit, {"conversions": json.dumps(used)})
+    path = tmp_path / "cal.toml"
+    save_calibration(doc, path)
+    cal = load_calibration(path)
+    d = rng.uniform(robot.d_min, robot.d_max, (4, n))
+    from tenslab.calibration.files import driver_conversions, true_actuation
+    true = true_actuation(cal, robot, d)
+    assert np.allclose(true, d + shift + gain * (d - reference_d(robot)))
+    # the corrected spool conversion maps encoder counts to the true length of what was commanded
+    for e, conv in enumerate(driver_conversions(cal, robot)):
+        old, new = used[e], conv
+        per_count = lambda c: 2 * math.pi * c["radius_m"] / c["counts_per_rev"]
+        counts = (d[:, e] - old["zero_m"]) / per_count(old)  # what the nominal driver sent for d
+        assert np.allclose(new["zero_m"] + per_count(new) * counts, true[:, e], atol=1e-12)
+    with pytest.raises(CalibrationFileError, match="actuator gain"):
+        apply_calibration(robot, cal, offsets=True)
+
+
+def test_tension_conversion_correction():
+    from tenslab.calibration.files import corrected_conversion
+    used = {"radius_m": 0.01, "zero_m": 0.08, "counts_per_rev": 4096, "newton_per_mA": 0.1, "current_offset_mA": 20.0}
+    entry = {"zero_offset_m": 0.0, "d_ref_m": 0.12, "gain": 0.0, "tension_reading_gain": 1.04,
+             "tension_reading_offset_N": 0.3}
+    new = corrected_conversion(entry, used)
+    current = np.array([25.0, 120.0, 400.0])
+    reading = used["newton_per_mA"] * (current - used["current_offset_mA"])
+    true = (reading - 0.3) / 1.04  # reading = gain * true + offset
+    assert np.allclose(new["newton_per_mA"] * (current - new["current_offset_mA"]), true)

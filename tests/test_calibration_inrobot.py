@@ -1,13 +1,17 @@
 """In-robot fit on a solver-simulated robot with seeded hidden parameters (the stand-in for
 tenslab.sim until it lands): recovery, identifiability, held-out error, refusals."""
 
+import dataclasses
+import types
+
 import numpy as np
 import pytest
 from click.testing import CliRunner
 
 from tenslab.calibration.bench import fit_spring
 from tenslab.calibration.files import bench_document, bench_prior, load_calibration, save_calibration
-from tenslab.calibration.fit import InRobotFitError, fit_recording, identifiability, EdgeModel, prepare_data
+from tenslab.calibration.fit import (EdgeModel, fit_recording, full_layout, identifiability, prepare_data,
+                                    reference_d)
 from tenslab.calibration.record import DriverMeasurer, Readings, load_recording, record
 from tenslab.calibration.schedule import build_schedule, safe_box
 from tenslab.calibration.synthetic import SolverMeasurer, bench_samples, hidden_parameters
@@ -38,39 +42,49 @@ def twelve():
     return robot, truth, measurer, rec, fit_recording(rec)
 
 
+def calibrated_lengths(robot, fit, d):
+    return relax(robot, d, tol=1e-9, k_eff=fit.k_eff, l0_sum=fit.rest_lengths(d) - d).lengths
+
+
 def report(name, robot, truth, measurer, rec, fit):
-    rest_err = (fit.rest - truth.rest_offset) * 1e3
+    rest_err = (fit.rest - truth.rest_at(fit.d_ref)) * 1e3
     hold = rec.select("holdout")
-    exact = measurer.exact(rec.d[hold]).lengths
-    calibrated = relax(robot, rec.d[hold], tol=1e-9, k_eff=fit.k_eff, l0_sum=fit.rest).lengths
-    vs_truth = np.sqrt(np.mean((calibrated - exact) ** 2)) * 1e3
+    vs_truth = np.sqrt(np.mean((calibrated_lengths(robot, fit, rec.d[hold]) - measurer.exact(rec.d[hold]).lengths) ** 2))
     row = fit.rms["holdout"]
     print(f"\n{name}: {fit.n_poses['fit']} fit poses, {fit.n_poses['holdout']} held out, {REPEATS} readings; "
           f"{fit.nfev} evaluations, {fit.seconds:.1f} s")
     print(f"  effective rest length error: max {np.abs(rest_err).max():.2f} mm, rms "
-          f"{np.sqrt(np.mean(rest_err ** 2)):.2f} mm; largest standard error {fit.ident.rest_se.max() * 1e3:.2f} mm")
+          f"{np.sqrt(np.mean(rest_err ** 2)):.2f} mm; largest standard error {fit.ident.se['rest'].max() * 1e3:.2f} mm")
     print(f"  held-out rms predicted - measured (mean of {REPEATS} readings): nominal {row['nominal'] * 1e3:.2f} mm, "
           f"calibrated {row['calibrated'] * 1e3:.2f} mm: {row['nominal'] / row['calibrated']:.1f}x; "
-          f"calibrated vs noise-free truth {vs_truth:.2f} mm")
+          f"calibrated vs noise-free truth {vs_truth * 1e3:.2f} mm")
     for text in fit.not_identified:
-        print(f"  not identified: {text}")
+        print(f"  not identified: {text[:150]}")
     return rest_err
+
+
+def within(fit, block, error, sigmas=4.0):
+    """Errors of the identified parameters of a block within `sigmas` standard errors."""
+    ok = fit.ident.identified[block]
+    return bool(np.all(np.abs(error[ok]) < sigmas * fit.ident.se[block][ok]))
 
 
 def test_six_rod_recovers_rest_lengths_and_cuts_error(six):
     robot, truth, measurer, rec, fit = six
     rest_err = report("six-rod (lengths only)", *six)
-    assert fit.ident.rest_identified.all()
+    assert fit.ident.identified["rest"].all()
     assert np.abs(rest_err).max() < 2.0  # acceptance: every effective rest length within 2 mm
+    assert within(fit, "rest", rest_err / 1e3)
     row = fit.rms["holdout"]
     assert row["nominal"] / row["calibrated"] >= 3.0  # acceptance: held-out error cut 3x
     # relative stiffness: against the truth's, both relative to their geometric means
     rel_true = np.log(truth.k_eff / robot.k_eff)
     rel_true -= rel_true.mean()
-    ok = fit.ident.logk_identified
+    ok = fit.ident.identified["logk"]
     print(f"  relative stiffness identified on {ok.sum()} of {robot.n_edges} edges; max error "
           f"{np.abs(fit.logk - rel_true)[ok].max():.2%}")
-    assert np.all(np.abs(fit.logk - rel_true)[ok] < 4 * fit.ident.logk_se[ok])
+    assert ok.sum() >= robot.n_edges // 2 and within(fit, "logk", fit.logk - rel_true)
+    assert not fit.ident.identified["gain"].any()  # linear actuators: no gain fitted by default
 
 
 def test_six_rod_names_what_lengths_cannot_tell(six):
@@ -83,35 +97,67 @@ def test_six_rod_names_what_lengths_cannot_tell(six):
 
 def test_twelve_rod_with_spool_tensions(twelve):
     robot, truth, measurer, rec, fit = twelve
-    rest_err = report("twelve-rod (lengths + spool tensions)", *twelve)
-    assert fit.ident.rest_identified.all() and np.abs(rest_err).max() < 2.0
+    rest_err = report("twelve-rod (lengths + spool tension readings)", *twelve)
+    assert fit.ident.identified["rest"].all() and np.abs(rest_err).max() < 2.0
+    assert within(fit, "rest", rest_err / 1e3)
     row = fit.rms["holdout"]
     assert row["nominal"] / row["calibrated"] >= 3.0
-    # force data fixes the stiffness scale: absolute k per edge
+    # tension readings give k times each motor's current constant; the constants are taken as
+    # right on average, so the truth is compared in that gauge (its own mean tension gain)
+    gauge = np.mean(np.log(truth.tension_gain))
     k_err = fit.k_eff / truth.k_eff - 1
-    print(f"  absolute k_eff error: max {np.abs(k_err).max():.2%} (standard errors up to "
-          f"{np.nanmax(fit.k_eff_se / fit.k_eff):.2%})")
-    assert fit.ident.scale_identified and not any("stiffness scale" in t for t in fit.not_identified)
+    print(f"  absolute k_eff error: max {np.abs(k_err).max():.2%} (of which the current constants' mean "
+          f"{gauge:+.2%}); standard errors up to {np.nanmax(fit.k_eff_se / fit.k_eff):.2%}")
     assert np.abs(k_err).max() < 0.05
+    assert within(fit, "logk", fit.logk - np.log(truth.k_eff / robot.k_eff) - gauge)
+    # the conversions: spool radius (gain) and the tension reading's gain and offset
+    for block, error in (("gain", fit.params["gain"] - truth.gain),
+                         ("tgain", fit.params["tgain"] - (np.log(truth.tension_gain) - gauge)),
+                         ("toffset", fit.params["toffset"] - truth.tension_offset)):
+        ok = fit.ident.identified[block]
+        print(f"  {block}: identified on {ok.sum()} of {robot.n_edges} edges, max error {np.abs(error[ok]).max():.3g}, "
+              f"largest standard error {fit.ident.se[block][ok].max():.3g}")
+        assert ok.all() and within(fit, block, error)
+    text = " | ".join(fit.not_identified)
+    assert "motor-current constants" in text and "overall stiffness scale:" not in text
+
+
+def test_twelve_rod_lengths_only():
+    """Without tension readings: rest lengths within 2 mm; what lengths cannot fix is named."""
+    robot, truth, measurer, rec = simulate("twelve-rod")
+    fit = fit_recording(rec)
+    rest_err = report("twelve-rod (lengths only)", robot, truth, measurer, rec, fit)
+    assert fit.ident.identified["rest"].all() and np.abs(rest_err).max() < 2.0
+    row = fit.rms["holdout"]
+    assert row["nominal"] / row["calibrated"] >= 3.0
+    text = " | ".join(fit.not_identified)
+    assert "overall stiffness scale" in text and "zero offset vs spring l0" in text
+    # spool radii (gains, +-1 %) are weakly seen by lengths alone: those not identified are named, kept at 0
+    unseen = ~fit.ident.identified["gain"]
+    print(f"  gain not identified on {unseen.sum()} of {robot.n_edges} edges")
+    assert np.all(fit.params["gain"][unseen] == 0.0)
+    assert (not unseen.any()) or "gain of" in text
+    assert within(fit, "gain", fit.params["gain"] - truth.gain)
 
 
 def test_uniform_stiffness_scale_is_an_exact_null_direction(six):
     """Physics behind the report: scaling every k leaves the shape; the Jacobian finds it unaided."""
     robot, truth, measurer, rec, fit = six
     d = rec.d[:5]
-    base = relax(robot, d, tol=1e-10, k_eff=truth.k_eff, l0_sum=truth.rest_offset)
-    scaled = relax(robot, d, tol=1e-10, k_eff=1.37 * truth.k_eff, l0_sum=truth.rest_offset)
+    base = relax(robot, d, tol=1e-10, k_eff=truth.k_eff, l0_sum=truth.rest_at(d))
+    scaled = relax(robot, d, tol=1e-10, k_eff=1.37 * truth.k_eff, l0_sum=truth.rest_at(d))
     print(f"\nmax length change when every k is scaled by 1.37: {np.abs(scaled.lengths - base.lengths).max():.1e} m")
     assert np.abs(scaled.lengths - base.lengths).max() < 1e-9
-    # without the gauge (pretend force data were there), the singular values must show the null
+    # without the gauge the Jacobian's singular values must show the null direction unaided
     data = prepare_data(rec, "fit")
-    model = EdgeModel(robot, data.d, fit.prior.k_eff)
-    ident = identifiability(robot, model, data, fit.rest, fit.logk, force_data=True)
+    model = EdgeModel(robot, data.d, fit.prior.k_eff, reference_d(robot))
+    raw = np.concatenate([fit.params[b] for b in fit.params])
+    ident = identifiability(robot, model, data, raw, full_layout(robot.n_edges, False, np.zeros(robot.n_edges, bool), None))
     print(f"null directions found: {ident.null_directions}")
     assert len(ident.null_directions) == 1
     assert "ln k" in ident.null_directions[0] and "rest" not in ident.null_directions[0]
-    assert np.isinf(ident.logk_se).all() and not ident.logk_identified.any()
-    assert ident.rest_identified.all()
+    assert np.isinf(ident.se["logk"]).all() and not ident.identified["logk"].any()
+    assert ident.identified["rest"].all()
 
 
 def test_poor_schedule_reports_instead_of_guessing():
@@ -122,12 +168,12 @@ def test_poor_schedule_reports_instead_of_guessing():
                      labels=("neutral", "edge 1-5", "random 5", "random 6", "holdout"), margin=full.margin, seed=0)
     robot, truth, measurer, rec = simulate("six-rod", schedule=few)
     fit = fit_recording(rec)
-    bad = ~fit.ident.logk_identified
+    bad = ~fit.ident.identified["logk"]
     print(f"\nfour poses: relative stiffness not identified on {bad.sum()} of 24 edges; rest not identified on "
-          f"{(~fit.ident.rest_identified).sum()}")
+          f"{(~fit.ident.identified['rest']).sum()}")
     assert bad.sum() >= 12
     assert np.all(fit.logk[bad] == 0.0)
-    assert any("relative stiffness" in t for t in fit.not_identified)
+    assert any(t.startswith("ln k of") for t in fit.not_identified)
 
 
 def test_bench_prior_separates_zero_offsets(tmp_path):
@@ -166,32 +212,47 @@ def test_schedule_is_safe_and_deterministic():
         assert any(label.startswith("policy ") for label in sched.labels)
 
 
+@dataclasses.dataclass
+class SpoolConversion:  # the fields of tenslab.drivers' SpoolCalibration that the measurer reads
+    newton_per_mA: float = 0.1
+    current_offset_mA: float = 20.0
+
+
 class SolverBackedDriver:
-    """Stands in for tenslab.drivers' RobotDriver (command/measure) until it lands; not the serial link."""
+    """Stands in for tenslab.drivers' RobotDriver (command / measure / edges) until it lands;
+    not the serial link: the driver's own tests cover that."""
 
     def __init__(self, measurer):
         self.measurer, self.commands, self.current = measurer, [], None
+        self.edges = [types.SimpleNamespace(calibration=SpoolConversion()) for _ in range(measurer.robot.n_edges)]
 
     def command(self, d, ramp_speed):
         self.commands.append((np.array(d), ramp_speed))
         self.current = np.array(d)
 
     def measure(self):
-        readings = self.measurer.measure(self.current[None, :], 1)
-        return {"lengths": readings.lengths[0, 0], "tensions": None}
+        lengths = self.measurer.measure(self.current[None, :], 1).lengths[0, 0]
+        tension = self.measurer.exact(self.current[None, :]).tensions[0]
+        return {"edge_lengths": lengths, "currents_mA": 20.0 + tension / 0.1 - 1.0}  # 1 mA below the offset
 
 
 def test_driver_measurer_runs_the_schedule_in_order():
-    robot = load_robot("six-rod")
+    robot = load_robot("twelve-rod")
     measurer = SolverMeasurer(robot, hidden_parameters(robot, 1), seed=0)
     driver = SolverBackedDriver(measurer)
-    sched = build_schedule(robot, n_random=2, n_holdout_random=1)
-    rec = record(robot, sched, DriverMeasurer(driver, ramp_speed=0.02, settle_s=0.0), repeats=3)
+    sched = build_schedule(robot, n_random=1, n_holdout_random=1, holdout_policies=())
+    sched = type(sched)(d=sched.d[[0, 1, -1]], sets=("fit", "fit", "holdout"), labels=sched.labels[:3],
+                        margin=sched.margin, seed=0)
+    dm = DriverMeasurer(driver, ramp_speed=0.02, settle_s=0.0)
+    rec = record(robot, sched, dm, repeats=3)
     assert [tuple(c) for c, _ in driver.commands] == [tuple(d) for d in sched.d]
     assert {speed for _, speed in driver.commands} == {0.02}
-    assert rec.lengths.shape == (len(sched), 3, robot.n_edges) and rec.tensions is None
-    exact = measurer.exact(sched.d).lengths
-    assert np.abs(rec.mean_lengths - exact).max() < 5e-3  # 1 mm noise, mean of 3
+    assert rec.lengths.shape == (len(sched), 3, robot.n_edges)
+    exact = measurer.exact(sched.d)
+    assert np.abs(rec.mean_lengths - exact.lengths).max() < 5e-3  # 1 mm noise, mean of 3
+    # tensions from the currents through each edge's conversion, not clipped at zero
+    assert np.allclose(rec.tensions, exact.tensions[:, None, :] - 0.1)
+    assert dm.conversions() == [{"newton_per_mA": 0.1, "current_offset_mA": 20.0}] * robot.n_edges
 
 
 def test_recording_round_trip(tmp_path, six):

@@ -26,6 +26,7 @@ FORMAT = "tenslab-calibration"
 FORMAT_VERSION = 1
 KINDS = ("bench", "in-robot")
 ANY_SPRING = "*"
+SIGNED_KEYS = ("zero_offset_m", "gain")  # may be negative
 
 
 class CalibrationFileError(TenslabError):
@@ -93,49 +94,89 @@ def bench_document(fits, meta: dict | None = None, robot_name: str = "") -> dict
 
 def in_robot_document(fit, meta: dict | None = None) -> dict:
     """An in-robot calibration from an `InRobotFit` (tenslab.calibration.fit)."""
+    import json
     meta = dict(meta or {})
-    robot, prior, ident = fit.robot, fit.prior, fit.ident
+    robot, prior, ident, p = fit.robot, fit.prior, fit.ident, fit.params
     head = _header("in-robot", robot.name, meta)
     head["numbering"] = robot.numbering
     head["prior"] = prior.source
     ratio = fit.k_eff / prior.k_eff  # the fit changes the edge's springs by one common factor
     offsets = fit.rest - prior.l0_sum
     separated = prior.l0_measured
-    scale = "spool tensions (motor current)" if fit.tension_data else (
-        "bench" if prior.k_measured.all() else prior.source)
     rms = {f"rms_{which}_{model}_m": value for which, row in fit.rms.items() for model, value in row.items()}
     doc = {"calibration": head,
            "fit": _finite({
                "method": "robust (soft-L1) least squares on predicted minus measured mean edge lengths"
-                         + (" and spool tensions" if fit.tension_data else "")
-                         + ", through the relaxation solver; standard errors from the Jacobian, "
+                         + (" and spool tension readings" if fit.tension_data else "")
+                         + ", through the relaxation solver; standard errors from the exact Jacobian, "
                            "scaled by sqrt(chi2/dof) when above 1",
                "n_poses_fit": fit.n_poses["fit"], "n_poses_holdout": fit.n_poses["holdout"],
                "n_readings_per_pose": fit.n_readings, "length_sigma_m": fit.data_fit.length_sigma,
                "length_sigma_source": fit.data_fit.sigma_source, "chi2_per_dof": ident.chi2_per_dof,
-               "stiffness_scale_from": scale, **rms, "function_evaluations": fit.nfev, "seconds": fit.seconds,
-               "not_identified": fit.not_identified, "weakest_directions": ident.weakest}),
+               "stiffness_scale_from": fit.scale_from, **rms, "function_evaluations": fit.nfev,
+               "seconds": fit.seconds, "not_identified": fit.not_identified, "weakest_directions": ident.weakest}),
            "actuators": {"kind": robot.edge_kind,
-                         "zero_offset": "true actuator (string) length = commanded length + zero_offset_m"},
+                         "true_length": "commanded + zero_offset_m + gain * (commanded - d_ref_m)",
+                         "tension_reading": "tension_reading_gain * true tension + tension_reading_offset_N"},
            "edges": {}}
+    conversions = json.loads(meta["conversions"]) if meta.get("conversions") else None
+    k_kind = "absolute" if fit.scale_from != prior.source or prior.k_measured.all() else "relative"
+
+    def known(block, e, value):
+        return float(value) if ident.identified[block][e] else None
+
     for e, name in enumerate(robot.edge_names()):
-        k_id = "absolute" if (fit.tension_data or prior.k_measured.all()) else "relative"
         l0_se = prior.spring_l0_se[e]
-        doc["edges"][name] = _finite({
+        entry = _finite({
             "k_eff_N_per_m": float(fit.k_eff[e]), "k_eff_se_N_per_m": float(fit.k_eff_se[e]),
-            "k_identified": k_id if ident.logk_identified[e] else "no",
-            "rest_m": float(fit.rest[e]),
-            "rest_se_m": float(ident.rest_se[e]) if ident.rest_identified[e] else None,
-            "rest_identified": bool(ident.rest_identified[e]),
+            "k_identified": k_kind if ident.identified["logk"][e] else "no",
+            "rest_m": float(fit.rest[e]), "rest_se_m": known("rest", e, ident.se["rest"][e]),
+            "rest_identified": bool(ident.identified["rest"][e]),
             "spring_k_N_per_m": [float(k) for k in prior.spring_k[e] * ratio[e]],
             "spring_l0_m": [float(v) for v in prior.spring_l0[e]],
             "spring_l0_se_m": [float(v) for v in l0_se] if separated[e] else None,
+            "d_ref_m": float(fit.d_ref[e]),
             "zero_offset_m": float(offsets[e]),
-            "zero_offset_se_m": float(np.hypot(ident.rest_se[e], np.sqrt(np.sum(l0_se ** 2))))
-            if separated[e] and ident.rest_identified[e] else None,
+            "zero_offset_se_m": float(np.hypot(ident.se["rest"][e], np.sqrt(np.sum(l0_se ** 2))))
+            if separated[e] and ident.identified["rest"][e] else None,
             "zero_offset_separated": bool(separated[e]),
+            "gain": float(p["gain"][e]), "gain_se": known("gain", e, ident.se["gain"][e]),
+            "gain_identified": bool(ident.identified["gain"][e]),
         })
+        if fit.data_fit.tension_edges[e]:
+            entry.update(_finite({
+                "tension_reading_gain": float(np.exp(p["tgain"][e])),
+                "tension_reading_gain_se": known("tgain", e, np.exp(p["tgain"][e]) * ident.se["tgain"][e]),
+                "tension_reading_offset_N": float(p["toffset"][e]),
+                "tension_reading_offset_se_N": known("toffset", e, ident.se["toffset"][e])}))
+        if conversions is not None:
+            entry["driver"] = corrected_conversion(entry, conversions[e])
+        doc["edges"][name] = entry
     return doc
+
+
+def corrected_conversion(entry: dict, used: dict) -> dict:
+    """The driver conversion that makes commanded lengths true ones and tension readings true
+    tensions, from the conversion `used` while recording and an edge's fitted corrections.
+
+    Linear actuator {metres_per_unit, offset_m}: d = offset_m + metres_per_unit * units.
+    Spool {radius_m, zero_m, counts_per_rev, newton_per_mA, current_offset_mA}:
+    d = zero_m + 2 pi radius_m counts / counts_per_rev, T = newton_per_mA (I - current_offset_mA).
+    With true = (1 + g) d + o - g d_ref (o: zero_offset_m, g: gain): scale and zero map alike;
+    with reading = a T + b: newton_per_mA / a, current_offset_mA + b / newton_per_mA.
+    """
+    g, o, d_ref = entry.get("gain", 0.0), entry["zero_offset_m"], entry["d_ref_m"]
+    out = dict(used)
+    if "metres_per_unit" in used:
+        out["metres_per_unit"] = used["metres_per_unit"] * (1 + g)
+        out["offset_m"] = (1 + g) * used["offset_m"] + o - g * d_ref
+    else:
+        out["radius_m"] = used["radius_m"] * (1 + g)
+        out["zero_m"] = (1 + g) * used["zero_m"] + o - g * d_ref
+        if "tension_reading_gain" in entry:
+            out["newton_per_mA"] = used["newton_per_mA"] / entry["tension_reading_gain"]
+            out["current_offset_mA"] = used["current_offset_mA"] + entry["tension_reading_offset_N"] / used["newton_per_mA"]
+    return out
 
 
 def save_calibration(doc: dict, path) -> str:
@@ -189,19 +230,23 @@ def load_calibration(path) -> Calibration:
                                    f"{', '.join(KINDS)}")
     section = "springs" if head["kind"] == "bench" else "edges"
     need = ("k_N_per_m", "l0_m") if section == "springs" else ("k_eff_N_per_m", "rest_m", "spring_k_N_per_m",
-                                                                "spring_l0_m", "zero_offset_m")
+                                                                "spring_l0_m", "zero_offset_m", "d_ref_m")
     table = doc.get(section)
     if not isinstance(table, dict) or not table:
         raise CalibrationFileError(f"{path}: missing table [{section}]")
     for name, entry in table.items():
-        for key in need:
+        for key in (*need, "gain"):
             if key not in entry:
+                if key == "gain":  # optional: no gain fitted
+                    continue
                 raise CalibrationFileError(f"{path}: key '{section}.{name}.{key}' is missing")
             values = entry[key] if isinstance(entry[key], list) else [entry[key]]
+            signed = key in SIGNED_KEYS
             if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                       and (v > 0 or key == "zero_offset_m") for v in values):
+                       and (v > 0 or signed) for v in values):
                 raise CalibrationFileError(f"{path}: key '{section}.{name}.{key}': {entry[key]!r} is not a "
-                                           f"positive number" + (" list" if isinstance(entry[key], list) else ""))
+                                           f"{'finite' if signed else 'positive'} number"
+                                           + (" list" if isinstance(entry[key], list) else ""))
     return Calibration(doc=doc, path=str(path), sha256=hashlib.sha256(raw).hexdigest())
 
 
@@ -255,13 +300,14 @@ def bench_prior(robot, cal: Calibration):
     return Prior(k, l0, k_se, l0_se, source=f"bench ({Path(cal.path).name})")
 
 
-def apply_calibration(robot, cal: Calibration, offsets: bool = True):
+def apply_calibration(robot, cal: Calibration, offsets: bool = False):
     """The robot model with the calibration's springs, so that `relax` predicts with it.
 
-    An in-robot calibration also shifts each edge's rest length by its actuator zero offset
-    (folded into the springs' l0, split evenly: the solver only sees their sum), so that
-    predictions are for the lengths the driver *commands*. Pass offsets=False when the
-    driver itself corrects its commands with the zero offsets.
+    By default the springs are the physical ones, for *true* actuator lengths: what a driver
+    that loaded the calibration's conversions commands (`driver_conversions`). For a driver
+    that did not, predict with ``relax(apply_calibration(robot, cal), true_actuation(cal, robot, d))``,
+    or pass offsets=True to fold each edge's zero offset into its springs' l0 (split evenly:
+    the solver only sees their sum), exact only when no actuator gain was fitted.
     """
     if cal.robot and cal.robot != robot.name:
         raise CalibrationFileError(f"{cal.path}: calibration is for robot {cal.robot!r}, not {robot.name!r}")
@@ -269,25 +315,54 @@ def apply_calibration(robot, cal: Calibration, offsets: bool = True):
     if cal.kind == "bench":
         prior = bench_prior(robot, cal)
         return robot.with_springs(prior.spring_k, prior.spring_l0, name_suffix=suffix)
-    numbering = cal.header.get("numbering", robot.numbering)
-    edges = cal.doc["edges"]
+    entries = _edge_entries(robot, cal)
     k, l0 = robot.spring_k.copy(), robot.spring_l0.copy()
-    seen = set()
-    for name, entry in edges.items():
-        try:
-            e = robot.parse_edge(name, numbering)
-        except TenslabError as exc:
-            raise CalibrationFileError(f"{cal.path}: key 'edges.{name}': {exc}") from None
+    for e, entry in enumerate(entries):
         for key in ("spring_k_N_per_m", "spring_l0_m"):
             if len(entry[key]) != robot.springs_per_edge:
-                raise CalibrationFileError(f"{cal.path}: key 'edges.{name}.{key}': {len(entry[key])} values, "
-                                           f"edge has {robot.springs_per_edge} springs")
+                raise CalibrationFileError(f"{cal.path}: key 'edges.{robot.edge_name(e)}.{key}': {len(entry[key])} "
+                                           f"values, edge has {robot.springs_per_edge} springs")
         k[e], l0[e] = entry["spring_k_N_per_m"], entry["spring_l0_m"]
         if offsets:
+            if entry.get("gain", 0.0) != 0.0:
+                raise CalibrationFileError(f"{cal.path}: edge {robot.edge_name(e)} has an actuator gain: its zero "
+                                           f"offset cannot be folded into l0; use true_actuation(cal, robot, d)")
             l0[e] += entry["zero_offset_m"] / robot.springs_per_edge
-        seen.add(e)
-    missing = [robot.edge_name(e, numbering) for e in range(robot.n_edges) if e not in seen]
+    return robot.with_springs(k, l0, name_suffix=suffix)
+
+
+def _edge_entries(robot, cal: Calibration) -> list[dict]:
+    """The [edges] tables of an in-robot calibration in the robot's edge order; every edge required."""
+    if cal.kind != "in-robot":
+        raise CalibrationFileError(f"{cal.path}: a {cal.kind} calibration has no per-edge actuator conversions")
+    numbering = cal.header.get("numbering", robot.numbering)
+    found = {}
+    for name, entry in cal.doc["edges"].items():
+        try:
+            found[robot.parse_edge(name, numbering)] = entry
+        except TenslabError as exc:
+            raise CalibrationFileError(f"{cal.path}: key 'edges.{name}': {exc}") from None
+    missing = [robot.edge_name(e, numbering) for e in range(robot.n_edges) if e not in found]
     if missing:
         raise CalibrationFileError(f"{cal.path}: table [edges] lacks edge(s) {', '.join(missing[:5])}"
                                    + (" ..." if len(missing) > 5 else ""))
-    return robot.with_springs(k, l0, name_suffix=suffix)
+    return [found[e] for e in range(robot.n_edges)]
+
+
+def true_actuation(cal: Calibration, robot, d) -> np.ndarray:
+    """True actuator lengths for lengths commanded through the conversions used while recording."""
+    entries = _edge_entries(robot, cal)
+    d = np.asarray(d, float)
+    offset = np.array([e["zero_offset_m"] for e in entries])
+    gain = np.array([e.get("gain", 0.0) for e in entries])
+    d_ref = np.array([e["d_ref_m"] for e in entries])
+    return d + offset + gain * (d - d_ref)
+
+
+def driver_conversions(cal: Calibration, robot) -> list[dict] | None:
+    """Per edge the corrected driver conversion (fields of the driver's LinearCalibration or
+    SpoolCalibration), or None when the recording did not say which conversions it used."""
+    entries = _edge_entries(robot, cal)
+    if not all("driver" in e for e in entries):
+        return None
+    return [dict(e["driver"]) for e in entries]

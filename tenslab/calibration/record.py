@@ -38,10 +38,12 @@ class Measurer(Protocol):
 class DriverMeasurer:
     """The in-robot measurer: commands each actuation through a robot driver.
 
-    The driver needs ``command(d, ramp_speed)`` (rate-limited ramp to the actuation vector,
-    returning when it is reached) and ``measure()`` returning an object (or dict) with
-    ``lengths`` [E] in m and, for spool edges, ``tensions`` [E] in N (None or NaN where
-    there is no reading).
+    The driver (tenslab.drivers.RobotDriver) needs ``command(d, ramp_speed)`` (rate-limited
+    ramp to the whole vector, returning when it is reached) and ``measure()`` returning a
+    reading with ``edge_lengths`` [E] in m and, for spool edges, ``currents_mA`` [E] (or
+    ``tensions`` [E] in N). Tensions are taken from the motor currents through each edge's
+    present conversion *without* the driver's clipping at zero, so that the fit sees the
+    reading's offset; `conversions()` says which conversions those were.
     """
 
     def __init__(self, driver, *, ramp_speed: float = 0.01, settle_s: float = 1.0, sleep=time.sleep):
@@ -54,17 +56,38 @@ class DriverMeasurer:
             self.driver.command(row, ramp_speed=self.ramp_speed)
             self.sleep(self.settle_s)  # let the structure stop swinging before reading
             reads = [self.driver.measure() for _ in range(repeats)]
-            lengths.append([_field(r, "lengths") for r in reads])
-            tensions.append([_field(r, "tensions", len(row)) for r in reads])
+            lengths.append([_field(r, "edge_lengths", "lengths") for r in reads])
+            tensions.append([self._tensions(r, len(row)) for r in reads])
         tensions = np.array(tensions, float)
         return Readings(np.array(lengths, float), None if np.isnan(tensions).all() else tensions)
 
+    def _tensions(self, reading, n_edge):
+        currents = _field(reading, "currents_mA")
+        out = np.full(n_edge, np.nan)
+        for e, edge in enumerate(getattr(self.driver, "edges", ())):
+            cal = getattr(edge, "calibration", None)
+            if currents is not None and hasattr(cal, "newton_per_mA"):
+                out[e] = cal.newton_per_mA * (currents[e] - cal.current_offset_mA)
+        if np.isnan(out).all():
+            given = _field(reading, "tensions")
+            if given is not None:
+                out = np.asarray(given, float)
+        return out
 
-def _field(reading, name, size=None):
-    value = reading.get(name) if isinstance(reading, dict) else getattr(reading, name, None)
-    if value is None:
-        return np.full(size, np.nan)
-    return np.asarray(value, float)
+    def conversions(self) -> list[dict] | None:
+        """Each edge's conversion in use (its calibration's fields), for the recording's header."""
+        edges = getattr(self.driver, "edges", None)
+        if not edges or not all(dataclasses.is_dataclass(getattr(e, "calibration", None)) for e in edges):
+            return None
+        return [dataclasses.asdict(e.calibration) for e in edges]
+
+
+def _field(reading, *names):
+    for name in names:
+        value = reading.get(name) if isinstance(reading, dict) else getattr(reading, name, None)
+        if value is not None:
+            return np.asarray(value, float)
+    return None
 
 
 @dataclasses.dataclass

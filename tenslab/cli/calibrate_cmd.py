@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import click
@@ -11,6 +12,8 @@ from . import common
 from . import main
 
 OUT_HELP = "Calibration file to write (TOML; written atomically, only if the fit succeeds)."
+GAINS = click.option("--gains/--no-gains", default=None,
+                     help="Fit an actuator gain per edge (default: on spool robots, whose spool radius is uncertain).")
 
 
 @main.group(invoke_without_command=True)
@@ -23,8 +26,9 @@ OUT_HELP = "Calibration file to write (TOML; written atomically, only if the fit
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the schedule's random poses.")
 @click.option("--ramp-speed", type=float, default=1.0, show_default=True, help="Actuator ramp speed, cm/s.")
 @click.option("--settle", type=float, default=1.0, show_default=True, help="Wait after each move, s.")
+@GAINS
 @click.pass_context
-def calibrate(ctx, port, robot_name, out_path, bench_path, repeats, seed, ramp_speed, settle):
+def calibrate(ctx, port, robot_name, out_path, bench_path, repeats, seed, ramp_speed, settle, gains):
     """Calibrate springs and actuators (docs/calibration.md).
 
     \b
@@ -50,24 +54,30 @@ def calibrate(ctx, port, robot_name, out_path, bench_path, repeats, seed, ramp_s
     schedule = build_schedule(robot, seed=seed)
     click.echo(f"calibrating {robot.name} on {port}: {len(schedule)} poses x {repeats} readings", err=True)
     measurer = DriverMeasurer(driver, ramp_speed=ramp_speed / 100.0, settle_s=settle)
-    rec = record(robot, schedule, measurer, repeats=repeats, meta=meta)
+    conversions = measurer.conversions()
+    if conversions:
+        meta["conversions"] = json.dumps(conversions, separators=(",", ":"))
+    try:
+        rec = record(robot, schedule, measurer, repeats=repeats, meta=meta)
+    finally:
+        driver.close()
     data_path = Path(out_path).with_suffix(".data.csv")
     rec.save(data_path)  # the raw readings first: a failed fit can be redone from them
-    _fit_and_write(rec, prior, out_path, data_path, as_json=False)
+    _fit_and_write(rec, prior, out_path, data_path, as_json=False, gains=gains)
 
 
 def _open_driver(port, robot):
-    """The robot driver on `port` and its handshake facts. Wired when tenslab.drivers lands (issue 4)."""
+    """The robot driver on `port` (nominal conversions: the fit corrects them) and its handshake facts."""
     try:
-        from ..drivers import open_robot  # type: ignore[attr-defined]
+        from ..drivers import connect
     except ImportError:
-        raise TenslabError("the robot drivers (tenslab.drivers) are not in this build yet: record a "
+        raise TenslabError("the robot drivers (tenslab.drivers) are not in this build: record a "
                            "schedule and fit it with 'tenslab calibrate fit RECORDING.csv', or try "
                            "'tenslab calibrate simulate'") from None
-    driver = open_robot(port, robot)
-    hand = getattr(driver, "handshake", None)
-    meta = {"port": port, "firmware_serial": getattr(hand, "serial", ""),
-            "firmware_version": getattr(hand, "firmware_version", ""), "robot_id": getattr(hand, "serial", "")}
+    driver = connect(port, robot)
+    hand = driver.handshake
+    meta = {"port": port, "firmware_serial": hand.serial, "firmware_version": hand.firmware,
+            "robot_id": hand.serial}
     return driver, meta
 
 
@@ -159,22 +169,23 @@ def schedule(robot_name, seed, n_random, margin_cm, out_path):
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), help=OUT_HELP)
 @click.option("--bench", "bench_path", type=click.Path(exists=True, dir_okay=False),
               help="Bench calibration fixing the stiffness scale and separating zero offsets from l0.")
+@GAINS
 @common.json_option
-def fit(data_path, robot_name, out_path, bench_path, as_json):
+def fit(data_path, robot_name, out_path, bench_path, gains, as_json):
     """Fit a recorded in-robot schedule (docs/calibration.md): rest lengths, relative stiffness,
     what the data cannot identify, and the error before and after."""
     from ..calibration.record import load_recording
 
     robot = common.load_robot_arg(robot_name)
     rec = load_recording(data_path, robot)
-    _fit_and_write(rec, _prior(robot, bench_path), out_path, data_path, as_json)
+    _fit_and_write(rec, _prior(robot, bench_path), out_path, data_path, as_json, gains)
 
 
-def _fit_and_write(rec, prior, out_path, data_path, as_json):
+def _fit_and_write(rec, prior, out_path, data_path, as_json, gains=None):
     from ..calibration.files import in_robot_document, save_calibration
     from ..calibration.fit import fit_recording
 
-    result = fit_recording(rec, prior)
+    result = fit_recording(rec, prior, gains=gains)
     doc = in_robot_document(result, {**rec.meta, "data_file": str(data_path), "data_sha256": rec.sha256})
     if out_path:
         save_calibration(doc, out_path)
@@ -191,18 +202,26 @@ def _print_fit(result, doc):
     click.echo(f"{robot.name}: {result.n_poses['fit']} fit poses, {result.n_poses['holdout']} held out, "
                f"{result.n_readings} readings each; length noise {result.data_fit.length_sigma * 1e3:.2f} mm "
                f"({result.data_fit.sigma_source}); chi2/dof {result.ident.chi2_per_dof:.2f}")
-    click.echo(f"{'edge':>7s} {'rest mm':>9s} {'± mm':>6s} {'d rest':>7s} {'k_eff N/m':>10s} {'± N/m':>7s}  k")
-    for e, name in enumerate(robot.edge_names()):
+    gains = bool(result.ident.identified["gain"].any())
+    click.echo(f"{'edge':>7s} {'rest mm':>9s} {'± mm':>6s} {'offset':>7s} {'k_eff N/m':>10s} {'± N/m':>7s} "
+               f"{'k':>8s}" + ("   gain %   ± %" if gains else ""))
+
+    def value(entry, key, scale, width, digits):
+        return f"{entry[key] * scale:{width}.{digits}f}" if key in entry else f"{'-':>{width}s}"
+
+    for name in robot.edge_names():
         entry = doc["edges"][name]
-        se = entry.get("rest_se_m")
-        k_se = entry.get("k_eff_se_N_per_m")
-        click.echo(f"{name:>7s} {entry['rest_m'] * 1e3:9.2f} {'  -' if se is None else f'{se * 1e3:6.2f}'} "
-                   f"{(entry['rest_m'] - result.prior.l0_sum[e]) * 1e3:+7.2f} {entry['k_eff_N_per_m']:10.1f} "
-                   f"{'    -' if k_se is None else f'{k_se:7.1f}'}  {entry['k_identified']}")
+        line = (f"{name:>7s} {entry['rest_m'] * 1e3:9.2f} {value(entry, 'rest_se_m', 1e3, 6, 2)} "
+                f"{entry['zero_offset_m'] * 1e3:+7.2f} {entry['k_eff_N_per_m']:10.1f} "
+                f"{value(entry, 'k_eff_se_N_per_m', 1, 7, 1)} {entry['k_identified']:>8s}")
+        if gains:
+            line += f" {entry['gain'] * 100:+8.2f} {value(entry, 'gain_se', 100, 5, 2)}"
+        click.echo(line)
     for which, row in result.rms.items():
         ratio = row["nominal"] / row["calibrated"] if row["calibrated"] > 0 else float("inf")
         click.echo(f"rms predicted - measured, {which} poses: nominal {row['nominal'] * 1e3:.2f} mm -> "
                    f"calibrated {row['calibrated'] * 1e3:.2f} mm ({ratio:.1f}x)")
+    click.echo(f"stiffness scale from: {result.scale_from}")
     click.echo("not identified (kept at the prior, not guessed):")
     for text in result.not_identified:
         click.echo(f"  - {text}")

@@ -23,12 +23,17 @@ from . import main
                    "adds measured length and error % relative to the prediction, as the paper's Table 3. "
                    "'table3' is the paper's Table 3, shipped.")
 @click.option("--calibration", "calibration_path", metavar="CAL.toml", type=click.Path(dir_okay=False),
-              help="Predict with a calibration file's springs and zero offsets (tenslab calibrate).")
+              help="Predict with a calibration file's springs (tenslab calibrate); lengths are true actuator "
+                   "lengths, as a driver that loaded the calibration commands them.")
+@click.option("--nominal-driver", is_flag=True,
+              help="With --calibration: the lengths are commanded through the driver's uncorrected conversions; "
+                   "predict for the true lengths the calibration says they give (zero offsets, gains).")
 @common.numbering_option
 @click.option("--tol", type=float, default=None, help="Largest residual force on any node at convergence, N (default 1e-6).")
 @click.option("--max-iter", type=int, default=None, help="Iteration budget (default 20000).")
 @common.json_option
-def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, numbering, tol, max_iter, as_json):
+def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, nominal_driver, numbering, tol,
+          max_iter, as_json):
     """Relax the robot for an actuation and print each edge's predicted length.
 
     \b
@@ -43,9 +48,14 @@ def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, 
     from ..relax.energy import actuation_energies, energies
 
     robot, d, neutral_d, x0, label = _actuation(robot_name, policy, [*lengths, *more_lengths], numbering)
+    if nominal_driver and not calibration_path:
+        raise TenslabError("--nominal-driver needs --calibration")
     if calibration_path:
-        from ..calibration.files import apply_calibration, load_calibration
-        robot = apply_calibration(robot, load_calibration(calibration_path))
+        from ..calibration.files import apply_calibration, load_calibration, true_actuation
+        cal = load_calibration(calibration_path)
+        if nominal_driver:
+            d, neutral_d = true_actuation(cal, robot, d), true_actuation(cal, robot, neutral_d)
+        robot = apply_calibration(robot, cal)
     options = dict(tol=DEFAULT_TOL if tol is None else tol, max_iter=DEFAULT_MAX_ITER if max_iter is None else max_iter)
     batch = solve(robot, d, x0, **options)
     neutral = solve(robot, neutral_d, x0, **options)
