@@ -22,7 +22,8 @@ GAINS = click.option("--gains/--no-gains", default=None,
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), help=OUT_HELP)
 @click.option("--bench", "bench_path", type=click.Path(exists=True, dir_okay=False),
               help="Bench calibration (tenslab calibrate bench) fixing the stiffness scale and spring l0.")
-@click.option("--repeats", type=int, default=5, show_default=True, help="Readings per pose.")
+@click.option("--repeats", type=int, default=8, show_default=True,
+              help="Readings per pose (their mean is fitted: 1 mm sensor noise -> 0.35 mm).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the schedule's random poses.")
 @click.option("--ramp-speed", type=float, default=1.0, show_default=True, help="Actuator ramp speed, cm/s.")
 @click.option("--settle", type=float, default=1.0, show_default=True, help="Wait after each move, s.")
@@ -231,7 +232,8 @@ def _print_fit(result, doc):
 @common.robot_option()
 @click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="Recording CSV to write.")
 @click.option("--seed", type=int, default=1, show_default=True, help="Seed of the hidden parameters and noise.")
-@click.option("--repeats", type=int, default=5, show_default=True, help="Readings per pose.")
+@click.option("--repeats", type=int, default=8, show_default=True,
+              help="Readings per pose (their mean is fitted: 1 mm sensor noise -> 0.35 mm).")
 @click.option("--noise", "noise_mm", type=float, default=1.0, show_default=True, help="Length noise per reading, mm.")
 @click.option("--tensions", is_flag=True, help="Also record spool tensions (as from motor current).")
 def simulate(robot_name, out_path, seed, repeats, noise_mm, tensions):

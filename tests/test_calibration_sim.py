@@ -1,0 +1,61 @@
+"""`tenslab calibrate --port` on the simulated robot of tenslab.sim, through real pyserial
+(the in-process sim:// handler). Skipped where tenslab.sim is not installed (it lands with
+the drivers, issue 4). The truth is the sim's own hidden parameters."""
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+sim = pytest.importorskip("tenslab.sim")
+
+from tenslab.calibration.files import driver_conversions, load_calibration  # noqa: E402
+from tenslab.cli import main  # noqa: E402
+from tenslab.robots import load_robot  # noqa: E402
+
+SEED = 3
+
+
+def true_rest_at(robot, hidden, channels, d_ref):
+    """Slack length minus commanded d at d_ref under the sim's truth (nominal host conversions)."""
+    out = []
+    for e, (ch, true) in enumerate(zip(channels, (hidden.calibration(ch) for ch in channels))):
+        if ch.kind == "spool":
+            units = (d_ref[e] - ch.zero_m) / (2 * np.pi * ch.radius_m / ch.counts_per_rev)
+        else:
+            units = d_ref[e] / 1e-6
+        out.append(true.metres(units) - d_ref[e])
+    return hidden.spring_l0.sum(axis=1) + np.array(out)
+
+
+@pytest.mark.parametrize("robot_name", ["six-rod", "twelve-rod"])
+def test_calibrate_on_the_simulated_robot(tmp_path, robot_name):
+    robot = load_robot(robot_name)
+    url = f"sim://{robot_name}?seed={SEED}&speed=1.0&watchdog=30&name=cal-{robot_name}"
+    out = tmp_path / "cal.toml"
+    result = CliRunner().invoke(main, ["calibrate", "--port", url, "--robot", robot_name, "--out", str(out),
+                                       "--ramp-speed", "100", "--settle", "0"])
+    print(result.output)
+    assert result.exit_code == 0, result.output
+    cal = load_calibration(out)
+    assert cal.header["firmware_serial"] == f"SIM-{robot_name}-{SEED:04d}"
+    assert (tmp_path / "cal.data.csv").exists()  # the raw recording, kept beside the calibration
+    hidden = sim.hidden_parameters(robot, SEED)
+    channels = sim.channel_table(robot, sim.SimConfig(seed=SEED))
+    entries = [cal.doc["edges"][n] for n in robot.edge_names()]
+    d_ref = np.array([e["d_ref_m"] for e in entries])
+    rest = np.array([e["rest_m"] for e in entries])
+    err = (rest - true_rest_at(robot, hidden, channels, d_ref)) * 1e3
+    fit = cal.doc["fit"]
+    ratio = fit["rms_holdout_nominal_m"] / fit["rms_holdout_calibrated_m"]
+    print(f"{robot_name} on the sim: rest error max {np.abs(err).max():.2f} mm; held-out rms "
+          f"{fit['rms_holdout_nominal_m'] * 1e3:.2f} -> {fit['rms_holdout_calibrated_m'] * 1e3:.2f} mm ({ratio:.1f}x)")
+    assert np.abs(err).max() < 2.0 and ratio >= 3.0
+    conversions = driver_conversions(cal, robot)
+    assert conversions is not None  # the recording said which conversions it went through
+    if robot.edge_kind == "spool":
+        true = [hidden.calibration(ch) for ch in channels]
+        radius = np.array([c["radius_m"] / t.radius_m - 1 for c, t in zip(conversions, true)])
+        print(f"  spool radius error max {np.abs(radius).max():.2%}")
+        assert np.abs(radius).max() < 0.015
