@@ -168,7 +168,7 @@ class EdgeModel:
         p = split(raw, self.robot.n_edges)
         return batch.lengths, np.exp(p["tgain"]) * batch.tensions + p["toffset"]
 
-    def jacobian(self, raw, layout: Layout):
+    def jacobian(self, raw):
         """d(lengths, tension readings)/d(raw) as ([B, E, 5E], [B, E, 5E]), and the relaxed batch.
 
         Rest and ln k by implicit differentiation of the equilibrium (sensitivity.py); the
@@ -296,7 +296,7 @@ def _solve(model, data, layout: Layout, raw0, loss="soft_l1"):
         return _stack(data, *model.predict(anchor + m @ theta))
 
     def jac(theta):
-        d_len, d_ten, _ = model.jacobian(anchor + m @ theta, layout)
+        d_len, d_ten, _ = model.jacobian(anchor + m @ theta)
         return _stack_jac(data, d_len, d_ten) @ m
 
     scale = np.abs(m.T) @ np.repeat([UNITS[b] for b in BLOCKS], layout.n_edge)
@@ -322,7 +322,7 @@ def identifiability(robot, model, data, raw, layout: Layout) -> Identifiability:
     """Standard errors of every parameter of `layout` from the Jacobian at `raw`."""
     n_edge = robot.n_edges
     m = layout.matrix()
-    d_len, d_ten, base = model.jacobian(raw, layout)
+    d_len, d_ten, base = model.jacobian(raw)
     jac = _stack_jac(data, d_len, d_ten) @ m
     resid = _stack(data, *model.predict(raw, base))
     dof = max(len(resid) - jac.shape[1], 1)
