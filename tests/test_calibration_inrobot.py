@@ -10,9 +10,10 @@ from click.testing import CliRunner
 
 from tenslab.calibration.bench import fit_spring
 from tenslab.calibration.files import bench_document, bench_prior, load_calibration, save_calibration
-from tenslab.calibration.fit import (EdgeModel, fit_recording, full_layout, identifiability, prepare_data,
+from tenslab.calibration.fit import (EdgeModel, InRobotFitError, fit_recording, full_layout, identifiability,
+                                    prepare_data,
                                     reference_d)
-from tenslab.calibration.record import DriverMeasurer, Readings, load_recording, record
+from tenslab.calibration.record import DriverMeasurer, load_recording, record
 from tenslab.calibration.schedule import build_schedule, safe_box
 from tenslab.calibration.synthetic import SolverMeasurer, bench_samples, hidden_parameters
 from tenslab.cli import main
@@ -321,3 +322,35 @@ def test_cli_simulate_fit_show(tmp_path):
     assert cal.header["data_sha256"] == load_recording(data, load_robot("six-rod")).sha256
     result = runner.invoke(main, ["calibrate", "show", str(out)])
     assert result.exit_code == 0 and "in-robot calibration of six-rod" in result.output
+
+
+def test_edges_without_length_sensors_and_glitches(six):
+    """Three edges without a length sensor and three gross glitches: the fit uses what there is."""
+    robot, truth, measurer, rec, _ = six
+    rec = dataclasses.replace(rec, lengths=rec.lengths.copy())
+    blind = [2, 11, 20]
+    rec.lengths[:, :, blind] = np.nan
+    rec.lengths[5, 0, 0] += 0.03  # a reading 3 cm off (30 sigma), three times
+    rec.lengths[17, 2, 9] -= 0.03
+    rec.lengths[40, 1, 15] += 0.03
+    fit = fit_recording(rec)
+    rest_err = (fit.rest - truth.rest_at(fit.d_ref)) * 1e3
+    print(f"\nno length sensor on {', '.join(robot.edge_name(e) for e in blind)}: their rest error "
+          f"{np.abs(rest_err[blind]).max():.2f} mm (standard error up to {fit.ident.se['rest'][blind].max() * 1e3:.2f} "
+          f"mm); all edges max {np.abs(rest_err).max():.2f} mm; held-out {fit.rms['holdout']['nominal'] * 1e3:.2f} -> "
+          f"{fit.rms['holdout']['calibrated'] * 1e3:.2f} mm")
+    assert np.abs(rest_err[fit.ident.identified["rest"]]).max() < 2.0
+    assert within(fit, "rest", rest_err / 1e3, sigmas=5.0)
+    # the blind edges' rest lengths are only weakly tied to the others' lengths: named, not guessed
+    assert not fit.ident.identified["rest"][blind].any()
+    assert np.all(fit.rest[blind] == fit.prior.l0_sum[blind])
+    assert any(t.startswith("rest of 3 edge(s)") for t in fit.not_identified)
+    assert fit.rms["holdout"]["nominal"] / fit.rms["holdout"]["calibrated"] >= 3.0
+
+
+def test_partial_gaps_are_refused(six):
+    robot, truth, measurer, rec, _ = six
+    rec = dataclasses.replace(rec, lengths=rec.lengths.copy())
+    rec.lengths[3, 1, 4] = np.nan
+    with pytest.raises(InRobotFitError, match=r"edge 2-7: length is NaN .* without a length sensor"):
+        fit_recording(rec)

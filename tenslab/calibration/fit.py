@@ -221,9 +221,10 @@ class Data:
 
 def _pooled_sd(values: np.ndarray) -> float:
     """Within-pose standard deviation over readings [B, R, E], pooled; NaN if one reading."""
-    if values.shape[1] < 2:
+    seen = np.isfinite(values).all(axis=1)  # pose-edge pairs with every reading
+    if values.shape[1] < 2 or not seen.any():
         return float("nan")
-    return float(np.sqrt(np.nanmean(np.nanvar(values, axis=1, ddof=1))))
+    return float(np.sqrt(np.mean(np.var(values, axis=1, ddof=1)[seen])))
 
 
 def prepare_data(rec, which: str) -> Data:
@@ -237,8 +238,8 @@ def prepare_data(rec, which: str) -> Data:
     if rec.tensions is not None and np.isfinite(rec.tensions[pick]).any():
         t_sd = _pooled_sd(rec.tensions[pick])
         t_sd = DEFAULT_TENSION_SIGMA if not np.isfinite(t_sd) or t_sd <= 0 else t_sd
-        tensions, t_se = np.nanmean(rec.tensions[pick], axis=1), t_sd / np.sqrt(n_read)
-    return Data(d=rec.d[pick], lengths=lengths.mean(axis=1), length_se=sd / np.sqrt(n_read),
+        tensions, t_se = rec.tensions[pick].mean(axis=1), t_sd / np.sqrt(n_read)  # NaN: no reading
+    return Data(d=rec.d[pick], lengths=lengths.mean(axis=1), length_se=sd / np.sqrt(n_read),  # NaN: no sensor
                 tensions=tensions, tension_se=t_se, length_sigma=sd, sigma_source=source)
 
 
@@ -249,29 +250,40 @@ def check_recording(rec) -> None:
     if n_fit < 3:
         raise InRobotFitError(f"only {n_fit} fit poses in the recording; the in-robot fit needs at least 3 "
                               f"(the schedule has {robot.n_edges + 1} + random ones)")
-    for name, values in (("d", rec.d), ("length", rec.lengths)):
-        bad = ~np.isfinite(values)
-        if bad.any():
-            raise InRobotFitError(f"{bad.sum()} {name} values are NaN or infinite (first at pose "
-                                  f"{np.argwhere(bad)[0][0]}); every edge needs a reading in every pose")
+    bad = ~np.isfinite(rec.d)
+    if bad.any():
+        raise InRobotFitError(f"{bad.sum()} commanded d values are NaN or infinite (first at pose "
+                              f"{np.argwhere(bad)[0][0]}); every pose needs every edge's actuation")
+    # an edge without a length sensor has no length in any reading; a gap anywhere else is a fault
+    missing = ~np.isfinite(rec.lengths)
+    partial = missing.any(axis=(0, 1)) & ~missing.all(axis=(0, 1))
+    if partial.any():
+        e = int(np.flatnonzero(partial)[0])
+        b = int(np.argwhere(missing[:, :, e])[0][0])
+        raise InRobotFitError(f"edge {robot.edge_name(e)}: length is NaN or infinite in {missing[:, :, e].sum()} "
+                              f"readings (first at pose {b}) but not in others; an edge without a length sensor "
+                              f"has no length in any reading, one with a sensor needs every reading")
+    if missing.all() and (rec.tensions is None or not np.isfinite(rec.tensions).any()):
+        raise InRobotFitError("the recording has no length and no tension readings: nothing to fit")
     out = (rec.d < robot.d_min - 1e-9) | (rec.d > robot.d_max + 1e-9)
     if out.any():
         b, e = np.argwhere(out)[0]
         raise InRobotFitError(f"pose {b}: commanded d of edge {robot.edge_name(e)} = {rec.d[b, e]:.4f} m is "
                               f"outside the robot's range [{robot.d_min[e]:.3f}, {robot.d_max[e]:.3f}] m "
                               f"(wrong robot, or d not in metres?)")
-    typical = robot.rest_lengths(robot.d_neutral)
-    ratio = np.median(rec.lengths) / np.median(typical)
-    if not 0.5 < ratio < 2.0:
-        raise InRobotFitError(f"measured lengths (median {np.median(rec.lengths):.4g} m) are {ratio:.3g}x the "
-                              f"robot's typical edge length: wrong units or wrong robot?")
+    if not missing.all():
+        median = np.nanmedian(rec.lengths)
+        ratio = median / np.median(robot.rest_lengths(robot.d_neutral))
+        if not 0.5 < ratio < 2.0:
+            raise InRobotFitError(f"measured lengths (median {median:.4g} m) are {ratio:.3g}x the robot's "
+                                  f"typical edge length: wrong units or wrong robot?")
 
 
 # -- residuals -----------------------------------------------------------------------------
 
 def _stack(data: Data, lengths, tensions):
-    """Residual vector in standard errors: lengths, then measured tensions."""
-    parts = [((lengths - data.lengths) / data.length_se).ravel()]
+    """Residual vector in standard errors: measured lengths, then measured tensions."""
+    parts = [(lengths - data.lengths)[np.isfinite(data.lengths)] / data.length_se]
     if data.tensions is not None:
         seen = np.isfinite(data.tensions)
         parts.append((tensions - data.tensions)[seen] / data.tension_se)
@@ -279,7 +291,7 @@ def _stack(data: Data, lengths, tensions):
 
 
 def _stack_jac(data: Data, d_len, d_ten):
-    parts = [d_len.reshape(-1, d_len.shape[-1]) / data.length_se]
+    parts = [d_len[np.isfinite(data.lengths)] / data.length_se]
     if data.tensions is not None:
         parts.append(d_ten[np.isfinite(data.tensions)] / data.tension_se)
     return np.vstack(parts)
@@ -419,7 +431,7 @@ class InRobotFit:
 def rms_error(robot, d, measured, k_eff, rest) -> float:
     batch = relax(robot, d, tol=TOL, k_eff=k_eff, l0_sum=np.broadcast_to(rest, d.shape))
     _require_converged(batch, "evaluation poses")
-    return float(np.sqrt(np.mean((batch.lengths - measured) ** 2)))
+    return float(np.sqrt(np.nanmean((batch.lengths - measured) ** 2)))  # over the edges with length sensors
 
 
 def choose_gauge(tension_edges: np.ndarray, prior: Prior, fit_tension_conversion: bool) -> tuple[str | None, str]:
@@ -497,7 +509,7 @@ def _rms_table(rec, prior, params, d_ref) -> dict:
     out = {}
     for which in ("fit", "holdout"):
         pick = rec.select(which)
-        if not pick.any():
+        if not pick.any() or not np.isfinite(rec.lengths).any():
             continue
         d, measured = rec.d[pick], rec.mean_lengths[pick]
         out[which] = {"nominal": rms_error(robot, d, measured, nominal.k_eff, nominal.l0_sum),

@@ -177,11 +177,10 @@ def load_recording(path, robot) -> Recording:
     meta.pop("robot", None)
     cols = read_columns(path, {"d": "length", "length": "length", "tension": "force"},
                         optional=("tension",), frame=frame)
-    for name in ("d", "length"):
-        rows = nan_rows(cols[name])
-        if rows:
-            raise DataFileError(f"{path}: column '{name}' is empty, NaN or infinite in data rows "
-                                f"{describe_rows(rows)}; every reading needs a commanded d and a length")
+    rows = nan_rows(cols["d"])
+    if rows:
+        raise DataFileError(f"{path}: column 'd' is empty, NaN or infinite in data rows {describe_rows(rows)}; "
+                            f"every reading needs the commanded d (an empty length means: no length sensor)")
     edge_text = text_column(path, frame, "edge")
     try:
         edge = np.array([robot.parse_edge(t, numbering) for t in edge_text])
