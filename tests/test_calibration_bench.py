@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from tenslab.calibration.bench import BenchFitError, fit_bench_file, fit_spring, plot_fits
+from tenslab.calibration.bench import BenchFitError, fit_bench_file, fit_spring
 from tenslab.calibration.files import apply_calibration, bench_prior, load_calibration
 from tenslab.calibration.tables import DataFileError
 from tenslab.calibration.synthetic import bench_samples, hidden_parameters

@@ -2,8 +2,6 @@
 (the in-process sim:// handler). Skipped where tenslab.sim is not installed (it lands with
 the drivers, issue 4). The truth is the sim's own hidden parameters."""
 
-import json
-
 import numpy as np
 import pytest
 from click.testing import CliRunner

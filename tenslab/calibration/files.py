@@ -260,7 +260,7 @@ def manifest_entry(cal: Calibration) -> dict:
 
 # -- applying ------------------------------------------------------------------------------
 
-def _spring_targets(robot, spring_id: str, where: str) -> list[tuple[int, int]]:
+def spring_targets(robot, spring_id: str, where: str) -> list[tuple[int, int]]:
     """(edge, spring) slots a bench spring id stands for: '*', 'A-B' or 'A-B/S' (S from 1)."""
     if spring_id == ANY_SPRING:
         return [(e, s) for e in range(robot.n_edges) for s in range(robot.springs_per_edge)]
@@ -293,7 +293,7 @@ def bench_prior(robot, cal: Calibration):
     # a specific spring id wins over '*'
     for spring_id in sorted(springs, key=lambda s: s != ANY_SPRING):
         entry = springs[spring_id]
-        for e, s in _spring_targets(robot, spring_id, cal.path):
+        for e, s in spring_targets(robot, spring_id, cal.path):
             k[e, s], l0[e, s] = entry["k_N_per_m"], entry["l0_m"]
             k_se[e, s] = entry.get("k_se_N_per_m", np.nan)
             l0_se[e, s] = 0.0 if entry.get("l0_fixed") else entry.get("l0_se_m", np.nan)

@@ -115,9 +115,9 @@ def bench(csv_path, out_path, plot_path, l0_cm, spring_id, spring_column, robot_
     doc = bench_document(fits, {"data_file": str(csv_path), "data_sha256": file_sha256(csv_path)},
                          robot.name if robot else "")
     if robot is not None:  # check the spring ids name springs of the robot before writing
-        from ..calibration.files import _spring_targets
+        from ..calibration.files import spring_targets
         for fit in fits:
-            _spring_targets(robot, fit.spring, csv_path)
+            spring_targets(robot, fit.spring, csv_path)
     if plot_path:
         plot_fits(fits, plot_path)
     if out_path:

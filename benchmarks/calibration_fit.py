@@ -1,0 +1,74 @@
+"""Speed of the in-robot fit: the exact Jacobian (implicit differentiation) against forward
+differences in one batched relax call, and whole fits of the default schedule.
+
+    python benchmarks/calibration_fit.py [--runs 3]
+
+Prints the median of several runs, the batch sizes and the core count. Numbers depend on the
+machine and its load: compare the ratios measured in one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+from tenslab.calibration.fit import fit_recording
+from tenslab.calibration.record import record
+from tenslab.calibration.schedule import build_schedule
+from tenslab.calibration.sensitivity import sensitivities
+from tenslab.calibration.synthetic import SolverMeasurer, hidden_parameters
+from tenslab.relax import relax
+from tenslab.robots import load_robot
+
+
+def median_time(fn, runs):
+    times = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def forward_differences(robot, d, base, k, l0, step=1e-5):
+    """What the fit did before sensitivity.py: one relax of (rest and ln k perturbations) x poses."""
+    n_pose, n_edge = d.shape
+    rest = np.tile(l0, (2 * n_edge, n_pose, 1))
+    logk = np.zeros((2 * n_edge, n_pose, n_edge))
+    for e in range(n_edge):
+        rest[e, :, e] += step
+        logk[n_edge + e, :, e] += step
+    batch = relax(robot, np.tile(d, (2 * n_edge, 1)), np.tile(base.positions, (2 * n_edge, 1, 1)), tol=1e-9,
+                  k_eff=k * np.exp(logk.reshape(-1, n_edge)), l0_sum=rest.reshape(-1, n_edge))
+    return (batch.lengths.reshape(2 * n_edge, n_pose, n_edge) - base.lengths) / step
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--runs", type=int, default=3)
+    args = parser.parse_args()
+    print(f"cores: {os.cpu_count()}, median of {args.runs} runs")
+    for name in ("six-rod", "twelve-rod"):
+        robot = load_robot(name)
+        sched = build_schedule(robot)
+        d = sched.d[np.array(sched.sets) == "fit"]
+        k, l0 = robot.k_eff, robot.l0_sum
+        base = relax(robot, d, tol=1e-9, k_eff=k, l0_sum=l0)
+        forward_differences(robot, d, base, k, l0)  # warm up the kernel
+        fd = median_time(lambda: forward_differences(robot, d, base, k, l0), args.runs)
+        exact = median_time(lambda: sensitivities(robot, base.positions, k, d + l0), args.runs)
+        print(f"{name}: Jacobian of {len(d)} poses x {2 * robot.n_edges} parameters: forward differences "
+              f"{fd * 1e3:.0f} ms ({2 * robot.n_edges * len(d)} relaxations), exact {exact * 1e3:.0f} ms "
+              f"({fd / exact:.1f}x)")
+        truth = hidden_parameters(robot, 1)
+        rec = record(robot, sched, SolverMeasurer(robot, truth, seed=0, tensions=robot.edge_kind == "spool"),
+                     repeats=8)
+        seconds = median_time(lambda: fit_recording(rec), args.runs)
+        print(f"{name}: whole fit of {len(d)} fit poses + {len(sched) - len(d)} held out: {seconds:.2f} s")
+
+
+if __name__ == "__main__":
+    main()
