@@ -537,8 +537,8 @@ def _not_identified(robot, prior, ident, full: Layout, scale_from: str) -> list[
     for block in BLOCKS:
         bad = np.flatnonzero(full.free[block] & ~ident.identified[block])
         if len(bad):
-            out.append(f"{LABELS[block]} of {len(bad)} edge(s) (standard error above {THRESHOLDS[block]:g} "
-                       f"{'m' if block == 'rest' else 'N' if block == 'toffset' else ''}): "
+            unit = {"rest": " m", "toffset": " N"}.get(block, "")
+            out.append(f"{LABELS[block]} of {len(bad)} edge(s) (standard error above {THRESHOLDS[block]:g}{unit}): "
                        f"{', '.join(names[e] for e in bad)}: kept at the {prior.source if block in ('rest', 'logk') else 'recorded'} value")
     out.extend(f"null direction: {text}" for text in ident.null_directions)
     return out

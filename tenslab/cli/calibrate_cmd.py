@@ -218,6 +218,8 @@ def _print_fit(result, doc):
         if gains:
             line += f" {entry['gain'] * 100:+8.2f} {value(entry, 'gain_se', 100, 5, 2)}"
         click.echo(line)
+    if not result.rms:
+        click.echo("no length readings (no edge-length sensors): no predicted - measured length error to report")
     for which, row in result.rms.items():
         ratio = row["nominal"] / row["calibrated"] if row["calibrated"] > 0 else float("inf")
         click.echo(f"rms predicted - measured, {which} poses: nominal {row['nominal'] * 1e3:.2f} mm -> "
