@@ -297,7 +297,10 @@ def bench_prior(robot, cal: Calibration):
             k[e, s], l0[e, s] = entry["k_N_per_m"], entry["l0_m"]
             k_se[e, s] = entry.get("k_se_N_per_m", np.nan)
             l0_se[e, s] = 0.0 if entry.get("l0_fixed") else entry.get("l0_se_m", np.nan)
-    return Prior(k, l0, k_se, l0_se, source=f"bench ({Path(cal.path).name})")
+    covered, total = int(np.isfinite(k_se).sum()), k_se.size
+    source = f"bench ({Path(cal.path).name})" + ("" if covered == total else
+                                                 f" for {covered} of {total} springs, nominal elsewhere")
+    return Prior(k, l0, k_se, l0_se, source=source)
 
 
 def apply_calibration(robot, cal: Calibration, offsets: bool = False):
