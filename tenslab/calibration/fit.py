@@ -525,7 +525,7 @@ def _not_identified(robot, prior, ident, full: Layout, scale_from: str) -> list[
     out = []
     if full.gauge == "logk" and not prior.k_measured.all():
         out.append("overall stiffness scale: every k scaled by one factor leaves the relaxed shape unchanged; "
-                   f"kept at the {prior.source} value")
+                   f"kept as in the prior ({prior.source})")
     if full.gauge == "tgain":
         out.append("overall stiffness scale vs the motor-current constants: spool tensions give k times the "
                    "constant; the constants are taken as right on average (geometric mean of the tension gains = 1)")
@@ -539,6 +539,8 @@ def _not_identified(robot, prior, ident, full: Layout, scale_from: str) -> list[
         if len(bad):
             unit = {"rest": " m", "toffset": " N"}.get(block, "")
             out.append(f"{LABELS[block]} of {len(bad)} edge(s) (standard error above {THRESHOLDS[block]:g}{unit}): "
-                       f"{', '.join(names[e] for e in bad)}: kept at the {prior.source if block in ('rest', 'logk') else 'recorded'} value")
+                       f"{', '.join(names[e] for e in bad)}: "
+                       + (f"kept as in the prior ({prior.source})" if block in ("rest", "logk")
+                          else "kept as the recorded conversion had it"))
     out.extend(f"null direction: {text}" for text in ident.null_directions)
     return out
