@@ -40,8 +40,8 @@ def main():
 
 
 def _register():
-    from . import relax_cmd  # noqa: F401  (each module adds its commands to `main`)
-    from . import calibrate_cmd  # noqa: F401
+    # each module adds its commands to `main`
+    from . import calibrate_cmd, hardware_cmd, policy_cmd, relax_cmd, search_cmd, sim_cmd  # noqa: F401
 
 
 _register()

@@ -29,11 +29,10 @@ from . import main
               help="With --calibration: the lengths are commanded through the driver's uncorrected conversions; "
                    "predict for the true lengths the calibration says they give (zero offsets, gains).")
 @common.numbering_option
-@click.option("--tol", type=float, default=None, help="Largest residual force on any node at convergence, N (default 1e-6).")
-@click.option("--max-iter", type=int, default=None, help="Iteration budget (default 20000).")
+@common.accuracy_options
 @common.json_option
-def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, nominal_driver, numbering, tol,
-          max_iter, as_json):
+def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, nominal_driver, numbering, accuracy,
+          tol, max_iter, as_json):
     """Relax the robot for an actuation and print each edge's predicted length.
 
     \b
@@ -44,7 +43,7 @@ def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, 
 
     Without --policy every edge starts at the robot's neutral.
     """
-    from ..relax import DEFAULT_MAX_ITER, DEFAULT_TOL, relax as solve
+    from ..relax import relax as solve
     from ..relax.energy import actuation_energies, energies
 
     robot, d, neutral_d, x0, label = _actuation(robot_name, policy, [*lengths, *more_lengths], numbering)
@@ -56,7 +55,7 @@ def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, 
         if nominal_driver:
             d, neutral_d = true_actuation(cal, robot, d), true_actuation(cal, robot, neutral_d)
         robot = apply_calibration(robot, cal)
-    options = dict(tol=DEFAULT_TOL if tol is None else tol, max_iter=DEFAULT_MAX_ITER if max_iter is None else max_iter)
+    options = common.solver_options(accuracy, tol, max_iter)
     batch = solve(robot, d, x0, **options)
     neutral = solve(robot, neutral_d, x0, **options)
     result = batch[0]
@@ -154,3 +153,6 @@ def _print_table(robot, result, numbering, label, comparison, energy, actuation)
     click.echo(f"potential energy: {energy['springs']:.3f} J (springs), {energy['paper_edge']:.3f} J (paper_edge)")
     click.echo(f"actuation energy: {actuation['springs']:+.3f} J (springs), {actuation['paper_edge']:+.3f} J (paper_edge)")
     click.echo(f"solver: {result.message}; rod error {result.rod_error:.1e} m")
+    if not result.unique:
+        click.echo("warning: the equilibrium is not unique (a zero-stiffness mode: slack springs); "
+                   "the shape shown is one of many")

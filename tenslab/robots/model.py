@@ -66,11 +66,11 @@ class Robot:
         return self.total_mass / self.n_nodes
 
     # -- the effective edge spring (series springs, see module docstring) ---------------
-    @property
+    @functools.cached_property
     def k_eff(self) -> np.ndarray:
         return 1.0 / np.sum(1.0 / self.spring_k, axis=1)
 
-    @property
+    @functools.cached_property
     def l0_sum(self) -> np.ndarray:
         return np.sum(self.spring_l0, axis=1)
 
@@ -84,7 +84,7 @@ class Robot:
 
     # -- names -------------------------------------------------------------------------
     def edge_name(self, e: int, numbering: str | None = None) -> str:
-        i, j = (self.label(n, numbering) for n in self.edges[e])
+        i, j = sorted(self.label(n, numbering) for n in self.edges[e])
         return f"{i}-{j}"
 
     def edge_names(self, numbering: str | None = None) -> list[str]:
@@ -154,7 +154,13 @@ class Robot:
         """Edge permutation induced by the mirror map."""
         if self.mirror is None:
             raise TenslabError(f"robot {self.name!r} has no mirror map")
-        return np.array([self.edge_index(self.mirror[a], self.mirror[b]) for a, b in self.edges])
+        return self._mirror_edges
+
+    @functools.cached_property
+    def _mirror_edges(self) -> np.ndarray:
+        perm = np.array([self.edge_index(self.mirror[a], self.mirror[b]) for a, b in self.edges])
+        perm.flags.writeable = False
+        return perm
 
     def with_springs(self, spring_k=None, spring_l0=None, name_suffix="") -> "Robot":
         """A copy with other spring parameters ([n_edges, springs_per_edge] or broadcastable)."""
