@@ -1,16 +1,16 @@
 """`tenslab calibrate --port` on the simulated robot of tenslab.sim, through real pyserial
-(the in-process sim:// handler). Skipped where tenslab.sim is not installed (it lands with
-the drivers, issue 4). The truth is the sim's own hidden parameters."""
+(the in-process sim:// handler). The truth is the sim's own hidden parameters. The watchdog
+is relaxed to 30 s: a cold numba cache once stalled the in-process sim past the default 1 s
+before the first command."""
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
 
-sim = pytest.importorskip("tenslab.sim")
-
-from tenslab.calibration.files import driver_conversions, load_calibration  # noqa: E402
-from tenslab.cli import main  # noqa: E402
-from tenslab.robots import load_robot  # noqa: E402
+from tenslab import sim
+from tenslab.calibration.files import driver_conversions, load_calibration
+from tenslab.cli import main
+from tenslab.robots import load_robot
 
 SEED = 3
 
