@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 
 import numpy as np
 
@@ -22,15 +21,7 @@ from tenslab.calibration.sensitivity import sensitivities
 from tenslab.calibration.synthetic import SolverMeasurer, hidden_parameters
 from tenslab.relax import relax
 from tenslab.robots import load_robot
-
-
-def median_time(fn, runs):
-    times = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+from timing import median_time
 
 
 def forward_differences(robot, d, base, k, l0, step=1e-5):
@@ -57,7 +48,6 @@ def main():
         d = sched.d[np.array(sched.sets) == "fit"]
         k, l0 = robot.k_eff, robot.l0_sum
         base = relax(robot, d, tol=1e-9, k_eff=k, l0_sum=l0)
-        forward_differences(robot, d, base, k, l0)  # warm up the kernel
         fd = median_time(lambda: forward_differences(robot, d, base, k, l0), args.runs)
         exact = median_time(lambda: sensitivities(robot, base.positions, k, d + l0), args.runs)
         print(f"{name}: Jacobian of {len(d)} poses x {2 * robot.n_edges} parameters: forward differences "
