@@ -22,10 +22,17 @@ from . import main
               help="CSV with columns edge, measured_cm (and optionally simulated_cm, the paper's): "
                    "adds measured length and error % relative to the prediction, as the paper's Table 3. "
                    "'table3' is the paper's Table 3, shipped.")
+@click.option("--calibration", "calibration_path", metavar="CAL.toml", type=click.Path(dir_okay=False),
+              help="Predict with a calibration file's springs (tenslab calibrate); lengths are true actuator "
+                   "lengths, as a driver that loaded the calibration commands them.")
+@click.option("--nominal-driver", is_flag=True,
+              help="With --calibration: the lengths are commanded through the driver's uncorrected conversions; "
+                   "predict for the true lengths the calibration says they give (zero offsets, gains).")
 @common.numbering_option
 @common.accuracy_options
 @common.json_option
-def relax(robot_name, policy, lengths, more_lengths, compare, numbering, accuracy, tol, max_iter, as_json):
+def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, nominal_driver, numbering, accuracy,
+          tol, max_iter, as_json):
     """Relax the robot for an actuation and print each edge's predicted length.
 
     \b
@@ -40,6 +47,14 @@ def relax(robot_name, policy, lengths, more_lengths, compare, numbering, accurac
     from ..relax.energy import actuation_energies, energies
 
     robot, d, neutral_d, x0, label = _actuation(robot_name, policy, [*lengths, *more_lengths], numbering)
+    if nominal_driver and not calibration_path:
+        raise TenslabError("--nominal-driver needs --calibration")
+    if calibration_path:
+        from ..calibration.files import apply_calibration, load_calibration, true_actuation
+        cal = load_calibration(calibration_path)
+        if nominal_driver:
+            d, neutral_d = true_actuation(cal, robot, d), true_actuation(cal, robot, neutral_d)
+        robot = apply_calibration(robot, cal)
     options = common.solver_options(accuracy, tol, max_iter)
     batch = solve(robot, d, x0, **options)
     neutral = solve(robot, neutral_d, x0, **options)
