@@ -369,3 +369,17 @@ def driver_conversions(cal: Calibration, robot) -> list[dict] | None:
     if not all("driver" in e for e in entries):
         return None
     return [dict(e["driver"]) for e in entries]
+
+
+def driver_calibrations(cal: Calibration, robot) -> list | None:
+    """The driver's per-edge calibration objects (LinearCalibration or SpoolCalibration) for
+    `RobotDriver(link, robot, calibrations=...)`, or None when the file has no conversions."""
+    from ..drivers.edges import LinearCalibration, SpoolCalibration
+    conversions = driver_conversions(cal, robot)
+    if conversions is None:
+        return None
+    kind = LinearCalibration if robot.edge_kind == "linear-actuator" else SpoolCalibration
+    try:
+        return [kind(**fields) for fields in conversions]
+    except (TypeError, ValueError) as exc:
+        raise CalibrationFileError(f"{cal.path}: a driver conversion does not fit a {kind.__name__}: {exc}") from None

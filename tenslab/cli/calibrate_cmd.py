@@ -12,6 +12,8 @@ from . import common
 from . import main
 
 OUT_HELP = "Calibration file to write (TOML; written atomically, only if the fit succeeds)."
+# The fit differentiates equilibria exactly: it wants them precise (docs/calibration.md).
+ACCURACY = common.accuracy_options_with("precise")
 GAINS = click.option("--gains/--no-gains", default=None,
                      help="Fit an actuator gain per edge (default: on spool robots, whose spool radius is uncertain).")
 
@@ -28,8 +30,10 @@ GAINS = click.option("--gains/--no-gains", default=None,
 @click.option("--ramp-speed", type=float, default=1.0, show_default=True, help="Actuator ramp speed, cm/s.")
 @click.option("--settle", type=float, default=1.0, show_default=True, help="Wait after each move, s.")
 @GAINS
+@ACCURACY
 @click.pass_context
-def calibrate(ctx, port, robot_name, out_path, bench_path, repeats, seed, ramp_speed, settle, gains):
+def calibrate(ctx, port, robot_name, out_path, bench_path, repeats, seed, ramp_speed, settle, gains, accuracy, tol,
+              max_iter):
     """Calibrate springs and actuators (docs/calibration.md).
 
     \b
@@ -64,7 +68,8 @@ def calibrate(ctx, port, robot_name, out_path, bench_path, repeats, seed, ramp_s
         driver.close()
     data_path = Path(out_path).with_suffix(".data.csv")
     rec.save(data_path)  # the raw readings first: a failed fit can be redone from them
-    _fit_and_write(rec, prior, out_path, data_path, as_json=False, gains=gains)
+    _fit_and_write(rec, prior, out_path, data_path, as_json=False, gains=gains,
+                   solver=common.solver_options(accuracy, tol, max_iter))
 
 
 def _open_driver(port, robot):
@@ -171,22 +176,24 @@ def schedule(robot_name, seed, n_random, margin_cm, out_path):
 @click.option("--bench", "bench_path", type=click.Path(exists=True, dir_okay=False),
               help="Bench calibration fixing the stiffness scale and separating zero offsets from l0.")
 @GAINS
+@ACCURACY
 @common.json_option
-def fit(data_path, robot_name, out_path, bench_path, gains, as_json):
+def fit(data_path, robot_name, out_path, bench_path, gains, accuracy, tol, max_iter, as_json):
     """Fit a recorded in-robot schedule (docs/calibration.md): rest lengths, relative stiffness,
     what the data cannot identify, and the error before and after."""
     from ..calibration.record import load_recording
 
     robot = common.load_robot_arg(robot_name)
     rec = load_recording(data_path, robot)
-    _fit_and_write(rec, _prior(robot, bench_path), out_path, data_path, as_json, gains)
+    _fit_and_write(rec, _prior(robot, bench_path), out_path, data_path, as_json, gains,
+                   common.solver_options(accuracy, tol, max_iter))
 
 
-def _fit_and_write(rec, prior, out_path, data_path, as_json, gains=None):
+def _fit_and_write(rec, prior, out_path, data_path, as_json, gains=None, solver=None):
     from ..calibration.files import in_robot_document, save_calibration
     from ..calibration.fit import fit_recording
 
-    result = fit_recording(rec, prior, gains=gains)
+    result = fit_recording(rec, prior, gains=gains, solver=solver)
     doc = in_robot_document(result, {**rec.meta, "data_file": str(data_path), "data_sha256": rec.sha256})
     if out_path:
         save_calibration(doc, out_path)

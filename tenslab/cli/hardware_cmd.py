@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import click
 
+from ..errors import TenslabError
 from . import common
 from . import main
 
@@ -89,9 +90,12 @@ def _channels(mask) -> str:
 @click.option("--ramp-speed", type=float, default=1.0, show_default=True, metavar="CM/S",
               help="Speed of the edge that moves most; the others keep in step.")
 @click.option("--no-wait", is_flag=True, help="Return once the ramp is sent, without waiting to settle.")
+@click.option("--calibration", "calibration_path", type=click.Path(exists=True, dir_okay=False), metavar="FILE",
+              help="In-robot calibration (tenslab calibrate): lengths are then true actuator lengths, "
+                   "through the fitted conversions.")
 @click.argument("lengths", nargs=-1, required=True, metavar="EDGE=CM...")
 @common.json_option
-def move(url, timeout, robot_name, numbering, ramp_speed, no_wait, lengths, as_json):
+def move(url, timeout, robot_name, numbering, ramp_speed, no_wait, calibration_path, lengths, as_json):
     """Move edges to lengths in cm (the others stay), e.g. tenslab move --port URL 1-5=25 2-7=22.
 
     Lengths are checked against each edge's range before anything is sent. Without --robot
@@ -99,7 +103,16 @@ def move(url, timeout, robot_name, numbering, ramp_speed, no_wait, lengths, as_j
     """
     from ..drivers import connect
 
-    with connect(url, robot_name, timeout=timeout) as driver:
+    calibrations = None
+    if calibration_path:
+        from ..calibration.files import driver_calibrations, load_calibration
+        cal = load_calibration(calibration_path)
+        robot_name = robot_name or cal.robot
+        calibrations = driver_calibrations(cal, common.load_robot_arg(robot_name))
+        if calibrations is None:
+            raise TenslabError(f"{calibration_path}: has no actuator conversions (an in-robot calibration "
+                               f"recorded by tenslab calibrate --port has them)")
+    with connect(url, robot_name, calibrations, timeout=timeout) as driver:
         items = [part for item in lengths for part in item.replace(",", " ").split()]
         targets = common.parse_assignments_cm(driver.robot, items, numbering, what="move")
         d = driver.present_actuation()

@@ -8,6 +8,7 @@ the key, and nothing is sent to a robot. Relative paths are relative to the expe
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import tomllib
 from pathlib import Path
@@ -58,7 +59,8 @@ class Experiment:
     robot: object  # tenslab.robots.Robot, with the calibration applied
     numbering: str | None
     port: str | None  # None: no robot
-    calibration: dict | None  # {"file", "sha256"}
+    calibration: dict | None  # calibration.files.manifest_entry + "file"
+    true_actuation: object  # commanded d -> true actuator lengths under the calibration (None: the same)
     settle: Settle
     measure_source: str
     measurements: object  # .measurements.Measurements or None
@@ -118,7 +120,7 @@ def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | 
             raise ExperimentFileError(f"{source}: key '{name}': unknown table (allowed: {', '.join(allowed)})")
     sec = {name: check_table(data.get(name), keys, name, source) for name, keys in SECTIONS.items()}
     head = sec["experiment"]
-    nominal, robot, calibration = _robot(head, base_dir, source)
+    nominal, robot, calibration, true_actuation = _robot(head, base_dir, source)
     numbering = head["numbering"]
     if numbering is not None:
         try:
@@ -142,6 +144,7 @@ def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | 
         name=head["name"] or Path(source).stem, description=head["description"], source=source, text=text,
         base_dir=base_dir, robot_spec=head["robot"], robot=robot, numbering=numbering,
         port=None if port_url == NO_PORT else port_url, calibration=calibration,
+        true_actuation=true_actuation,
         settle=Settle(**sec["settle"]), measure_source=measure["source"], measurements=measurements,
         reference=reference,
         scene=sec["scene"]["model"], fault_retries=sec["faults"]["retries"], units=units)
@@ -155,16 +158,18 @@ def _robot(head, base_dir, source):
     except TenslabError as exc:
         raise ExperimentFileError(f"{source}: key 'experiment.robot': {exc}") from None
     if head["calibration"] is None:
-        return robot, robot, None
+        return robot, robot, None, None
+    from ..calibration.files import apply_calibration, load_calibration, manifest_entry, true_actuation
     path = base_dir / head["calibration"]
     try:
-        from ..calibration.files import apply_calibration, load_calibration
-    except ImportError:
-        raise ExperimentFileError(f"{source}: key 'experiment.calibration': this tenslab has no calibration "
-                                  f"support installed") from None
-    try:
         cal = load_calibration(path)
-        return robot, apply_calibration(robot, cal), {"file": str(path), "sha256": cal.sha256}
+        # The policies' lengths are commanded as written, through the drivers' nominal
+        # conversions (so a policy at the end of the range stays runnable); the solver
+        # predicts with the physical springs at the actuators' true lengths: the commanded
+        # ones corrected by the calibration's zero offsets and gains.
+        calibrated = apply_calibration(robot, cal)
+        actual = functools.partial(true_actuation, cal, robot) if cal.kind == "in-robot" else None
+        return robot, calibrated, manifest_entry(cal) | {"file": str(path)}, actual
     except TenslabError as exc:
         raise ExperimentFileError(f"{source}: key 'experiment.calibration': {exc}") from None
 

@@ -43,8 +43,12 @@ class Prediction:
 class Predictor:
     """Predicts stages for one robot and scene with fixed solver settings."""
 
-    def __init__(self, robot, scene: str = "form-finding", numbering: str | None = None, **solver):
+    def __init__(self, robot, scene: str = "form-finding", numbering: str | None = None, true_actuation=None,
+                 **solver):
+        """true_actuation: commanded d -> the actuators' true lengths (a calibration's zero
+        offsets and gains, `Experiment.true_actuation`); default: the commanded lengths."""
         self.robot, self.scene, self.numbering, self.solver = robot, scene, numbering, solver
+        self.true_actuation = true_actuation or (lambda d: d)
 
     def predict(self, stage: str, policy, d) -> Prediction:
         d = np.asarray(d, dtype=float)
@@ -53,16 +57,17 @@ class Predictor:
         if self.scene == "standing":
             return self._standing(stage, policy, d)
         from ..relax import relax
-        result = relax(self.robot, d, policy.start_positions, **self.solver)[0]
+        result = relax(self.robot, self.true_actuation(d), policy.start_positions, **self.solver)[0]
         return self._prediction(stage, d, result)
 
     def _prediction(self, stage, d, result, **ground) -> Prediction:
+        """d: the commanded actuation (the solver saw its true lengths)."""
         return Prediction(stage, d, result.positions.copy(), result.lengths.copy(), result.tensions.copy(),
                           result.converged, result.message, **ground)
 
     def _on_ground(self, stage, policy, d) -> Prediction:
         from ..policies.replay import replay
-        rep = replay(dataclasses.replace(policy, d=d, robot=self.robot), **self.solver)
+        rep = replay(dataclasses.replace(policy, d=self.true_actuation(d), robot=self.robot), **self.solver)
         landing = rep.landing
         labels = self._labels
         ground = {"heuristic": rep.value, "base": rep.heuristic.base(0), "axis": rep.heuristic.axis(0),
@@ -78,7 +83,8 @@ class Predictor:
         from ..relax.scene import Scene, place_on
         free = self._on_ground(stage, policy, d)
         start = place_on(free.positions, free.base)
-        result = relax(self.robot, d, start, scene=Scene(gravity=True, ground=True), **self.solver)[0]
+        result = relax(self.robot, self.true_actuation(d), start, scene=Scene(gravity=True, ground=True),
+                       **self.solver)[0]
         cand = candidates(self.robot, None, free.base, free.axis)
         heuristic = float(evaluate(result.positions[None], cand, np.array([result.converged])).value[0])
         return self._prediction(stage, d, result, heuristic=heuristic, base=free.base, axis=free.axis,

@@ -88,7 +88,7 @@ def _manifest(experiment: Experiment, solver: dict, accuracy) -> dict:
 def _predictor(experiment: Experiment, solver: dict) -> Predictor:
     from ..relax.presets import solver_options
     options = solver_options(None, solver.get("tol"), solver.get("max_iter"))
-    return Predictor(experiment.robot, experiment.scene, experiment.numbering, **options)
+    return Predictor(experiment.robot, experiment.scene, experiment.numbering, experiment.true_actuation, **options)
 
 
 def _execute(run: RunFolder, experiment, done, solver, spawn, progress, robot_factory, resumed=False) -> Outcome:
