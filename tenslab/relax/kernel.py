@@ -242,20 +242,37 @@ def relax_one(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blow
     return MAX_ITER, max_iter, resets, residual
 
 
-def _relax_batch(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground,
-                 status, iterations, resets, residual):
-    """`relax_one` over a batch: x [B, n_nodes, 3], k and rest [B, n_edges], dt [B]."""
+@njit(cache=True, inline="always", fastmath=FAST)
+def _solve_sample(b, x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground,
+                  status, iterations, resets, residual):
+    """Sample b of a batch: x [B, n_nodes, 3], k and rest [B, n_edges], dt [B]; outputs [B]."""
+    s, it, nr, res = relax_one(x[b], rods, edges, k[b], rest[b], rod_length, mass, dt[b],
+                               tol, max_iter, blowup, load, ground)
+    status[b] = s
+    iterations[b] = it
+    resets[b] = nr
+    residual[b] = res
+
+
+# Two functions, not one body compiled twice: numba's disk cache keys on the function, so a
+# parallel and a serial build of the same function would load each other's machine code.
+# Threads pay off only for larger batches (starting them costs more than a small solve).
+@njit(cache=True, parallel=True, fastmath=FAST)
+def relax_many(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground,
+               status, iterations, resets, residual):
+    """The batch over the machine's cores."""
     for b in prange(x.shape[0]):
-        s, it, nr, res = relax_one(x[b], rods, edges, k[b], rest[b], rod_length, mass, dt[b],
-                                   tol, max_iter, blowup, load, ground)
-        status[b] = s
-        iterations[b] = it
-        resets[b] = nr
-        residual[b] = res
+        _solve_sample(b, x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground,
+                      status, iterations, resets, residual)
 
 
-# One body, compiled twice: threads pay off only for larger batches (starting them costs more
-# than a whole small solve, and far more on a loaded machine).
-relax_many = njit(cache=True, parallel=True, fastmath=FAST)(_relax_batch)
-relax_serial = njit(cache=True, fastmath=FAST)(_relax_batch)
+@njit(cache=True, fastmath=FAST)
+def relax_serial(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground,
+                 status, iterations, resets, residual):
+    """The batch on one core."""
+    for b in range(x.shape[0]):
+        _solve_sample(b, x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground,
+                      status, iterations, resets, residual)
+
+
 PARALLEL_FROM = 16  # batch size from which `relax_many` is used
