@@ -159,3 +159,14 @@ def test_select_keeps_per_robot_arrays(six):
     assert len(one) == 1 and one.rod_lengths.shape == (6,)
     np.testing.assert_array_equal(one.lengths[0], batch.lengths[4])
     assert one[0].message == batch[4].message
+
+
+def test_parallel_and_serial_batches_are_cached_apart():
+    """relax_many must load the parallel build. When the serial and the parallel batch were
+    one function compiled twice, they shared one numba disk-cache index, so each process ran
+    whichever build had been cached last: measured, batches ran at serial speed (31 us a
+    sample instead of 16 on this machine's 2 cores)."""
+    from tenslab.relax import kernel
+    assert kernel.relax_many.targetoptions.get("parallel") is True
+    assert not kernel.relax_serial.targetoptions.get("parallel")
+    assert kernel.relax_many._cache._cache_file._index_name != kernel.relax_serial._cache._cache_file._index_name
