@@ -91,20 +91,26 @@ def _solve3(a00, a01, a02, a11, a12, a22, r0, r1, r2):
 
 
 @njit(cache=True, inline="always", fastmath=FAST)
-def _constrain(x, f, rods, ground, contact, unilateral):
+def _constrain(x, f, rods, ground, contact, unilateral, axes):
     """Project f (forces or velocities) at every rod's ends onto the motions it allows.
 
     Rows of the rod block: its length (-e at a, +e at b) and, where an end touches the
     ground, z at that end. With `unilateral` (forces) a contact whose reaction would pull
     the node down is released, and `contact` records the contacts kept; velocities are
-    projected with those contacts. Returns the largest |f| left on a node.
+    projected with those contacts. The forces' pass stores every rod's unit vector in
+    `axes` [n_rods, 3]; the velocities' pass (same positions) reads them back.
+    Returns the largest |f| left on a node.
     """
     worst = 0.0
     for r in range(rods.shape[0]):
         a, b, mirrored = rods[r, 0], rods[r, 1], rods[r, 2]
-        ex, ey, ez, norm = _between(x, a, b, mirrored)
-        if norm > 0.0:
-            ex, ey, ez = ex / norm, ey / norm, ez / norm
+        if unilateral:
+            ex, ey, ez, norm = _between(x, a, b, mirrored)
+            if norm > 0.0:
+                ex, ey, ez = ex / norm, ey / norm, ez / norm
+            axes[r, 0], axes[r, 1], axes[r, 2] = ex, ey, ez
+        else:
+            ex, ey, ez = axes[r, 0], axes[r, 1], axes[r, 2]
         if mirrored:  # a rod from a to its own image lies along x: it takes the x part
             f[a, 0] = 0.0
             if ground and (x[a, 2] <= CONTACT if unilateral else contact[a]):
@@ -187,6 +193,7 @@ def relax_one(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blow
     v = np.zeros_like(x)
     forces = np.empty_like(x)
     contact = np.zeros(n, dtype=np.bool_)
+    axes = np.empty((rods.shape[0], 3))
     cx, cy, cz = 0.0, 0.0, 0.0
     for i in range(n):
         cx += x[i, 0] / n
@@ -197,7 +204,7 @@ def relax_one(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blow
     fresh = True  # velocities were just zeroed: next update is eq 5's half step
     resets = 0
     _edge_forces(x, edges, k, rest, load, forces)
-    residual = _constrain(x, forces, rods, ground, contact, True)
+    residual = _constrain(x, forces, rods, ground, contact, True, axes)
     for it in range(max_iter):
         if not math.isfinite(residual):
             return NOT_FINITE, it, resets, residual
@@ -207,7 +214,7 @@ def relax_one(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blow
         for i in range(n):
             for c in range(3):
                 v[i, c] += h * forces[i, c]
-        _constrain(x, v, rods, ground, contact, False)
+        _constrain(x, v, rods, ground, contact, False, axes)
         ke = 0.0
         for i in range(n):
             ke += v[i, 0] ** 2 + v[i, 1] ** 2 + v[i, 2] ** 2
@@ -238,7 +245,7 @@ def relax_one(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blow
             if not d2 < blowup * blowup:  # also catches NaN
                 return DIVERGED if math.isfinite(d2) else NOT_FINITE, it + 1, resets, residual
         _edge_forces(x, edges, k, rest, load, forces)
-        residual = _constrain(x, forces, rods, ground, contact, True)
+        residual = _constrain(x, forces, rods, ground, contact, True, axes)
     return MAX_ITER, max_iter, resets, residual
 
 
