@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from tenslab.calibration.files import (CalibrationFileError, apply_calibration, file_sha256, in_robot_document,
-                                       load_calibration, save_calibration, write_atomic)
+                                       load_calibration, save_calibration)
+from tenslab.fileio import write_atomic
 from tenslab.calibration.fit import Data, Identifiability, InRobotFit, nominal_prior, reference_d
 from tenslab.relax import relax
 from tenslab.robots import load_robot

@@ -12,8 +12,6 @@ import dataclasses
 import datetime
 import hashlib
 import math
-import os
-import tempfile
 import tomllib
 from pathlib import Path
 
@@ -21,6 +19,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import TenslabError
+from ..fileio import write_atomic
 
 FORMAT = "tenslab-calibration"
 FORMAT_VERSION = 1
@@ -31,24 +30,6 @@ SIGNED_KEYS = ("zero_offset_m", "gain")  # may be negative
 
 class CalibrationFileError(TenslabError):
     """A calibration file is missing, malformed, or does not fit the robot."""
-
-
-def write_atomic(path, data: str | bytes) -> Path:
-    """Write `data` to `path` so that a reader sees the old file or the whole new one, never a part:
-    a temporary file in the same directory (same file system), fsync, then os.replace."""
-    path = Path(path)
-    raw = data.encode() if isinstance(data, str) else data
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(raw)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def file_sha256(path) -> str:

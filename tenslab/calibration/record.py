@@ -19,7 +19,7 @@ from typing import Protocol
 import numpy as np
 import pandas as pd
 
-from .files import write_atomic
+from ..fileio import write_atomic
 from .tables import DataFileError, describe_rows, nan_rows, read_columns, read_csv, text_column
 
 SETS = ("fit", "holdout")

@@ -151,7 +151,7 @@ def bench(csv_path, out_path, plot_path, l0_cm, spring_id, spring_column, robot_
 def schedule(robot_name, seed, n_random, margin_cm, out_path):
     """Print (or write) the calibration schedule: every pose, in order."""
     import pandas as pd
-    from ..calibration.files import write_atomic
+    from ..fileio import write_atomic
     from ..calibration.schedule import build_schedule
 
     robot = common.load_robot_arg(robot_name)

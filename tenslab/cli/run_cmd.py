@@ -121,7 +121,8 @@ def runs(runs_dir, as_json):
 def report(run_spec, recording, runs_dir):
     """Print a run's report (rebuilt from its journal if the run did not finish)."""
     from ..runner.report import build_report
-    from ..runner.store import COMPLETED, REPORT, RunFolder, write_atomic
+    from ..fileio import write_atomic
+    from ..runner.store import COMPLETED, REPORT, RunFolder
     run = RunFolder.open(run_spec, _runs_dir(runs_dir))
     path = run.path / REPORT
     if run.status == COMPLETED and path.exists() and not recording:

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import TenslabError
+from ..fileio import write_atomic
 from ..robots import Robot, load_robot
 
 DATA = Path(__file__).parent / "data"
@@ -276,6 +277,4 @@ def _toml_value(value) -> str:
 def write_policy(policy: Policy, path: str | Path, numbering: str | None = None, style: str | None = None,
                  comments: tuple[str, ...] = ()) -> Path:
     """Write a policy file; reading it back gives the same actuation (tests check it)."""
-    path = Path(path)
-    path.write_text(policy_to_toml(policy, numbering, style, comments))
-    return path
+    return write_atomic(path, policy_to_toml(policy, numbering, style, comments))

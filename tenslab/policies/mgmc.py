@@ -15,6 +15,7 @@ delta 1 cm, 20 mirror pairs, from the 12 cm neutral.
 from __future__ import annotations
 
 import csv
+import io
 import dataclasses
 import time
 from pathlib import Path
@@ -22,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import TenslabError
+from ..fileio import write_atomic
 from ..relax import DEFAULT_MAX_ITER, DEFAULT_TOL
 from .files import Policy
 from .space import Scored, SearchSpace, search_space
@@ -101,12 +103,13 @@ def _record(stats, j, value, best_value, seconds):
 
 def write_stats_csv(result: MGMCResult, path: str | Path) -> None:
     """Per-generation statistics of the heuristic (m) as CSV."""
-    with open(path, "w", newline="") as f:
-        out = csv.writer(f)
-        out.writerow(STAT_COLUMNS)
-        for j in range(len(result.stats["generation"])):
-            out.writerow([int(result.stats[c][j]) if c in ("generation", "non_converged") else
-                          f"{result.stats[c][j]:.9g}" for c in STAT_COLUMNS])
+    text = io.StringIO()
+    out = csv.writer(text, lineterminator="\n")
+    out.writerow(STAT_COLUMNS)
+    for j in range(len(result.stats["generation"])):
+        out.writerow([int(result.stats[c][j]) if c in ("generation", "non_converged") else
+                      f"{result.stats[c][j]:.9g}" for c in STAT_COLUMNS])
+    write_atomic(path, text.getvalue())
 
 
 def plot_stats(result: MGMCResult, path: str | Path, title: str | None = None) -> None:

@@ -23,8 +23,8 @@ from ..experiments.loader import Experiment, experiment_from_text
 from .executor import Executor, MemoryJournal, RunStopped, Terminated
 from .plan import plan
 from .predict import Predictor
-from .store import (COMPLETED, EXPERIMENT, FAILED, INTERRUPTED, REPORT, RUNNING, RunFolder, RunFolderError,
-                    write_atomic)
+from ..fileio import write_atomic
+from .store import COMPLETED, EXPERIMENT, FAILED, INTERRUPTED, REPORT, RUNNING, RunFolder, RunFolderError
 
 
 @dataclasses.dataclass

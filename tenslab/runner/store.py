@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import TenslabError
+from ..fileio import FILE_MODE, fsync_dir, write_atomic
 
 FORMAT, FORMAT_VERSION = "tenslab-run", 1
 MANIFEST, JOURNAL, SAMPLES = "manifest.json", "journal.jsonl", "samples.parquet"
@@ -49,44 +50,6 @@ def default_runs_dir() -> Path:
 
 def now_iso() -> str:
     return datetime.datetime.now(datetime.timezone.utc).astimezone().isoformat(timespec="milliseconds")
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-FILE_MODE = 0o666 & ~_umask()  # what open() would give; mkstemp's own 0600 would hide runs from the lab
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Readers see the old file or the whole new one: temporary file, fsync, rename, fsync the folder."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.fchmod(fd, FILE_MODE)
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:  # not every OS opens folders
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def jsonable(value):
@@ -136,7 +99,7 @@ class RunFolder:
                 continue
         else:
             raise RunFolderError(f"{runs_dir}: cannot make a new run folder for {name!r}")
-        _fsync_dir(runs_dir)
+        fsync_dir(runs_dir)
         run = cls(path, {"format": FORMAT, "format_version": FORMAT_VERSION, "id": path.name, **manifest})
         run.acquire()
         write_atomic(path / EXPERIMENT, experiment_text)
