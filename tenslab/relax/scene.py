@@ -127,28 +127,30 @@ def unfold(robot, x_half: np.ndarray) -> np.ndarray:
 
 
 def place_on(positions: np.ndarray, polygon) -> np.ndarray:
-    """The shape rigidly moved to stand on `polygon` (node indices) on the ground z = 0.
+    """The shape rigidly moved to stand on `polygon` (node indices) on the ground z = 0."""
+    rotation, origin = ground_frame(positions, polygon)
+    return (np.asarray(positions, float) - origin) @ rotation
 
-    The polygon's best-fit plane becomes the ground, its outward normal (away from the
-    centroid of all nodes) pointing down; its lowest vertex touches z = 0.
+
+def ground_frame(x, base, axis=None) -> tuple[np.ndarray, np.ndarray]:
+    """(rotation [3, 3], origin [3]) putting polygon `base` on the plane z = 0, the robot above it.
+
+    Newell's normal of the base (as the heuristic's), turned towards the centre of mass,
+    becomes +z; the x axis runs along `axis` (default: the polygon's first side).
+    World = (x - origin) @ rotation.
     """
-    x = np.asarray(positions, float)
-    poly = x[list(polygon)]
-    centre = poly.mean(axis=0)
-    normal = np.linalg.svd(poly - centre)[2][-1]
-    if np.dot(normal, x.mean(axis=0) - centre) > 0:
-        normal = -normal  # outward
-    rot = _rotation_onto(normal, np.array([0.0, 0.0, -1.0]))
-    placed = (x - centre) @ rot.T
-    placed[:, 2] -= placed[list(polygon), 2].min()
-    return placed
-
-
-def _rotation_onto(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The rotation taking unit vector a onto unit vector b (Rodrigues)."""
-    v, c = np.cross(a, b), float(np.dot(a, b))
-    if c < -1.0 + 1e-12:  # opposite: half a turn about any axis normal to a
-        axis = np.linalg.svd(a[None])[2][-1]
-        return 2.0 * np.outer(axis, axis) - np.eye(3)
-    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + vx + vx @ vx / (1.0 + c)
+    x = np.asarray(x, dtype=float)
+    poly = x[list(base)]
+    normal = np.cross(poly, np.roll(poly, -1, axis=0)).sum(axis=0)
+    normal /= np.linalg.norm(normal)
+    origin = poly.mean(axis=0)
+    if np.dot(x.mean(axis=0) - origin, normal) < 0:
+        normal = -normal
+    a, b = axis if axis is not None else (base[0], base[1])
+    along = x[b] - x[a]
+    along -= np.dot(along, normal) * normal
+    along /= np.linalg.norm(along)
+    rotation = np.stack([along, np.cross(normal, along), normal], axis=1)
+    # the plane sits on the lowest base node, so warped rectangles do not sink into the ground
+    origin = origin + normal * min(np.dot(p - origin, normal) for p in poly)
+    return rotation, origin

@@ -23,7 +23,8 @@ import datetime
 import numpy as np
 
 from ..experiments.schema import GROUND_SCENES
-from .shape import align, fit_to_lengths, ground_frame
+from ..relax.scene import ground_frame
+from .shape import align, fit_to_lengths
 from .store import per_edge
 
 ROD_COLOUR = (90, 90, 100)

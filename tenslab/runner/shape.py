@@ -55,26 +55,3 @@ def align(x, reference) -> np.ndarray:
     flip = np.sign(np.linalg.det(u @ vt))
     rotation = u @ np.diag([1.0, 1.0, flip]) @ vt
     return (x - cx) @ rotation + cr
-
-
-def ground_frame(x, base, axis=None) -> tuple[np.ndarray, np.ndarray]:
-    """(rotation [3, 3], origin [3]) putting polygon `base` on the plane z = 0, the robot above it.
-
-    Newell's normal of the base, turned towards the centre of mass, becomes +z; the x axis
-    runs along `axis` (default: the polygon's first side). World = (x - origin) @ rotation.
-    """
-    x = np.asarray(x, dtype=float)
-    poly = x[list(base)]
-    normal = np.cross(poly, np.roll(poly, -1, axis=0)).sum(axis=0)
-    normal /= np.linalg.norm(normal)
-    origin = poly.mean(axis=0)
-    if np.dot(x.mean(axis=0) - origin, normal) < 0:
-        normal = -normal
-    a, b = axis if axis is not None else (base[0], base[1])
-    along = x[b] - x[a]
-    along -= np.dot(along, normal) * normal
-    along /= np.linalg.norm(along)
-    rotation = np.stack([along, np.cross(normal, along), normal], axis=1)
-    # the plane sits on the lowest base node, so warped rectangles do not sink into the ground
-    origin = origin + normal * min(np.dot(p - origin, normal) for p in poly)
-    return rotation, origin
