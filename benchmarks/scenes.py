@@ -84,10 +84,8 @@ def gravity_effect(name, repeats):
 def half_model_cost(repeats, batch):
     policy = load_policy("table4-mgmc-pd")
     robot = policy.robot
-    mirror = robot.mirror_edges()
     rng = np.random.default_rng(3)
-    d = rng.uniform(robot.d_min, robot.d_max, (batch, robot.n_edges))
-    d = np.where(np.arange(robot.n_edges) < mirror, d, d[:, mirror])
+    d = robot.mirror_symmetric(rng.uniform(robot.d_min, robot.d_max, (batch, robot.n_edges)))
     full = median_time(lambda: relax(robot, d), repeats) / batch
     half = median_time(lambda: relax(robot, d, scene=Scene(mirror_half=True)), repeats) / batch
     gap = np.max(np.abs(relax(robot, d).lengths - relax(robot, d, scene=Scene(mirror_half=True)).lengths))

@@ -45,8 +45,7 @@ class Bench:
         self.robot = robot = load_robot(name)
         d = rng.uniform(robot.d_min, robot.d_max, (batch, robot.n_edges))
         if robot.mirror is not None and not np.any(robot.mirror == np.arange(robot.n_nodes)):
-            mirror = robot.mirror_edges()
-            d = np.where(np.arange(robot.n_edges) < mirror, d, d[:, mirror])  # symmetric: the half-model can run too
+            d = robot.mirror_symmetric(d)  # symmetric: the half-model can run too
         self.d, self.repeats, self.rows = d, repeats, []
         tight = relax(robot, d, tol=1e-11, max_iter=200_000)
         assert tight.converged.all()

@@ -68,8 +68,7 @@ def test_default_tolerance_residual_and_rod_error(six, twelve):
 
 def test_mirror_symmetric_actuation_gives_mirror_symmetric_shape(twelve):
     mirror = twelve.mirror_edges()
-    d = np.random.default_rng(5).uniform(0.08, 0.16, twelve.n_edges)
-    d = np.where(np.arange(twelve.n_edges) < mirror, d, d[mirror])  # one value per mirror pair
+    d = twelve.mirror_symmetric(np.random.default_rng(5).uniform(0.08, 0.16, twelve.n_edges))
     assert np.array_equal(d, d[mirror])
     result = relax(twelve, d, tol=1e-9)[0]
     assert result.converged

@@ -14,9 +14,7 @@ STANDING = Scene(gravity=True, ground=True)
 
 
 def symmetric_random(robot, rng, n):
-    mirror = robot.mirror_edges()
-    d = rng.uniform(robot.d_min, robot.d_max, (n, robot.n_edges))
-    return np.where(np.arange(robot.n_edges) < mirror, d, d[:, mirror])
+    return robot.mirror_symmetric(rng.uniform(robot.d_min, robot.d_max, (n, robot.n_edges)))
 
 
 def test_half_model_equals_full_solve(twelve):

@@ -11,16 +11,6 @@ from tenslab.sim import Firmware, SimConfig, Twin, hidden_parameters
 from tenslab.sim import twin as twin_module
 
 
-@pytest.fixture(scope="module")
-def six():
-    return load_robot("six-rod")
-
-
-@pytest.fixture(scope="module")
-def twelve():
-    return load_robot("twelve-rod")
-
-
 def test_hidden_parameters_are_a_pure_function_of_robot_and_seed(six, twelve):
     a, b, c = hidden_parameters(six, 3), hidden_parameters(six, 3), hidden_parameters(six, 4)
     for name in ("spring_k", "spring_l0", "d_offset", "newton_per_mA", "current_offset_mA"):

@@ -156,6 +156,12 @@ class Robot:
             raise TenslabError(f"robot {self.name!r} has no mirror map")
         return self._mirror_edges
 
+    def mirror_symmetric(self, d: np.ndarray) -> np.ndarray:
+        """d [..., n_edges] with each mirror pair set to the value of its lower-indexed edge."""
+        mirror = self.mirror_edges()
+        d = np.asarray(d, dtype=float)
+        return np.where(np.arange(self.n_edges) < mirror, d, d[..., mirror])
+
     @functools.cached_property
     def _mirror_edges(self) -> np.ndarray:
         perm = np.array([self.edge_index(self.mirror[a], self.mirror[b]) for a, b in self.edges])
