@@ -22,6 +22,7 @@ firmware's watchdog time.
 from __future__ import annotations
 
 import dataclasses
+import math
 import threading
 import time
 
@@ -348,8 +349,8 @@ class Link:
         if heartbeat is False or heartbeat == 0:
             return 0.0
         if heartbeat is None or heartbeat is True:
-            watchdog_s = float(self.hello.get("wd", 1000)) / 1000.0
-            return min(max(watchdog_s / 4.0, 0.02), 1.0)
+            watchdog_s = float(self.hello.get("wd", 1000)) / 1000.0 / self.timescale  # wall-clock seconds
+            return min(max(watchdog_s / 4.0, 0.005), 1.0)
         return float(heartbeat)
 
     def _heartbeat_loop(self) -> None:
@@ -392,6 +393,16 @@ class Link:
 
     def __exit__(self, *exc):
         self.close()
+
+    @property
+    def timescale(self) -> float:
+        """How many times the wall clock the firmware's clock runs (HELLO's ``ts``: a simulated
+        robot with ``timescale=``; 1 for a real one)."""
+        try:
+            scale = float(self.hello.get("ts", 1))
+        except ValueError:
+            return 1.0
+        return scale if math.isfinite(scale) and scale > 0 else 1.0
 
     @property
     def connected(self) -> bool:

@@ -165,7 +165,9 @@ class RobotDriver:
         start = self.present_actuation()
         speed = min(ramp_speed, min(e.speed_m_s for e in self.edges))
         distance = float(np.max(np.abs(target - start)))
-        steps = max(1, math.ceil(distance / (speed * self.ramp_interval)))
+        # speeds are the robot's own (per second of its clock); a simulated robot's clock may
+        # run faster than the wall clock, so each wall-clock interval covers that much more
+        steps = max(1, math.ceil(distance / (speed * self.ramp_interval * self.link.timescale)))
         for k in range(1, steps + 1):
             sent = time.monotonic()
             self.set_all(start + (target - start) * (k / steps))
@@ -177,7 +179,8 @@ class RobotDriver:
                 time.sleep(pause)
         if wait:
             slowest = min(e.speed_m_s for e in self.edges)
-            self.wait_settled(timeout if timeout is not None else 1.0 + 2.0 * distance / slowest)
+            self.wait_settled(timeout if timeout is not None else
+                              (1.0 + 2.0 * distance / slowest) / self.link.timescale)
 
     def wait_settled(self, timeout: float, poll: float = 0.02) -> Status:
         """Poll until nothing moves; GuardTripped on a stall, a latch or when `timeout` s pass."""

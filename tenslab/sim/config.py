@@ -10,6 +10,7 @@ simulated robot (a cable plugged back in); ``name=`` tells apart robots otherwis
 from __future__ import annotations
 
 import dataclasses
+import math
 import urllib.parse
 
 from ..errors import TenslabError
@@ -31,13 +32,18 @@ class SimConfig:
     delay: float = 0.0  # probability that the firmware is slow to answer ...
     delay_s: float = 0.3  # ... by this many seconds
     lenient: bool = False  # accept frames without a checksum (a person typing)
+    timescale: float = 1.0  # the firmware's clock runs this many times the wall clock (motion, watchdog)
     name: str = ""
 
     def __post_init__(self):
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise TenslabError(f"sim option {field.name}={value}: must be a finite number")
         for key in ("corrupt", "drop", "delay"):
             if not 0.0 <= getattr(self, key) <= 1.0:
                 raise TenslabError(f"sim option {key}={getattr(self, key)}: a probability is in [0, 1]")
-        for key in ("speed", "watchdog", "stall_time"):
+        for key in ("speed", "watchdog", "stall_time", "timescale"):
             if not getattr(self, key) > 0:
                 raise TenslabError(f"sim option {key}={getattr(self, key)}: must be > 0")
         for key in ("noise", "position_noise", "current_noise", "delay_s"):

@@ -228,7 +228,12 @@ class Firmware:
         return [f"proto={protocol.PROTOCOL_VERSION}", f"robot={self.robot.name}", f"ch={len(self.channels)}",
                 f"fw={FIRMWARE}", f"sn={self.serial}", f"boot={self.boot}",
                 f"wd={round(self.config.watchdog * 1000)}", f"wdmode={self.config.watchdog_action}",
-                f"maxlen={protocol.MAX_FRAME}"]
+                f"maxlen={protocol.MAX_FRAME}", *self._timescale_field()]
+
+    def _timescale_field(self) -> list[str]:
+        """``ts=`` (simulated robots only, and only when not 1): how many times the wall clock
+        this firmware's clock runs, so a host can pace its heartbeat and ramps."""
+        return [] if self.config.timescale == 1 else [f"ts={self.config.timescale:g}"]
 
     def _chan(self, args, t):
         _count(args, 1)

@@ -55,7 +55,8 @@ class SimRobot:
 
     def __init__(self, robot, config: SimConfig = SimConfig(), clock=time.monotonic):
         self.robot, self.config, self.clock = robot, config, clock
-        self.firmware = Firmware(robot, config, clock())
+        self._origin = clock()
+        self.firmware = Firmware(robot, config, self.firmware_time(self._origin))
         self.faults = Faults(config.corrupt, config.drop, config.delay, config.delay_s)
         self.stats = WireStats()
         self._rng = np.random.default_rng([config.seed, 11])
@@ -66,6 +67,13 @@ class SimRobot:
         self._line = b""  # host bytes of an unfinished line
         self._queue = collections.deque()  # (due time, bytes) from the firmware, in order
         self._ready = bytearray()  # bytes the host can read now
+
+    def firmware_time(self, now: float | None = None) -> float:
+        """The firmware's clock at wall time `now` (default: now): it runs `timescale` times the
+        wall clock, so motion, the watchdog and telemetry all go that much faster; the wire
+        (its delays, an unplugged cable) keeps wall-clock time."""
+        now = self.clock() if now is None else now
+        return self._origin + (now - self._origin) * self.config.timescale
 
     # -- connections -------------------------------------------------------------------
     def connect(self) -> int:
@@ -151,7 +159,7 @@ class SimRobot:
         if self._chance(self.faults.drop):
             self.stats.dropped_to_firmware += 1
             return
-        self._send(self.firmware.feed(self._corrupt(line), now), now)
+        self._send(self.firmware.feed(self._corrupt(line), self.firmware_time(now)), now)
 
     def _send(self, frames, now: float) -> None:
         """Queue firmware frames for the host, through the faults."""
@@ -164,13 +172,13 @@ class SimRobot:
             due = now
             if self._chance(self.faults.delay):
                 self.stats.delayed += 1
-                due += self.faults.delay_s
+                due += self.faults.delay_s / self.config.timescale  # a slow firmware, on its own clock
             if self._queue:
                 due = max(due, self._queue[-1][0])
             self._queue.append((due, self._corrupt(frame)))
 
     def _pump(self, now: float) -> None:
-        self._send(self.firmware.advance(now), now)
+        self._send(self.firmware.advance(self.firmware_time(now)), now)
         while self._queue and self._queue[0][0] <= now:
             self._ready += self._queue.popleft()[1]
 
@@ -204,7 +212,7 @@ class SimRobot:
             now = self.clock()
             self._pump(now)
             self._line = b""
-            self._send(self.firmware.reset(now), now)
+            self._send(self.firmware.reset(self.firmware_time(now)), now)
             self._cond.notify_all()
 
     def jam(self, channel: int, jammed: bool = True) -> None:
@@ -212,7 +220,7 @@ class SimRobot:
         with self._cond:
             now = self.clock()
             self._pump(now)
-            self._send(self.firmware.jam(channel, now, jammed), now)
+            self._send(self.firmware.jam(channel, self.firmware_time(now), jammed), now)
             self._cond.notify_all()
 
     def noise_to_host(self, data: bytes) -> None:
@@ -226,7 +234,7 @@ class SimRobot:
     def true_d(self) -> np.ndarray:
         """The actuators' true lengths now, m."""
         with self._cond:
-            return self.firmware.true_d(self.clock())
+            return self.firmware.true_d(self.firmware_time())
 
 
 def _lines(data: bytes) -> list[bytes]:
