@@ -383,8 +383,15 @@ class Link:
 
     # -- lifetime ----------------------------------------------------------------------
     def close(self) -> None:
+        """End the session: BYE (so the firmware's watchdog does not latch WDOG in the silence
+        that follows a clean close; one try, any answer), then close the port."""
         self.pause_heartbeat()
         with self._lock:
+            if not self._closed and not self._down:
+                try:
+                    self._transact("BYE", (), self.timeout, 1)
+                except LinkError:
+                    pass  # the firmware will see silence and latch WDOG: safe, and reported next time
             self._closed = True
             self._drop_port()
 

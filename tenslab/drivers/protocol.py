@@ -32,7 +32,8 @@ class Err(enum.IntEnum):
     WDOG = 7  # motion refused: the watchdog tripped
     FAULT = 8  # motion refused: a channel fault (stall) latched
     RESET = 9  # motion refused: the firmware (re)booted and the host has not acknowledged it
-    INTERNAL = 10
+    INTERNAL = 10  # the firmware failed handling a valid request; it keeps serving
+    BUSY = 11  # a shared line's second connection asked for what only the motion owner may do
 
 
 # Latched conditions refuse motion until CLEAR; each has the error code it refuses with.
@@ -42,9 +43,16 @@ LATCHES = {"ESTOP": Err.ESTOP, "WDOG": Err.WDOG, "FAULT": Err.FAULT, "RESET": Er
 # would (SET/SETALL are absolute, reads have no effect). CLEAR is the exception: a retry
 # could clear an emergency stop raised between the two copies.
 IDEMPOTENT = frozenset({"HELLO", "CHAN", "SET", "SETALL", "HOLD", "POS", "LEN", "CUR", "STAT",
-                        "PING", "ESTOP", "TELEM"})
+                        "PING", "ESTOP", "TELEM", "BYE"})
 REQUESTS = IDEMPOTENT | {"CLEAR"}
 MOTION = frozenset({"SET", "SETALL"})  # refused while a latch is set
+
+# What a connection other than the motion owner may send on a line shared by several hosts
+# (`tenslab sim serve` over TCP): reads, the emergency stop, and leaving. Anything else is
+# refused with BUSY; its frames never feed the owner's watchdog.
+OBSERVER = frozenset({"HELLO", "CHAN", "POS", "LEN", "CUR", "STAT", "PING", "ESTOP", "BYE"})
+
+BAD_FRAME_REPLIES_PER_S = 50  # BADFRAME reports are rate limited: junk in never floods the host
 
 
 def split_fields(args) -> tuple[list[str], dict[str, str]]:

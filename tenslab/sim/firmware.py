@@ -36,6 +36,16 @@ class _Refused(Exception):
         self.code, self.detail = code, [str(d) for d in detail]
 
 
+class Session:
+    """One host connection's end of the line: its own decoder (frames of two hosts never mix),
+    whether it owns motion, and the line a person is typing in lenient mode."""
+
+    def __init__(self, *, observer: bool = False):
+        self.decoder = Decoder(allow_unchecked=True)
+        self.observer = observer
+        self.typed = bytearray()
+
+
 @dataclasses.dataclass
 class FirmwareStats:
     frames: int = 0  # valid frames received
@@ -44,6 +54,9 @@ class FirmwareStats:
     range_refused: int = 0  # motion commands refused because a value was out of range
     motion_commands: int = 0  # SET / SETALL accepted
     boots: int = 0
+    estops: int = 0  # ESTOP requests accepted (also in STAT: a host tells its own stop from a person's)
+    internal_errors: int = 0  # handlers that failed (answered 10 INTERNAL)
+    bad_replies_suppressed: int = 0  # BADFRAME reports left out by the rate limit
 
 
 def channel_table(robot, config: SimConfig) -> list[ChannelInfo]:
@@ -66,7 +79,8 @@ def channel_table(robot, config: SimConfig) -> list[ChannelInfo]:
 class Firmware:
     """One simulated robot's firmware and physics. Not thread-safe: callers serialise."""
 
-    def __init__(self, robot, config: SimConfig = SimConfig(), t: float = 0.0):
+    def __init__(self, robot, config: SimConfig = SimConfig(), t: float = 0.0, *, boot: int = 0):
+        """boot: the boot counter before this power-on (a server keeps it across restarts)."""
         if robot.n_edges > protocol.MAX_CHANNELS:
             raise ValueError(f"robot {robot.name!r} has {robot.n_edges} edges; protocol v1 carries {protocol.MAX_CHANNELS}")
         self.robot, self.config = robot, config
@@ -91,13 +105,15 @@ class Firmware:
         self._lo = np.array([ch.lo for ch in self.channels])
         self._hi = np.array([ch.hi for ch in self.channels])
         self.motion_log = collections.deque(maxlen=10_000)  # (t, targets) of every accepted SET / SETALL
-        self.boot = 0
+        self.boot = int(boot)
         self.latches: set[str] = set()
         self.faults = np.zeros(robot.n_edges, bool)  # channels whose stall latched FAULT
         self._handlers = {"HELLO": self._hello, "CHAN": self._chan, "SET": self._set, "SETALL": self._setall,
                           "HOLD": self._hold, "POS": self._pos, "LEN": self._len, "CUR": self._cur,
                           "STAT": self._stat, "PING": self._ping, "ESTOP": self._estop, "CLEAR": self._clear,
-                          "TELEM": self._telem}
+                          "TELEM": self._telem, "BYE": self._bye}
+        self.session = Session()  # the motion owner's (the only one on a serial line)
+        self._bad_tokens, self._bad_at, self._suppressed = float(protocol.BAD_FRAME_REPLIES_PER_S), t, 0
         self._power_on(t)
 
     # -- life cycle --------------------------------------------------------------------
@@ -108,7 +124,7 @@ class Firmware:
         self.boot_time = t
         self.latches = {"RESET"} | (self.latches & {"ESTOP"})
         self.faults[:] = False
-        self.decoder = Decoder(allow_unchecked=True)
+        self.session = Session()
         self.motion.hold(t)
         self.last_rx = -math.inf  # the watchdog is armed by the first valid frame after boot
         self.telemetry_period = 0.0
@@ -130,34 +146,60 @@ class Firmware:
         return int(round((t - self.boot_time) * 1000))
 
     # -- input -------------------------------------------------------------------------
-    def feed(self, data: bytes, t: float) -> list[bytes]:
+    def feed(self, data: bytes, t: float, session: Session | None = None) -> list[bytes]:
+        """Bytes from a host (the motion owner's session unless another is given); the replies."""
+        session = self.session if session is None else session
         out = self.advance(t)
-        before = self.decoder.garbage_bytes
-        for item in self.decoder.feed(data):
-            out += self._receive(item, t)
-        self.stats.garbage_bytes += self.decoder.garbage_bytes - before
+        if self.config.lenient:
+            data = _edited(session.typed, data)
+        decoder = session.decoder
+        before = decoder.garbage_bytes
+        for item in decoder.feed(data):
+            out += self._receive(item, t, session)
+        self.stats.garbage_bytes += decoder.garbage_bytes - before
         return out
 
-    def _receive(self, item, t: float) -> list[bytes]:
+    def _receive(self, item, t: float, session: Session) -> list[bytes]:
         if isinstance(item, BadFrame):
-            return self._bad(item.reason)
+            return self._bad(item.reason, t)
         if not item.checked and not (self.config.lenient or item.verb == "ESTOP"):
-            return self._bad("no-checksum")  # only ESTOP works without a checksum
+            return self._bad("no-checksum", t)  # only ESTOP works without a checksum
         self.stats.frames += 1
-        self.last_rx = t
+        if not session.observer:
+            self.last_rx = t  # only the host that owns motion feeds the watchdog
         if item.id == protocol.UNSOLICITED_ID:
             return [encode(0, "ER", int(Err.SYNTAX), Err.SYNTAX.name, "id-0-is-the-firmware's")]
         handler = self._handlers.get(item.verb)
         try:
             if handler is None:
                 raise _Refused(Err.UNKNOWN, item.verb)
+            if session.observer and item.verb not in protocol.OBSERVER:
+                raise _Refused(Err.BUSY, "another-connection-owns-motion", "allowed:" + ",".join(sorted(protocol.OBSERVER)))
+            if session.observer and item.verb == "BYE":
+                return [encode(item.id, "OK")]  # an observer leaving: the owner's watchdog stays armed
             return [encode(item.id, "OK", *handler(list(item.args), t))]
         except _Refused as refusal:
             return [encode(item.id, "ER", int(refusal.code), refusal.code.name, *refusal.detail)]
+        except Exception as exc:  # noqa: BLE001 (a firmware bug answers INTERNAL; the robot keeps serving)
+            self.stats.internal_errors += 1
+            return [encode(item.id, "ER", int(Err.INTERNAL), Err.INTERNAL.name, type(exc).__name__)]
 
-    def _bad(self, reason: str) -> list[bytes]:
+    def _bad(self, reason: str, t: float) -> list[bytes]:
+        """Report a rejected frame, at most BAD_FRAME_REPLIES_PER_S a second (a token bucket):
+        a flood of junk is answered by a trickle, the first report after a gap says how many
+        were left out."""
         self.stats.bad_frames += 1
-        return [encode(0, "ER", int(Err.BADFRAME), Err.BADFRAME.name, reason)]
+        rate = protocol.BAD_FRAME_REPLIES_PER_S
+        self._bad_tokens = min(rate, self._bad_tokens + (t - self._bad_at) * rate)
+        self._bad_at = t
+        if self._bad_tokens < 1:
+            self.stats.bad_replies_suppressed += 1
+            self._suppressed += 1
+            return []
+        self._bad_tokens -= 1
+        suppressed, self._suppressed = self._suppressed, 0
+        return [encode(0, "ER", int(Err.BADFRAME), Err.BADFRAME.name, reason,
+                       *([f"suppressed={suppressed}"] if suppressed else []))]
 
     # -- timed behaviour ---------------------------------------------------------------
     def advance(self, t: float) -> list[bytes]:
@@ -300,14 +342,24 @@ class Firmware:
         latched = ",".join(latch for latch in protocol.LATCHES if latch in self.latches) or protocol.NO_VALUE
         return [f"t={self.ms(t)}", f"st={self._state(t)}", f"latch={latched}",
                 f"mv={protocol.mask_to_hex(self.motion.driven(t))}", f"flt={protocol.mask_to_hex(self.faults)}",
-                f"boot={self.boot}", f"bad={self.stats.bad_frames}"]
+                f"boot={self.boot}", f"bad={self.stats.bad_frames}", f"estops={self.stats.estops}"]
 
     def _ping(self, args, t):
+        _count(args, 0)
         return []
 
     def _estop(self, args, t):
+        _count(args, 0)
         self.latches.add("ESTOP")
         self.motion.hold(t)
+        self.stats.estops += 1
+        return []
+
+    def _bye(self, args, t):
+        """A host ends its session cleanly: the watchdog disarms until the next valid frame, so
+        the silence after a clean close latches nothing (a host that vanishes sends no BYE)."""
+        _count(args, 0)
+        self.last_rx = -math.inf
         return []
 
     def _clear(self, args, t):
@@ -325,6 +377,30 @@ class Firmware:
         self.telemetry_period = period_ms / 1000.0
         self.next_telemetry = t + self.telemetry_period if period_ms else math.inf
         return []
+
+
+_ERASE = (0x08, 0x7F)  # backspace and delete, as terminals send them
+_LINE_END = (0x0A, 0x0D)
+
+
+def _edited(typed: bytearray, data: bytes) -> bytes:
+    """Lenient mode takes a line as a person edited it: a backspace removes the byte before it.
+    `typed` holds the unfinished line between calls; complete lines are returned."""
+    out = bytearray()
+    for byte in data:
+        if byte in _ERASE:
+            if typed:
+                typed.pop()
+        elif byte in _LINE_END:
+            out += typed
+            out.append(byte)
+            typed.clear()
+        else:
+            typed.append(byte)
+    if len(typed) > 4 * protocol.MAX_FRAME:  # a line that never ends goes to the decoder (too long)
+        out += typed
+        typed.clear()
+    return bytes(out)
 
 
 def _count(args, n: int) -> None:

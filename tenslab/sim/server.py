@@ -1,8 +1,11 @@
 """Serving a simulated robot outside the process: loopback TCP and a pty.
 
-* `SimServer`: a TCP server on 127.0.0.1 (never another address), one client at a time
-  like a serial port; pyserial reaches it as ``socket://127.0.0.1:PORT``. A disconnect
-  fault closes the client's socket, and new clients are turned away until it is over.
+* `SimServer`: a TCP server on 127.0.0.1 (never another address); pyserial reaches it as
+  ``socket://127.0.0.1:PORT``. Several clients at once, each served as it connects: the
+  first owns motion, the others are observers that may read and send ESTOP (and are told
+  BUSY for anything else), so `tenslab estop` reaches a robot a run is driving. A client
+  that has gone never acts: its bytes are handled as they arrive, never queued for later.
+  A disconnect fault closes every client's socket and turns new ones away until it is over.
 * `PtyBridge`: a pseudo-terminal whose other end is the robot; open its `path` with any
   serial terminal (e.g. ``python -m serial.tools.miniterm --eol LF /dev/pts/5``) or with
   pyserial. A pty cannot be unplugged: a disconnect fault there loses the bytes meanwhile.
@@ -78,6 +81,8 @@ class SimServer(_Served):
         if host not in LOOPBACK:
             raise TenslabError(f"the simulator serves on loopback only (127.0.0.1), not {host!r}: "
                                "it has no authentication")
+        if not 0 <= port <= 65535:
+            raise TenslabError(f"sim serve --port {port}: a TCP port is 1..65535 (0: any free one)")
         super().__init__()
         self.sim = sim
         try:
@@ -93,20 +98,20 @@ class SimServer(_Served):
             readable, _, _ = select.select([self._socket], [], [], 0.05)
             if readable:
                 client, _ = self._socket.accept()
-                with client:
-                    self._serve(client)
+                threading.Thread(target=self._serve, args=(client,), name="tenslab-sim-client", daemon=True).start()
 
     def _serve(self, client: socket.socket) -> None:
-        try:
-            connection = self.sim.connect()
-        except Unplugged:
-            return  # the cable is out: the client is turned away
-        self.clients += 1
-        client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        try:
-            _relay(self.sim, connection, client.fileno(), lambda: client.recv(65536), client.sendall, self._stop)
-        finally:
-            self.sim.close(connection)
+        with client:
+            try:
+                connection = self.sim.connect(shared=True)
+            except Unplugged:
+                return  # the cable is out: the client is turned away
+            self.clients += 1
+            client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            try:
+                _relay(self.sim, connection, client.fileno(), lambda: client.recv(65536), client.sendall, self._stop)
+            finally:
+                self.sim.close(connection)
 
     def _close(self) -> None:
         self._socket.close()
