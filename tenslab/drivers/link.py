@@ -83,13 +83,14 @@ class Link:
 
     def __init__(self, port_factory, *, timeout: float = 0.25, retries: int = 3,
                  heartbeat: float | bool | None = None, reconnect_timeout: float = 3.0,
-                 read_timeout: float = 0.01):
+                 read_timeout: float = 0.01, url: str | None = None):
         """timeout: per attempt, s. retries: extra attempts of an idempotent command.
         heartbeat: PING interval in s; None: a quarter of the firmware's watchdog; False: off.
         reconnect_timeout: how long to keep reopening a failed port before LinkDown."""
         if timeout <= 0 or retries < 0 or reconnect_timeout < 0:
             raise ValueError("timeout must be > 0, retries and reconnect_timeout >= 0")
         self._factory = port_factory
+        self.url = url  # what was opened (Link.open), for messages and the port's owner lock
         self.timeout, self.retries, self.reconnect_timeout = timeout, retries, reconnect_timeout
         self._read_timeout = read_timeout
         self.stats = LinkStats()
@@ -121,7 +122,7 @@ class Link:
     @classmethod
     def open(cls, url: str, *, baudrate: int = 115200, **kwargs) -> "Link":
         """A link over a pyserial URL or device path (sim://, socket://, /dev/tty...)."""
-        return cls(lambda: open_port(url, baudrate=baudrate), **kwargs)
+        return cls(lambda: open_port(url, baudrate=baudrate), url=url, **kwargs)
 
     # -- requests ----------------------------------------------------------------------
     def request(self, verb: str, *args, timeout: float | None = None, idempotent: bool | None = None) -> Reply:

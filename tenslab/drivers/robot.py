@@ -62,14 +62,16 @@ class Status:
     faults: np.ndarray  # [channels] bool: stall latched
     boot: int
     bad_frames: int  # frames the firmware rejected since boot
+    estops: int | None = None  # ESTOP requests the firmware ever accepted (None: it does not say)
 
     @classmethod
     def from_fields(cls, fields: dict, n: int) -> "Status":
         try:
             latch = fields["latch"]
+            estops = int(fields["estops"]) if "estops" in fields else None
             return cls(int(fields["t"]), fields["st"], () if latch == protocol.NO_VALUE else tuple(latch.split(",")),
                        np.array(protocol.hex_to_mask(fields["mv"], n)), np.array(protocol.hex_to_mask(fields["flt"], n)),
-                       int(fields["boot"]), int(fields["bad"]))
+                       int(fields["boot"]), int(fields["bad"]), estops)
         except (KeyError, ValueError) as exc:
             raise DriverError(f"malformed STAT reply {fields}: {exc}") from None
 

@@ -27,6 +27,7 @@ class DriverRobot:
 
     def __init__(self, driver):
         self.driver = driver
+        self._record = None  # the run's journal (Executor.record), once prepare() gave it
 
     @classmethod
     def open(cls, url: str, robot) -> "DriverRobot":
@@ -40,14 +41,42 @@ class DriverRobot:
         channels = info.pop("channels")
         return info | {"n_channels": len(channels)}
 
-    def prepare(self, resumed: bool) -> None:
-        """Resuming: clear the emergency stop the interrupted attempt latched to leave the robot safe.
+    def prepare(self, resumed: bool, records=(), record=None) -> None:
+        """Before the first command: what is latched, and whether this run may clear it.
 
-        A new run clears nothing: a latch someone else set (an e-stop pressed) refuses the
-        first command, and the run stops saying so.
+        A new run clears nothing: a latch someone else set refuses the first command, and the
+        run stops saying so. A resumed run clears the emergency stop only if it is provably
+        the one its own interrupted attempt latched (the firmware's ESTOP count, STAT
+        ``estops``, is still the one that attempt journalled): a stop a person asked for is
+        cleared only by a person. It clears WDOG, FAULT and RESET (the host's own loss, a
+        stall, a boot) and journals every latch it finds and what it did.
         """
-        if resumed and self.driver.status().latches:
-            self.driver.clear()
+        self._record = record
+        status = self.driver.status()
+        if not (resumed and status.latches):
+            return
+        found = list(status.latches)
+        if "ESTOP" in status.latches:
+            own = _own_estop(records, self.driver.handshake.serial, status.estops)
+            if not own:
+                why = _estop_owner_text(records, self.driver.handshake.serial, status.estops)
+                self._journal("robot_latch", latches=found, estops=status.estops, action="refused", why=why)
+                from .executor import RunStopped
+                from .store import INTERRUPTED
+                raise RunStopped(INTERRUPTED, f"the robot's emergency stop is latched and this run did not latch it "
+                                              f"({why}); a resume never clears a person's stop. Clear it on purpose "
+                                              f"with: tenslab estop --port {self._url} --clear, then resume again")
+        self.driver.clear()
+        self._journal("robot_latch", latches=found, estops=status.estops, action="cleared",
+                      why="this run's own emergency stop" if "ESTOP" in found else "left by the interrupted attempt")
+
+    @property
+    def _url(self) -> str:
+        return getattr(self.driver.link, "url", None) or "URL"
+
+    def _journal(self, kind: str, **fields) -> None:
+        if self._record is not None:
+            self._record(kind, **fields)
 
     def check(self, d: np.ndarray) -> None:
         """LengthOutOfRange if the driver would refuse d (its calibrated ranges); sends nothing."""
@@ -66,12 +95,49 @@ class DriverRobot:
                        moving=bool(m.status.moving.any()))
 
     def safe_state(self) -> str:
-        """Emergency stop: the firmware halts every actuator and refuses motion until cleared."""
+        """Emergency stop: the firmware halts every actuator and refuses motion until cleared.
+
+        The stop is journalled as this run's own (with the firmware's ESTOP count) only when
+        nobody else's stop was latched before it and none came between: then a resume may
+        clear it; any other stop only a person clears."""
+        before = self._status_or_none()
         self.driver.estop()
-        return "emergency stop latched (actuators halted; --resume clears it)"
+        after = self._status_or_none()
+        if before is not None and "ESTOP" in before.latches:
+            return "emergency stop latched (it already was, not by this run: a resume will not clear it)"
+        own = (before is not None and after is not None and before.estops is not None and after.estops is not None
+               and after.estops == before.estops + 1)
+        if own:
+            self._journal("robot_latch", event="own_estop", serial=self.driver.handshake.serial, estops=after.estops)
+            return "emergency stop latched (actuators halted; --resume clears it)"
+        return "emergency stop latched (actuators halted; clear it with tenslab estop --clear before --resume)"
+
+    def _status_or_none(self):
+        from ..drivers import DriverError
+        try:
+            return self.driver.status()
+        except DriverError:
+            return None
 
     def stats(self) -> dict:
         return dataclasses.asdict(self.driver.link.stats)
 
     def close(self) -> None:
         self.driver.close()
+
+
+def _own_estop(records, serial: str, estops) -> bool:
+    """The latched ESTOP is the last one this run journalled as its own, and none came since."""
+    own = [r for r in records if r.get("kind") == "robot_latch" and r.get("event") == "own_estop"]
+    return bool(own) and estops is not None and own[-1]["serial"] == serial and own[-1]["estops"] == estops
+
+
+def _estop_owner_text(records, serial: str, estops) -> str:
+    own = [r for r in records if r.get("kind") == "robot_latch" and r.get("event") == "own_estop"]
+    if estops is None:
+        return "the firmware does not count its stops, so it cannot be told from a person's"
+    if not own or own[-1]["serial"] != serial:
+        return f"latched by a person or another program: this run never stopped robot {serial}"
+    later = estops - own[-1]["estops"]
+    return (f"latched by a person or another program: {later} emergency stop(s) since this run's own "
+            f"(firmware ESTOP count {own[-1]['estops']} -> {estops})")

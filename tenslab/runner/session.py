@@ -112,7 +112,7 @@ def _execute(run: RunFolder, experiment, done, solver, spawn, progress, robot_fa
         sinks = [s for s in (progress, board) if s is not None]
         executor = Executor(experiment, _predictor(experiment, solver), run, sinks=sinks, attempt=attempt)
         try:
-            if experiment.port is not None:
+            if experiment.port is not None and len(done) < len(experiment.units):  # else: nothing to move
                 robot = _connect(experiment, robot_factory or DriverRobot.open, executor, run, resumed)
                 _preflight(experiment, robot, done)
             executor.record("run_start", attempt=attempt, resumed=resumed, done=sorted(done),
@@ -150,7 +150,11 @@ def _connect(experiment, factory, executor, run, resumed):
         raise RunStopped(FAILED, f"cannot open {experiment.port}: {exc}") from exc
     executor.attach(robot)
     run.write_manifest(firmware=robot.info)
-    robot.prepare(resumed)  # an interrupted attempt left its emergency stop latched
+    try:
+        robot.prepare(resumed, run.records(), executor.record)  # never clears a person's emergency stop
+    except BaseException:
+        robot.close()  # refused: let go of the port at once (nothing was commanded)
+        raise
     return robot
 
 
