@@ -6,6 +6,9 @@ A port is anything pyserial opens: a device (/dev/ttyACM0, COM3), socket://127.0
 
 from __future__ import annotations
 
+import math
+import os
+
 import click
 
 from ..errors import TenslabError
@@ -15,10 +18,31 @@ from . import main
 PORT_HELP = "The robot's port: a device (/dev/ttyACM0), socket://127.0.0.1:7777 or sim://six-rod."
 
 
+def _positive_seconds(ctx, param, value):
+    if value is not None and not (0 < value < math.inf):
+        raise TenslabError(f"--timeout {value:g}: give a number of seconds > 0 (e.g. 0.25)")
+    return value
+
+
+def _retries(ctx, param, value):
+    if value is not None and not 0 <= value <= 100:
+        raise TenslabError(f"--retries {value}: give 0..100 extra attempts")
+    return value
+
+
+def _port(ctx, param, value):
+    from ..drivers.ports import check_url
+    check_url(value)
+    return value
+
+
 def port_option(f):
-    f = click.option("--timeout", type=float, default=0.25, show_default=True,
+    f = click.option("--retries", type=int, default=3, show_default=True, callback=_retries,
+                     help="Extra attempts of a command whose reply did not come (the handshake's reads "
+                          "always get at least 24).")(f)
+    f = click.option("--timeout", type=float, default=0.25, show_default=True, callback=_positive_seconds,
                      help="Seconds to wait for each reply before trying again.")(f)
-    return click.option("--port", "url", required=True, metavar="URL", help=PORT_HELP)(f)
+    return click.option("--port", "url", required=True, metavar="URL", help=PORT_HELP, callback=_port)(f)
 
 
 @main.command()
@@ -42,7 +66,7 @@ def ports(as_json):
 @main.command()
 @port_option
 @common.json_option
-def probe(url, timeout, as_json):
+def probe(url, timeout, retries, as_json):
     """Handshake with the firmware and show its channels and status (changes nothing).
 
     \b
@@ -53,7 +77,7 @@ def probe(url, timeout, as_json):
     from ..drivers.edges import edge_for
     from ..drivers.robot import read_handshake, read_status
 
-    with Link.open(url, timeout=timeout, heartbeat=False) as link:
+    with Link.open(url, timeout=timeout, retries=retries, heartbeat=False, own=True) as link:
         hs = read_handshake(link)
         status = read_status(link, hs.n_channels)
         units = [int(v) for v in link.request("POS").values]
@@ -95,7 +119,7 @@ def _channels(mask) -> str:
                    "through the fitted conversions.")
 @click.argument("lengths", nargs=-1, required=True, metavar="EDGE=CM...")
 @common.json_option
-def move(url, timeout, robot_name, numbering, ramp_speed, no_wait, calibration_path, lengths, as_json):
+def move(url, timeout, retries, robot_name, numbering, ramp_speed, no_wait, calibration_path, lengths, as_json):
     """Move edges to lengths in cm (the others stay), e.g. tenslab move --port URL 1-5=25 2-7=22.
 
     Lengths are checked against each edge's range before anything is sent. Without --robot
@@ -112,13 +136,20 @@ def move(url, timeout, robot_name, numbering, ramp_speed, no_wait, calibration_p
         if calibrations is None:
             raise TenslabError(f"{calibration_path}: has no actuator conversions (an in-robot calibration "
                                f"recorded by tenslab calibrate --port has them)")
-    with connect(url, robot_name, calibrations, timeout=timeout) as driver:
+    say = (lambda text: click.echo(text, err=True)) if not as_json else (lambda text: None)
+    say(f"connecting to {url} ...")
+    with connect(url, robot_name, calibrations, timeout=timeout, retries=retries) as driver:
         items = [part for item in lengths for part in item.replace(",", " ").split()]
         targets = common.parse_assignments_cm(driver.robot, items, numbering, what="move")
         d = driver.present_actuation()
         for e, metres in targets.items():
             d[e] = metres
+        distance = float(max(abs(d - driver.present_actuation())))
+        say(f"moving {len(targets)} edge(s) up to {distance * 100:.2f} cm at {ramp_speed:g} cm/s "
+            f"(about {distance * 100 / ramp_speed / driver.link.timescale:.1f} s); "
+            f"tenslab estop --port {url} stops it")
         driver.command(d, ramp_speed=ramp_speed / 100.0, wait=not no_wait)
+        say("settled; measuring" if not no_wait else "ramp sent; measuring")
         m = driver.measure()
     names = {e: driver.robot.edge_name(e, numbering) for e in targets}
     if as_json:
@@ -139,22 +170,75 @@ def _number(x: float):
 
 @main.command()
 @port_option
-@click.option("--clear", is_flag=True, help="Clear the emergency stop (and every other latch) instead.")
-def estop(url, timeout, clear):
+@click.option("--clear", is_flag=True, help="Clear the emergency stop (and every other latch) instead: "
+                                            "a person's decision; refused while another process holds the port.")
+def estop(url, timeout, retries, clear):
     """Emergency stop: every actuator stops and motion is refused until cleared.
+
+    It reaches the robot whatever holds the port: if another process has it open (a
+    `tenslab run`, `move`, `calibrate`; a sim:// robot lives inside that process), the stop
+    goes through that process, which sends it to the firmware at once; otherwise this
+    command opens the port itself. If the robot cannot be reached it says NOT stopped, in
+    red, and exits 1: then use the robot's hardware stop or cut its power.
 
     \b
     Examples:
       tenslab estop --port /dev/ttyACM0
       tenslab estop --port /dev/ttyACM0 --clear
     """
+    from ..drivers import owner
+
+    holder = owner.find_owner(url)
+    if clear:
+        if holder is not None:
+            raise TenslabError(f"port {url} is held by process {holder.get('pid', '?')} "
+                               f"({holder.get('command', '?')}): clear the stop once it has ended")
+        _clear(url, timeout, retries)
+        return
+    try:
+        if holder is not None:
+            answer = _estop_through(holder)
+            click.echo(f"emergency stop latched; state {answer.get('state', '?')} (sent by process "
+                       f"{answer.get('pid')}, which holds the port: {holder.get('command', '?')}; "
+                       f"tenslab estop --port {url} --clear to go on)")
+            return
+        state = _estop_directly(url, timeout, retries)
+    except (TenslabError, OSError) as exc:
+        click.secho(f"NOT stopped: {exc}. Press the robot's hardware stop or cut its power now; "
+                    f"then check the port (tenslab probe --port {url}).", fg="red", bold=True, err=True)
+        raise SystemExit(1) from None
+    note = ("; a sim:// robot lives inside the process that opened it and none has it open, so this "
+            "stopped a new one in this command" if url.lower().startswith("sim://") else "")
+    click.echo(f"emergency stop latched; state {state} (tenslab estop --port {url} --clear to go on){note}")
+
+
+def _estop_through(holder: dict) -> dict:
+    """ESTOP through the process that holds the port; TenslabError when it did not happen."""
+    from ..drivers import owner
+    if "socket" not in holder:
+        raise TenslabError(f"process {holder.get('pid', '?')} holds the port but has no control socket yet")
+    try:
+        answer = owner.request_owner(holder, "ESTOP")
+    except OSError as exc:
+        raise TenslabError(f"process {holder.get('pid', '?')} holds the port and did not answer ({exc})") from None
+    if not answer.get("ok"):
+        raise TenslabError(f"process {answer.get('pid', '?')} holds the port and could not stop the robot: "
+                           f"{answer.get('error')}")
+    return answer
+
+
+def _estop_directly(url, timeout, retries) -> str:
     from ..drivers import Link
     from ..drivers.robot import read_status
+    with Link.open(url, timeout=timeout, retries=retries, heartbeat=False, own=True) as link:
+        link.request("ESTOP")
+        return read_status(link, int(link.hello.get("ch", 0))).state
 
-    with Link.open(url, timeout=timeout, heartbeat=False) as link:
-        link.request("CLEAR" if clear else "ESTOP")
+
+def _clear(url, timeout, retries) -> None:
+    from ..drivers import Link
+    from ..drivers.robot import read_status
+    with Link.open(url, timeout=timeout, retries=retries, heartbeat=False, own=True) as link:
+        link.request("CLEAR")
         status = read_status(link, int(link.hello.get("ch", 0)))
-    if clear:
-        click.echo(f"cleared; state {status.state}")
-    else:
-        click.echo(f"emergency stop latched; state {status.state} (tenslab estop --port {url} --clear to go on)")
+    click.echo(f"cleared; state {status.state}")

@@ -28,8 +28,8 @@ import time
 
 from . import protocol
 from .codec import BadFrame, Decoder, Frame, encode
-from .errors import FirmwareError, LinkDown, LinkError, LinkTimeout
-from .ports import open_port
+from .errors import DriverError, FirmwareError, LinkDown, LinkError, LinkTimeout
+from .ports import check_url, open_port
 
 PortError = OSError  # pyserial's SerialException is an OSError; so are socket and pty failures
 
@@ -81,17 +81,21 @@ class _Pending:
 class Link:
     """Requests over a port made by `port_factory()` (an open pyserial-like port)."""
 
-    def __init__(self, port_factory, *, timeout: float = 0.25, retries: int = 3,
+    def __init__(self, port_factory, *, timeout: float = 0.25, retries: int = 3, handshake_retries: int = 24,
                  heartbeat: float | bool | None = None, reconnect_timeout: float = 3.0,
                  read_timeout: float = 0.01, url: str | None = None):
         """timeout: per attempt, s. retries: extra attempts of an idempotent command.
         heartbeat: PING interval in s; None: a quarter of the firmware's watchdog; False: off.
-        reconnect_timeout: how long to keep reopening a failed port before LinkDown."""
-        if timeout <= 0 or retries < 0 or reconnect_timeout < 0:
-            raise ValueError("timeout must be > 0, retries and reconnect_timeout >= 0")
+        reconnect_timeout: how long to keep reopening a failed port before LinkDown.
+        handshake_retries: extra attempts of each handshake read (HELLO, CHAN): they change
+        nothing, and a connection must come up through the faults a session survives."""
+        if not (0 < timeout < math.inf) or retries < 0 or handshake_retries < 0 or reconnect_timeout < 0:
+            raise ValueError("timeout must be > 0 and finite, retries and reconnect_timeout >= 0")
         self._factory = port_factory
         self.url = url  # what was opened (Link.open), for messages and the port's owner lock
+        self._owner = None  # (PortOwner, its estop callable) while this link owns the port
         self.timeout, self.retries, self.reconnect_timeout = timeout, retries, reconnect_timeout
+        self.handshake_retries = max(retries, handshake_retries)
         self._read_timeout = read_timeout
         self.stats = LinkStats()
         self.hello: dict = {}
@@ -100,6 +104,9 @@ class Link:
         self.events: list[tuple[float, Frame]] = []  # unsolicited frames other than TEL, latest last
         self.listeners: list = []  # callables(frame) run on the reader thread for id-0 frames
         self._lock = threading.RLock()  # one request at a time
+        self._write_lock = threading.Lock()  # whole frames on the wire, also an emergency stop's
+        self._id_lock = threading.Lock()
+        self._urgent: _Pending | None = None  # an emergency stop sent past the request in flight
         self._cond = threading.Condition()  # guards the fields below; signals replies and faults
         self._pending: _Pending | None = None
         self._port = None
@@ -120,19 +127,39 @@ class Link:
             self._heartbeat_thread.start()
 
     @classmethod
-    def open(cls, url: str, *, baudrate: int = 115200, **kwargs) -> "Link":
-        """A link over a pyserial URL or device path (sim://, socket://, /dev/tty...)."""
-        return cls(lambda: open_port(url, baudrate=baudrate), url=url, **kwargs)
+    def open(cls, url: str, *, baudrate: int = 115200, own: bool = False, **kwargs) -> "Link":
+        """A link over a pyserial URL or device path (sim://, socket://, /dev/tty...).
+
+        own: take the port's owner lock first (tenslab.drivers.owner): PortInUse if another
+        process holds it; while this link is open, `tenslab estop` from anywhere reaches the
+        robot through it."""
+        check_url(url)
+        if not own:
+            return cls(lambda: open_port(url, baudrate=baudrate), url=url, **kwargs)
+        from . import owner
+        holder = _OwnerEstop()
+        port_owner = owner.claim(url, holder)
+        try:
+            link = cls(lambda: open_port(url, baudrate=baudrate), url=url, **kwargs)
+        except BaseException:
+            owner.release(port_owner, holder)
+            raise
+        holder.link = link
+        link._owner = (port_owner, holder)
+        return link
 
     # -- requests ----------------------------------------------------------------------
-    def request(self, verb: str, *args, timeout: float | None = None, idempotent: bool | None = None) -> Reply:
-        """Send one command and return its reply; FirmwareError or LinkError otherwise."""
+    def request(self, verb: str, *args, timeout: float | None = None, idempotent: bool | None = None,
+                retries: int | None = None) -> Reply:
+        """Send one command and return its reply; FirmwareError or LinkError otherwise.
+        retries: extra attempts of an idempotent command (default: the link's)."""
         idempotent = verb in protocol.IDEMPOTENT if idempotent is None else idempotent
         timeout = self.timeout if timeout is None else timeout
+        retries = self.retries if retries is None else retries
         with self._lock:
             self.stats.requests += 1
             try:
-                frame = self._transact(verb, args, timeout, 1 + self.retries if idempotent else 1)
+                frame = self._transact(verb, args, timeout, 1 + retries if idempotent else 1)
             except LinkError:
                 self.stats.failed += 1
                 raise
@@ -161,8 +188,37 @@ class Link:
                           f"(last: {outcome})" + ("; not retried (not idempotent)" if attempts == 1 else ""))
 
     def _new_id(self) -> int:
-        self._next_id = self._next_id % protocol.MAX_ID + 1  # 1..MAX_ID; 0 is the firmware's own
-        return self._next_id
+        with self._id_lock:
+            self._next_id = self._next_id % protocol.MAX_ID + 1  # 1..MAX_ID; 0 is the firmware's own
+            return self._next_id
+
+    def emergency_stop(self, timeout: float | None = None, attempts: int = 4) -> Reply:
+        """ESTOP now, from any thread, without waiting for the request in flight (it may be a
+        ramp step or a reading with retries): the frame goes out between two frames of the
+        other thread and its reply is matched by its own id. LinkError if it gets no reply."""
+        timeout = self.timeout if timeout is None else timeout
+        for _ in range(attempts):
+            with self._cond:
+                if self._closed or self._down:
+                    raise LinkDown(f"ESTOP: the link is {'closed' if self._closed else 'down'} ({self._down_reason})")
+                port, urgent = self._port, _Pending(self._new_id())
+                self._urgent = urgent
+            try:
+                with self._write_lock:
+                    port.write(encode(urgent.id, "ESTOP"))
+            except PortError as exc:
+                self._mark_down(port, exc)
+                raise LinkDown(f"ESTOP: the port failed ({exc})") from None
+            deadline = time.monotonic() + timeout
+            with self._cond:
+                while urgent.reply is None and not self._down and time.monotonic() < deadline:
+                    self._cond.wait(deadline - time.monotonic())
+                self._urgent = None
+            if urgent.reply is not None:
+                if urgent.reply.verb == "ER":
+                    raise _firmware_error("ESTOP", urgent.reply)
+                return Reply.of("ESTOP", urgent.reply)
+        raise LinkTimeout(f"ESTOP: no valid reply after {attempts} attempt(s) of {timeout:g} s")
 
     def _exchange(self, frame_id: int, data: bytes, timeout: float):
         """One attempt: a reply Frame, or "timeout" / "nak" / "down"."""
@@ -174,7 +230,8 @@ class Link:
         try:
             self.stats.attempts += 1
             try:
-                port.write(data)
+                with self._write_lock:
+                    port.write(data)
                 self._last_tx = time.monotonic()
             except PortError as exc:
                 self._mark_down(port, exc)
@@ -228,14 +285,14 @@ class Link:
     def _shake_hands(self) -> None:
         frame_id = self._new_id()
         data = encode(frame_id, "HELLO")
-        for _ in range(1 + self.retries):
+        for _ in range(1 + self.handshake_retries):
             frame = self._exchange(frame_id, data, self.timeout)
             if frame == "down":
                 raise LinkDown(f"the port failed during the handshake ({self._down_reason})")
             if isinstance(frame, Frame):
                 break
         else:
-            raise LinkTimeout(f"no valid reply to HELLO after {1 + self.retries} attempts of {self.timeout:g} s: "
+            raise LinkTimeout(f"no valid reply to HELLO after {1 + self.handshake_retries} attempts of {self.timeout:g} s: "
                               f"is a tenslab firmware (protocol v{protocol.PROTOCOL_VERSION}) on this port?")
         if frame.verb != "OK":  # a LinkError, not a FirmwareError: the link cannot be used at all
             raise LinkError(f"the firmware refused the handshake: {_firmware_error('HELLO', frame)}")
@@ -319,6 +376,8 @@ class Link:
                     if item.verb == "ER" and item.args[:1] == (str(int(protocol.Err.BADFRAME)),) and pending:
                         pending.nak = True  # the firmware rejected a frame: most likely ours
                     unsolicited.append(item)
+                elif self._urgent is not None and item.id == self._urgent.id and item.verb in ("OK", "ER"):
+                    self._urgent.reply = item
                 elif pending is not None and item.id == pending.id and item.verb in ("OK", "ER"):
                     pending.reply = item
                 else:
@@ -395,6 +454,10 @@ class Link:
                     pass  # the firmware will see silence and latch WDOG: safe, and reported next time
             self._closed = True
             self._drop_port()
+        if self._owner is not None:
+            from . import owner
+            owner.release(*self._owner)
+            self._owner = None
 
     def __enter__(self):
         return self
@@ -415,6 +478,24 @@ class Link:
     @property
     def connected(self) -> bool:
         return not self._down
+
+
+class _OwnerEstop:
+    """What the port's owner does for an ESTOP request from another process."""
+
+    link: Link | None = None
+
+    def __call__(self) -> dict:
+        if self.link is None:
+            raise LinkDown("the link is still connecting")
+        started = time.monotonic()
+        self.link.emergency_stop()
+        answered = time.monotonic()
+        try:
+            state = self.link.request("STAT", timeout=self.link.timeout).fields.get("st", "?")
+        except DriverError:
+            state = "?"
+        return {"reply": "OK", "state": state, "firmware_ms": round((answered - started) * 1000, 1)}
 
 
 def _firmware_error(verb: str, frame: Frame) -> FirmwareError:

@@ -92,12 +92,13 @@ class Measurement:
 
 def read_handshake(link: Link) -> Handshake:
     """HELLO and every CHAN: what the firmware is (reads only; changes nothing)."""
-    hello = link.request("HELLO").fields
+    retries = getattr(link, "handshake_retries", None)  # reads only: as many tries as the link's handshake
+    hello = link.request("HELLO", retries=retries).fields
     try:
         n = int(hello["ch"])
     except (KeyError, ValueError):
         raise DriverError(f"malformed HELLO reply {hello}: no channel count") from None
-    channels = tuple(ChannelInfo.from_fields(link.request("CHAN", i).fields) for i in range(n))
+    channels = tuple(ChannelInfo.from_fields(link.request("CHAN", i, retries=retries).fields) for i in range(n))
     try:
         return Handshake(int(hello["proto"]), hello["robot"], hello["fw"], hello["sn"], int(hello["boot"]),
                          int(hello["wd"]) / 1000.0, hello["wdmode"], int(hello["maxlen"]), channels)
@@ -130,8 +131,22 @@ class RobotDriver:
                                name=self.robot.edge_name(e), **(extra if ch.kind == "spool" else {}))
                       for e, ch in enumerate(self.handshake.channels)]
         self.ramp_interval = ramp_interval
-        if clear_reset and self.status().latches == ("RESET",):
-            self.clear()
+        if clear_reset:
+            self._acknowledge_boot()
+
+    def _acknowledge_boot(self, tries: int = 8) -> None:
+        """CLEAR a fresh boot (RESET the only latch). CLEAR is never retried blindly; when its
+        reply is lost, STAT tells whether it acted, and it is sent again only if RESET is still
+        the sole latch (so no emergency stop raised meanwhile is ever cleared)."""
+        retries = self.link.handshake_retries
+        for _ in range(tries):
+            if Status.from_fields(self.link.request("STAT", retries=retries).fields, len(self.edges)).latches != ("RESET",):
+                return
+            try:
+                self.clear()
+                return
+            except LinkError:
+                continue
 
     def _check_robot(self) -> None:
         robot, hs = self.robot, self.handshake
@@ -276,7 +291,7 @@ class RobotDriver:
 
 def connect(url: str, robot=None, calibrations=None, **link_options) -> RobotDriver:
     """A RobotDriver over a new Link to `url` (sim://..., socket://..., a device path)."""
-    link = Link.open(url, **link_options)
+    link = Link.open(url, own=link_options.pop("own", True), **link_options)  # a driver owns the port
     try:
         return RobotDriver(link, robot, calibrations)
     except BaseException:

@@ -48,6 +48,9 @@ def start(experiment: Experiment, *, runs_dir, solver: dict | None = None, accur
           spawn: bool = False, progress=None, robot_factory=None) -> Outcome:
     """A new run of `experiment` in a new folder of `runs_dir`."""
     solver = solver or {}
+    if experiment.port is not None:
+        from ..drivers.ports import check_url
+        check_url(experiment.port)  # a typo'd URL scheme is one line, and no failed run folder
     run = RunFolder.create(Path(runs_dir), experiment.name, _manifest(experiment, solver, accuracy) | {
         "status": RUNNING, "started": None, "units_done": 0}, experiment.text)
     return _execute(run, experiment, frozenset(), solver, spawn, progress, robot_factory)
