@@ -1,0 +1,58 @@
+"""The handshake comes up through the faults the link's soak survives (issue 10, item 8):
+1 % of bytes corrupted and 1 % of frames lost in each direction, 100 connections through
+real pyserial (in-process sim:// and `sim serve` over TCP)."""
+
+import time
+
+import pytest
+from click.testing import CliRunner
+
+import tenslab.sim
+from tenslab.cli import main
+from tenslab.drivers import DriverError, connect
+from tenslab.robots import load_robot
+from tenslab.sim import SimConfig, SimRobot
+from tenslab.sim.server import SimServer
+
+from _drivers_support import fresh_sims, sim_url  # noqa: F401 (fixture)
+
+pytestmark = pytest.mark.usefixtures("fresh_sims")
+FAULTS = {"corrupt": 0.01, "drop": 0.01}
+
+
+def _soak(url, tries):
+    ok, failures, started = 0, [], time.monotonic()
+    for _ in range(tries):
+        try:
+            with connect(url) as driver:  # HELLO, 24 CHAN, STAT, CLEAR of the boot: the CLI's connect
+                ok += driver.handshake.n_channels == 24
+        except DriverError as exc:
+            failures.append(str(exc))
+    return ok, failures, time.monotonic() - started
+
+
+def test_the_handshake_connects_through_one_percent_faults_in_process():
+    ok, failures, seconds = _soak(sim_url(**FAULTS), 100)
+    print(f"\nsim://, 1 % corrupt + 1 % drop: {ok}/100 connected in {seconds:.1f} s; failures: {failures[:3]}")
+    assert ok >= 99
+
+
+def test_the_handshake_connects_through_one_percent_faults_over_tcp():
+    sim = SimRobot(load_robot("six-rod"), SimConfig(**FAULTS))
+    with SimServer(sim) as server:
+        ok, failures, seconds = _soak(server.url, 100)
+    print(f"\nsocket://, 1 % corrupt + 1 % drop: {ok}/100 connected in {seconds:.1f} s; failures: {failures[:3]}")
+    assert ok >= 99
+
+
+def test_the_cli_probes_and_moves_through_the_faults():
+    url = sim_url(speed=0.5, **FAULTS)
+    probe = CliRunner().invoke(main, ["probe", "--port", url])
+    assert probe.exit_code == 0, probe.output
+    # a 24-value reply (~190 bytes) arrives intact 15 % of the time at 1 % per byte: the
+    # commands after the handshake need the soak's retries (--retries), the handshake does not
+    moves = [CliRunner().invoke(main, ["move", "--port", url, "--retries", "20", "--ramp-speed", "50", "1-5=25"])
+             for _ in range(3)]
+    assert [m.exit_code for m in moves].count(0) >= 2, [m.output for m in moves]
+    sim = tenslab.sim.attach(url)
+    assert sim.firmware.stats.bad_frames > 0  # the faults were there
