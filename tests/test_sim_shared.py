@@ -163,3 +163,31 @@ def test_lenient_mode_takes_a_line_as_a_person_edits_it():
         time.sleep(0.2)
         stat = exchange(port, 2, "STAT")
     assert "ESTOP" in protocol.split_fields(stat.args)[1]["latch"]
+
+
+def test_a_restarted_sim_serve_keeps_counting_boots(tmp_path):
+    import os
+    import subprocess
+    import sys
+    env = {**os.environ, "TENSLAB_STATE_DIR": str(tmp_path)}
+    boots = []
+    for _ in range(2):
+        server = subprocess.Popen([sys.executable, "-m", "tenslab.cli", "sim", "serve", "--robot", "six-rod",
+                                   "--port", "0"], stderr=subprocess.PIPE, text=True, env=env)
+        try:
+            url = server.stderr.readline().split(" on ")[1].split()[0]
+            with Link.open(url, heartbeat=False) as link:
+                boots.append(int(link.hello["boot"]))
+        finally:
+            server.terminate()
+            server.wait(timeout=10)
+    assert boots[1] == boots[0] + 1
+
+
+@pytest.mark.parametrize("args, named", [(["--port", "70000"], "--port 70000"), (["--port", "-1"], "--port -1"),
+                                         (["--port", "0", "--option", "speed=inf"], "speed=inf"),
+                                         (["--port", "0", "--option", "noise=nan"], "noise=nan"),
+                                         (["--port", "0", "--option", "timescale=0"], "timescale=0")])
+def test_sim_serve_refuses_bad_values_in_one_line(args, named):
+    result = CliRunner().invoke(main, ["sim", "serve", "--robot", "six-rod", *args])
+    assert result.exit_code == 1 and len(result.output.strip().splitlines()) == 1 and named in result.output

@@ -37,7 +37,7 @@ def serve(robot_name, tcp_port, pty, seed, speed, watchdog, corrupt, drop, lenie
     """
     from ..errors import TenslabError
     from ..sim import SimConfig, SimRobot
-    from ..sim.server import PtyBridge, SimServer
+    from ..sim.server import PtyBridge, SimServer, last_boot, save_boot
 
     if (tcp_port is None) == (not pty):
         raise TenslabError("give one of --port PORT or --pty")
@@ -49,13 +49,19 @@ def serve(robot_name, tcp_port, pty, seed, speed, watchdog, corrupt, drop, lenie
             raise TenslabError(f"--option {item!r} is not KEY=VALUE")
         settings[key] = value
     robot = common.load_robot_arg(robot_name)
-    simulated = SimRobot(robot, SimConfig.from_options(settings))
+    config = SimConfig.from_options(settings)
+    serial_number = f"SIM-{robot.name}-{config.seed:04d}"
+    if tcp_port is not None and not 0 <= tcp_port <= 65535:
+        raise TenslabError(f"--port {tcp_port}: a TCP port is 1..65535 (0: any free one)")
+    # the boot counter survives a restart, as a real firmware keeps it in non-volatile memory
+    simulated = SimRobot(robot, config, boot=last_boot(serial_number))
+    save_boot(serial_number, simulated.firmware.boot)
     server = PtyBridge(simulated) if pty else SimServer(simulated, tcp_port)
     where = server.path if pty else server.url
     firmware = simulated.firmware
     click.echo(f"simulated {robot.name} (serial {firmware.serial}) on {where}", err=True)
     click.echo(f"  tenslab probe --port {where}" if not pty else
-               f"  python -m serial.tools.miniterm --eol LF {where}   (type: $1 ESTOP; the watchdog trips "
+               f"  python -m serial.tools.miniterm --echo --eol LF {where}   (type: $1 ESTOP; the watchdog trips "
                f"{watchdog:g} s after the last frame)", err=True)
     try:
         server.serve_forever()
@@ -63,3 +69,4 @@ def serve(robot_name, tcp_port, pty, seed, speed, watchdog, corrupt, drop, lenie
         pass
     finally:
         server.stop()
+        save_boot(serial_number, simulated.firmware.boot)  # resets while serving count too

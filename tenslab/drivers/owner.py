@@ -141,20 +141,29 @@ _HELD: dict[str, list] = {}  # port key -> [PortOwner, holders]
 _HELD_LOCK = threading.Lock()
 
 
-def claim(url: str, estop) -> PortOwner:
-    """Take (or, within this process, share) the port's owner lock; PortInUse if another process holds it."""
+def claim(url: str, estop) -> PortOwner | None:
+    """Take (or, within this process, share) the port's owner lock; PortInUse if another process
+    holds it. A sim:// robot lives inside its process, so two processes' sim://six-rod are two
+    robots: the second goes on without the lock (None), and `tenslab estop` reaches the first."""
     key = port_key(url)
     with _HELD_LOCK:
         held = _HELD.get(key)
         if held is None:
-            held = _HELD[key] = [PortOwner(url, estop), 0]
+            try:
+                held = _HELD[key] = [PortOwner(url, estop), 0]
+            except PortInUse:
+                if key.startswith("sim://"):
+                    return None
+                raise
         else:
             held[0]._estops.append(estop)
         held[1] += 1
         return held[0]
 
 
-def release(owner: PortOwner, estop) -> None:
+def release(owner: PortOwner | None, estop) -> None:
+    if owner is None:
+        return
     key = port_key(owner.url)
     with _HELD_LOCK:
         held = _HELD.get(key)

@@ -7,12 +7,13 @@
   that has gone never acts: its bytes are handled as they arrive, never queued for later.
   A disconnect fault closes every client's socket and turns new ones away until it is over.
 * `PtyBridge`: a pseudo-terminal whose other end is the robot; open its `path` with any
-  serial terminal (e.g. ``python -m serial.tools.miniterm --eol LF /dev/pts/5``) or with
+  serial terminal (e.g. ``python -m serial.tools.miniterm --echo --eol LF /dev/pts/5``) or with
   pyserial. A pty cannot be unplugged: a disconnect fault there loses the bytes meanwhile.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import select
 import socket
@@ -154,3 +155,33 @@ class PtyBridge(_Served):
                 os.close(fd)
             except OSError:
                 pass
+
+
+def state_dir() -> str:
+    """Where `tenslab sim serve` keeps what a robot would keep in non-volatile memory (the boot
+    counter): $TENSLAB_STATE_DIR, else $XDG_STATE_HOME/tenslab, else ~/.local/state/tenslab."""
+    path = os.environ.get("TENSLAB_STATE_DIR") or os.path.join(
+        os.environ.get("XDG_STATE_HOME") or os.path.join(os.path.expanduser("~"), ".local", "state"), "tenslab")
+    os.makedirs(path, exist_ok=True)
+    return path
+
+
+def last_boot(serial: str) -> int:
+    """The boot counter a served robot of this serial number reached last time (0: never served)."""
+    try:
+        with open(os.path.join(state_dir(), "sim-boots.json")) as f:
+            return int(json.load(f).get(serial, 0))
+    except (OSError, ValueError, TypeError, AttributeError):
+        return 0  # no record yet, or an unreadable one: the counter starts again
+
+
+def save_boot(serial: str, boot: int) -> None:
+    from ..fileio import write_atomic
+    path = os.path.join(state_dir(), "sim-boots.json")
+    try:
+        with open(path) as f:
+            boots = json.load(f)
+        boots = boots if isinstance(boots, dict) else {}
+    except (OSError, ValueError):
+        boots = {}
+    write_atomic(path, json.dumps(boots | {serial: int(boot)}, indent=1) + "\n")
