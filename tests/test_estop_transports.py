@@ -16,7 +16,7 @@ from click.testing import CliRunner
 from runner_helpers import experiment_text, write_experiment
 
 from tenslab.cli import main
-from tenslab.drivers import owner
+from tenslab import portowner as owner
 from tenslab.robots import load_robot
 from tenslab.sim import SimConfig, SimRobot
 from tenslab.sim.server import PtyBridge, SimServer
@@ -31,13 +31,15 @@ def _child(exp_path, runs):
 
 
 def _until_samples(child, n):
-    seen = 0
+    seen, said = 0, []
     for line in child.stderr:
         if re.match(r"tenslab-trace: journal seq=\d+ kind=sample", line):
             seen += 1
             if seen >= n:
                 return
-    raise AssertionError(f"the child ended early (exit {child.wait()})")
+        elif not line.startswith("tenslab-trace"):
+            said.append(line.strip())
+    raise AssertionError(f"the child ended early (exit {child.wait()}): {' | '.join(said)[-500:]}")
 
 
 class LatchWatch:
@@ -101,20 +103,20 @@ def _report(transport, latched, answered):
 
 
 def test_estop_stops_a_run_on_a_sim_url_inside_another_process(tmp_path):
-    url = f"sim://six-rod?speed=0.2&name=estop-{os.getpid()}"
+    url = f"sim://six-rod?speed=0.2&watchdog=5&name=estop-{os.getpid()}"
     latched, answered = _estop_run(tmp_path, url)
     _report("sim:// (robot inside the run's process; bound: the run's first record seeing it)", latched, answered)
 
 
 def test_estop_stops_a_run_over_tcp(tmp_path):
-    sim = SimRobot(load_robot("six-rod"), SimConfig(speed=0.2))
+    sim = SimRobot(load_robot("six-rod"), SimConfig(speed=0.2, watchdog=5.0))  # a busy 2-core machine
     with SimServer(sim) as server:
         latched, answered = _estop_run(tmp_path, server.url, sim)
     _report("socket:// (sim serve)", latched, answered)
 
 
 def test_estop_stops_a_run_on_a_pty(tmp_path):
-    sim = SimRobot(load_robot("six-rod"), SimConfig(speed=0.2))
+    sim = SimRobot(load_robot("six-rod"), SimConfig(speed=0.2, watchdog=5.0))  # a busy 2-core machine
     with PtyBridge(sim) as bridge:
         latched, answered = _estop_run(tmp_path, bridge.path, sim)
     _report("pty (sim serve --pty)", latched, answered)

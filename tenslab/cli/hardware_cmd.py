@@ -31,7 +31,7 @@ def _retries(ctx, param, value):
 
 
 def _port(ctx, param, value):
-    from ..drivers.ports import check_url
+    from ..portowner import check_url  # (not through tenslab.drivers: estop must start fast)
     check_url(value)
     return value
 
@@ -141,10 +141,11 @@ def move(url, timeout, retries, robot_name, numbering, ramp_speed, no_wait, cali
     with connect(url, robot_name, calibrations, timeout=timeout, retries=retries) as driver:
         items = [part for item in lengths for part in item.replace(",", " ").split()]
         targets = common.parse_assignments_cm(driver.robot, items, numbering, what="move")
-        d = driver.present_actuation()
+        start = driver.present_actuation()
+        d = start.copy()
         for e, metres in targets.items():
             d[e] = metres
-        distance = float(max(abs(d - driver.present_actuation())))
+        distance = float(max(abs(d - start)))
         say(f"moving {len(targets)} edge(s) up to {distance * 100:.2f} cm at {ramp_speed:g} cm/s "
             f"(about {distance * 100 / ramp_speed / driver.link.timescale:.1f} s); "
             f"tenslab estop --port {url} stops it")
@@ -186,7 +187,7 @@ def estop(url, timeout, retries, clear):
       tenslab estop --port /dev/ttyACM0
       tenslab estop --port /dev/ttyACM0 --clear
     """
-    from ..drivers import owner
+    from .. import portowner as owner
 
     holder = owner.find_owner(url)
     if clear:
@@ -214,7 +215,7 @@ def estop(url, timeout, retries, clear):
 
 def _estop_through(holder: dict) -> dict:
     """ESTOP through the process that holds the port; TenslabError when it did not happen."""
-    from ..drivers import owner
+    from .. import portowner as owner
     if "socket" not in holder:
         raise TenslabError(f"process {holder.get('pid', '?')} holds the port but has no control socket yet")
     try:

@@ -130,13 +130,13 @@ class Link:
     def open(cls, url: str, *, baudrate: int = 115200, own: bool = False, **kwargs) -> "Link":
         """A link over a pyserial URL or device path (sim://, socket://, /dev/tty...).
 
-        own: take the port's owner lock first (tenslab.drivers.owner): PortInUse if another
+        own: take the port's owner lock first (tenslab.portowner): PortInUse if another
         process holds it; while this link is open, `tenslab estop` from anywhere reaches the
         robot through it."""
         check_url(url)
         if not own:
             return cls(lambda: open_port(url, baudrate=baudrate), url=url, **kwargs)
-        from . import owner
+        from .. import portowner as owner
         holder = _OwnerEstop()
         port_owner = owner.claim(url, holder)
         try:
@@ -455,7 +455,7 @@ class Link:
             self._closed = True
             self._drop_port()
         if self._owner is not None:
-            from . import owner
+            from .. import portowner as owner
             owner.release(*self._owner)
             self._owner = None
 

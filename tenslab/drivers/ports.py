@@ -8,39 +8,14 @@ registered: nothing of the simulator is imported until a sim:// URL is opened.
 
 from __future__ import annotations
 
-import importlib.util
-
 import serial
 
-SIM_HANDLERS = "tenslab.sim"
+from ..portowner import SIM_HANDLERS, check_url  # noqa: F401 (check_url: part of this module's API)
 
 
 def register_sim_handlers() -> None:
     if SIM_HANDLERS not in serial.protocol_handler_packages:
         serial.protocol_handler_packages.append(SIM_HANDLERS)
-
-
-def check_url(url: str) -> None:
-    """TenslabError (one line) for a port URL pyserial cannot open: an unknown scheme (a typo
-    like sokcet://) is caught before anything is created for it."""
-    import urllib.parse
-    from ..errors import TenslabError
-    if "://" not in url:
-        return  # a device path (/dev/ttyACM0, COM3)
-    scheme = urllib.parse.urlsplit(url).scheme.lower()
-    if scheme == "sim":
-        return  # ours (SIM_HANDLERS); looked up without importing the simulator
-    for package in serial.protocol_handler_packages:
-        if package == SIM_HANDLERS:
-            continue
-        try:
-            if importlib.util.find_spec(f"{package}.protocol_{scheme}") is not None:
-                return
-        except (ImportError, ValueError):
-            continue
-    raise TenslabError(f"port {url!r}: unknown URL scheme '{scheme}://'; use a device (/dev/ttyACM0), "
-                       f"sim://six-rod, socket://127.0.0.1:PORT (tenslab sim serve) or another pyserial URL "
-                       f"(rfc2217://, loop://)")
 
 
 def open_port(url: str, *, baudrate: int = 115200, timeout: float = 0.01):

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import fcntl
 import hashlib
+import importlib.util
 import json
 import os
 import socket
@@ -27,9 +28,33 @@ import tempfile
 import threading
 import urllib.parse
 
-from ..errors import TenslabError
+import serial
+
+from .errors import TenslabError
 
 _REQUEST_BYTES = 64
+SIM_HANDLERS = "tenslab.sim"  # the package holding pyserial's protocol_sim (tenslab.drivers.ports)
+
+
+def check_url(url: str) -> None:
+    """TenslabError (one line) for a port URL pyserial cannot open: an unknown scheme (a typo
+    like sokcet://) is caught before anything is created for it."""
+    if "://" not in url:
+        return  # a device path (/dev/ttyACM0, COM3)
+    scheme = urllib.parse.urlsplit(url).scheme.lower()
+    if scheme == "sim":
+        return  # ours (SIM_HANDLERS); looked up without importing the simulator
+    for package in serial.protocol_handler_packages:
+        if package == SIM_HANDLERS:
+            continue
+        try:
+            if importlib.util.find_spec(f"{package}.protocol_{scheme}") is not None:
+                return
+        except (ImportError, ValueError):
+            continue
+    raise TenslabError(f"port {url!r}: unknown URL scheme '{scheme}://'; use a device (/dev/ttyACM0), "
+                       f"sim://six-rod, socket://127.0.0.1:PORT (tenslab sim serve) or another pyserial URL "
+                       f"(rfc2217://, loop://)")
 
 
 class PortInUse(TenslabError):
@@ -75,7 +100,10 @@ class PortOwner:
     def __init__(self, url: str, estop):
         self.url, self._estops = url, [estop]
         self.lock_path, self.socket_path = _paths(url)
-        self._file = open(self.lock_path, "a+")
+        try:
+            self._file = open(self.lock_path, "a+")
+        except OSError as exc:
+            raise TenslabError(f"cannot take the lock of port {url}: {self.lock_path}: {exc.strerror}") from None
         try:
             fcntl.flock(self._file, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
@@ -89,9 +117,15 @@ class PortOwner:
         except FileNotFoundError:
             pass
         self._server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        self._server.bind(self.socket_path)
-        os.chmod(self.socket_path, 0o600)
-        self._server.listen(4)
+        try:
+            self._server.bind(self.socket_path)
+            os.chmod(self.socket_path, 0o600)
+            self._server.listen(4)
+        except OSError as exc:  # nobody could stop this robot from elsewhere: do not go on
+            self._server.close()
+            self._file.close()
+            raise TenslabError(f"cannot serve the control socket {self.socket_path} of port {url} "
+                               f"({exc.strerror or exc}): set XDG_RUNTIME_DIR to a short, writable folder") from None
         self._file.seek(0)
         self._file.truncate()
         json.dump({"pid": os.getpid(), "command": " ".join(["tenslab", *sys.argv[1:]])[:200], "url": url,
