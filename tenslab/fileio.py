@@ -1,4 +1,5 @@
-"""Writing files so that nothing is lost on failure: one atomic write for every part of tenslab."""
+"""Writing files so that nothing is lost on failure: one atomic write for every part of tenslab;
+and one way to read a text file a person gave us, failing in one line that names it."""
 
 from __future__ import annotations
 
@@ -14,6 +15,22 @@ def _umask() -> int:
 
 
 FILE_MODE = 0o666 & ~_umask()  # what open() would give; mkstemp's own 0600 would hide files from the lab
+
+
+def read_text(path, error=None) -> str:
+    """A UTF-8 text file; `error` (a TenslabError class) naming the path if it is a folder, not
+    UTF-8, or unreadable."""
+    from .errors import TenslabError
+    error = error or TenslabError
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8")
+    except IsADirectoryError:
+        raise error(f"{path}: is a folder, not a file") from None
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: not UTF-8 text (byte {exc.start} is 0x{exc.object[exc.start]:02x})") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot read: {exc.strerror or exc}") from None
 
 
 def write_atomic(path, data: str | bytes) -> Path:

@@ -21,7 +21,12 @@ runs_dir_option = click.option("--runs-dir", type=click.Path(file_okay=False), d
 
 @main.command("run")
 @click.argument("experiment", required=False, metavar="[EXPERIMENT]")
-@click.option("--resume", "resume_spec", metavar="RUN", help="Finish an interrupted run (a run folder or its id).")
+@click.option("--resume", "resume_spec", metavar="RUN",
+              help="Finish an interrupted or failed run (a run folder or its id); with --port, on the robot's new "
+                   "port (it must be the same robot: firmware serial and robot type are checked).")
+@click.option("--name", "run_name", metavar="NAME",
+              help="Name of the run (its folder is runs/<time>-NAME; default: the experiment's name). Letters, "
+                   "digits, '-', '_' and '.' (not first), at most 100 characters.")
 @click.option("--dry-run", is_flag=True,
               help="Plan against the solver alone: predictions (and file measurements); no robot, no run folder.")
 @click.option("--port", metavar="URL", help="Robot port, overriding the experiment's (e.g. sim://six-rod?seed=2, "
@@ -31,7 +36,7 @@ runs_dir_option = click.option("--runs-dir", type=click.Path(file_okay=False), d
 @click.option("--list", "list_only", is_flag=True, help="List the shipped experiments and exit.")
 @runs_dir_option
 @common.accuracy_options
-def run(experiment, resume_spec, dry_run, port, spawn, quiet, list_only, runs_dir, accuracy, tol, max_iter):
+def run(experiment, resume_spec, run_name, dry_run, port, spawn, quiet, list_only, runs_dir, accuracy, tol, max_iter):
     """Run an experiment step by step and print the Table-3 style comparison.
 
     \b
@@ -40,6 +45,7 @@ def run(experiment, resume_spec, dry_run, port, spawn, quiet, list_only, runs_di
       tenslab run forward-roll --spawn  # chained COC steps, watched live in rerun
       tenslab run table3 --dry-run      # what would happen: predictions only
       tenslab run --resume runs/20250101-120000-table3
+      tenslab run --resume 20250101-120000-table3 --port /dev/ttyACM1   # replugged
 
     EXPERIMENT is a shipped experiment (see --list) or an experiment .toml file
     (docs/experiment-format.md); without one, the shipped "table3" runs. Each run writes a
@@ -55,14 +61,15 @@ def run(experiment, resume_spec, dry_run, port, spawn, quiet, list_only, runs_di
         return
     options = common.solver_options(accuracy, tol, max_iter)
     if resume_spec:
-        if experiment or dry_run or port:
-            raise click.UsageError("--resume takes no EXPERIMENT, --dry-run or --port: it reruns what the run ran")
+        if experiment or dry_run or run_name:
+            raise click.UsageError("--resume takes no EXPERIMENT, --dry-run or --name: it reruns what the run ran")
         from ..runner.store import RunFolder
-        n_units = RunFolder.open(resume_spec, _runs_dir(runs_dir)).manifest["units_total"]
-        outcome = session.resume(resume_spec, runs_dir=_runs_dir(runs_dir), spawn=spawn,
-                                 progress=None if quiet else Progress(n_units))
+        folder = RunFolder.open(resume_spec, _runs_dir(runs_dir))
+        folder.need("units_total")
+        outcome = session.resume(resume_spec, runs_dir=_runs_dir(runs_dir), port=port, spawn=spawn,
+                                 progress=None if quiet else Progress(folder.manifest["units_total"]))
         return _conclude(outcome)
-    exp = load_experiment(experiment or DEFAULT_EXPERIMENT, port=port, **options)
+    exp = load_experiment(experiment or DEFAULT_EXPERIMENT, port=port, name=run_name, **options)
     progress = None if quiet else Progress(len(exp.units))
     if dry_run:
         outcome = session.dry_run(exp, solver=options, accuracy=accuracy, sinks=[progress] if progress else [])
@@ -89,14 +96,22 @@ def _conclude(outcome):
 @common.json_option
 def runs(runs_dir, as_json):
     """List the run folders: status, experiment, steps done, where an unfinished run stopped."""
-    from ..runner.store import list_runs
+    from ..runner.session import write_missing
+    from ..runner.store import DAMAGED, DamagedRun, RunFolderError, list_runs
     folders = list_runs(_runs_dir(runs_dir))
+    for n, r in enumerate(folders):
+        try:
+            if r.status != DAMAGED:
+                write_missing(r)
+        except RunFolderError as exc:
+            folders[n] = DamagedRun(r.path, str(exc))
     if as_json:
         common.emit_json([{"id": r.path.name, "path": str(r.path), "status": r.status,
-                           "experiment": r.manifest["experiment"]["name"], "units_done": r.manifest.get("units_done"),
+                           "experiment": (r.manifest.get("experiment") or {}).get("name"),
+                           "units_done": r.manifest.get("units_done"),
                            "units_total": r.manifest.get("units_total"), "started": r.manifest.get("started"),
                            "stopped": r.manifest.get("stopped"), "position": r.manifest.get("position"),
-                           "reason": r.manifest.get("reason")} for r in folders])
+                           "reason": r.reason if r.status == DAMAGED else r.manifest.get("reason")} for r in folders])
         return
     if not folders:
         click.echo(f"no runs in {_runs_dir(runs_dir)}")
@@ -104,9 +119,11 @@ def runs(runs_dir, as_json):
     click.echo(f"{'run':40} {'status':12} {'steps':>7}  where / why")
     for r in folders:
         m = r.manifest
-        steps = f"{m.get('units_done') or 0}/{m.get('units_total', '?')}"
+        steps = f"{m.get('units_done') or 0}/{m.get('units_total', '?')}" if m else "-"
         note = ""
-        if r.status != "completed":
+        if r.status == DAMAGED:
+            note = r.reason
+        elif r.status != "completed":
             p = m.get("position") or {}
             note = f"step {p.get('unit', '-')} {p.get('stage') or ''}".strip()
             if m.get("reason"):
@@ -121,31 +138,22 @@ def runs(runs_dir, as_json):
 def report(run_spec, recording, runs_dir):
     """Print a run's report (rebuilt from its journal if the run did not finish)."""
     from ..runner.report import build_report
-    from ..fileio import write_atomic
-    from ..runner.store import COMPLETED, REPORT, RunFolder
-    run = RunFolder.open(run_spec, _runs_dir(runs_dir))
+    from ..runner.session import write_derived, write_missing
+    from ..runner.store import COMPLETED, RECORDING, REPORT, RunFolder, RunFolderError
+    run = RunFolder.open(run_spec, _runs_dir(runs_dir))  # a run killed in its finishing writes is finished here
+    run.need("experiment", "edges")
+    write_missing(run)  # a finished run's samples.parquet, report.md or recording, if one is missing
     path = run.path / REPORT
     if run.status == COMPLETED and path.exists() and not recording:
-        click.echo(path.read_text(), nl=False)
+        click.echo(path.read_text(encoding="utf-8", errors="replace"), nl=False)
         return
-    text = build_report(run.manifest, run.records())
+    records = run.records()
+    text = build_report(run.manifest, records)
     if run.try_acquire():  # only a run no process is writing may be rewritten
         try:
-            write_atomic(path, text)
-            if recording:
-                _rebuild_recording(run, text)
+            problems = write_derived(run, records, text, only=(REPORT, RECORDING) if recording else (REPORT,))
         finally:
             run.release()
+        if problems:
+            raise RunFolderError("; ".join(problems.values()))
     click.echo(text, nl=False)
-
-
-def _rebuild_recording(run, text):
-    from pathlib import Path
-    from ..experiments.loader import experiment_from_text
-    from ..runner.dashboard import rebuild
-    from ..runner.store import EXPERIMENT
-    m = run.manifest
-    exp = experiment_from_text((run.path / EXPERIMENT).read_text(), m["experiment"]["file"],
-                               Path(m["experiment"]["base_dir"]), port="none" if m["experiment"]["port"] is None
-                               else m["experiment"]["port"])
-    rebuild(run, exp.robot, exp.numbering, exp.scene, text)

@@ -98,28 +98,47 @@ def experiment_path(name_or_path: str | Path) -> Path:
 
 
 def load_experiment(name_or_path: str | Path, *, port: str | None = None, tol: float | None = None,
-                    max_iter: int | None = None) -> Experiment:
-    """A shipped experiment by name (e.g. "table3") or an experiment file; `port` overrides its port."""
+                    max_iter: int | None = None, name: str | None = None) -> Experiment:
+    """A shipped experiment by name (e.g. "table3") or an experiment file; `port` overrides its
+    port, `name` its name (that of its run folders)."""
+    from ..fileio import read_text
     path = experiment_path(name_or_path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ExperimentFileError(f"{path}: cannot read: {exc.strerror}") from None
-    return experiment_from_text(text, str(path), path.parent, port=port, tol=tol, max_iter=max_iter)
+    text = read_text(path, ExperimentFileError)
+    return experiment_from_text(text, str(path), path.parent, port=port, tol=tol, max_iter=max_iter, name=name)
+
+
+def _run_name(head: dict, source: str, override: str | None) -> str:
+    """The name of the experiment's runs: --name, experiment.name, or the file's name made safe."""
+    import re
+    from ..runner.store import RunFolderError, check_run_name
+    if override is not None:
+        try:
+            return check_run_name(override)
+        except RunFolderError as exc:
+            raise ExperimentFileError(f"--name: {exc}") from None
+    if head["name"] is not None:
+        try:
+            return check_run_name(head["name"])
+        except RunFolderError as exc:
+            raise ExperimentFileError(f"{source}: key 'experiment.name': {exc}") from None
+    stem = re.sub(r"[^A-Za-z0-9._-]+", "-", Path(source).stem).lstrip(".")[:100]
+    return stem or "experiment"
 
 
 def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | None = None,
-                         tol: float | None = None, max_iter: int | None = None) -> Experiment:
+                         tol: float | None = None, max_iter: int | None = None,
+                         name: str | None = None) -> Experiment:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ExperimentFileError(f"{source}: not valid TOML: {exc}") from None
     allowed = {*SECTIONS, "steps"}
-    for name in data:
-        if name not in allowed:
-            raise ExperimentFileError(f"{source}: key '{name}': unknown table (allowed: {', '.join(allowed)})")
-    sec = {name: check_table(data.get(name), keys, name, source) for name, keys in SECTIONS.items()}
+    for table in data:
+        if table not in allowed:
+            raise ExperimentFileError(f"{source}: key '{table}': unknown table (allowed: {', '.join(allowed)})")
+    sec = {table: check_table(data.get(table), keys, table, source) for table, keys in SECTIONS.items()}
     head = sec["experiment"]
+    run_name = _run_name(head, source, name)
     nominal, robot, calibration, true_actuation = _robot(head, base_dir, source)
     numbering = head["numbering"]
     if numbering is not None:
@@ -141,7 +160,7 @@ def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | 
         raise ExperimentFileError(f"{source}: key 'experiment.port': \"none\" (no robot) needs "
                                   f"measure.source = \"mocap\" or \"manual\"")
     return Experiment(
-        name=head["name"] or Path(source).stem, description=head["description"], source=source, text=text,
+        name=run_name, description=head["description"], source=source, text=text,
         base_dir=base_dir, robot_spec=head["robot"], robot=robot, numbering=numbering,
         port=None if port_url == NO_PORT else port_url, calibration=calibration,
         true_actuation=true_actuation,

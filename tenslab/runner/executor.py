@@ -24,6 +24,7 @@ from .compare import error_percent, summary
 from .plan import Msg
 from .predict import Predictor
 from .robot import Reading
+from .store import RunWriteError
 
 
 # Link counters that mean trouble (tenslab.drivers.LinkStats); a change is logged with the step it hit.
@@ -104,6 +105,9 @@ class Executor:
         except RunStopped as exc:
             self.safe_stop(exc.reason)
             raise
+        except RunWriteError as exc:  # disk full: the robot is stopped, the run stays resumable
+            self.safe_stop(str(exc))
+            raise RunStopped("failed", str(exc)) from None
         except Exception as exc:  # a bug or an unforeseen failure: still leave the robot safe
             self.safe_stop(f"internal error during {self._where()}: {type(exc).__name__}: {exc}")
             raise
@@ -122,14 +126,19 @@ class Executor:
 
     def safe_stop(self, reason: str) -> None:
         """Put the robot in its safe state and say so in the journal (never raises)."""
-        if self.robot is None:
-            self.record("stopped", reason=reason, safe_state="no robot connected", **self.position)
-            return
+        done = "no robot connected"
+        if self.robot is not None:
+            done = self._stop_robot()
         try:
-            done = self.robot.safe_state()
+            self.record("stopped", reason=reason, safe_state=done, **self.position)
+        except RunWriteError:
+            pass  # the robot is stopped; a full disk cannot take the record of it (the reason says so)
+
+    def _stop_robot(self) -> str:
+        try:
+            return self.robot.safe_state()
         except Exception as exc:  # noqa: BLE001 (the link may be the very thing that failed)
-            done = f"could not reach the robot to stop it: {exc}"
-        self.record("stopped", reason=reason, safe_state=done, **self.position)
+            return f"could not reach the robot to stop it: {exc}"
 
     def _where(self) -> str:
         p = self.position

@@ -6,15 +6,21 @@
 
 Whatever happens, the run folder is left readable and says how the run ended: the journal
 holds every record, the manifest the status and where it stopped, the report and the
-recording what was done so far.
+recording what was done so far. The finishing writes go in one order (docs/run-folder.md,
+"How a run ends"): the journal's `run_end`, then samples.parquet, report.md and the
+recording, and the manifest's final status last; Ctrl-C and SIGTERM wait for them. A
+process killed among them leaves a journal ending in `run_end`, from which the next open
+finishes them (finish_from_journal).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import platform
 import signal
+import sys
 from pathlib import Path
 
 from .. import __version__
@@ -23,8 +29,9 @@ from ..experiments.loader import Experiment, experiment_from_text
 from .executor import Executor, MemoryJournal, RunStopped, Terminated
 from .plan import plan
 from .predict import Predictor
-from ..fileio import write_atomic
-from .store import COMPLETED, EXPERIMENT, FAILED, INTERRUPTED, REPORT, RUNNING, RunFolder, RunFolderError
+from ..fileio import read_text, write_atomic
+from .store import (COMPLETED, DERIVED, EXPERIMENT, FAILED, INTERRUPTED, RECORDING, REPORT, RUNNING, SAMPLES,
+                    RunFolder, RunFolderError, RunWriteError)
 
 
 @dataclasses.dataclass
@@ -53,25 +60,48 @@ def start(experiment: Experiment, *, runs_dir, solver: dict | None = None, accur
     return _execute(run, experiment, frozenset(), solver, spawn, progress, robot_factory)
 
 
-def resume(spec, *, runs_dir=None, spawn: bool = False, progress=None, robot_factory=None) -> Outcome:
-    """Finish an interrupted or failed run: the steps its journal does not mark done, same settings."""
+def resume(spec, *, runs_dir=None, port: str | None = None, spawn: bool = False, progress=None,
+           robot_factory=None) -> Outcome:
+    """Finish an interrupted or failed run: the steps its journal does not mark done, same settings.
+
+    `port` (e.g. the robot's new device name after replugging) replaces the port of the last
+    attempt; the robot found there must be the one the run started on (firmware serial, robot).
+    """
     run = RunFolder.open(spec, runs_dir)
     if run.status == COMPLETED:
-        raise RunFolderError(f"run {run.path.name} is already completed; nothing to resume")
+        rebuilt = write_missing(run)
+        raise RunFolderError(f"run {run.path.name} is already completed; nothing to resume"
+                             + (f" (rebuilt {', '.join(rebuilt)} from its journal)" if rebuilt else ""))
     run.acquire()
     try:
-        m = run.manifest
-        solver = {k: m["solver"][k] for k in ("tol", "max_iter")}
-        experiment = experiment_from_text((run.path / EXPERIMENT).read_text(), m["experiment"]["file"],
-                                          Path(m["experiment"]["base_dir"]), port=m["experiment"]["port"] or "none",
-                                          **solver)
-        if experiment.robot.edge_names(experiment.numbering) != m["edges"]:
-            raise RunFolderError(f"run {run.path.name}: the robot's edges changed since the run started")
+        experiment = run_experiment(run, port)
         done = frozenset(r["unit"] for r in run.records() if r["kind"] == "unit_done")
     except BaseException:
         run.release()
         raise
+    solver = {k: run.manifest["solver"][k] for k in ("tol", "max_iter")}
     return _execute(run, experiment, done, solver, spawn, progress, robot_factory, resumed=True)
+
+
+def run_experiment(run: RunFolder, port: str | None = None) -> Experiment:
+    """The experiment a run ran, from the run's own copy, on `port` (default: its last attempt's)."""
+    run.need("experiment", "edges", "solver")
+    m = run.manifest
+    try:
+        exp = m["experiment"]
+        solver = {k: m["solver"][k] for k in ("tol", "max_iter")}
+        source, base_dir = exp["file"], Path(exp["base_dir"])
+        attempts = [a for a in m.get("attempts") or [] if "port" in a]
+        port = port or (attempts[-1]["port"] if attempts else exp["port"]) or "none"
+    except (KeyError, TypeError) as exc:
+        raise RunFolderError(f"{run.path / 'manifest.json'}: key {exc} is missing: damaged run folder") from None
+    path = run.path / EXPERIMENT
+    if not path.exists():
+        raise RunFolderError(f"{path}: missing (the run's copy of its experiment): damaged run folder")
+    experiment = experiment_from_text(read_text(path, RunFolderError), source, base_dir, port=port, **solver)
+    if experiment.robot.edge_names(experiment.numbering) != m["edges"]:
+        raise RunFolderError(f"run {run.path.name}: the robot's edges changed since the run started")
+    return experiment
 
 
 def _manifest(experiment: Experiment, solver: dict, accuracy) -> dict:
@@ -100,6 +130,7 @@ def _execute(run: RunFolder, experiment, done, solver, spawn, progress, robot_fa
     robot = None
     status, reason = FAILED, "the run did not start"
     restore = _on_sigterm()
+    finishing = contextlib.ExitStack()
     try:
         run.open_journal()
         board = Dashboard(run.path / "recording.rrd", experiment.robot, experiment.numbering, experiment.scene,
@@ -130,14 +161,40 @@ def _execute(run: RunFolder, experiment, done, solver, spawn, progress, robot_fa
             status, reason = FAILED, f"internal error: {type(exc).__name__}: {exc}"
             raise
         finally:
-            executor.record("run_end", status=status, reason=reason)
+            finishing.enter_context(_signals_wait())
+            try:
+                executor.record("run_end", status=status, reason=reason)
+            except RunWriteError:
+                pass  # the reason already says the run folder cannot be written; the manifest may still be
+    except RunWriteError as exc:  # before the executor ran: the journal or manifest cannot be written
+        status, reason = FAILED, str(exc)
     finally:
-        report = _finish(run, status, reason, robot)
-        if board is not None:
-            board.close(report)
-        run.release()
-        restore()
+        with finishing:
+            report, status, reason = _finish(run, status, reason, robot, board)
+            run.release()
+            restore()
     return Outcome(run, status, reason, report)
+
+
+@contextlib.contextmanager
+def _signals_wait():
+    """Ctrl-C and SIGTERM wait until the finishing writes are done (they take milliseconds):
+    a run is never left half-written by an impatient second Ctrl-C."""
+    caught = []
+    previous = {}
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        try:
+            previous[signum] = signal.signal(signum, lambda n, frame: caught.append(n))
+        except ValueError:  # not the main thread: nothing to defer
+            pass
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+        if caught:
+            print(f"tenslab: {signal.Signals(caught[0]).name} came while the run's files were written; "
+                  f"they were finished first", file=sys.stderr, flush=True)
 
 
 def _connect(experiment, factory, executor, run, resumed):
@@ -148,6 +205,8 @@ def _connect(experiment, factory, executor, run, resumed):
         raise RunStopped(FAILED, f"cannot reach the robot on {experiment.port}: {exc}") from exc
     except OSError as exc:
         raise RunStopped(FAILED, f"cannot open {experiment.port}: {exc}") from exc
+    if resumed:
+        _same_robot(run, robot, experiment.port)
     executor.attach(robot)
     run.write_manifest(firmware=robot.info)
     robot.prepare(resumed)  # an interrupted attempt left its emergency stop latched
@@ -168,8 +227,22 @@ def _preflight(experiment, robot, done) -> None:
                                              f"{what}: {exc}; nothing was commanded") from exc
 
 
-def _finish(run: RunFolder, status, reason, robot) -> str:
-    """Close the robot, then write the manifest, samples.parquet and report.md, whatever happened."""
+def _same_robot(run: RunFolder, robot, port) -> None:
+    """A resumed run goes on only on the robot it started on (a replugged robot may change port)."""
+    before = run.manifest.get("firmware") or {}
+    now = robot.info
+    for key in ("robot", "serial"):
+        if before.get(key) is not None and now.get(key) != before.get(key):
+            robot.close()
+            raise RunStopped(FAILED, f"the robot on {port} has firmware {key} {now.get(key)!r}, the run started on "
+                                     f"{before.get(key)!r}: not the same robot; nothing was commanded")
+
+
+def _finish(run: RunFolder, status, reason, robot, board=None) -> tuple[str, str, str | None]:
+    """Close the robot, then the derived files, and the manifest's final status last, whatever happened.
+
+    A derived file that cannot be written (disk full) leaves the manifest as it was: the next
+    open finishes the writes from the journal. Returns (report, status, reason)."""
     from .report import build_report
     link = None
     if robot is not None:
@@ -180,11 +253,86 @@ def _finish(run: RunFolder, status, reason, robot) -> str:
                 robot.close()
             except Exception:  # noqa: BLE001 (a dead link may not close cleanly; the run is over anyway)
                 pass
-    run.finish(status, reason, link=link)
-    run.compact()
-    report = build_report(run.manifest, run.records())
-    write_atomic(run.path / REPORT, report)
-    return report
+    run.conclude(status, reason, link=link)
+    records = _readable(run)
+    report = build_report(run.manifest, records)
+    problems = write_derived(run, records, report, only=DERIVED if board is not None else (SAMPLES, REPORT),
+                             board=board)
+    if problems:
+        reason = "; ".join(dict.fromkeys([reason] if reason else []) | dict.fromkeys(problems.values()))
+        _warn(f"{', '.join(problems)} not written ({'; '.join(dict.fromkeys(problems.values()))}); "
+              f"`tenslab report {run.path}` writes them from the journal once it can")
+        return report, status, reason
+    try:
+        run.write_manifest()
+    except RunWriteError as exc:
+        _warn(f"{exc}; the run folder says \"running\" until it is opened again (`tenslab runs`)")
+        reason = f"{reason}; {exc}" if reason else str(exc)
+    return report, status, reason
+
+
+def _readable(run: RunFolder) -> list[dict]:
+    try:
+        return run.records()
+    except RunFolderError as exc:
+        _warn(str(exc))
+        return []
+
+
+def write_derived(run: RunFolder, records: list[dict], report: str, only=DERIVED, board=None) -> dict:
+    """samples.parquet, report.md and the recording, from the journal, each atomic; in that order.
+
+    `board`: the live recording (closed with the report) instead of one rebuilt from the journal.
+    Returns {file: why} of those that could not be written."""
+    problems = {}
+    writers = {SAMPLES: lambda: run.compact(records), REPORT: lambda: write_atomic(run.path / REPORT, report),
+               RECORDING: (lambda: board.close(report)) if board is not None else lambda: _rebuild_recording(run, report)}
+    for name in (n for n in DERIVED if n in only):
+        try:
+            writers[name]()
+        except OSError as exc:
+            from .store import disk_message
+            problems[name] = disk_message(run.path / name, exc)
+    return problems
+
+
+def _rebuild_recording(run: RunFolder, report: str) -> None:
+    from .dashboard import rebuild
+    exp = run_experiment(run, "none" if run.manifest["experiment"].get("port") is None else None)
+    rebuild(run, exp.robot, exp.numbering, exp.scene, report)
+
+
+def finish_from_journal(run: RunFolder, run_end: dict) -> None:
+    """A run whose process died during the finishing writes (the journal ends with `run_end`,
+    the manifest still says running): write them now, the manifest last. Needs the lock."""
+    from .report import build_report
+    run.conclude(run_end["status"], run_end.get("reason"), stopped=run_end.get("time"))
+    records = run.records()
+    report = build_report(run.manifest, records)
+    problems = write_derived(run, records, report)
+    if problems:
+        raise RunFolderError(f"{run.path}: its finishing writes cannot be done: {'; '.join(problems.values())}")
+    run.write_manifest()
+
+
+def write_missing(run: RunFolder) -> list[str]:
+    """Rebuild whichever derived file of a finished run is missing (deleted, or never written)."""
+    from .report import build_report
+    missing = [name for name in DERIVED if not (run.path / name).exists()]
+    if not missing or run.status == RUNNING or not run.try_acquire():
+        return []
+    try:
+        records = run.records()
+        problems = write_derived(run, records, build_report(run.manifest, records), only=missing)
+    finally:
+        run.release()
+    if problems:
+        raise RunFolderError(f"{run.path}: cannot rebuild {', '.join(problems)}: {'; '.join(problems.values())}")
+    return missing
+
+
+def _warn(text: str) -> None:
+    print(f"tenslab: {text}", file=sys.stderr, flush=True)
 
 
 def _last_stop(run: RunFolder) -> str | None:

@@ -10,7 +10,12 @@
 
 While a run is written its process holds an exclusive lock on the folder. A folder whose
 manifest says "running" but whose lock is free belongs to a process that died (SIGKILL,
-power loss): opening it marks it "interrupted" where it stopped, so it can be resumed.
+power loss): opening it marks it "interrupted" where it stopped, so it can be resumed; or,
+if the journal already ends with `run_end` (the process died during the finishing writes),
+finishes those writes from the journal and gives the run the status `run_end` says.
+
+A folder that cannot be read as a run (not UTF-8, a corrupt journal line, keys missing) is
+a `RunFolderError` naming the file and what is wrong; `list_runs` lists it as damaged.
 """
 
 from __future__ import annotations
@@ -20,19 +25,20 @@ import json
 import math
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import TenslabError
-from ..fileio import FILE_MODE, fsync_dir, write_atomic
+from ..fileio import fsync_dir, write_atomic
 
 FORMAT, FORMAT_VERSION = "tenslab-run", 1
 MANIFEST, JOURNAL, SAMPLES = "manifest.json", "journal.jsonl", "samples.parquet"
 REPORT, RECORDING, EXPERIMENT = "report.md", "recording.rrd", "experiment.toml"
 LOCK = ".lock"
 RUNNING, COMPLETED, INTERRUPTED, FAILED = "running", "completed", "interrupted", "failed"
+DAMAGED = "damaged"  # listed by list_runs: a folder that cannot be read as a run (the reason says why)
+DERIVED = (SAMPLES, REPORT, RECORDING)  # rebuilt from the journal; written before the manifest says how the run ended
 PER_EDGE = ("commanded_m", "actuator_m", "predicted_m", "measured_m", "error_percent", "tension_N",
             "predicted_tension_N")
 SAMPLE_FIELDS = ("seq", "attempt", "t", "elapsed_s", "unit", "step", "repeat", "sub", "part", "stage", "phase",
@@ -41,7 +47,19 @@ TRACE = "TENSLAB_TRACE"  # set to 1: every durable journal append is echoed to s
 
 
 class RunFolderError(TenslabError):
-    """A run folder is missing, not a run folder, or busy."""
+    """A run folder is missing, not a run folder, damaged, or busy."""
+
+
+class RunWriteError(RunFolderError):
+    """The run folder cannot be written (disk full, read-only): the run stops safely, saying so."""
+
+
+def disk_message(path, exc: OSError) -> str:
+    """One line for a file that cannot be written: "disk full" said as such (ENOSPC, EDQUOT)."""
+    import errno
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return f"disk full: cannot write {path}"
+    return f"cannot write {path}: {exc.strerror or exc}"
 
 
 def default_runs_dir() -> Path:
@@ -88,22 +106,26 @@ class RunFolder:
     @classmethod
     def create(cls, runs_dir: Path, name: str, manifest: dict, experiment_text: str) -> "RunFolder":
         runs_dir = Path(runs_dir)
-        runs_dir.mkdir(parents=True, exist_ok=True)
-        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-        for n in range(1, 1000):
-            path = runs_dir / (f"{stamp}-{name}" + (f"-{n}" if n > 1 else ""))
-            try:
-                path.mkdir()
-                break
-            except FileExistsError:
-                continue
-        else:
-            raise RunFolderError(f"{runs_dir}: cannot make a new run folder for {name!r}")
-        fsync_dir(runs_dir)
-        run = cls(path, {"format": FORMAT, "format_version": FORMAT_VERSION, "id": path.name, **manifest})
-        run.acquire()
-        write_atomic(path / EXPERIMENT, experiment_text)
-        run.write_manifest()
+        check_run_name(name)
+        try:
+            runs_dir.mkdir(parents=True, exist_ok=True)
+            stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+            for n in range(1, 1000):
+                path = runs_dir / (f"{stamp}-{name}" + (f"-{n}" if n > 1 else ""))
+                try:
+                    path.mkdir()
+                    break
+                except FileExistsError:
+                    continue
+            else:
+                raise RunFolderError(f"{runs_dir}: cannot make a new run folder for {name!r}")
+            fsync_dir(runs_dir)
+            run = cls(path, {"format": FORMAT, "format_version": FORMAT_VERSION, "id": path.name, **manifest})
+            run.acquire()
+            write_atomic(path / EXPERIMENT, experiment_text)
+            run.write_manifest()
+        except OSError as exc:
+            raise RunFolderError(f"runs folder {runs_dir}: {disk_message(exc.filename or runs_dir, exc)}") from None
         return run
 
     @classmethod
@@ -113,26 +135,44 @@ class RunFolder:
         if not (path / MANIFEST).exists() and runs_dir is not None and (Path(runs_dir) / str(spec)).exists():
             path = Path(runs_dir) / str(spec)
         try:
-            manifest = json.loads((path / MANIFEST).read_text())
-        except FileNotFoundError:
+            manifest = json.loads((path / MANIFEST).read_text(encoding="utf-8"))
+        except (FileNotFoundError, NotADirectoryError):
             raise RunFolderError(f"{spec}: not a run folder (no {MANIFEST}"
                                  + (f"; runs are in {runs_dir}" if runs_dir else "") + ")") from None
+        except UnicodeDecodeError as exc:
+            raise RunFolderError(f"{path / MANIFEST}: not UTF-8 text (byte {exc.start}): damaged") from None
         except json.JSONDecodeError as exc:
             raise RunFolderError(f"{path / MANIFEST}: not valid JSON: {exc}") from None
-        if manifest.get("format") != FORMAT:
+        except OSError as exc:
+            raise RunFolderError(f"{path / MANIFEST}: cannot read: {exc.strerror or exc}") from None
+        if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
             raise RunFolderError(f"{path / MANIFEST}: not a tenslab run manifest")
         run = cls(path, manifest)
         run.reconcile()
         return run
 
+    def need(self, *keys: str) -> None:
+        """RunFolderError naming the first of `keys` the manifest lacks (a damaged or hand-edited file)."""
+        for key in keys:
+            if key not in self.manifest:
+                raise RunFolderError(f"{self.path / MANIFEST}: key '{key}' is missing: damaged run folder")
+
     def reconcile(self) -> None:
         """A run left "running" by a process that is gone becomes "interrupted" (where it stopped)."""
         if self.manifest.get("status") != RUNNING or self._lock_fd is not None:
             return
-        if not self.try_acquire():
-            return  # its process is alive and writing
+        try:
+            if not self.try_acquire():
+                return  # its process is alive and writing
+        except OSError as exc:  # e.g. a read-only mount: the lock cannot even be opened
+            raise RunFolderError(f"{self.path}: left \"running\" and cannot be checked: cannot open its lock "
+                                 f"{LOCK}: {exc.strerror or exc}") from None
         try:
             last = self.records()[-1:] or [{}]
+            if last[0].get("kind") == "run_end":  # died during the finishing writes: finish them
+                from .session import finish_from_journal
+                finish_from_journal(self, last[0])
+                return
             self.manifest["status"] = INTERRUPTED
             self.manifest["reason"] = ("the run's process ended without closing the run (killed or crashed); "
                                        "every record up to the last one in the journal was kept")
@@ -155,7 +195,16 @@ class RunFolder:
         os.ftruncate(fd, 0)
         os.write(fd, f"{os.getpid()}\n".encode())
         self._lock_fd = fd
+        self._remove_temporaries()
         return True
+
+    def _remove_temporaries(self) -> None:
+        """Temporary files of atomic writes a killed process left behind (only the lock holder may)."""
+        for tmp in self.path.glob(".*.tmp"):
+            try:
+                tmp.unlink()
+            except OSError:
+                pass
 
     def acquire(self) -> None:
         if not self.try_acquire():
@@ -173,7 +222,10 @@ class RunFolder:
     # -- manifest ------------------------------------------------------------------------
     def write_manifest(self, **changes) -> None:
         self.manifest.update(jsonable(changes))
-        write_atomic(self.path / MANIFEST, json.dumps(self.manifest, indent=1) + "\n")
+        try:
+            write_atomic(self.path / MANIFEST, json.dumps(self.manifest, indent=1) + "\n")
+        except OSError as exc:
+            raise RunWriteError(disk_message(self.path / MANIFEST, exc)) from None
 
     @property
     def status(self) -> str:
@@ -186,8 +238,14 @@ class RunFolder:
         return len(attempts)
 
     def finish(self, status: str, reason: str | None = None, **changes) -> None:
+        self.conclude(status, reason, **changes)
+        self.write_manifest()
+
+    def conclude(self, status: str, reason: str | None = None, stopped: str | None = None, **changes) -> None:
+        """How the run ended, in memory only: the manifest is written after the derived files."""
         self._close_attempt(status, reason)
-        self.write_manifest(status=status, reason=reason, stopped=now_iso(), **changes)
+        self.manifest.update(jsonable({"status": status, "reason": reason, "stopped": stopped or now_iso(),
+                                       **changes}))
 
     def _close_attempt(self, status, reason) -> None:
         attempts = self.manifest.get("attempts") or []
@@ -201,18 +259,29 @@ class RunFolder:
         torn = _truncate_torn_line(path)
         records = self.records()
         self._seq = records[-1]["seq"] if records else 0
-        self._journal = open(path, "a", encoding="utf-8")
+        self._journal = open(path, "ab", buffering=0)  # each record one os.write, so a failed one can be undone
         if torn:
             self.append("journal_repaired", bytes_dropped=torn,
                         text=f"dropped a torn last line of {torn} bytes left by a crash")
 
     def append(self, kind: str, **fields) -> dict:
         """Write one record and make it durable (flush + fsync) before returning it."""
+        record = {"seq": self._seq + 1, "kind": kind, "time": now_iso(), **jsonable(fields)}
+        line = (json.dumps(record, allow_nan=False, separators=(",", ":")) + "\n").encode()
+        fd = self._journal.fileno()
+        size = os.fstat(fd).st_size
+        try:
+            view = memoryview(line)
+            while view:
+                view = view[os.write(fd, view):]
+            os.fsync(fd)
+        except OSError as exc:  # disk full: cut what part of the line got written, so the journal stays whole
+            try:
+                os.ftruncate(fd, size)
+            except OSError:
+                pass
+            raise RunWriteError(disk_message(self.path / JOURNAL, exc)) from None
         self._seq += 1
-        record = {"seq": self._seq, "kind": kind, "time": now_iso(), **jsonable(fields)}
-        self._journal.write(json.dumps(record, allow_nan=False, separators=(",", ":")) + "\n")
-        self._journal.flush()
-        os.fsync(self._journal.fileno())
         if os.environ.get(TRACE):
             print(f"tenslab-trace: journal seq={self._seq} kind={kind}", file=sys.stderr, flush=True)
         return record
@@ -223,33 +292,38 @@ class RunFolder:
         if not path.exists():
             return []
         out = []
-        with open(path, encoding="utf-8") as f:
-            for line in f:
-                if not line.endswith("\n"):
-                    break  # torn by a crash mid-write: never acknowledged, so nothing was lost
-                out.append(json.loads(line))
+        try:
+            with open(path, "rb") as f:
+                for number, raw in enumerate(f, start=1):
+                    if not raw.endswith(b"\n"):
+                        break  # torn by a crash mid-write: never acknowledged, so nothing was lost
+                    out.append(_record(raw, path, number))
+        except OSError as exc:
+            raise RunFolderError(f"{path}: cannot read: {exc.strerror or exc}") from None
         return out
 
     # -- samples -------------------------------------------------------------------------
-    def samples(self):
+    def samples(self, records: list[dict] | None = None):
         """The samples as a pandas DataFrame, one row per edge per sample (from the journal)."""
-        return samples_frame(self.records(), self.manifest["edges"])
+        self.need("edges")
+        return samples_frame(self.records() if records is None else records, self.manifest["edges"])
 
-    def compact(self) -> Path:
+    def compact(self, records: list[dict] | None = None) -> Path:
         """Write samples.parquet from the journal (atomically); the journal stays as the record."""
-        frame = self.samples()
-        fd, tmp = tempfile.mkstemp(dir=self.path, prefix=f".{SAMPLES}.", suffix=".tmp")
-        os.fchmod(fd, FILE_MODE)
-        os.close(fd)
-        try:
-            frame.to_parquet(tmp, index=False)
-            with open(tmp, "rb") as f:
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path / SAMPLES)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return self.path / SAMPLES
+        return write_atomic(self.path / SAMPLES, self.samples(records).to_parquet(index=False))
+
+
+def _record(raw: bytes, path: Path, number: int) -> dict:
+    """One complete journal line; a damaged one is a RunFolderError naming the file and line."""
+    try:
+        record = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise RunFolderError(f"{path}: line {number} is not UTF-8 text: damaged journal") from None
+    except json.JSONDecodeError as exc:
+        raise RunFolderError(f"{path}: line {number} is not valid JSON ({exc.msg}): damaged journal") from None
+    if not isinstance(record, dict) or "kind" not in record or "seq" not in record:
+        raise RunFolderError(f"{path}: line {number} is not a journal record (no seq or kind): damaged journal")
+    return record
 
 
 def samples_frame(records: list[dict], edges: list[str]):
@@ -284,8 +358,19 @@ def _truncate_torn_line(path: Path) -> int:
         return len(data) - keep
 
 
-def list_runs(runs_dir: Path) -> list[RunFolder]:
-    """Every run folder in `runs_dir`, oldest first (dead "running" runs are marked interrupted)."""
+class DamagedRun:
+    """A folder with a manifest that cannot be read as a run: listed with the reason, never opened."""
+
+    status = DAMAGED
+
+    def __init__(self, path: Path, reason: str):
+        self.path, self.reason = Path(path), reason
+        self.manifest: dict = {}
+
+
+def list_runs(runs_dir: Path) -> list[RunFolder | DamagedRun]:
+    """Every run folder in `runs_dir`, oldest first (dead "running" runs are marked interrupted);
+    a damaged one is a DamagedRun with the reason, and the rest are still listed."""
     runs_dir = Path(runs_dir)
     if not runs_dir.is_dir():
         return []
@@ -293,7 +378,21 @@ def list_runs(runs_dir: Path) -> list[RunFolder]:
     for path in sorted(runs_dir.iterdir()):
         if (path / MANIFEST).exists():
             try:
-                out.append(RunFolder.open(path))
-            except RunFolderError:
-                continue
+                run = RunFolder.open(path)
+                run.need("experiment")
+                out.append(run)
+            except RunFolderError as exc:
+                out.append(DamagedRun(path, str(exc)))
     return out
+
+
+RUN_NAME_CHARS = "letters, digits, '-', '_' and '.' (not first), at most 100 characters"
+
+
+def check_run_name(name: str) -> str:
+    """A run's name becomes part of its folder's name: nothing that could leave the runs folder."""
+    import re
+    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_-][A-Za-z0-9._-]{0,99}", name):
+        raise RunFolderError(f"run name {name!r} is not allowed: use {RUN_NAME_CHARS} "
+                             f"(e.g. \"table3-bench-2\")")
+    return name
