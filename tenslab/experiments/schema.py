@@ -54,8 +54,10 @@ SECTIONS: dict[str, tuple[Key, ...]] = {
         Key("ramp_speed_m_per_s", "float", 0.05, "actuator speed while moving to a new length", positive=True),
     ),
     "settle": (
-        Key("tolerance_m", "float", 0.0005, "settled when every edge length varies less than this ...",
-            positive=True),
+        # 5 x the simulated sensors' 1 mm rms noise: a still robot's window (7 readings of 24 edges
+        # at the default hold and poll) spreads less than this in 84 % of polls, 0.5 mm in none
+        Key("tolerance_m", "float", 0.005, "settled when every edge length varies less than this (default: 5 "
+                                           "times the simulated sensors' 1 mm noise) ...", positive=True),
         Key("hold_s", "float", 0.3, "... for this long", minimum=0.0),
         Key("timeout_s", "float", 10.0, "give up waiting after this long", positive=True),
         Key("poll_s", "float", 0.05, "time between two readings of the sensors", positive=True),

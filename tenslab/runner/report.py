@@ -160,14 +160,24 @@ def _header(m: dict, records: list[dict]) -> list[str]:
     n_samples = sum(r["kind"] == "sample" for r in records)
     faults = [r for r in records if r["kind"] == "fault"]
     recovered = sum(r["kind"] == "link" for r in records)
-    lines.append(f"- {n_samples} samples, {len(faults)} faults, {recovered} link troubles recovered by the link")
+    if status == "dry run":
+        lines.append("- dry run: the solver's predictions" + (" and the file's measurements" if n_samples else "")
+                     + "; no robot was connected")
+    else:
+        lines.append(f"- {n_samples} samples, {len(faults)} faults, {recovered} link troubles recovered by the link")
     link = {k: v for k, v in (m.get("link") or {}).items() if k in LINK_TROUBLE and v}
     if link:
         lines.append("- link (last attempt): " + ", ".join(f"{k} {v}" for k, v in link.items()))
     for f in faults[-10:]:
         lines.append(f"  - fault at step {f['unit']} stage {f['stage']} ({f['action']}): {f['error']}: "
                      f"{f['message']} -> {f['outcome']}")
-    for r in records:
-        if r["kind"] == "stopped":
-            lines.append(f"- stopped: {r['reason']}; robot: {r['safe_state']}")
+    attempt = 1
+    for r in records:  # a stop of an earlier attempt is history: a later attempt resumed from it
+        if r["kind"] == "run_start":
+            attempt = r.get("attempt", attempt)
+        elif r["kind"] == "stopped":
+            if attempt < len(m.get("attempts") or [attempt]):
+                lines.append(f"- attempt {attempt} stopped: {r['reason']}; a later attempt resumed the run")
+            else:
+                lines.append(f"- stopped: {r['reason']}; robot: {r['safe_state']}")
     return lines

@@ -31,7 +31,7 @@ from .plan import plan
 from .predict import Predictor
 from ..fileio import read_text, write_atomic
 from .store import (COMPLETED, DERIVED, EXPERIMENT, FAILED, INTERRUPTED, RECORDING, REPORT, RUNNING, SAMPLES,
-                    RunFolder, RunFolderError, RunWriteError)
+                    RunFolder, RunFolderError, RunWriteError, disk_message, trace)
 
 
 @dataclasses.dataclass
@@ -259,12 +259,13 @@ def _finish(run: RunFolder, status, reason, robot, board=None) -> tuple[str, str
     problems = write_derived(run, records, report, only=DERIVED if board is not None else (SAMPLES, REPORT),
                              board=board)
     if problems:
-        reason = "; ".join(dict.fromkeys([reason] if reason else []) | dict.fromkeys(problems.values()))
-        _warn(f"{', '.join(problems)} not written ({'; '.join(dict.fromkeys(problems.values()))}); "
-              f"`tenslab report {run.path}` writes them from the journal once it can")
-        return report, status, reason
+        first = next(iter(problems.values()))
+        _warn(f"{', '.join(problems)} not written ({first}); `tenslab report {run.path}` writes "
+              f"{'them' if len(problems) > 1 else 'it'} from the journal once it can")
+        return report, status, reason or first
     try:
         run.write_manifest()
+        trace(f"wrote manifest.json status={status}")
     except RunWriteError as exc:
         _warn(f"{exc}; the run folder says \"running\" until it is opened again (`tenslab runs`)")
         reason = f"{reason}; {exc}" if reason else str(exc)
@@ -290,8 +291,8 @@ def write_derived(run: RunFolder, records: list[dict], report: str, only=DERIVED
     for name in (n for n in DERIVED if n in only):
         try:
             writers[name]()
+            trace(f"wrote {name}")
         except OSError as exc:
-            from .store import disk_message
             problems[name] = disk_message(run.path / name, exc)
     return problems
 

@@ -62,6 +62,12 @@ def disk_message(path, exc: OSError) -> str:
     return f"cannot write {path}: {exc.strerror or exc}"
 
 
+def trace(text: str) -> None:
+    """With $TENSLAB_TRACE set, say on stderr what was made durable (tests time their kills by it)."""
+    if os.environ.get(TRACE):
+        print(f"tenslab-trace: {text}", file=sys.stderr, flush=True)
+
+
 def default_runs_dir() -> Path:
     return Path(os.environ.get("TENSLAB_RUNS", "runs"))
 
@@ -282,8 +288,7 @@ class RunFolder:
                 pass
             raise RunWriteError(disk_message(self.path / JOURNAL, exc)) from None
         self._seq += 1
-        if os.environ.get(TRACE):
-            print(f"tenslab-trace: journal seq={self._seq} kind={kind}", file=sys.stderr, flush=True)
+        trace(f"journal seq={self._seq} kind={kind}")
         return record
 
     def records(self) -> list[dict]:
@@ -379,7 +384,8 @@ def list_runs(runs_dir: Path) -> list[RunFolder | DamagedRun]:
         if (path / MANIFEST).exists():
             try:
                 run = RunFolder.open(path)
-                run.need("experiment")
+                run.need("experiment", "edges")  # what the listing, report and resume cannot do without
+                run.records()  # every complete line a record: a damaged journal is said here, not at resume
                 out.append(run)
             except RunFolderError as exc:
                 out.append(DamagedRun(path, str(exc)))
