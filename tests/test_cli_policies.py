@@ -108,3 +108,16 @@ def test_bad_file_is_one_clear_line(tmp_path):
     path.write_text('[policy]\nrobot = "six-rod"\n[actuation]\nlengths_m = {"1-5" = 0.5}\n')
     result = invoke("policy", "check", path)
     assert result.exit_code != 0 and "outside the robot's range" in result.output
+
+
+@pytest.mark.parametrize("axis", ["2 9", "9 2"])
+def test_policy_map_keeps_the_axis_as_asked(axis):
+    """An axis is an edge: `--axis "9 2"` is reported as [9, 2] even where the symmetry found maps the
+    policy's own axis onto it reversed."""
+    result = CliRunner().invoke(main, ["policy", "map", "table2-mgmc-co", "--base", "2 7 9", "--axis", axis])
+    assert result.exit_code == 0, result.output
+    asked = [int(v) for v in axis.split()]
+    assert f"axis {asked}" in result.output.splitlines()[1]
+    shown = json.loads(CliRunner().invoke(main, ["policy", "map", "table2-mgmc-co", "--base", "2 7 9", "--axis", axis,
+                                                 "--json"]).output)
+    assert shown["heuristic"]["axis"] == asked

@@ -108,7 +108,9 @@ def map_policy(policy: Policy, new_base, new_axis, name: str | None = None) -> P
     if policy.base is None or policy.axis is None:
         raise TenslabError(f"policy {policy.name}: needs a base and an axis to be mapped")
     g = find_symmetry(policy.robot, policy.base, policy.axis, new_base, new_axis)
-    return apply_symmetry(policy, g, name)
+    mapped = apply_symmetry(policy, g, name)
+    # the symmetry may take the axis onto the asked edge reversed: an axis is an edge, kept as asked
+    return dataclasses.replace(mapped, axis=tuple(int(v) for v in new_axis))
 
 
 def apply_symmetry(policy: Policy, g, name: str | None = None) -> Policy:
