@@ -244,10 +244,15 @@ def test_a_full_disk_during_a_run_stops_the_robot_says_so_and_the_run_resumes(tm
                 assert " damaged " in listed.output and "disk full" in listed.output
             _remount(small, "size=8m")  # space again: the run is resumed where it stopped
             assert RunFolder.open(folder).status in ("failed", "interrupted")
+            cleared = CliRunner().invoke(main, ["estop", "--port", server.url, "--clear"])  # a person clears it
+            assert cleared.exit_code == 0, cleared.output
             resumed = CliRunner().invoke(main, ["run", "--resume", str(folder), "-q"])
             assert resumed.exit_code == 0, resumed.output
             _files_complete(folder)
-            assert "ESTOP" not in sim.firmware.latches
+            attempts = json.loads((folder / "manifest.json").read_text())["attempts"]
+            assert attempts[-1]["status"] == "completed"
+            if journal[-1]["kind"] == "run_end":  # the first attempt's end was recorded: its reason is kept
+                assert attempts[0]["reason"].startswith("disk full")
     finally:
         server.stop()
 
@@ -281,7 +286,12 @@ def test_resume_on_a_new_port_checks_that_it_is_the_same_robot(tmp_path):
 
 
 def test_a_failed_run_on_a_port_that_does_not_exist_resumes_on_another(tmp_path):
-    folder = _failed_run(tmp_path)
+    exp = write_experiment(tmp_path, experiment_text(sim_url()))
+    runs = tmp_path / "runs"
+    failed = CliRunner().invoke(main, ["run", str(exp), "--port", "/dev/ttyNOPE-tenslab", "--runs-dir", str(runs)])
+    assert failed.exit_code == 1 and "Traceback" not in failed.output
+    (folder,) = runs.iterdir()
+    assert f"resume it with: tenslab run --resume {folder} --port URL" in failed.stderr
     done = CliRunner().invoke(main, ["run", "--resume", str(folder), "--port", sim_url(), "-q"])
     assert done.exit_code == 0, done.output
     _files_complete(folder)

@@ -87,7 +87,9 @@ def _conclude(outcome):
     if outcome.status == COMPLETED:
         return
     click.echo(f"run {outcome.status}: {outcome.reason}", err=True)
-    click.echo(f"resume it with: tenslab run --resume {outcome.run.path}", err=True)
+    elsewhere = outcome.reason and outcome.reason.startswith(("cannot reach the robot", "cannot open"))
+    click.echo(f"resume it with: tenslab run --resume {outcome.run.path}"
+               + (" --port URL  (the robot's port now)" if elsewhere else ""), err=True)
     raise SystemExit(130 if outcome.status == INTERRUPTED else 1)
 
 

@@ -155,6 +155,10 @@ def _execute(run: RunFolder, experiment, done, solver, spawn, progress, robot_fa
             reason = _last_stop(run) or ("SIGTERM" if isinstance(exc, Terminated) else "Ctrl-C")
         except RunStopped as exc:
             status, reason = exc.status, exc.reason
+        except RunWriteError as exc:  # disk full before the plan ran (e.g. the manifest's firmware): stop anyway
+            status, reason = FAILED, str(exc)
+            executor.safe_stop(reason)
+            robot = executor.robot  # connected, though _connect did not return it: closed below
         except TenslabError as exc:
             status, reason = FAILED, str(exc)
         except Exception as exc:
