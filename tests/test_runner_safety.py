@@ -265,16 +265,17 @@ class _StopAtFirstDeformation:
 
 
 def test_resume_on_a_new_port_checks_that_it_is_the_same_robot(tmp_path):
-    exp = load_experiment(write_experiment(tmp_path, experiment_text(sim_url())))  # seed 1
+    url = lambda: sim_url(watchdog=5)  # noqa: E731 (a loaded machine must not trip the watchdog here)
+    exp = load_experiment(write_experiment(tmp_path, experiment_text(url())))  # seed 1
     first = session.start(exp, runs_dir=tmp_path / "runs", progress=_StopAtFirstDeformation())
-    assert first.status == "interrupted"
+    assert first.status == "interrupted", first.reason
     folder = str(first.run.path)
-    other = sim_url().replace("seed=1", "seed=2")  # another robot: serial SIM-six-rod-0002
+    other = url().replace("seed=1", "seed=2")  # another robot: serial SIM-six-rod-0002
     refused = CliRunner().invoke(main, ["run", "--resume", folder, "--port", other, "-q"])
     assert refused.exit_code == 1
     assert "serial 'SIM-six-rod-0002'" in refused.output and "'SIM-six-rod-0001'" in refused.output
     assert "nothing was commanded" in refused.output
-    same = sim_url()  # the same robot (seed 1) under another port name, as after replugging
+    same = url()  # the same robot (seed 1) under another port name, as after replugging
     done = CliRunner().invoke(main, ["run", "--resume", folder, "--port", same, "-q"])
     assert done.exit_code == 0, done.output
     attempts = json.loads((first.run.path / "manifest.json").read_text())["attempts"]
