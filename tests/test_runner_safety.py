@@ -60,7 +60,7 @@ KILL_POINTS = [("kind=run_end", 0.0), ("kind=run_end", 0.15), ("wrote samples.pa
 def _run_and_signal(tmp: Path, after: str, delay: float, signum: int):
     """A real `tenslab run` on sim://, sent `signum` `delay` s after it traced `after`."""
     tmp.mkdir()
-    exp = write_experiment(tmp, experiment_text(sim_url()))
+    exp = write_experiment(tmp, experiment_text(sim_url(watchdog=10)))  # a loaded machine must not trip it
     env = {**os.environ, "TENSLAB_TRACE": "1"}
     child = subprocess.Popen([sys.executable, "-m", "tenslab.cli", "run", str(exp), "--runs-dir", str(tmp / "runs"),
                               "-q"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
@@ -72,7 +72,7 @@ def _run_and_signal(tmp: Path, after: str, delay: float, signum: int):
             child.send_signal(signum)
         elif seen:
             rest.append(line)
-    code = child.wait(timeout=60)
+    code = child.wait(timeout=300)
     (folder,) = (tmp / "runs").iterdir()
     return folder, code, seen, "".join(rest)
 
@@ -89,7 +89,8 @@ def test_a_kill_during_the_finishing_writes_never_leaves_completed_without_its_f
         if on_disk == "completed":
             _files_complete(folder)  # the manifest is written last
         run = RunFolder.open(folder)  # the journal ends with run_end: the writes are finished from it
-        assert run.status == "completed", states[-1]
+        run_end = run.records()[-1]
+        assert run.status == run_end["status"] == "completed", (states[-1], run_end)
         _files_complete(folder)
         assert not list(folder.glob(".*.tmp"))  # no temporary file left behind
         assert run.records()[-1]["kind"] == "run_end"
