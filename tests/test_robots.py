@@ -123,6 +123,8 @@ def test_a_lab_can_define_its_own_robot(tmp_path):
     ("[[1, 0, 0, 0], [2, 1, 0, 0],", "[[1, 0, 0, 0],", "no position for node 2"),
     ("total_mass_kg = 1.0\n", "", "robot.total_mass_kg': missing"),
     ("[polygons]", "[polygons\n", "not valid TOML"),
+    ("total_mass_kg = 1.0\n", "total_mass_kg = 1.0\nrod_mass_kg = 0.4\n", "0.4 kg x 2 rods = 0.8 kg disagrees"),
+    ("total_mass_kg = 1.0\n", "total_mass_kg = 1.0\nrod_radius_m = 0\n", "robot.rod_radius_m': must be a positive"),
 ])
 def test_bad_robot_files_name_file_and_key(tmp_path, old, new, message):
     assert old in GOOD
@@ -130,6 +132,14 @@ def test_bad_robot_files_name_file_and_key(tmp_path, old, new, message):
     with pytest.raises(RobotFileError) as info:
         load_robot_file(path)
     assert str(path) in str(info.value) and message in str(info.value)
+
+
+def test_rod_mass_and_radius_default_to_the_documented_values(tmp_path, six, twelve):
+    own = load_robot_file(write(tmp_path, GOOD))
+    assert own.rod_mass == 0.5 and own.rod_radius == 0.01  # total / rods; tenslab's default radius
+    by_rod = load_robot_file(write(tmp_path, GOOD.replace("total_mass_kg = 1.0", "rod_mass_kg = 0.3")))
+    assert by_rod.total_mass == pytest.approx(0.6)
+    assert six.rod_mass * 6 == pytest.approx(2.7) and twelve.rod_mass * 12 == pytest.approx(1.8)  # PAPER.md
 
 
 def test_unknown_robot_and_missing_file(tmp_path):

@@ -22,6 +22,7 @@ import numpy as np
 from .errors import RobotFileError
 from ..errors import TenslabError
 
+DEFAULT_ROD_RADIUS = 0.01  # m: tenslab's choice (the paper gives no rod radius), see docs/robot-format.md
 EDGE_KINDS = {"linear-actuator": 2, "spool": 1}  # kind -> springs in series, as the paper builds them
 
 
@@ -50,6 +51,7 @@ class Robot:
     mirror: np.ndarray | None  # node permutation, or None
     numberings: dict[str, dict[int, int]]  # other numbering -> {its label: node index}
     geometries: dict[str, np.ndarray]  # name -> [n_nodes, 3]
+    rod_radius: float = DEFAULT_ROD_RADIUS  # m, the physical plant's capsules (tenslab.physics)
 
     # -- sizes -------------------------------------------------------------------------
     @property
@@ -59,6 +61,11 @@ class Robot:
     @property
     def n_edges(self) -> int:
         return len(self.edges)
+
+    @property
+    def rod_mass(self) -> float:
+        """Mass of one rod (the plant's capsules): the total shared equally by the rods."""
+        return self.total_mass / len(self.rods)
 
     @property
     def node_mass(self) -> float:

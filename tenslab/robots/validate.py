@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import RobotFileError
-from .model import EDGE_KINDS, Robot
+from .model import DEFAULT_ROD_RADIUS, EDGE_KINDS, Robot
 
 
 class _Reader:
@@ -37,6 +37,8 @@ class _Reader:
 
     def positive(self, key: str, default=...) -> float:
         value = self.get(key, float, default)
+        if value is None and default is None:
+            return None
         if not np.isfinite(value) or value <= 0:
             self.fail(key, f"must be a positive number, got {value!r}")
         return value
@@ -95,7 +97,7 @@ def build_robot(data: dict, source: str) -> Robot:
         labels=tuple(labels),
         edge_kind=kind,
         springs_per_edge=springs,
-        total_mass=r.positive("robot.total_mass_kg"),
+        total_mass=_total_mass(r, len(rods)),
         rod_length=r.positive("robot.rod_length_m"),
         rods=np.array(rods, dtype=np.int64),
         edges=np.array(edges, dtype=np.int64),
@@ -109,9 +111,22 @@ def build_robot(data: dict, source: str) -> Robot:
         mirror=_mirror(r, label_index, edges),
         numberings=_numberings(r, label_index),
         geometries=_geometries(r, label_index),
+        rod_radius=r.positive("robot.rod_radius_m", DEFAULT_ROD_RADIUS),
     )
     _check_rod_lengths(r, robot)
     return robot
+
+
+def _total_mass(r: _Reader, n_rods: int) -> float:
+    """robot.total_mass_kg, or robot.rod_mass_kg x rods; if both are given they must agree."""
+    total = r.positive("robot.total_mass_kg", None)
+    rod = r.positive("robot.rod_mass_kg", None)
+    if total is None and rod is None:
+        r.fail("robot.total_mass_kg", "missing (give robot.total_mass_kg or robot.rod_mass_kg)")
+    if total is not None and rod is not None and abs(rod * n_rods - total) > 1e-9 * total:
+        r.fail("robot.rod_mass_kg", f"{rod} kg x {n_rods} rods = {rod * n_rods:g} kg disagrees with "
+                                    f"robot.total_mass_kg = {total} (give one, or make them agree)")
+    return total if total is not None else rod * n_rods
 
 
 def _rods(r: _Reader):
