@@ -189,6 +189,81 @@ def primitive(policy_file, kind, then_policy, steps, output_dir, numbering, accu
         raise SystemExit(1)
 
 
+@policy.command()
+@POLICY_ARG
+@click.option("--base", metavar="NODES", help='Polygon to start standing on, e.g. "2 7 9" (default: the policy\'s base).')
+@click.option("--friction", type=float, default=0.8, show_default=True, help="Floor friction coefficient (>= 0).")
+@click.option("--ramp-s", type=float, default=5.0, show_default=True,
+              help="Seconds over which the actuation goes linearly from the neutral to the policy (> 0).")
+@click.option("--settle-s", type=float, default=4.0, show_default=True, help="Seconds simulated after the ramp.")
+@click.option("--rod-contact/--no-rod-contact", default=True, show_default=True,
+              help="Rods collide with each other (the solver's model has no rod contact).")
+@click.option("--progress/--no-progress", default=None, help="Progress bar on stderr (default: when stderr is a terminal).")
+@common.numbering_option
+@common.json_option
+def roll(policy_file, base, friction, ramp_s, settle_s, rod_contact, progress, numbering, as_json):
+    """Simulate the step in the MuJoCo plant: where does the robot land, with its momentum?
+
+    The robot stands at its neutral on the base under gravity, the actuation is ramped to the
+    policy over --ramp-s and held for --settle-s. Printed: the polygons it stood on in turn,
+    where it rests, rolls, distance its centre of mass travelled, the largest tension, and
+    the quasi-static landing (`tenslab policy predict`) beside it. docs/rolling.md compares both
+    for every shipped policy.
+
+    \b
+    Examples:
+      tenslab policy roll table2-mgmc-co
+      tenslab policy roll table1-co --friction 0.3 --ramp-s 1 --json
+    """
+    import contextlib
+    import sys
+
+    from ..physics import PlantOptions
+    from ..physics.rolling import check_roll_inputs, roll as simulate
+    from ..policies.replay import replay
+
+    check_roll_inputs(friction, ramp_s, settle_s)
+    pol = common.load_policy_arg(policy_file)
+    robot, num = pol.robot, numbering or pol.numbering
+    start = common.parse_nodes(robot, base, num, "--base") if base else None
+    quasi = replay(pol).landing
+    start = start or pol.base or quasi.polygons[0]
+    show = sys.stderr.isatty() if progress is None else progress
+    total = 0.5 + ramp_s + settle_s
+    bar = click.progressbar(length=int(total * 100), label=f"rolling {pol.name}", file=sys.stderr) \
+        if show else contextlib.nullcontext()
+    with bar:
+        done = [0]
+
+        def update(seconds):
+            step = int(seconds * 100) - done[0]
+            done[0] += step
+            bar.update(step)
+        result = simulate(pol, start, friction, ramp_s, settle_s, PlantOptions(rod_contact=rod_contact),
+                          progress=update if show else None)
+    nodes = lambda p: common.nodes_json(robot, p, num)  # noqa: E731
+    out = {"robot": robot.name, "policy": pol.name, "numbering": num, "friction": friction, "ramp_s": ramp_s,
+           "settle_s": settle_s, "rod_contact": rod_contact,
+           "start_base": nodes(result.start_base), "bases": [nodes(b) for b in result.bases],
+           "base_kinds": [robot.polygon_type(b) for b in result.bases],
+           "rest_base": nodes(result.rest_base), "at_rest": result.at_rest, "rolls": result.rolls,
+           "distance_m": result.distance_m, "sim_seconds": result.sim_seconds, "wall_seconds": result.wall_seconds,
+           "max_tension_N": result.max_tension_N, "expected_landing": nodes(pol.landing),
+           "quasi_static_landing": [nodes(p) for p in quasi.polygons]}
+    if as_json:
+        common.emit_json(out)
+        return
+    kinds = [k or "not an outer polygon" for k in out["base_kinds"]]
+    click.echo(f"{pol.name} on the plant (friction {friction:g}, ramp {ramp_s:g} s, settle {settle_s:g} s): "
+               f"{result.rolls} roll(s), {'at rest' if result.at_rest else 'still rolling'} on {out['rest_base']}")
+    for n, (b, kind) in enumerate(zip(out["bases"], kinds)):
+        click.echo(f"  {'start' if n == 0 else n:>5} {str(b):<20} {kind}")
+    click.echo(f"distance travelled {result.distance_m * 100:.1f} cm; largest tension {result.max_tension_N:.1f} N; "
+               f"{result.sim_seconds:.1f} s simulated in {result.wall_seconds:.1f} s")
+    click.echo(f"quasi-static landing: {' -> '.join(str(p) for p in out['quasi_static_landing'])}"
+               + (f"; the file expects {out['expected_landing']}" if pol.landing else ""))
+
+
 @policy.command("list")
 def list_cmd():
     """List the shipped policies."""
@@ -198,5 +273,5 @@ def list_cmd():
         click.echo(f"{name:<26} {pol.robot.name:<11} {pol.step or '-':<3} {pol.description}")
 
 
-for _cmd in (show, check, predict, map_cmd, primitive):
+for _cmd in (show, check, predict, map_cmd, primitive, roll):
     _cmd.help = (_cmd.help or "") + "\n\n" + POLICY_HELP

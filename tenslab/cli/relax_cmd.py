@@ -28,11 +28,15 @@ from . import main
 @click.option("--nominal-driver", is_flag=True,
               help="With --calibration: the lengths are commanded through the driver's uncorrected conversions; "
                    "predict for the true lengths the calibration says they give (zero offsets, gains).")
+@click.option("--physics", default="relax", show_default=True, metavar="relax|mujoco",
+              help="relax: tenslab's solver (PAPER.md eqs 3-14); mujoco: the MuJoCo plant's damped rest shape "
+                   "in zero gravity, no floor, no rod contact (the same model from another engine, "
+                   "docs/solver-accuracy.md).")
 @common.numbering_option
 @common.accuracy_options
 @common.json_option
-def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, nominal_driver, numbering, accuracy,
-          tol, max_iter, as_json):
+def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, nominal_driver, physics, numbering,
+          accuracy, tol, max_iter, as_json):
     """Relax the robot for an actuation and print each edge's predicted length.
 
     \b
@@ -43,9 +47,9 @@ def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, 
 
     Without --policy every edge starts at the robot's neutral.
     """
-    from ..relax import relax as solve
     from ..relax.energy import actuation_energies, energies
 
+    solve = _solver(physics)
     robot, d, neutral_d, x0, label = _actuation(robot_name, policy, [*lengths, *more_lengths], numbering)
     if nominal_driver and not calibration_path:
         raise TenslabError("--nominal-driver needs --calibration")
@@ -75,6 +79,17 @@ def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, 
         _print_table(robot, result, numbering, label, comparison, energy, actuation)
     if not result.converged:
         raise SystemExit(1)
+
+
+def _solver(physics):
+    """relax(robot, d, x0, tol=, max_iter=) -> RelaxBatch of the chosen engine."""
+    if physics == "relax":
+        from ..relax import relax
+        return relax
+    if physics == "mujoco":
+        from ..physics.statics import rest_shape
+        return lambda robot, d, x0, tol, max_iter: rest_shape(robot, d, x0, tol=tol)
+    raise TenslabError(f"--physics {physics!r} is not one of relax, mujoco")
 
 
 def _actuation(robot_name, policy, assignments, numbering):

@@ -10,12 +10,15 @@ stands `robot.rod_radius` above z = 0.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from ..errors import TenslabError
 from .model import PlantOptions, mjcf
 
 CHECK_EVERY_S = 0.05  # s of simulated time between checks for rest
+OVERLAP_M = 0.5e-3  # rods deeper into each other than this intersect (a settled contact is ~1e-6 m)
 TOUCH_M = 2e-3  # a node within this of the floor (beyond its rod radius) touches it
 
 
@@ -66,7 +69,7 @@ class Plant:
                 gap = self._mj.mj_geomDistance(self.model, self.data, geoms[i], geoms[j], 0.05, None)
                 if gap < worst:
                     worst, pair = gap, (i, j)
-        if worst < -1e-6:
+        if worst < -OVERLAP_M:
             a, b = (self.robot.rods[k] for k in pair)
             names = [f"{self.robot.label(a[0])}-{self.robot.label(a[1])}", f"{self.robot.label(b[0])}-{self.robot.label(b[1])}"]
             raise TenslabError(f"plant of {self.robot.name!r}: rods {names[0]} and {names[1]} overlap by "
@@ -112,10 +115,11 @@ class Plant:
 
     @property
     def speed(self) -> float:
-        """Bound on the largest speed of any node: |v centre| + |omega| x half a rod, m/s."""
+        """Bound on the largest speed of any node, m/s: |v centre| + half a rod x the angular
+        speed across the rod (spin about its own axis, in the body frame's z, moves no node)."""
         qvel = self.data.qvel[:6 * len(self.robot.rods)].reshape(-1, 6)
         return float(np.max(np.linalg.norm(qvel[:, :3], axis=1)
-                            + np.linalg.norm(qvel[:, 3:], axis=1) * self.robot.rod_length / 2))
+                            + np.linalg.norm(qvel[:, 3:5], axis=1) * self.robot.rod_length / 2))
 
     @property
     def residual(self) -> float:
@@ -124,15 +128,30 @@ class Plant:
         return float(self.robot.rod_mass * np.max(np.linalg.norm(acc, axis=1)))
 
     def base(self) -> tuple[int, ...] | None:
-        """The outer polygon standing on the floor (every node touching), or None (on a side, in the air)."""
-        h = self.heights
-        best, lowest = None, np.inf
-        for polys in self.robot.polygons.values():
-            for poly in polys:
-                top = float(h[list(poly)].max())
-                if top < lowest:
-                    best, lowest = poly, top
-        return best if lowest < TOUCH_M else None
+        """What the robot stands on, when three or more nodes touch the floor: the outer polygon
+        with the most touching nodes (at least three: a warped rectangle may stand on three of
+        its four; the lowest if several), else the touching nodes themselves (a face the
+        deformed shape made, not one of the robot's polygons); None on a side or in the air."""
+        polys, nodes = self._polygon_table
+        touching = self.heights < TOUCH_M
+        n_touching = int(touching.sum())
+        if n_touching < 3:
+            return None
+        inside = np.where(nodes >= 0, touching[nodes], False).sum(axis=1)  # touching nodes of each polygon
+        hits = np.flatnonzero((inside == inside.max()) & (inside >= 3))
+        if len(hits) == 0:
+            return tuple(int(n) for n in np.flatnonzero(touching))
+        top = np.max(np.where(nodes[hits] >= 0, self.heights[nodes[hits]], -np.inf), axis=1)
+        return polys[int(hits[np.argmin(top)])]
+
+    @functools.cached_property
+    def _polygon_table(self):
+        """(every outer polygon, [P, max vertices] node indices padded with -1)."""
+        polys = [p for group in self.robot.polygons.values() for p in group]
+        nodes = np.full((len(polys), max(len(p) for p in polys)), -1)
+        for n, p in enumerate(polys):
+            nodes[n, :len(p)] = p
+        return polys, nodes
 
     def settle(self, max_seconds: float = 30.0, force_tol: float = 1e-6, speed_tol: float = 1e-7) -> bool:
         """Step until no rod is left with more than `force_tol` N unbalanced and every node is

@@ -1,0 +1,119 @@
+"""Dynamic step prediction: a policy's step simulated on the plant (`tenslab policy roll`).
+
+The robot's neutral shape (the plant's own zero-gravity rest shape, with rod contact) is
+set on the start base on the floor, lets its weight settle, then the actuation is ramped
+linearly from the neutral to the policy over `ramp_s` (the actuators' finite speed) and held
+for `settle_s`. Every SAMPLE_S the polygon standing on the floor is noted: the sequence of
+bases touched, where it comes to rest, and the distance its centre of mass travelled. Unlike
+the quasi-static landing (tenslab.policies.stepping) momentum can carry it on over a side.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from ..errors import TenslabError
+from ..relax.scene import ground_frame
+from .model import PlantOptions
+from .plant import Plant
+from .statics import rest_shape, statics_options
+
+DEFAULT_FRICTION = 0.8
+DEFAULT_RAMP_S = 5.0  # s, PLANT.md's ramp; docs/rolling.md compares 1 s
+DEFAULT_SETTLE_S = 4.0  # s after the ramp
+DROP_S = 0.5  # s standing at the neutral before the ramp starts
+SAMPLE_S = 0.01  # s between readings of the base
+FRAME_S = 0.05  # s between kept frames (for pictures)
+REST_HOLD_S = 1.0  # s on the same base at the end: at rest (an elastic sway may go on, ~1 cm/s)
+
+
+@dataclasses.dataclass
+class Roll:
+    """A simulated step. Polygons are node-index tuples; SI units."""
+
+    start_base: tuple[int, ...]
+    bases: list[tuple[int, ...]]  # distinct polygons stood on, in order, the start base first
+    rest_base: tuple[int, ...] | None  # the polygon on the floor at the end (None: on a side)
+    at_rest: bool  # on rest_base for the last REST_HOLD_S
+    distance_m: float  # horizontal travel of the centre of mass from the start of the ramp
+    sim_seconds: float
+    wall_seconds: float
+    max_tension_N: float
+    frame_times: np.ndarray  # [F] s
+    frames: np.ndarray  # [F, N, 3] node positions, world frame, m
+
+    @property
+    def rolls(self) -> int:
+        return len(self.bases) - 1
+
+
+def check_roll_inputs(friction: float, ramp_s: float, settle_s: float) -> None:
+    for value, name, ok in ((friction, "--friction", friction >= 0), (ramp_s, "--ramp-s", ramp_s > 0),
+                            (settle_s, "--settle-s", settle_s >= 0)):
+        if not (np.isfinite(value) and ok):
+            rule = ">= 0" if name != "--ramp-s" else "> 0 s"
+            raise TenslabError(f"{name} must be {rule}, got {value!r}")
+
+
+def plant_neutral(robot, d_neutral, preferred=None, rod_contact=True) -> np.ndarray:
+    """The plant's zero-gravity rest shape at the neutral (with rod contact unless off), relaxed
+    from the first geometry whose rods are apart: `preferred`, then the robot's own geometries."""
+    candidates = ([preferred] if preferred is not None else []) + list(robot.geometries.values())
+    problems = []
+    for x0 in candidates:
+        try:
+            batch = rest_shape(robot, d_neutral, x0, statics_options(robot, rod_contact=rod_contact), tol=1e-5)
+        except TenslabError as exc:  # rods intersect there
+            problems.append(str(exc))
+            continue
+        return batch.positions[0]
+    raise TenslabError(f"no start geometry of {robot.name!r} has its rods apart: {problems[0]}")
+
+
+def roll(policy, base=None, friction=DEFAULT_FRICTION, ramp_s=DEFAULT_RAMP_S, settle_s=DEFAULT_SETTLE_S,
+         options: PlantOptions | None = None, neutral_positions=None, progress=None) -> Roll:
+    """Simulate `policy` from `base` (node indices; default the policy's base). `options`
+    overrides the plant (time step, integrator, ...); its friction is replaced by `friction`.
+    progress: called with the simulated seconds done after every FRAME_S."""
+    check_roll_inputs(friction, ramp_s, settle_s)
+    robot = policy.robot
+    base = tuple(base if base is not None else policy.base)
+    t0 = time.perf_counter()
+    options = dataclasses.replace(options or PlantOptions(), friction=float(friction), gravity=True, floor=True)
+    neutral = neutral_positions if neutral_positions is not None else \
+        plant_neutral(robot, policy.neutral_d, policy.start_positions, options.rod_contact)
+    rotation, origin = ground_frame(neutral, base)
+    standing = (neutral - origin) @ rotation + [0.0, 0.0, robot.rod_radius + 1e-4]
+    plant = Plant(robot, policy.neutral_d, options, standing)
+    plant.step(DROP_S)
+    start_com = plant.centre_of_mass
+    bases, times, frames, max_tension, last_change = [base], [], [], 0.0, plant.time
+    end = plant.time + ramp_s + settle_s
+    ramp_start = plant.time
+    while plant.time < end - 1e-9:
+        share = min(1.0, (plant.time - ramp_start) / ramp_s)
+        plant.set_actuation(policy.neutral_d + share * (policy.d - policy.neutral_d))
+        plant.step(SAMPLE_S)
+        if not np.isfinite(plant.data.qpos).all():
+            raise TenslabError(f"the plant blew up at t = {plant.time:.3f} s (time step "
+                               f"{options.timestep:g} s too large for {robot.name}?)")
+        max_tension = max(max_tension, float(plant.tensions.max()))
+        now = plant.base()
+        if now is None or frozenset(now) != frozenset(bases[-1]):
+            last_change = plant.time
+        if now is not None and frozenset(now) != frozenset(bases[-1]):
+            bases.append(tuple(now))
+        if not times or plant.time - times[-1] >= FRAME_S - 1e-9:
+            times.append(plant.time)
+            frames.append(plant.positions)
+            if progress:
+                progress(plant.time - ramp_start)
+    travel = plant.centre_of_mass - start_com
+    rest = plant.base()
+    return Roll(start_base=base, bases=bases, rest_base=rest, at_rest=rest is not None and plant.time - last_change >= REST_HOLD_S,
+                distance_m=float(np.hypot(travel[0], travel[1])), sim_seconds=plant.time,
+                wall_seconds=time.perf_counter() - t0, max_tension_N=max_tension,
+                frame_times=np.array(times), frames=np.array(frames))
