@@ -96,3 +96,19 @@ def test_tendons_are_tension_only_and_carry_each_springs_k_and_l0(six):
         mujoco_force = plant.data.qfrc_spring.reshape(-1, 6)[:, :3]  # free joints: world-frame force
         assert np.allclose(mujoco_force, per_rod, atol=1e-9)
     assert robot.k_eff[3] == pytest.approx(1 / (1 / 2000 + 1 / 1000)) and np.all(mujoco_force == 0.0)
+
+
+def test_a_payload_at_the_centre_adds_its_weight_on_the_floor(six):
+    """A 1 kg payload hung from every node: standing at rest, the floor carries robot + payload."""
+    import mujoco
+    pol = load_policy("table2-mgmc-co")
+    lift = np.array([0.0, 0.0, six.rod_radius])
+    start = place_on(six.initial_positions, pol.base) + lift
+    for payload in (0.0, 1.0):
+        standing = Plant(six, six.d_neutral, statics_options(six, gravity=True, floor=True, payload_kg=payload), start)
+        assert standing.settle(20.0, force_tol=1e-4)
+        force, normal = np.zeros(6), 0.0
+        for c in range(standing.data.ncon):
+            mujoco.mj_contactForce(standing.model, standing.data, c, force)
+            normal += force[0]  # the contact frame's first axis is the normal
+        assert normal == pytest.approx((six.total_mass + payload) * 9.81, rel=1e-3)
