@@ -247,6 +247,7 @@ def roll(policy_file, base, friction, ramp_s, settle_s, rod_contact, progress, n
            "start_base": nodes(result.start_base), "bases": [nodes(b) for b in result.bases],
            "base_kinds": [robot.polygon_type(b) for b in result.bases],
            "rest_base": nodes(result.rest_base), "at_rest": result.at_rest, "rolls": result.rolls,
+           "final_contact": nodes(result.final_contact),
            "distance_m": result.distance_m, "sim_seconds": result.sim_seconds, "wall_seconds": result.wall_seconds,
            "max_tension_N": result.max_tension_N, "expected_landing": nodes(pol.landing),
            "quasi_static_landing": [nodes(p) for p in quasi.polygons]}
@@ -255,7 +256,8 @@ def roll(policy_file, base, friction, ramp_s, settle_s, rod_contact, progress, n
         return
     kinds = [k or "not an outer polygon" for k in out["base_kinds"]]
     click.echo(f"{pol.name} on the plant (friction {friction:g}, ramp {ramp_s:g} s, settle {settle_s:g} s): "
-               f"{result.rolls} roll(s), {'at rest' if result.at_rest else 'still rolling'} on {out['rest_base']}")
+               f"{result.rolls} roll(s), " + (f"at rest on {out['rest_base']}" if result.at_rest else
+                                             f"not at rest (touching the floor: {out['final_contact']})"))
     for n, (b, kind) in enumerate(zip(out["bases"], kinds)):
         click.echo(f"  {'start' if n == 0 else n:>5} {str(b):<20} {kind}")
     click.echo(f"distance travelled {result.distance_m * 100:.1f} cm; largest tension {result.max_tension_N:.1f} N; "

@@ -18,7 +18,7 @@ import numpy as np
 from ..errors import TenslabError
 from ..relax.scene import ground_frame
 from .model import PlantOptions
-from .plant import Plant
+from .plant import TOUCH_M, Plant
 from .statics import rest_shape, statics_options
 
 DEFAULT_FRICTION = 0.8
@@ -27,6 +27,8 @@ DEFAULT_SETTLE_S = 4.0  # s after the ramp
 DROP_S = 0.5  # s standing at the neutral before the ramp starts
 SAMPLE_S = 0.01  # s between readings of the base
 FRAME_S = 0.05  # s between kept frames (for pictures)
+STAND_S = 0.05  # s a stance must last to count as a base stood on (shorter: chatter while balancing on a side;
+#                 rolling over a polygon, the six-rod stands on it ~70 ms)
 REST_HOLD_S = 1.0  # s on the same base at the end: at rest (an elastic sway may go on, ~1 cm/s)
 
 
@@ -36,8 +38,9 @@ class Roll:
 
     start_base: tuple[int, ...]
     bases: list[tuple[int, ...]]  # distinct polygons stood on, in order, the start base first
-    rest_base: tuple[int, ...] | None  # the polygon on the floor at the end (None: on a side)
+    rest_base: tuple[int, ...] | None  # the polygon stood on at the end (None: rocking on a side, rolling)
     at_rest: bool  # on rest_base for the last REST_HOLD_S
+    final_contact: tuple[int, ...]  # nodes touching the floor at the end
     distance_m: float  # horizontal travel of the centre of mass from the start of the ramp
     sim_seconds: float
     wall_seconds: float
@@ -90,7 +93,8 @@ def roll(policy, base=None, friction=DEFAULT_FRICTION, ramp_s=DEFAULT_RAMP_S, se
     plant = Plant(robot, policy.neutral_d, options, standing)
     plant.step(DROP_S)
     start_com = plant.centre_of_mass
-    bases, times, frames, max_tension, last_change = [base], [], [], 0.0, plant.time
+    bases, times, frames, max_tension = [base], [], [], 0.0
+    stance, since = base, plant.time  # what it stands on now, and since when
     end = plant.time + ramp_s + settle_s
     ramp_start = plant.time
     while plant.time < end - 1e-9:
@@ -102,18 +106,24 @@ def roll(policy, base=None, friction=DEFAULT_FRICTION, ramp_s=DEFAULT_RAMP_S, se
                                f"{options.timestep:g} s too large for {robot.name}?)")
         max_tension = max(max_tension, float(plant.tensions.max()))
         now = plant.base()
-        if now is None or frozenset(now) != frozenset(bases[-1]):
-            last_change = plant.time
-        if now is not None and frozenset(now) != frozenset(bases[-1]):
-            bases.append(tuple(now))
+        if _key(now) != _key(stance):
+            stance, since = now, plant.time
+        held = plant.time - since >= STAND_S - 1e-9
+        if stance is not None and held and _key(stance) != _key(bases[-1]):
+            bases.append(tuple(stance))
         if not times or plant.time - times[-1] >= FRAME_S - 1e-9:
             times.append(plant.time)
             frames.append(plant.positions)
             if progress:
                 progress(plant.time - ramp_start)
     travel = plant.centre_of_mass - start_com
-    rest = plant.base()
-    return Roll(start_base=base, bases=bases, rest_base=rest, at_rest=rest is not None and plant.time - last_change >= REST_HOLD_S,
+    rest = stance if stance is not None and plant.time - since >= STAND_S - 1e-9 else None
+    return Roll(start_base=base, bases=bases, rest_base=rest, at_rest=rest is not None and plant.time - since >= REST_HOLD_S,
+                final_contact=tuple(int(n) for n in np.flatnonzero(plant.heights < TOUCH_M)),
                 distance_m=float(np.hypot(travel[0], travel[1])), sim_seconds=plant.time,
                 wall_seconds=time.perf_counter() - t0, max_tension_N=max_tension,
                 frame_times=np.array(times), frames=np.array(frames))
+
+
+def _key(stance):
+    return None if stance is None else frozenset(stance)
