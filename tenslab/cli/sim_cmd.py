@@ -25,9 +25,12 @@ def sim():
 @click.option("--corrupt", type=float, default=0.0, metavar="P", help="Probability that a byte is corrupted.")
 @click.option("--drop", type=float, default=0.0, metavar="P", help="Probability that a frame is lost.")
 @click.option("--lenient", is_flag=True, help="Accept frames without checksum (typing by hand).")
+@click.option("--physics", default="relax", show_default=True, metavar="relax|mujoco",
+              help="The robot's physics: relax (tenslab's solver, free-floating) or mujoco (the MuJoCo plant, "
+                   "standing on the floor under its weight).")
 @click.option("--option", "options", multiple=True, metavar="KEY=VALUE",
               help="Any sim option of a sim:// URL, SI units (e.g. noise=0.002, watchdog_action=release).")
-def serve(robot_name, tcp_port, pty, seed, speed, watchdog, corrupt, drop, lenient, options):
+def serve(robot_name, tcp_port, pty, seed, speed, watchdog, corrupt, drop, lenient, physics, options):
     """Run a simulated robot until Ctrl-C. Binds 127.0.0.1 only.
 
     \b
@@ -42,7 +45,7 @@ def serve(robot_name, tcp_port, pty, seed, speed, watchdog, corrupt, drop, lenie
     if (tcp_port is None) == (not pty):
         raise TenslabError("give one of --port PORT or --pty")
     settings = {"seed": seed, "speed": speed / 100.0, "watchdog": watchdog, "corrupt": corrupt, "drop": drop,
-                "lenient": lenient}
+                "lenient": lenient, "physics": physics}
     for item in options:
         key, sep, value = item.partition("=")
         if not sep:

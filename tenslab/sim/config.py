@@ -32,6 +32,7 @@ class SimConfig:
     delay_s: float = 0.3  # ... by this many seconds
     lenient: bool = False  # accept frames without a checksum (a person typing)
     name: str = ""
+    physics: str = "relax"  # the twin: relax (tenslab's solver) | mujoco (the MuJoCo plant, standing on the floor)
 
     def __post_init__(self):
         for key in ("corrupt", "drop", "delay"):
@@ -45,6 +46,8 @@ class SimConfig:
                 raise TenslabError(f"sim option {key}={getattr(self, key)}: must be >= 0")
         if self.watchdog_action not in ("hold", "release"):
             raise TenslabError(f"sim option watchdog_action={self.watchdog_action!r}: hold or release")
+        if self.physics not in ("relax", "mujoco"):
+            raise TenslabError(f"sim option physics={self.physics!r}: relax or mujoco")
         if self.sensors not in ("all", "none"):
             raise TenslabError(f"sim option sensors={self.sensors!r}: all or none")
 

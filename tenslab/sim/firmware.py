@@ -74,7 +74,10 @@ class Firmware:
         self.hidden = hidden_parameters(robot, config.seed)
         self.rng = np.random.default_rng([config.seed, 7])
         start = robot.geometries.get("neutral_12cm") if robot.edge_kind == "spool" else None
-        self.twin = Twin(robot, self.hidden, self.rng, length_noise_m=config.noise,
+        twin = Twin
+        if config.physics == "mujoco":  # the MuJoCo plant (tenslab.physics), imported only then
+            from .plant_twin import PlantTwin as twin
+        self.twin = twin(robot, self.hidden, self.rng, length_noise_m=config.noise,
                          current_noise_mA=config.current_noise, start=start)
         true = [self.hidden.calibration(ch) for ch in self.channels]
         nominal = [edge_for(ch, limits=(robot.d_min[e], robot.d_max[e])) for e, ch in enumerate(self.channels)]
