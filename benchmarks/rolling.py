@@ -53,12 +53,20 @@ def rows_for(name, frictions, ramps, rod_contact=True):
     return out
 
 
+def elide(sequence: str, keep: int = 6) -> str:
+    """A long "a -> b -> ..." (rocking between two faces) as its first 3 and last 2 items."""
+    items = sequence.split(" -> ")
+    if len(items) <= keep:
+        return sequence
+    return " -> ".join(items[:3] + [f"... ({len(items) - 5} more) ..."] + items[-2:])
+
+
 def table(rows) -> str:
     lines = ["| policy | quasi-static | expected | friction | ramp s | plant: bases stood on | rolls | lands as expected | distance cm |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['policy']} | {r['quasi']}{'' if r['quasi_ok'] else ' ✗'} | {r['expected']} | {r['friction']:g} | "
-                     f"{r['ramp']:g} | {r['rolled']} | {r['rolls']} | {'yes' if r['rest_ok'] else 'no'} | "
+                     f"{r['ramp']:g} | {elide(r['rolled'])} | {r['rolls']} | {'yes' if r['rest_ok'] else 'no'} | "
                      f"{r['distance'] * 100:.1f} |")
     return "\n".join(lines)
 

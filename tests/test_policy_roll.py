@@ -30,6 +30,13 @@ def test_roll_of_table2_rolls_twice_as_measured_outside_the_code():
     assert 20.0 < out["max_tension_N"] < 150.0
 
 
+def test_a_recovery_stage_at_tipping_lands_table2_where_its_file_says():
+    """Back to the neutral over 1 s as soon as it tips: no momentum carries it past (2,9,11)."""
+    out = json.loads(run("policy", "roll", "table2-mgmc-co", "--recover-s", "1", "--json").output)
+    assert [sorted(b) for b in out["bases"]] == [[2, 7, 9], [2, 9, 11]]
+    assert sorted(out["rest_base"]) == sorted(out["expected_landing"]) == [2, 9, 11] and out["at_rest"]
+
+
 def test_roll_output_is_in_the_asked_numbering():
     result = run("policy", "roll", "table2-mgmc-co", "--ramp-s", "1", "--settle-s", "0.5", "--numbering", "fig5",
                  "--json")
@@ -42,6 +49,7 @@ def test_roll_output_is_in_the_asked_numbering():
     (("policy", "roll", "table2-mgmc-co", "--friction", "-0.5"), "--friction must be >= 0, got -0.5"),
     (("policy", "roll", "table2-mgmc-co", "--ramp-s", "0"), "--ramp-s must be > 0 s, got 0.0"),
     (("policy", "roll", "table2-mgmc-co", "--ramp-s", "-2"), "--ramp-s must be > 0 s, got -2.0"),
+    (("policy", "roll", "table2-mgmc-co", "--recover-s", "0"), "--recover-s must be > 0 s, got 0.0"),
     (("relax", "--policy", "table2-mgmc-co", "--physics", "bogus"), "--physics 'bogus' is not one of relax, mujoco"),
 ])
 def test_bad_input_is_one_line_naming_the_value(args, message):

@@ -196,12 +196,14 @@ def primitive(policy_file, kind, then_policy, steps, output_dir, numbering, accu
 @click.option("--ramp-s", type=float, default=5.0, show_default=True,
               help="Seconds over which the actuation goes linearly from the neutral to the policy (> 0).")
 @click.option("--settle-s", type=float, default=4.0, show_default=True, help="Seconds simulated after the ramp.")
+@click.option("--recover-s", type=float, default=None, metavar="S",
+              help="Recovery stage: as soon as it leaves the start base (tips), back to the neutral over S seconds.")
 @click.option("--rod-contact/--no-rod-contact", default=True, show_default=True,
               help="Rods collide with each other (the solver's model has no rod contact).")
 @click.option("--progress/--no-progress", default=None, help="Progress bar on stderr (default: when stderr is a terminal).")
 @common.numbering_option
 @common.json_option
-def roll(policy_file, base, friction, ramp_s, settle_s, rod_contact, progress, numbering, as_json):
+def roll(policy_file, base, friction, ramp_s, settle_s, recover_s, rod_contact, progress, numbering, as_json):
     """Simulate the step in the MuJoCo plant: where does the robot land, with its momentum?
 
     The robot stands at its neutral on the base under gravity, the actuation is ramped to the
@@ -240,10 +242,10 @@ def roll(policy_file, base, friction, ramp_s, settle_s, rod_contact, progress, n
             done[0] += step
             bar.update(step)
         result = simulate(pol, start, friction, ramp_s, settle_s, PlantOptions(rod_contact=rod_contact),
-                          progress=update if show else None)
+                          progress=update if show else None, recover_s=recover_s)
     nodes = lambda p: common.nodes_json(robot, p, num)  # noqa: E731
     out = {"robot": robot.name, "policy": pol.name, "numbering": num, "friction": friction, "ramp_s": ramp_s,
-           "settle_s": settle_s, "rod_contact": rod_contact,
+           "settle_s": settle_s, "recover_s": recover_s, "rod_contact": rod_contact,
            "start_base": nodes(result.start_base), "bases": [nodes(b) for b in result.bases],
            "base_kinds": [robot.polygon_type(b) for b in result.bases],
            "rest_base": nodes(result.rest_base), "at_rest": result.at_rest, "rolls": result.rolls,

@@ -77,11 +77,17 @@ def plant_neutral(robot, d_neutral, preferred=None, rod_contact=True) -> np.ndar
 
 
 def roll(policy, base=None, friction=DEFAULT_FRICTION, ramp_s=DEFAULT_RAMP_S, settle_s=DEFAULT_SETTLE_S,
-         options: PlantOptions | None = None, neutral_positions=None, progress=None) -> Roll:
+         options: PlantOptions | None = None, neutral_positions=None, progress=None,
+         recover_s: float | None = None) -> Roll:
     """Simulate `policy` from `base` (node indices; default the policy's base). `options`
     overrides the plant (time step, integrator, ...); its friction is replaced by `friction`.
-    progress: called with the simulated seconds done after every FRAME_S."""
+    progress: called with the simulated seconds done after every FRAME_S. recover_s: a recovery
+    stage (PAPER.md "Steps"): as soon as it leaves the start base (it tips), the actuation goes
+    back linearly to the neutral over recover_s seconds (recovering on landing is too late:
+    the momentum carries it on, docs/rolling.md)."""
     check_roll_inputs(friction, ramp_s, settle_s)
+    if recover_s is not None and not (np.isfinite(recover_s) and recover_s > 0):
+        raise TenslabError(f"--recover-s must be > 0 s, got {recover_s!r}")
     robot = policy.robot
     base = tuple(base if base is not None else policy.base)
     t0 = time.perf_counter()
@@ -96,10 +102,14 @@ def roll(policy, base=None, friction=DEFAULT_FRICTION, ramp_s=DEFAULT_RAMP_S, se
     bases, times, frames, max_tension = [base], [], [], 0.0
     stance, since = base, plant.time  # what it stands on now, and since when
     end = plant.time + ramp_s + settle_s
-    ramp_start = plant.time
+    ramp_start, recovery = plant.time, None  # recovery: (start time, actuation then)
     while plant.time < end - 1e-9:
-        share = min(1.0, (plant.time - ramp_start) / ramp_s)
-        plant.set_actuation(policy.neutral_d + share * (policy.d - policy.neutral_d))
+        if recovery is None:
+            share = min(1.0, (plant.time - ramp_start) / ramp_s)
+            plant.set_actuation(policy.neutral_d + share * (policy.d - policy.neutral_d))
+        else:
+            share = min(1.0, (plant.time - recovery[0]) / recover_s)
+            plant.set_actuation(recovery[1] + share * (policy.neutral_d - recovery[1]))
         plant.step(SAMPLE_S)
         if not np.isfinite(plant.data.qpos).all():
             raise TenslabError(f"the plant blew up at t = {plant.time:.3f} s (time step "
@@ -108,6 +118,8 @@ def roll(policy, base=None, friction=DEFAULT_FRICTION, ramp_s=DEFAULT_RAMP_S, se
         now = plant.base()
         if _key(now) != _key(stance):
             stance, since = now, plant.time
+            if recover_s is not None and recovery is None:  # it leaves the start base: it tips
+                recovery = (plant.time, plant.d.copy())
         held = plant.time - since >= STAND_S - 1e-9
         if stance is not None and held and _key(stance) != _key(bases[-1]):
             bases.append(tuple(stance))
