@@ -112,3 +112,10 @@ def test_a_payload_at_the_centre_adds_its_weight_on_the_floor(six):
             mujoco.mj_contactForce(standing.model, standing.data, c, force)
             normal += force[0]  # the contact frame's first axis is the normal
         assert normal == pytest.approx((six.total_mass + payload) * 9.81, rel=1e-3)
+
+
+def test_a_plant_that_blows_up_is_an_error_not_a_shape(six):
+    """MuJoCo resets a state that went unstable and carries on; the plant says so instead.
+    RK4 is explicit in the rods' drag (a rod's spin about its own axis has tiny inertia)."""
+    with pytest.raises(TenslabError, match="became unstable by t = .* s \\(RK4 at 0.0005 s"):
+        rest_shape(six, six.d_min, options=statics_options(six, integrator="RK4", timestep=0.5e-3))

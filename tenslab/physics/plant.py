@@ -82,7 +82,15 @@ class Plant:
         self.model.tendon_lengthspring[:self.robot.n_edges, 1] = self.robot.rest_lengths(self.d)
 
     def step(self, seconds: float) -> None:
-        self._mj.mj_step(self.model, self.data, nstep=max(1, int(round(seconds / self.model.opt.timestep))))
+        n = max(1, int(round(seconds / self.model.opt.timestep)))
+        end = self.data.time + n * self.model.opt.timestep
+        self._mj.mj_step(self.model, self.data, nstep=n)
+        # MuJoCo resets a state that blew up (its clock too) and carries on: never hand that out
+        if self.data.warning[self._mj.mjtWarning.mjWARN_BADQACC].number > 0 or self.data.time < end - 1e-9:
+            o = self.options
+            raise TenslabError(f"plant of {self.robot.name!r} became unstable by t = {end:.3f} s "
+                               f"({o.integrator} at {o.timestep:g} s; RK4 is explicit in the drag, "
+                               "use implicitfast or a smaller step)")
 
     @property
     def time(self) -> float:
