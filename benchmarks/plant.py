@@ -20,6 +20,7 @@ import time
 
 import numpy as np
 
+from tenslab.errors import TenslabError
 from tenslab.physics import PlantOptions
 from tenslab.physics.rolling import plant_neutral, roll
 from tenslab.physics.statics import rest_shape, statics_options
@@ -32,7 +33,10 @@ from timing import median_time
 def statics_error(pol, options) -> float:
     robot = pol.robot
     dr = relax(robot, pol.d, pol.start_positions, tol=1e-9, max_iter=500_000)[0]
-    plant = rest_shape(robot, pol.d, pol.start_positions, options, tol=1e-7)[0]
+    try:
+        plant = rest_shape(robot, pol.d, pol.start_positions, options, tol=1e-7)[0]
+    except TenslabError:  # unstable (RK4 with the statics' drag): a result of this table
+        return float("nan")
     return float(np.abs(plant.lengths - dr.lengths).max()) if plant.converged else float("nan")
 
 
@@ -56,7 +60,7 @@ def main():
                 try:
                     res = roll(p, options=PlantOptions(timestep=dt, integrator=integrator),
                                neutral_positions=neutral[p.name])
-                except Exception as exc:  # a blow-up is a result of this table
+                except TenslabError as exc:  # a blow-up is a result of this table
                     cost.append(float("nan"))
                     seq = f"fails: {str(exc)[:40]}" if p is six else seq
                     continue
