@@ -34,6 +34,7 @@ class SimConfig:
     lenient: bool = False  # accept frames without a checksum (a person typing)
     timescale: float = 1.0  # the firmware's clock runs this many times the wall clock (motion, watchdog)
     name: str = ""
+    physics: str = "relax"  # the twin: relax (tenslab's solver) | mujoco (the MuJoCo plant, standing on the floor)
 
     def __post_init__(self):
         for field in dataclasses.fields(self):
@@ -51,6 +52,8 @@ class SimConfig:
                 raise TenslabError(f"sim option {key}={getattr(self, key)}: must be >= 0")
         if self.watchdog_action not in ("hold", "release"):
             raise TenslabError(f"sim option watchdog_action={self.watchdog_action!r}: hold or release")
+        if self.physics not in ("relax", "mujoco"):
+            raise TenslabError(f"sim option physics={self.physics!r}: relax or mujoco")
         if self.sensors not in ("all", "none"):
             raise TenslabError(f"sim option sensors={self.sensors!r}: all or none")
 
