@@ -41,7 +41,7 @@ def main():
 
 def _register():
     # each module adds its commands to `main`
-    from . import calibrate_cmd, hardware_cmd, policy_cmd, relax_cmd, run_cmd, search_cmd, sim_cmd  # noqa: F401
+    from . import calibrate_cmd, hardware_cmd, policy_cmd, relax_cmd, run_cmd, search_cmd, sim_cmd, sweep_cmd  # noqa: F401
 
 
 _register()

@@ -1,0 +1,146 @@
+"""The one place a sweep calls tenslab's searches: a task = one search on one design -> one row.
+
+Every task is a search for a step's policy (greedy or MGMC) followed by the same replay
+`tenslab search` reports: the policy relaxed from its start geometry, scored by the heuristic
+(PAPER.md "The heuristic"), its actuation energy (eq 15: PE(deformed) - PE(neutral)) and its
+predicted landing. A row holds those results, the searches' counts and the solver's
+convergence; nothing here knows of Dask or files (run.py does).
+
+Adding a kind is one function `_KIND(robot, task, options) -> (policy, search columns)` and
+one entry in SEARCHES. The dynamic roll on the MuJoCo plant (when it exists) is one function
+more, `_roll_columns(policy) -> columns`, called in `run` after `_replay_columns` for tasks
+that ask for it (`roll = true`); rod mass and payload then become sweepable (params.py).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+
+import numpy as np
+
+from ..errors import TenslabError
+
+GREEDY_KEYS = ("kind", "step", "max_evaluations", "mirror_pairs")
+MGMC_KEYS = ("kind", "step", "generations", "samples", "delta_m", "seeds", "mirror_pairs")
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    kind: str
+    step: str
+    settings: tuple[tuple[str, object], ...]  # kind-specific, sorted: hashable and printable
+    seed: int | None = None
+
+    @property
+    def label(self) -> str:
+        """Unique within a sweep, readable, and part of every result's file name."""
+        o = dict(self.settings)
+        if self.kind == "mgmc":
+            text = f"mgmc-{self.step}-{o['generations']}x{o['samples']}-delta{o['delta_m'] * 100:g}cm-seed{self.seed}"
+        else:
+            text = f"greedy-{self.step}" + (f"-max{o['max_evaluations']}" if "max_evaluations" in o else "")
+        pairs = o.get("mirror_pairs")
+        return text + ("" if pairs is None else "-pairs" if pairs else "-edges")
+
+    def option(self, name, default=None):
+        return dict(self.settings).get(name, default)
+
+
+def parse_task(item: dict, robot) -> list[Task]:
+    """One [[tasks]] table -> its tasks (an MGMC table gives one task per seed)."""
+    kind = item.get("kind")
+    if kind not in SEARCHES:
+        raise TenslabError(f"kind: {kind!r} is not one of {', '.join(SEARCHES)}")
+    allowed = GREEDY_KEYS if kind == "greedy" else MGMC_KEYS
+    for key in item:
+        if key not in allowed:
+            raise TenslabError(f"{key}: unknown key for a {kind} task (allowed: {', '.join(allowed)})")
+    step = item.get("step")
+    if step not in robot.steps:
+        raise TenslabError(f"step: {step!r} is not a step type of {robot.name} ({', '.join(robot.steps)})")
+    settings = {}
+    if "mirror_pairs" in item:
+        settings["mirror_pairs"] = _typed(item, "mirror_pairs", bool)
+    if kind == "greedy":
+        if "max_evaluations" in item:
+            settings["max_evaluations"] = _positive_int(item, "max_evaluations")
+        return [Task("greedy", step, tuple(sorted(settings.items())))]
+    settings["generations"] = _positive_int(item, "generations")
+    settings["samples"] = _positive_int(item, "samples")
+    settings["delta_m"] = _typed(item, "delta_m", float)
+    if not settings["delta_m"] > 0:
+        raise TenslabError(f"delta_m: must be a positive length in m, got {settings['delta_m']}")
+    seeds = item.get("seeds", [1])
+    if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
+        raise TenslabError(f"seeds: expected a non-empty list of integers, got {seeds!r}")
+    if len(set(seeds)) != len(seeds):
+        raise TenslabError(f"seeds: {seeds!r} repeats a seed")
+    return [Task("mgmc", step, tuple(sorted(settings.items())), seed) for seed in seeds]
+
+
+def _typed(item, key, kind):
+    if key not in item:
+        raise TenslabError(f"{key}: missing")
+    value = item[key]
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if not isinstance(value, kind) or (kind is not bool and isinstance(value, bool)):
+        raise TenslabError(f"{key}: expected {kind.__name__}, got {value!r}")
+    return value
+
+
+def _positive_int(item, key) -> int:
+    value = _typed(item, key, int)
+    if value < 1:
+        raise TenslabError(f"{key}: must be at least 1, got {value}")
+    return value
+
+
+# -- running --------------------------------------------------------------------------------------
+def run(robot, task: Task, accuracy: str) -> dict:
+    """Run one task on one design's robot: the row's result columns (SI units)."""
+    from ..relax.presets import solver_options
+    t0 = time.perf_counter()
+    policy, columns = SEARCHES[task.kind](robot, task, solver_options(accuracy))
+    # As `tenslab search` reports: a fast search's answer is scored at balanced or better.
+    columns.update(_replay_columns(policy, solver_options("balanced" if accuracy == "fast" else accuracy)))
+    columns["task_seconds"] = time.perf_counter() - t0
+    return columns
+
+
+def _greedy(robot, task, options):
+    from ..policies.greedy import greedy
+    r = greedy(robot, task.step, mirror_pairs=task.option("mirror_pairs"),
+               max_evaluations=task.option("max_evaluations", 20_000), **options)
+    return r.policy, {"search_found": r.found, "evaluations": r.evaluations,
+                      "evaluations_one_by_one": r.evaluations_one_by_one, "search_non_converged": r.non_converged,
+                      "search_value_m": r.search_value}
+
+
+def _mgmc(robot, task, options):
+    from ..policies.mgmc import mgmc
+    r = mgmc(robot, task.step, generations=task.option("generations"), samples=task.option("samples"),
+             delta=task.option("delta_m"), seed=task.seed, mirror_pairs=task.option("mirror_pairs"), **options)
+    return r.policy, {"search_found": bool(r.stats["best_so_far_m"][-1] <= 0.0), "evaluations": r.evaluations,
+                      "evaluations_one_by_one": None, "search_non_converged": r.non_converged,
+                      "search_value_m": float(r.stats["best_so_far_m"][-1])}
+
+
+SEARCHES = {"greedy": _greedy, "mgmc": _mgmc}
+KINDS = tuple(SEARCHES)
+
+
+def _replay_columns(policy, options) -> dict:
+    from ..policies.replay import replay
+    rep = replay(policy, **options)
+    energy = rep.energies()["actuation_energy_J"]
+    result = rep.result
+    off = policy.actuated_edges()
+    return {"heuristic_m": rep.value, "actuation_energy_J": energy["springs"],
+            "actuation_energy_paper_edge_J": energy["paper_edge"], "actuated_edges": len(off),
+            "step_sequence": rep.landing.step_name(policy.robot), "at_rest": rep.landing.at_rest,
+            "replay_converged": bool(result.converged), "replay_residual_N": float(result.residual),
+            "replay_iterations": int(result.iterations), "problems": "; ".join(rep.problems()),
+            "d_m": json.dumps([round(float(v), 12) for v in np.asarray(policy.d)])}
