@@ -1,0 +1,269 @@
+"""Design sweeps (tenslab/sweeps): sweep files, designs, and runs in one process and on Dask.
+
+The Dask tests start real clusters on 127.0.0.1 (a LocalCluster, and a `dask scheduler`
+with `dask worker` processes started here and stopped at the end); the sweeps are tiny.
+"""
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from tenslab.cli import main
+from tenslab.errors import TenslabError
+from tenslab.sweeps import load_sweep, read_rows, run_sweep
+from tenslab.sweeps.run import FAILED, DONE, execute, jobs
+from tenslab.sweeps.tasks import Task
+
+TINY = """
+[sweep]
+name = "tiny"
+robot = "six-rod"
+accuracy = "fast"
+[parameters]
+"spring.k_N_per_m" = { values = [600.0, 1200.0] }
+[[tasks]]
+kind = "greedy"
+step = "CO"
+[[tasks]]
+kind = "mgmc"
+step = "CO"
+generations = 2
+samples = 30
+delta_m = 0.01
+seeds = [3]
+"""
+TIMING = ["seconds", "task_seconds", "worker"]  # what may differ between runs of the same sweep
+
+
+def spec(tmp_path, text=TINY, name="tiny.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def results(folder):
+    return read_rows(folder).drop(columns=TIMING)
+
+
+# -- sweep files -----------------------------------------------------------------------------------
+def test_grid_is_every_combination_in_file_order(tmp_path):
+    text = TINY.replace('"spring.k_N_per_m" = { values = [600.0, 1200.0] }',
+                        '"spring.k_N_per_m" = { from = 300.0, to = 3000.0, steps = 4 }\n'
+                        '"actuation.min_m" = { values = [0.2, 0.22] }')
+    sweep = load_sweep(spec(tmp_path, text))
+    assert sweep.parameters == ("spring.k_N_per_m", "actuation.min_m")
+    assert [d["spring.k_N_per_m"] for d in sweep.designs] == [300.0, 300.0, 1200.0, 1200.0, 2100.0, 2100.0, 3000.0, 3000.0]
+    assert [d["actuation.min_m"] for d in sweep.designs] == [0.2, 0.22] * 4
+    assert [t.label for t in sweep.tasks] == ["greedy-CO", "mgmc-CO-2x30-delta1cm-seed3"]
+    assert len(jobs(sweep)) == 16
+
+
+def test_latin_hypercube_is_seeded_and_stratified(tmp_path):
+    text = TINY.replace('"spring.k_N_per_m" = { values = [600.0, 1200.0] }',
+                        '"spring.k_N_per_m" = { from = 300.0, to = 3000.0, scale = "log" }\n'
+                        '"spring.l0_m" = { from = 0.03, to = 0.05 }\n'
+                        '[sampling]\nmethod = "latin-hypercube"\nsamples = 8\nseed = 5')
+    a, b = load_sweep(spec(tmp_path, text)), load_sweep(spec(tmp_path, text, "again.toml"))
+    assert a.designs == b.designs and len(a.designs) == 8
+    l0 = np.array([d["spring.l0_m"] for d in a.designs])
+    k = np.array([d["spring.k_N_per_m"] for d in a.designs])
+    # one sample in each eighth of the range (log range for k): what makes it a Latin hypercube
+    assert sorted(np.floor((l0 - 0.03) / 0.02 * 8).astype(int)) == list(range(8))
+    assert sorted(np.floor(np.log(k / 300.0) / np.log(10.0) * 8).astype(int)) == list(range(8))
+    other = load_sweep(spec(tmp_path, text.replace("seed = 5", "seed = 6"), "other.toml"))
+    assert other.designs != a.designs
+
+
+def test_design_robot_changes_what_the_parameters_name(tmp_path, six):
+    text = TINY.replace('"spring.k_N_per_m" = { values = [600.0, 1200.0] }',
+                        '"robot.rod_length_m" = { values = [0.5] }\n"spring_overrides.1-5.k_N_per_m" = { values = [900.0] }')
+    robot = load_sweep(spec(tmp_path, text)).design_robot(0)
+    assert robot.rod_length == 0.5
+    assert np.allclose(robot.initial_positions, six.initial_positions * 0.5 / 0.65)
+    e = six.parse_edge("1-5")
+    assert np.all(robot.spring_k[e] == 900.0) and np.all(np.delete(robot.spring_k, e, axis=0) == 1193.0)
+
+
+def test_uniform_stiffness_scales_energy_not_shape(tmp_path, six):
+    """Independent reference: scaling every k by c scales every force by c, so the equilibrium
+    (PAPER.md eqs 9-14) is the same shape and the energy (eq 15) is c times larger."""
+    from tenslab.relax import relax
+    sweep = load_sweep(spec(tmp_path))
+    soft, stiff = sweep.design_robot(0), sweep.design_robot(1)  # 600 and 1200 N/m
+    d = six.d_neutral.copy()
+    d[:4] = six.d_min[:4]
+    a, b = relax(soft, d, tol=1e-9, max_iter=100_000), relax(stiff, d, tol=1e-9, max_iter=100_000)
+    assert np.allclose(a.positions, b.positions, atol=1e-7)
+    assert b.energy_springs[0] == pytest.approx(2.0 * a.energy_springs[0], rel=1e-6)
+
+
+BAD = [
+    ('robot = "six-rod"', 'robot = "seven-rod"', "sweep.robot"),
+    ('accuracy = "fast"', 'accuracy = "quick"', "fast, balanced, precise"),
+    ('"spring.k_N_per_m"', '"spring.k"', "unknown parameter 'spring.k' (allowed: spring.k_N_per_m"),
+    ('"spring.k_N_per_m"', '"robot.total_mass_kg"', "dynamic roll"),
+    ('"spring.k_N_per_m"', '"spring_overrides.1-2.k_N_per_m"', "is not a cable"),
+    ('{ values = [600.0, 1200.0] }', '{ from = 600.0, to = 100.0, steps = 3 }', "needs from < to"),
+    ('{ values = [600.0, 1200.0] }', '{ from = 600.0, to = 1200.0 }', "steps': missing"),
+    ('{ values = [600.0, 1200.0] }', '{ values = [600.0, -5.0] }', "design 1"),
+    ('kind = "greedy"', 'kind = "annealing"', "'annealing' is not one of greedy, mgmc"),
+    ('step = "CO"', 'step = "PD"', "not a step type of six-rod (CO, OC, OO)"),
+    ("samples = 30", "samples = 0", "samples: must be at least 1"),
+    ("seeds = [3]", "seeds = [3, 3]", "repeats a seed"),
+    ("delta_m = 0.01", "delta_cm = 1", "unknown key for a mgmc task"),
+    ('name = "tiny"', 'name = "tiny"\nworkers = 3', "sweep.workers': unknown key"),
+]
+
+
+@pytest.mark.parametrize("old,new,message", BAD)
+def test_bad_sweep_file_one_line_error(tmp_path, old, new, message):
+    assert old in TINY
+    path = spec(tmp_path, TINY.replace(old, new, 1))
+    with pytest.raises(TenslabError, match=None) as info:
+        load_sweep(path)
+    assert message in str(info.value) and str(path) in str(info.value)
+    result = CliRunner().invoke(main, ["sweep", str(path), "--workers", "0", "--out", str(tmp_path / "out")])
+    assert result.exit_code == 1 and "Traceback" not in result.output
+    assert len(result.output.strip().splitlines()) == 1 and message in result.output
+
+
+def test_sampling_keys_are_checked(tmp_path):
+    path = spec(tmp_path, TINY + '[sampling]\nmethod = "sobol"\n')
+    with pytest.raises(TenslabError, match="sampling.method': 'sobol' is not one of grid, random, latin-hypercube"):
+        load_sweep(path)
+    path = spec(tmp_path, TINY + '[sampling]\nmethod = "random"\nsamples = 3\nseed = 1\n')
+    with pytest.raises(TenslabError, match='needs sampling.method = "grid"'):
+        load_sweep(path)
+
+
+# -- running ---------------------------------------------------------------------------------------
+def test_in_process_run_resumes_and_refuses_another_sweep(tmp_path):
+    sweep = load_sweep(spec(tmp_path))
+    out = tmp_path / "out"
+    first = run_sweep(sweep, out)
+    assert (first.total, first.done, first.failed, first.skipped) == (4, 4, 0, 0)
+    rows = results(out)
+    assert (rows["status"] == DONE).all() and rows["replay_converged"].all()
+    assert list(rows["spring.k_N_per_m"]) == [600.0, 600.0, 1200.0, 1200.0]
+    # a killed sweep has some rows and not others: the rerun computes only the missing ones
+    for key in rows["key"][[1, 2]]:
+        (out / "results" / f"{key}.parquet").unlink()
+    again = run_sweep(sweep, out)
+    assert (again.skipped, again.done) == (2, 2)
+    pd.testing.assert_frame_equal(results(out), rows)
+    assert len(pd.read_parquet(out / "results.parquet")) == 4
+    other = load_sweep(spec(tmp_path, TINY.replace("1200.0", "1500.0"), "other.toml"))
+    with pytest.raises(TenslabError, match="holds another sweep .*designs"):
+        run_sweep(other, out)
+
+
+def test_a_failing_task_is_recorded_and_the_sweep_goes_on(tmp_path):
+    sweep = load_sweep(spec(tmp_path))
+    broken = dataclasses.replace(sweep, tasks=(Task("greedy", "XX", ()), *sweep.tasks))  # past the file checks
+    out = tmp_path / "out"
+    summary = run_sweep(broken, out)
+    assert (summary.done, summary.failed) == (4, 2)
+    rows = read_rows(out)
+    failed = rows[rows["status"] == FAILED]
+    assert list(failed["task"]) == ["greedy-XX", "greedy-XX"]
+    assert all("XX" in e for e in failed["error"])
+    assert run_sweep(broken, out).failed == 2  # failed tasks are tried again on resume
+
+
+def test_execute_names_the_worker_and_times_the_task(tmp_path):
+    job = jobs(load_sweep(spec(tmp_path)))[0]
+    row = execute(job, "fast")
+    assert row["status"] == DONE and row["worker"] == f"in-process:{os.getpid()}" and row["seconds"] > 0
+    assert row["key"] == "design00000-greedy-CO" and row["heuristic_m"] <= 0.0 and row["search_found"]
+
+
+def test_local_cluster_gives_the_in_process_results(tmp_path):
+    from distributed import Client, LocalCluster
+    sweep = load_sweep(spec(tmp_path))
+    run_sweep(sweep, tmp_path / "one")
+    with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster, Client(cluster) as client:
+        summary = run_sweep(sweep, tmp_path / "local", client)
+    assert summary.workers == 2 and summary.done == 4
+    pd.testing.assert_frame_equal(results(tmp_path / "local"), results(tmp_path / "one"))
+    assert all(w.startswith("tcp://127.0.0.1:") for w in read_rows(tmp_path / "local")["worker"])
+
+
+DASK = str(Path(sys.executable).with_name("dask"))
+
+
+@pytest.fixture
+def scheduler(tmp_path):
+    """A real `dask scheduler` and two `dask worker` processes on 127.0.0.1, stopped afterwards."""
+    file = tmp_path / "scheduler.json"
+    quiet = dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    procs = [subprocess.Popen([DASK, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                               "--scheduler-file", str(file)], **quiet)]
+    try:
+        for _ in range(300):
+            if file.exists() and file.stat().st_size:
+                break
+            time.sleep(0.1)
+        address = json.loads(file.read_text())["address"]
+        # --no-nanny: the worker is the process itself, so a test can kill it outright
+        workers = [subprocess.Popen([DASK, "worker", address, "--nthreads", "1", "--no-nanny", "--no-dashboard",
+                                     "--host", "127.0.0.1"], **quiet) for _ in range(2)]
+        procs += workers
+        from distributed import Client
+        with Client(address, timeout="30s") as client:
+            client.wait_for_workers(2, timeout=60)
+            yield address, client, workers
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def test_scheduler_and_workers_give_the_in_process_results(tmp_path, scheduler):
+    address, client, _ = scheduler
+    sweep = load_sweep(spec(tmp_path))
+    run_sweep(sweep, tmp_path / "one")
+    summary = run_sweep(sweep, tmp_path / "remote", client)
+    assert summary.where == address and summary.workers == 2 and summary.done == 4
+    pd.testing.assert_frame_equal(results(tmp_path / "remote"), results(tmp_path / "one"))
+
+
+def test_killing_a_worker_loses_no_finished_result(tmp_path, scheduler):
+    _, client, workers = scheduler
+    text = TINY.replace("[600.0, 1200.0]", "[400.0, 600.0, 800.0, 1000.0, 1200.0, 1400.0]").replace(
+        "generations = 2\nsamples = 30", "generations = 6\nsamples = 200")
+    sweep = load_sweep(spec(tmp_path, text))
+    out = tmp_path / "out"
+    seen = {}
+
+    def kill_after_first_rows():
+        folder = out / "results"
+        while not (folder.exists() and len(list(folder.glob("*.parquet"))) >= 2):
+            time.sleep(0.02)
+        seen.update({p.name: p.read_bytes() for p in folder.glob("*.parquet")})
+        workers[0].send_signal(signal.SIGKILL)
+
+    killer = threading.Thread(target=kill_after_first_rows)
+    killer.start()
+    summary = run_sweep(sweep, out, client)
+    killer.join()
+    assert workers[0].wait(5) == -signal.SIGKILL
+    assert (summary.done, summary.failed) == (12, 0)
+    for name, data in seen.items():  # rows finished before the kill are there, unchanged
+        assert (out / "results" / name).read_bytes() == data
+    rows = read_rows(out)
+    assert (rows["status"] == DONE).all() and len(rows) == 12
