@@ -119,6 +119,7 @@ BAD = [
     ('{ values = [600.0, 1200.0] }', '{ values = [600.0, -5.0] }', "design 1"),
     ('kind = "greedy"', 'kind = "annealing"', "'annealing' is not one of greedy, mgmc"),
     ('step = "CO"', 'step = "PD"', "not a step type of six-rod (CO, OC, OO)"),
+    ('step = "CO"', 'step = "CO"\naccuracy = "exact"', "accuracy: 'exact' is not one of fast, balanced, precise"),
     ("samples = 30", "samples = 0", "samples: must be at least 1"),
     ("seeds = [3]", "seeds = [3, 3]", "repeats a seed"),
     ("delta_m = 0.01", "delta_cm = 1", "unknown key for a mgmc task"),
@@ -188,24 +189,32 @@ def test_execute_names_the_worker_and_times_the_task(tmp_path):
     assert row["key"] == "design00000-greedy-CO" and row["heuristic_m"] <= 0.0 and row["search_found"]
 
 
-def test_local_cluster_gives_the_in_process_results(tmp_path):
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The tiny sweep run in this process: what every cluster must reproduce."""
+    folder = tmp_path_factory.mktemp("sweep")
+    sweep = load_sweep(spec(folder))
+    run_sweep(sweep, folder / "one")
+    return sweep, results(folder / "one")
+
+
+def test_local_cluster_gives_the_in_process_results(tmp_path, reference):
     from distributed import Client, LocalCluster
-    sweep = load_sweep(spec(tmp_path))
-    run_sweep(sweep, tmp_path / "one")
+    sweep, expected = reference
     with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster, Client(cluster) as client:
         summary = run_sweep(sweep, tmp_path / "local", client)
     assert summary.workers == 2 and summary.done == 4
-    pd.testing.assert_frame_equal(results(tmp_path / "local"), results(tmp_path / "one"))
+    pd.testing.assert_frame_equal(results(tmp_path / "local"), expected)
     assert all(w.startswith("tcp://127.0.0.1:") for w in read_rows(tmp_path / "local")["worker"])
 
 
 DASK = str(Path(sys.executable).with_name("dask"))
 
 
-@pytest.fixture
-def scheduler(tmp_path):
+@pytest.fixture(scope="module")
+def scheduler(tmp_path_factory):
     """A real `dask scheduler` and two `dask worker` processes on 127.0.0.1, stopped afterwards."""
-    file = tmp_path / "scheduler.json"
+    file = tmp_path_factory.mktemp("dask") / "scheduler.json"
     quiet = dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     procs = [subprocess.Popen([DASK, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
                                "--scheduler-file", str(file)], **quiet)]
@@ -224,25 +233,21 @@ def scheduler(tmp_path):
             client.wait_for_workers(2, timeout=60)
             yield address, client, workers
     finally:
-        for p in reversed(procs):
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        for p in procs:  # nothing to save: stop at once
+            p.kill()
+            p.wait(10)
 
 
-def test_scheduler_and_workers_give_the_in_process_results(tmp_path, scheduler):
+def test_scheduler_and_workers_give_the_in_process_results(tmp_path, scheduler, reference):
     address, client, _ = scheduler
-    sweep = load_sweep(spec(tmp_path))
-    run_sweep(sweep, tmp_path / "one")
+    sweep, expected = reference
     summary = run_sweep(sweep, tmp_path / "remote", client)
     assert summary.where == address and summary.workers == 2 and summary.done == 4
-    pd.testing.assert_frame_equal(results(tmp_path / "remote"), results(tmp_path / "one"))
+    pd.testing.assert_frame_equal(results(tmp_path / "remote"), expected)
 
 
 def test_killing_a_worker_loses_no_finished_result(tmp_path, scheduler):
+    """Runs after the test above on the same cluster: one of its workers is killed mid-sweep."""
     _, client, workers = scheduler
     text = TINY.replace("[600.0, 1200.0]", "[400.0, 600.0, 800.0, 1000.0, 1200.0, 1400.0]").replace(
         "generations = 2\nsamples = 30", "generations = 6\nsamples = 200")
@@ -267,3 +272,32 @@ def test_killing_a_worker_loses_no_finished_result(tmp_path, scheduler):
         assert (out / "results" / name).read_bytes() == data
     rows = read_rows(out)
     assert (rows["status"] == DONE).all() and len(rows) == 12
+
+
+def test_cli_run_and_report(tmp_path):
+    path, out = spec(tmp_path), tmp_path / "out"
+    ran = CliRunner().invoke(main, ["sweep", str(path), "--workers", "0", "--out", str(out), "--json"])
+    assert ran.exit_code == 0, ran.output
+    summary = json.loads(ran.stdout)
+    assert (summary["tasks"], summary["done"], summary["failed"], summary["scheduler"]) == (4, 4, 0, "in-process")
+    assert "sweep: 4/4 tasks (4 done, 0 failed)" in ran.stderr  # progress goes to stderr
+    again = json.loads(CliRunner().invoke(main, ["sweep", str(path), "--workers", "0", "--out", str(out), "--json"]).stdout)
+    assert (again["skipped_done_before"], again["done"]) == (4, 0)
+
+    shown = CliRunner().invoke(main, ["sweep", "report", str(out), "--json"])
+    assert shown.exit_code == 0, shown.output
+    report = json.loads(shown.stdout)
+    rows = read_rows(out)
+    greedy = rows[rows["kind"] == "greedy"]
+    best = next(b for b in report["best"] if b["search"] == "greedy-CO" and b["criterion"] == "actuation_energy_J")
+    assert best["value"] == greedy["actuation_energy_J"].min()
+    assert best["parameters"]["spring.k_N_per_m"] == 600.0  # energy grows with k, eq 15
+    plot = Path(report["plots"][0])
+    assert plot.name == "spring.k_N_per_m.png" and plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    text = CliRunner().invoke(main, ["sweep", "report", str(out)]).output
+    assert "greedy-CO: best design per criterion" in text and "lowest actuation_energy_J" in text
+
+
+def test_report_of_a_folder_that_is_no_sweep(tmp_path):
+    result = CliRunner().invoke(main, ["sweep", "report", str(tmp_path)])
+    assert result.exit_code == 1 and "not a sweep folder" in result.output and len(result.output.splitlines()) == 1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 from pathlib import Path
@@ -89,7 +90,8 @@ class _client:
             return self.client
         n = self.workers or os.cpu_count() or 1
         # One thread per worker process: each task is a whole search, Dask runs one per core.
-        self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+        self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                                    silence_logs=logging.ERROR)  # not Dask's shutdown chatter on stderr
         self.client = Client(self.cluster)
         return self.client
 

@@ -17,16 +17,25 @@ from ..errors import TenslabError
 from ..fileio import write_atomic
 from .run import DONE, read_record, read_rows
 
-# column, what a person reads, unit factor from SI, unit, which rows compete
+# column, what a person reads, unit factor from SI, unit, which rows compete, resolution (SI)
+# Values closer than the resolution tie (the lowest design number is named): the replay's
+# 1e-6 N tolerance leaves ~1e-7 m of noise in the heuristic, which must not pick a "best".
 CRITERIA = (
-    ("heuristic_m", "heuristic (GCoM to the rotation axis; < 0: the step starts)", 100.0, "cm", "all"),
-    ("actuation_energy_J", "actuation energy PE(policy) - PE(neutral)", 1.0, "J", "stepping"),
-    ("actuated_edges", "edges off the neutral", 1.0, "edges", "stepping"),
+    ("heuristic_m", "heuristic (GCoM to the rotation axis; < 0: the step starts)", 100.0, "cm", "all", 1e-5),
+    ("actuation_energy_J", "actuation energy PE(policy) - PE(neutral)", 1.0, "J", "stepping", 1e-3),
+    ("actuated_edges", "edges off the neutral", 1.0, "edges", "stepping", 1),
 )
 
 
 def search_name(task_label: str) -> str:
     return re.sub(r"-seed-?\d+", "", task_label)
+
+
+def parameter_text(key: str) -> str:
+    """What a swept key means, with its unit (params.KEYS)."""
+    from .params import KEYS
+    generic = re.sub(r"spring_overrides\.[^.]+\.", "spring_overrides.A-B.", key)
+    return KEYS.get(key) or KEYS.get(generic, "").replace("A-B", key.split(".")[1] if "." in key else "A-B")
 
 
 def best_per_design(rows):
@@ -46,12 +55,15 @@ def summarize(out: Path) -> dict:
     best = best_per_design(rows)
     tops = []
     for search, group in best.groupby("search", sort=True):
-        for column, what, factor, unit, who in CRITERIA:
+        for column, what, factor, unit, who, resolution in CRITERIA:
             pool = group if who == "all" else group[group["heuristic_m"] <= 0.0]
             if not len(pool):
                 continue
-            row = pool.sort_values([column, "design"]).iloc[0]
+            steps = (pool[column] / resolution).round()
+            tied = pool[steps == steps.min()]
+            row = tied.sort_values("design").iloc[0]
             tops.append({"search": search, "criterion": column, "what": what, "design": int(row["design"]),
+                         "tied_designs": len(tied), "resolution": resolution,
                          "parameters": {p: float(row[p]) for p in params}, "value": float(row[column]),
                          "heuristic_m": float(row["heuristic_m"]),
                          "actuation_energy_J": float(row["actuation_energy_J"]),
@@ -76,7 +88,7 @@ def write_plots(out: Path, summary: dict) -> list[Path]:
     paths = []
     for param in summary["parameters"]:
         fig, axes = plt.subplots(len(CRITERIA), 1, figsize=(7, 2.6 * len(CRITERIA)), dpi=110, sharex=True)
-        for ax, (column, what, factor, unit, who) in zip(axes, CRITERIA):
+        for ax, (column, what, factor, unit, who, _) in zip(axes, CRITERIA):
             for search, group in best.groupby("search", sort=True):
                 group = group.sort_values(param)
                 steps = group["heuristic_m"] <= 0.0
@@ -89,7 +101,7 @@ def write_plots(out: Path, summary: dict) -> list[Path]:
             ax.set_ylabel(f"{unit}")
             ax.set_title(f"{what} ({unit}); lower is better", fontsize=9)
         axes[0].legend(fontsize=7)
-        axes[-1].set_xlabel(param)
+        axes[-1].set_xlabel(f"{param}: {parameter_text(param)}")
         fig.suptitle(f"sweep {summary['name']} ({summary['robot']}): criteria against {param}\n"
                      f"best seed per design; hollow: policy does not step (heuristic > 0)", fontsize=10)
         fig.tight_layout()
@@ -112,9 +124,12 @@ def report_lines(summary: dict, paths) -> list[str]:
             search = top["search"]
             lines.append(f"{search}: best design per criterion")
         where = ", ".join(f"{k}={v:g}" for k, v in top["parameters"].items())
+        factor, unit = next((c[2], c[3]) for c in CRITERIA if c[0] == top["criterion"])
+        ties = f" (ties with {top['tied_designs'] - 1} more within {top['resolution'] * factor:g} {unit})" \
+            if top["tied_designs"] > 1 else ""
         lines.append(f"  lowest {top['criterion']:<20} design {top['design']} ({where}): heuristic "
                      f"{top['heuristic_m'] * 100:+.2f} cm, actuation energy {top['actuation_energy_J']:.3f} J, "
-                     f"{top['actuated_edges']} edges")
+                     f"{top['actuated_edges']} edges{ties}")
     for fail in summary["failed"][:5]:
         lines.append(f"failed {fail['key']}: {fail['error']}")
     if len(summary["failed"]) > 5:

@@ -22,8 +22,8 @@ import numpy as np
 
 from ..errors import TenslabError
 
-GREEDY_KEYS = ("kind", "step", "max_evaluations", "mirror_pairs")
-MGMC_KEYS = ("kind", "step", "generations", "samples", "delta_m", "seeds", "mirror_pairs")
+GREEDY_KEYS = ("kind", "step", "max_evaluations", "mirror_pairs", "accuracy")
+MGMC_KEYS = ("kind", "step", "generations", "samples", "delta_m", "seeds", "mirror_pairs", "accuracy")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,6 +32,7 @@ class Task:
     step: str
     settings: tuple[tuple[str, object], ...]  # kind-specific, sorted: hashable and printable
     seed: int | None = None
+    accuracy: str | None = None  # this task's solver preset (None: the sweep's)
 
     @property
     def label(self) -> str:
@@ -42,7 +43,8 @@ class Task:
         else:
             text = f"greedy-{self.step}" + (f"-max{o['max_evaluations']}" if "max_evaluations" in o else "")
         pairs = o.get("mirror_pairs")
-        return text + ("" if pairs is None else "-pairs" if pairs else "-edges")
+        text += "" if pairs is None else "-pairs" if pairs else "-edges"
+        return text + ("" if self.accuracy is None else f"-{self.accuracy}")
 
     def option(self, name, default=None):
         return dict(self.settings).get(name, default)
@@ -61,12 +63,16 @@ def parse_task(item: dict, robot) -> list[Task]:
     if step not in robot.steps:
         raise TenslabError(f"step: {step!r} is not a step type of {robot.name} ({', '.join(robot.steps)})")
     settings = {}
+    accuracy = item.get("accuracy")
+    from ..relax.presets import ACCURACY
+    if accuracy is not None and accuracy not in ACCURACY:
+        raise TenslabError(f"accuracy: {accuracy!r} is not one of {', '.join(ACCURACY)}")
     if "mirror_pairs" in item:
         settings["mirror_pairs"] = _typed(item, "mirror_pairs", bool)
     if kind == "greedy":
         if "max_evaluations" in item:
             settings["max_evaluations"] = _positive_int(item, "max_evaluations")
-        return [Task("greedy", step, tuple(sorted(settings.items())))]
+        return [Task("greedy", step, tuple(sorted(settings.items())), accuracy=accuracy)]
     settings["generations"] = _positive_int(item, "generations")
     settings["samples"] = _positive_int(item, "samples")
     settings["delta_m"] = _typed(item, "delta_m", float)
@@ -77,7 +83,7 @@ def parse_task(item: dict, robot) -> list[Task]:
         raise TenslabError(f"seeds: expected a non-empty list of integers, got {seeds!r}")
     if len(set(seeds)) != len(seeds):
         raise TenslabError(f"seeds: {seeds!r} repeats a seed")
-    return [Task("mgmc", step, tuple(sorted(settings.items())), seed) for seed in seeds]
+    return [Task("mgmc", step, tuple(sorted(settings.items())), seed, accuracy) for seed in seeds]
 
 
 def _typed(item, key, kind):
@@ -100,8 +106,9 @@ def _positive_int(item, key) -> int:
 
 # -- running --------------------------------------------------------------------------------------
 def run(robot, task: Task, accuracy: str) -> dict:
-    """Run one task on one design's robot: the row's result columns (SI units)."""
+    """Run one task on one design's robot (at the task's accuracy, else `accuracy`): the row's columns, SI."""
     from ..relax.presets import solver_options
+    accuracy = task.accuracy or accuracy
     t0 = time.perf_counter()
     policy, columns = SEARCHES[task.kind](robot, task, solver_options(accuracy))
     # As `tenslab search` reports: a fast search's answer is scored at balanced or better.
