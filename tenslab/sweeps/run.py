@@ -21,6 +21,7 @@ import json
 import os
 import sys
 import time
+import uuid
 from pathlib import Path
 
 from ..errors import TenslabError
@@ -179,7 +180,10 @@ def _distributed(client, todo, accuracy, summary):
     client.register_plugin(WarmKernel())
     summary.workers = len(client.scheduler_info(n_workers=-1)["workers"])
     summary.where = client.scheduler.address
-    futures = {client.submit(execute, job, accuracy, 1, key=job.key, pure=False): job for job in todo}
+    # Keys unique to this run: on a shared scheduler another sweep's "design00000-greedy-CO"
+    # is another computation, and Dask would hand back its result for an equal key.
+    run_id = uuid.uuid4().hex[:8]
+    futures = {client.submit(execute, job, accuracy, 1, key=f"{job.key}-{run_id}", pure=False): job for job in todo}
     for future in as_completed(futures):
         job = futures[future]
         try:
