@@ -2,12 +2,13 @@
 `dask scheduler` + `dask worker` on 127.0.0.1, against the same tasks in one process; and what
 a worker's first task costs with the numba disk cache shared or empty.
 
-    .venv/bin/python benchmarks/sweep.py [--designs 8] [--skip-cold]
+    .venv/bin/python benchmarks/sweep.py [--designs 6] [--repeats 3] [--skip-cold]
 
 One design = a greedy CO search (balanced) + an MGMC CO search (10 x 200, fast) on the
-six-rod with another spring stiffness. Times are wall clock of run_sweep (cluster start-up
-and the kernel warm-up excluded, and printed apart); every mode runs the same rows, which
-are checked equal. Absolute times on a shared machine are noisy: read the ratios.
+six-rod with another spring stiffness. Times are the median over --repeats of run_sweep's
+wall clock (cluster start-up and the kernel warm-up excluded, and printed apart); every
+mode runs the same rows, which are checked equal. Dask's own cost per task is measured
+apart with no-op tasks. Absolute times on a shared machine are noisy: read the ratios.
 """
 
 from __future__ import annotations
@@ -47,13 +48,29 @@ seeds = [1]
 TIMING = ["seconds", "task_seconds", "worker"]
 
 
-def timed_sweep(sweep, folder, client=None):
+def timed_sweep(sweep, folder, repeats, client=None):
+    """Median wall time of `repeats` fresh runs of the sweep, and the rows of the last."""
     from tenslab.sweeps import read_rows, run_sweep
+    times = []
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        summary = run_sweep(sweep, Path(f"{folder}-{r}"), client, progress=False, stream=open(os.devnull, "w"))
+        times.append(time.perf_counter() - t0)
+        assert summary.failed == 0, read_rows(f"{folder}-{r}")["error"].tolist()
+    return statistics.median(times), read_rows(f"{folder}-{repeats - 1}")
+
+
+def noop(i):
+    return i
+
+
+def dask_overhead(client, n=400) -> float:
+    """Seconds per task of Dask alone: n no-op tasks submitted and gathered as a sweep does."""
+    from distributed import as_completed
     t0 = time.perf_counter()
-    summary = run_sweep(sweep, folder, client, progress=False, stream=open(os.devnull, "w"))
-    seconds = time.perf_counter() - t0
-    assert summary.failed == 0, read_rows(folder)["error"].tolist()
-    return seconds, read_rows(folder)
+    for future in as_completed([client.submit(noop, i, pure=False) for i in range(n)]):
+        future.result()
+    return (time.perf_counter() - t0) / n
 
 
 def start_scheduler(n_workers, tmp):
@@ -82,7 +99,8 @@ def first_relax_seconds(cache_dir: str | None) -> float:
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--designs", type=int, default=8)
+    parser.add_argument("--designs", type=int, default=6)
+    parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--skip-cold", action="store_true", help="skip the empty-cache compile (about a minute)")
     args = parser.parse_args()
 
@@ -98,12 +116,12 @@ def main():
         path.write_text(SPEC.format(designs=args.designs))
         sweep = load_sweep(path)
         n = len(sweep.designs)
-        timings, rows = {}, {}
+        timings, rows, overheads = {}, {}, {}
 
         numba.set_num_threads(1)  # one core, as one Dask worker runs a task
-        timings["one process, 1 thread"], rows["one"] = timed_sweep(sweep, Path(tmp) / "one")
+        timings["one process, 1 thread"], rows["one"] = timed_sweep(sweep, Path(tmp) / "one", args.repeats)
         numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
-        timings[f"one process, {numba.config.NUMBA_NUM_THREADS} numba threads"], _ = timed_sweep(sweep, Path(tmp) / "onep")
+        timings[f"one process, {numba.config.NUMBA_NUM_THREADS} numba threads"], _ = timed_sweep(sweep, Path(tmp) / "onep", args.repeats)
 
         for workers in (1, 2):
             t0 = time.perf_counter()
@@ -113,7 +131,8 @@ def main():
                 client.register_plugin(WarmKernel())
                 startup = time.perf_counter() - t0
                 name = f"LocalCluster, {workers} worker(s)"
-                timings[name], rows[name] = timed_sweep(sweep, Path(tmp) / f"local{workers}", client)
+                timings[name], rows[name] = timed_sweep(sweep, Path(tmp) / f"local{workers}", args.repeats, client)
+                overheads[name] = dask_overhead(client)
             print(f"  ({name}: start-up + kernel warm-up {startup:.1f} s)")
         for workers in (1, 2):
             t0 = time.perf_counter()
@@ -125,7 +144,8 @@ def main():
                     client.register_plugin(WarmKernel())
                     startup = time.perf_counter() - t0
                     name = f"dask scheduler + {workers} dask worker(s)"
-                    timings[name], rows[name] = timed_sweep(sweep, Path(tmp) / f"remote{workers}", client)
+                    timings[name], rows[name] = timed_sweep(sweep, Path(tmp) / f"remote{workers}", args.repeats, client)
+                    overheads[name] = dask_overhead(client)
                 print(f"  ({name}: start-up + kernel warm-up {startup:.1f} s)")
             finally:
                 for p in procs:
@@ -136,21 +156,21 @@ def main():
         for name, frame in rows.items():
             pd.testing.assert_frame_equal(frame.drop(columns=TIMING), reference)
         base = timings["one process, 1 thread"]
-        print(f"\n{'mode':<40} {'seconds':>8} {'designs/s':>10} {'vs one process, 1 thread':>26}")
+        print(f"\n{'mode':<40} {'seconds':>8} {'designs/s':>10} {'time / one process, 1 thread':>29} "
+              f"{'Dask ms/task':>13}")
         for name, seconds in timings.items():
-            print(f"{name:<40} {seconds:8.2f} {n / seconds:10.3f} {seconds / base:25.2f}x")
-        print("(every mode gave the same rows)")
+            dask_ms = f"{overheads[name] * 1000:13.2f}" if name in overheads else f"{'-':>13}"
+            print(f"{name:<40} {seconds:8.2f} {n / seconds:10.3f} {seconds / base:28.2f}x {dask_ms}")
+        print(f"(median of {args.repeats} runs each; every mode gave the same rows)")
 
-        per_task = rows["one"]["task_seconds"]
-        per_design = rows["one"].groupby("design")["task_seconds"].sum()
-        one_worker = timings["LocalCluster, 1 worker(s)"]
-        overhead = (one_worker - base) / (2 * n)
-        print(f"\nper task (one process): median {statistics.median(per_task):.3f} s; per design "
-              f"{statistics.median(per_design):.3f} s (median); Dask overhead per task "
-              f"{overhead * 1000:.0f} ms ((1 worker - one process) / tasks)")
-        rate64 = 64 / (statistics.median(per_design) + 2 * max(overhead, 0.0))
-        print(f"64 cores (64 one-thread workers, these per-design figures): ~{rate64:.0f} designs/s, "
-              f"{rate64 * 3600:.0f} designs/hour")
+        per_design = statistics.median(rows["one"].groupby("design")["task_seconds"].sum())
+        per_task = statistics.median(rows["one"]["task_seconds"])
+        overhead = max(overheads.values())
+        print(f"\nper task (one process, 1 thread): median {per_task:.3f} s, per design {per_design:.3f} s; "
+              f"Dask's own cost per task <= {overhead * 1000:.1f} ms ({overhead / per_task:.2%} of a task)")
+        rate64 = 64 / (per_design + 2 * overhead)
+        print(f"64 cores (64 one-thread workers, these per-design figures, no contention): ~{rate64:.0f} designs/s, "
+              f"{rate64 * 3600:.0f} an hour")
 
     if not args.skip_cold:
         warm = first_relax_seconds(None)

@@ -301,3 +301,19 @@ def test_cli_run_and_report(tmp_path):
 def test_report_of_a_folder_that_is_no_sweep(tmp_path):
     result = CliRunner().invoke(main, ["sweep", "report", str(tmp_path)])
     assert result.exit_code == 1 and "not a sweep folder" in result.output and len(result.output.splitlines()) == 1
+
+
+def test_the_shipped_stiffness_example():
+    sweep = load_sweep("stiffness")
+    ks = [d["spring.k_N_per_m"] for d in sweep.designs]
+    assert ks[0] == 300.0 and ks[-1] == 3000.0 and 1193.0 in ks  # the paper's k (PAPER.md, six-rod)
+    assert [t.label for t in sweep.tasks] == ["greedy-CO-balanced", "mgmc-CO-30x500-delta1cm-seed1",
+                                              "mgmc-CO-30x500-delta1cm-seed2"]
+
+
+def test_random_samples_lie_in_their_ranges(tmp_path):
+    text = TINY.replace('"spring.k_N_per_m" = { values = [600.0, 1200.0] }',
+                        '"spring.k_N_per_m" = { from = 300.0, to = 3000.0 }\n'
+                        '[sampling]\nmethod = "random"\nsamples = 20\nseed = 2')
+    k = np.array([d["spring.k_N_per_m"] for d in load_sweep(spec(tmp_path, text)).designs])
+    assert len(k) == 20 and k.min() >= 300.0 and k.max() < 3000.0 and len(set(k)) == 20
