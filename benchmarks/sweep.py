@@ -101,7 +101,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--designs", type=int, default=6)
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--skip-cold", action="store_true", help="skip the empty-cache compile (about a minute)")
+    parser.add_argument("--skip-cold", action="store_true", help="skip the empty-cache compile (minutes)")
     args = parser.parse_args()
 
     import numba

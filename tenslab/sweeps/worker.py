@@ -1,9 +1,9 @@
 """What a Dask worker does once before its first sweep task: load the compiled kernel.
 
 On one machine every worker reads the same numba disk cache (the package's __pycache__,
-or NUMBA_CACHE_DIR), so a worker starts in well under a second; a worker whose cache is
-empty compiles the kernel once (about a minute here) and caches it for the next
-(benchmarks/sweep.py measures both).
+or NUMBA_CACHE_DIR), so loading takes seconds; a worker whose cache is empty compiles the
+kernel once (37x longer: benchmarks/sweep.py measured 6.0 s against 224 s on a loaded
+2-core machine) and caches it for the next.
 """
 
 from __future__ import annotations
