@@ -362,5 +362,5 @@ def driver_calibrations(cal: Calibration, robot) -> list | None:
     kind = LinearCalibration if robot.edge_kind == "linear-actuator" else SpoolCalibration
     try:
         return [kind(**fields) for fields in conversions]
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, TenslabError) as exc:  # a missing field, a bad value
         raise CalibrationFileError(f"{cal.path}: a driver conversion does not fit a {kind.__name__}: {exc}") from None

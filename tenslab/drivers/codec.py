@@ -17,6 +17,7 @@ import binascii
 import dataclasses
 import re
 
+from ..errors import InvalidValue
 from .protocol import MAX_FRAME, MAX_ID
 
 _END = re.compile(rb"[\r\n$]")  # a frame ends at an end-of-line; a "$" restarts it
@@ -28,8 +29,9 @@ _ARG_BYTES = _BODY_BYTES - {ord(" ")}
 _EOL = b"\n"
 
 
-class FrameError(ValueError):
-    """A line that is not a valid frame; `reason` is a short machine-readable word."""
+class FrameError(InvalidValue):
+    """A line that is not a valid frame, or fields that cannot make one; `reason` is a short
+    machine-readable word."""
 
     def __init__(self, reason: str, detail: str = ""):
         super().__init__(f"{reason}: {detail}" if detail else reason)
@@ -63,19 +65,19 @@ def crc16(data: bytes) -> int:
 
 
 def encode(frame_id: int, verb: str, *args) -> bytes:
-    """The bytes of one frame; ValueError if a field cannot be sent (so nothing malformed goes out)."""
+    """The bytes of one frame; FrameError (a ValueError) if a field cannot be sent (so nothing malformed goes out)."""
     if not (isinstance(frame_id, int) and 0 <= frame_id <= MAX_ID):
-        raise ValueError(f"frame id {frame_id!r} is not an integer in 0..{MAX_ID}")
+        raise FrameError("unsendable", f"frame id {frame_id!r} is not an integer in 0..{MAX_ID}")
     if not _VERB.match(verb):
-        raise ValueError(f"verb {verb!r} is not 1-8 capitals/digits starting with a capital")
+        raise FrameError("unsendable", f"verb {verb!r} is not 1-8 capitals/digits starting with a capital")
     tokens = [str(frame_id), verb, *(str(a) for a in args)]
     for token in tokens[2:]:
         if not token or not token.isascii() or not set(token.encode()) <= _ARG_BYTES:
-            raise ValueError(f"argument {token!r} is empty or holds a space, '$', '*' or non-ASCII")
+            raise FrameError("unsendable", f"argument {token!r} is empty or holds a space, '$', '*' or non-ASCII")
     body = " ".join(tokens).encode("ascii")
     line = b"$" + body + b"*" + f"{crc16(body):04X}".encode("ascii") + _EOL
     if len(line) > MAX_FRAME:
-        raise ValueError(f"frame of {len(line)} bytes is longer than the protocol's {MAX_FRAME}")
+        raise FrameError("unsendable", f"frame of {len(line)} bytes is longer than the protocol's {MAX_FRAME}")
     return line
 
 

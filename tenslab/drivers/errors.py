@@ -1,8 +1,9 @@
 """What the host side of the serial link raises.
 
-Every error is a TenslabError, so the command line prints it as one line; a runner catches
-`DriverError` to report a failed step with its reason. A command either returns (done) or
-raises exactly one of these (a reported failure).
+Every error is a TenslabError, so the command line prints it as one line, and an OSError,
+as pyserial's SerialException is, so code written for pyserial catches it too; a runner
+catches `DriverError` to report a failed step with its reason. A command either returns
+(done) or raises exactly one of these (a reported failure).
 """
 
 from __future__ import annotations
@@ -10,8 +11,12 @@ from __future__ import annotations
 from ..errors import TenslabError
 
 
-class DriverError(TenslabError):
+class DriverError(TenslabError, OSError):
     """Anything that stopped a command to the robot."""
+
+
+class RobotMismatch(DriverError):
+    """The firmware drives a different robot (channel count, kinds or edges) than the model given."""
 
 
 class LengthOutOfRange(DriverError):

@@ -25,6 +25,7 @@ import dataclasses
 import threading
 import time
 
+from ..errors import InvalidValue
 from . import protocol
 from .codec import BadFrame, Decoder, Frame, encode
 from .errors import FirmwareError, LinkDown, LinkError, LinkTimeout
@@ -87,7 +88,7 @@ class Link:
         heartbeat: PING interval in s; None: a quarter of the firmware's watchdog; False: off.
         reconnect_timeout: how long to keep reopening a failed port before LinkDown."""
         if timeout <= 0 or retries < 0 or reconnect_timeout < 0:
-            raise ValueError("timeout must be > 0, retries and reconnect_timeout >= 0")
+            raise InvalidValue("timeout must be > 0, retries and reconnect_timeout >= 0")
         self._factory = port_factory
         self.timeout, self.retries, self.reconnect_timeout = timeout, retries, reconnect_timeout
         self._read_timeout = read_timeout

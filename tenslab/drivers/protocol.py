@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import enum
 
+from ..errors import InvalidValue
+
 PROTOCOL_VERSION = 1
 MAX_FRAME = 512  # bytes from "$" to the end-of-line, inclusive; 48 channels of "-300000" fit
 MAX_CHANNELS = 48
@@ -69,8 +71,8 @@ def mask_to_hex(flags) -> str:
 
 
 def hex_to_mask(text: str, n: int) -> list[bool]:
-    """Hex mask -> n channel flags; ValueError if it is not hex or names a channel >= n."""
+    """Hex mask -> n channel flags; InvalidValue (a ValueError) if it is not hex or names a channel >= n."""
     value = int(text, 16)
     if value < 0 or value >> n:
-        raise ValueError(f"channel mask {text!r} names channels beyond {n}")
+        raise InvalidValue(f"channel mask {text!r} names channels beyond {n}")
     return [bool(value >> i & 1) for i in range(n)]

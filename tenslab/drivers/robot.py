@@ -20,10 +20,9 @@ import time
 
 import numpy as np
 
-from ..errors import TenslabError
 from . import protocol
 from .edges import ChannelInfo, SpoolMotorEdge, edge_for
-from .errors import DriverError, GuardTripped, LinkError
+from .errors import DriverError, GuardTripped, LinkError, RobotMismatch
 from .link import Link
 
 KIND_OF_ROBOT = {"linear-actuator": "lin", "spool": "spool"}
@@ -134,14 +133,14 @@ class RobotDriver:
     def _check_robot(self) -> None:
         robot, hs = self.robot, self.handshake
         if hs.n_channels != robot.n_edges:
-            raise TenslabError(f"firmware {hs.serial} reports {hs.n_channels} channels; robot {robot.name!r} has "
+            raise RobotMismatch(f"firmware {hs.serial} reports {hs.n_channels} channels; robot {robot.name!r} has "
                                f"{robot.n_edges} edges")
         kind = KIND_OF_ROBOT[robot.edge_kind]
         for e, ch in enumerate(hs.channels):
             if ch.kind != kind:
-                raise TenslabError(f"firmware channel {e} is {ch.kind!r}; robot {robot.name!r} has {kind!r} edges")
+                raise RobotMismatch(f"firmware channel {e} is {ch.kind!r}; robot {robot.name!r} has {kind!r} edges")
             if ch.edge and ch.edge != robot.edge_name(e):
-                raise TenslabError(f"firmware channel {e} drives edge {ch.edge}; robot {robot.name!r} has edge "
+                raise RobotMismatch(f"firmware channel {e} drives edge {ch.edge}; robot {robot.name!r} has edge "
                                    f"{robot.edge_name(e)} there (another numbering or robot file?)")
 
     # -- commands ----------------------------------------------------------------------

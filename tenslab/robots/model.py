@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import RobotFileError
-from ..errors import TenslabError
+from ..errors import InvalidValue, TenslabError
 
 EDGE_KINDS = {"linear-actuator": 2, "spool": 1}  # kind -> springs in series, as the paper builds them
 
@@ -104,7 +104,7 @@ class Robot:
         """The node index of `label` in `numbering`; ValueError naming the label if none."""
         table = self._numbering(numbering)
         if label not in table:
-            raise TenslabError(
+            raise InvalidValue(
                 f"robot {self.name!r}: no node {label} in numbering {numbering or self.numbering!r} "
                 f"(labels are {min(table)}..{max(table)})")
         return table[label]
@@ -114,7 +114,7 @@ class Robot:
             return {lab: i for i, lab in enumerate(self.labels)}
         if numbering not in self.numberings:
             known = ", ".join([self.numbering, *self.numberings])
-            raise TenslabError(f"robot {self.name!r}: unknown numbering {numbering!r} (known: {known})")
+            raise InvalidValue(f"robot {self.name!r}: unknown numbering {numbering!r} (known: {known})")
         return self.numberings[numbering]
 
     def edge_index(self, a: int, b: int) -> int:
@@ -122,7 +122,7 @@ class Robot:
         key = (min(a, b), max(a, b))
         idx = self._edge_lookup.get(key)
         if idx is None:
-            raise TenslabError(f"robot {self.name!r}: nodes {self.labels[a]} and {self.labels[b]} "
+            raise InvalidValue(f"robot {self.name!r}: nodes {self.labels[a]} and {self.labels[b]} "
                              f"are not joined by a cable")
         return idx
 
@@ -130,12 +130,12 @@ class Robot:
         """Edge index of a name like "1-5" in `numbering`; ValueError saying what is wrong."""
         parts = str(text).replace(" ", "").split("-")
         if len(parts) != 2 or not all(p.isdigit() for p in parts):
-            raise TenslabError(f"edge {text!r} is not of the form 'A-B' (two node labels)")
+            raise InvalidValue(f"edge {text!r} is not of the form 'A-B' (two node labels)")
         a, b = (self.node(int(p), numbering) for p in parts)
         try:
             return self.edge_index(a, b)
         except TenslabError:
-            raise TenslabError(f"robot {self.name!r}: edge {text!r} ({numbering or self.numbering}) "
+            raise InvalidValue(f"robot {self.name!r}: edge {text!r} ({numbering or self.numbering}) "
                              f"is not a cable of the robot") from None
 
     @functools.cached_property

@@ -31,7 +31,7 @@ LINK_TROUBLE = ("retries", "timeouts", "naks", "bad_frames", "garbage_bytes", "s
                 "disconnects", "reconnects", "firmware_resets", "heartbeat_failures")
 
 
-class RunStopped(Exception):
+class RunStopped(TenslabError):
     """The run cannot go on; `status` is how the run ends ("failed" or "interrupted")."""
 
     def __init__(self, status: str, reason: str):

@@ -18,6 +18,7 @@ import re
 import numpy as np
 
 from .. import __version__
+from ..errors import TenslabError
 from ..drivers import protocol
 from ..drivers.codec import BadFrame, Decoder, encode
 from ..drivers.edges import NOMINAL_COUNTS_PER_REV, NOMINAL_SPOOL_RADIUS_M, ChannelInfo, edge_for
@@ -68,7 +69,7 @@ class Firmware:
 
     def __init__(self, robot, config: SimConfig = SimConfig(), t: float = 0.0):
         if robot.n_edges > protocol.MAX_CHANNELS:
-            raise ValueError(f"robot {robot.name!r} has {robot.n_edges} edges; protocol v1 carries {protocol.MAX_CHANNELS}")
+            raise TenslabError(f"robot {robot.name!r} has {robot.n_edges} edges; protocol v1 carries {protocol.MAX_CHANNELS}")
         self.robot, self.config = robot, config
         self.channels = channel_table(robot, config)
         self.hidden = hidden_parameters(robot, config.seed)
