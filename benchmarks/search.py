@@ -20,7 +20,7 @@ import numba
 from tenslab.policies.greedy import greedy
 from tenslab.policies import space
 from tenslab.policies.mgmc import mgmc
-from tenslab.relax.presets import ACCURACY
+from tenslab.relax import SolverOptions
 from tenslab.relax import solver
 from tenslab.robots import load_robot
 
@@ -77,9 +77,9 @@ def main():
     print(f"  batches of <= {robot.n_edges} children, {g.expansions} expansions, heuristic {g.value * 100:+.2f} cm, "
           f"target <= 50 ms: {'met' if g_time <= 0.05 else 'NOT met'}")
     for preset in ("fast", "balanced"):  # `tenslab search mgmc` defaults to fast (docs/solver-accuracy.md)
-        options = ACCURACY[preset]
-        m, m_time = measure(f"MGMC six-rod CO 30 x 500, accuracy {preset} (tol {options['tol']:g} N)",
-                            lambda: mgmc(robot, "CO", generations=30, samples=500, delta=0.01, seed=1, **options),
+        options = SolverOptions.preset(preset)
+        m, m_time = measure(f"MGMC six-rod CO 30 x 500, accuracy {preset} (tol {options.tol:g} N)",
+                            lambda: mgmc(robot, "CO", generations=30, samples=500, delta=0.01, seed=1, options=options),
                             args.repeats)
         print(f"  batches of 500, heuristic {m.value * 100:+.4f} cm, target <= 500 ms: "
               f"{'met' if m_time <= 0.5 else 'NOT met'}")

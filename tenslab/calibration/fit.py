@@ -34,10 +34,12 @@ from scipy import optimize
 
 from ..errors import TenslabError
 from ..relax import relax
+from ..relax.options import CALIBRATION_PRESET, SolverOptions
 from .sensitivity import sensitivities
 
-TOL = 1e-9  # N: tight, so that finite differences of lengths are clean
-SOLVER = {"tol": TOL}  # the relaxations' options unless the caller chooses (tenslab calibrate --accuracy)
+# The relaxations' options unless the caller chooses (tenslab calibrate --accuracy): tight
+# (1e-9 N), because the exact Jacobian assumes precise equilibria.
+SOLVER = SolverOptions.preset(CALIBRATION_PRESET)
 BLOCKS = ("rest", "logk", "gain", "tgain", "toffset")
 LABELS = {"rest": "rest", "logk": "ln k", "gain": "gain", "tgain": "ln tension gain", "toffset": "tension offset"}
 UNITS = {"rest": 1e-3, "logk": 0.01, "gain": 0.01, "tgain": 0.01, "toffset": 0.1}  # 1 mm, 1 %, 0.1 N
@@ -148,9 +150,9 @@ def full_layout(n_edge: int, gains: bool, tension_edges: np.ndarray, gauge: str 
 class EdgeModel:
     """Relaxes the fit poses for a raw parameter vector, warm-starting from the last equilibria."""
 
-    def __init__(self, robot, d, k_prior, d_ref, solver=None):
+    def __init__(self, robot, d, k_prior, d_ref, options: SolverOptions | None = None):
         self.robot, self.d, self.k_prior, self.d_ref = robot, np.asarray(d, float), np.asarray(k_prior, float), d_ref
-        self.solver, self.x = solver or SOLVER, None
+        self.options, self.x = options or SOLVER, None
 
     def rest(self, p: dict) -> np.ndarray:
         """The solver's l0_sum per pose: slack length minus d."""
@@ -158,7 +160,7 @@ class EdgeModel:
 
     def solve(self, raw):
         p = split(raw, self.robot.n_edges)
-        batch = relax(self.robot, self.d, self.x, **self.solver, k_eff=self.k_prior * np.exp(p["logk"]),
+        batch = relax(self.robot, self.d, self.x, options=self.options, k_eff=self.k_prior * np.exp(p["logk"]),
                       l0_sum=self.rest(p))
         _require_converged(batch, "fit poses")
         self.x = batch.positions
@@ -430,8 +432,8 @@ class InRobotFit:
         return np.asarray(d) + self.rest + self.params["gain"] * (np.asarray(d) - self.d_ref)
 
 
-def rms_error(robot, d, measured, k_eff, rest, solver=None) -> float:
-    batch = relax(robot, d, **(solver or SOLVER), k_eff=k_eff, l0_sum=np.broadcast_to(rest, d.shape))
+def rms_error(robot, d, measured, k_eff, rest, options: SolverOptions | None = None) -> float:
+    batch = relax(robot, d, options=options or SOLVER, k_eff=k_eff, l0_sum=np.broadcast_to(rest, d.shape))
     _require_converged(batch, "evaluation poses")
     return float(np.sqrt(np.nanmean((batch.lengths - measured) ** 2)))  # over the edges with length sensors
 
@@ -448,14 +450,14 @@ def choose_gauge(tension_edges: np.ndarray, prior: Prior, fit_tension_conversion
 
 
 def fit_recording(rec, prior: Prior | None = None, *, gains: bool | None = None,
-                  fit_tension_conversion: bool = True, solver: dict | None = None) -> InRobotFit:
+                  fit_tension_conversion: bool = True, options: SolverOptions | None = None) -> InRobotFit:
     """Fit every identifiable edge parameter of a recording (see module docstring).
 
     gains: fit an actuator gain per edge (default: on spool robots, whose spool radius is
     uncertain; lead screws of linear actuators are not). fit_tension_conversion: fit each
     spool edge's tension reading (gain and offset of the current-to-tension conversion).
-    solver: tol and max_iter of every relaxation (default SOLVER: the exact Jacobian assumes
-    precise equilibria).
+    options: SolverOptions of every relaxation (default SOLVER, the precise preset: the exact
+    Jacobian assumes precise equilibria).
     """
     t0 = time.perf_counter()
     robot = rec.robot
@@ -467,7 +469,7 @@ def fit_recording(rec, prior: Prior | None = None, *, gains: bool | None = None,
     tension_edges = data.tension_edges if fit_tension_conversion else np.zeros(n_edge, bool)
     gauge, scale_from = choose_gauge(data.tension_edges, prior, fit_tension_conversion)
     d_ref = reference_d(robot)
-    model = EdgeModel(robot, data.d, prior.k_eff, d_ref, solver)
+    model = EdgeModel(robot, data.d, prior.k_eff, d_ref, options)
     raw_prior = prior_vector(prior)
     _refuse_all_slack(model.solve(raw_prior), robot)
 
@@ -491,7 +493,7 @@ def fit_recording(rec, prior: Prior | None = None, *, gains: bool | None = None,
         nfev += 0 if result is None else result.nfev
         ident = identifiability(robot, model, data, raw, full)
     params = split(raw, n_edge)
-    rms = _rms_table(rec, prior, params, d_ref, solver)
+    rms = _rms_table(rec, prior, params, d_ref, options)
     return InRobotFit(robot=robot, prior=prior, params={b: v.copy() for b, v in params.items()}, d_ref=d_ref,
                       ident=ident, data_fit=data, rms=rms,
                       not_identified=_not_identified(robot, prior, ident, full, scale_from),
@@ -507,7 +509,7 @@ def _refuse_all_slack(batch, robot):
                               f"(e.g. the neutral of {robot.name})")
 
 
-def _rms_table(rec, prior, params, d_ref, solver) -> dict:
+def _rms_table(rec, prior, params, d_ref, options) -> dict:
     robot = rec.robot
     nominal = nominal_prior(robot)
     out = {}
@@ -516,10 +518,10 @@ def _rms_table(rec, prior, params, d_ref, solver) -> dict:
         if not pick.any() or not np.isfinite(rec.lengths).any():
             continue
         d, measured = rec.d[pick], rec.mean_lengths[pick]
-        out[which] = {"nominal": rms_error(robot, d, measured, nominal.k_eff, nominal.l0_sum, solver),
-                      "prior": rms_error(robot, d, measured, prior.k_eff, prior.l0_sum, solver),
+        out[which] = {"nominal": rms_error(robot, d, measured, nominal.k_eff, nominal.l0_sum, options),
+                      "prior": rms_error(robot, d, measured, prior.k_eff, prior.l0_sum, options),
                       "calibrated": rms_error(robot, d, measured, prior.k_eff * np.exp(params["logk"]),
-                                              params["rest"] + params["gain"] * (d - d_ref), solver)}
+                                              params["rest"] + params["gain"] * (d - d_ref), options)}
     return out
 
 

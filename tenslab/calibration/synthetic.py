@@ -84,8 +84,11 @@ class SolverMeasurer:
     """
 
     def __init__(self, robot, truth: HiddenParameters, *, seed: int = 0, length_noise: float = 1e-3,
-                 tensions: bool = False, tension_noise: float = 0.2, tol: float = 1e-9):
-        self.robot, self.truth, self.tol = robot, truth, tol
+                 tensions: bool = False, tension_noise: float = 0.2, options=None):
+        """options: SolverOptions of the true robot's relaxations (default the calibration's, precise)."""
+        from ..relax.options import CALIBRATION_PRESET, SolverOptions
+        self.robot, self.truth = robot, truth
+        self.options = options or SolverOptions.preset(CALIBRATION_PRESET)
         self.length_noise, self.tension_noise = length_noise, tension_noise
         self.tensions = tensions
         self.rng = np.random.default_rng(seed)
@@ -94,7 +97,7 @@ class SolverMeasurer:
         """The noise-free relaxed batch of the true robot for commanded d [B, E]."""
         from ..relax import relax
         truth = self.truth
-        batch = relax(self.robot, truth.true_d(np.atleast_2d(d)), tol=self.tol, k_eff=truth.k_eff,
+        batch = relax(self.robot, truth.true_d(np.atleast_2d(d)), options=self.options, k_eff=truth.k_eff,
                       l0_sum=truth.spring_l0.sum(axis=1))
         if not batch.converged.all():
             raise RuntimeError(f"true robot did not relax: {batch[int(np.argmin(batch.converged))].message}")

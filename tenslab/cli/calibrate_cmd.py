@@ -32,8 +32,7 @@ GAINS = click.option("--gains/--no-gains", default=None,
 @GAINS
 @ACCURACY
 @click.pass_context
-def calibrate(ctx, port, robot_name, out_path, bench_path, repeats, seed, ramp_speed, settle, gains, accuracy, tol,
-              max_iter):
+def calibrate(ctx, port, robot_name, out_path, bench_path, repeats, seed, ramp_speed, settle, gains, options):
     """Calibrate springs and actuators (docs/calibration.md).
 
     \b
@@ -69,7 +68,7 @@ def calibrate(ctx, port, robot_name, out_path, bench_path, repeats, seed, ramp_s
     data_path = Path(out_path).with_suffix(".data.csv")
     rec.save(data_path)  # the raw readings first: a failed fit can be redone from them
     _fit_and_write(rec, prior, out_path, data_path, as_json=False, gains=gains,
-                   solver=common.solver_options(accuracy, tol, max_iter))
+                   options=options)
 
 
 def _open_driver(port, robot):
@@ -178,7 +177,7 @@ def schedule(robot_name, seed, n_random, margin_cm, out_path):
 @GAINS
 @ACCURACY
 @common.json_option
-def fit(data_path, robot_name, out_path, bench_path, gains, accuracy, tol, max_iter, as_json):
+def fit(data_path, robot_name, out_path, bench_path, gains, options, as_json):
     """Fit a recorded in-robot schedule (docs/calibration.md): rest lengths, relative stiffness,
     what the data cannot identify, and the error before and after."""
     from ..calibration.record import load_recording
@@ -186,14 +185,14 @@ def fit(data_path, robot_name, out_path, bench_path, gains, accuracy, tol, max_i
     robot = common.load_robot_arg(robot_name)
     rec = load_recording(data_path, robot)
     _fit_and_write(rec, _prior(robot, bench_path), out_path, data_path, as_json, gains,
-                   common.solver_options(accuracy, tol, max_iter))
+                   options)
 
 
-def _fit_and_write(rec, prior, out_path, data_path, as_json, gains=None, solver=None):
+def _fit_and_write(rec, prior, out_path, data_path, as_json, gains=None, options=None):
     from ..calibration.files import in_robot_document, save_calibration
     from ..calibration.fit import fit_recording
 
-    result = fit_recording(rec, prior, gains=gains, solver=solver)
+    result = fit_recording(rec, prior, gains=gains, options=options)
     doc = in_robot_document(result, {**rec.meta, "data_file": str(data_path), "data_sha256": rec.sha256})
     if out_path:
         save_calibration(doc, out_path)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import sys
@@ -9,6 +10,7 @@ import sys
 import click
 
 from ..errors import TenslabError
+from ..relax.options import PRESETS
 
 ROBOT_HELP = "Robot: a shipped name (six-rod, twelve-rod) or a robot .toml file."
 NUMBERING_HELP = "Node numbering of edges and polygons in input and output (default: the robot's own)."
@@ -20,24 +22,35 @@ def robot_option(required=True):
 
 numbering_option = click.option("--numbering", default=None, metavar="NAME", help=NUMBERING_HELP)
 def accuracy_options_with(default: str):
-    """--accuracy preset (default `default`) plus --tol / --max-iter overrides."""
-    def decorate(fn):
+    """--accuracy preset (default `default`) plus --tol / --max-iter overrides, handed to the
+    command as one `options` argument (a SolverOptions): resolved here, where the user speaks."""
+    def decorate(command):
+        @functools.wraps(command)
+        def fn(*args, accuracy, tol, max_iter, **kwargs):
+            return command(*args, options=solver_options(accuracy, tol, max_iter), **kwargs)
+
         fn = click.option("--max-iter", type=int, default=None, help="Solver iteration budget (overrides --accuracy).")(fn)
         fn = click.option("--tol", type=float, default=None,
                           help="Solver tolerance: largest residual force on any node, N (overrides --accuracy).")(fn)
-        return click.option("--accuracy", type=click.Choice(["fast", "balanced", "precise"]), default=default,
+        presets = ", ".join(f"{name} {tol:.0e} N" for name, (tol, _) in PRESETS.items()).replace("e-0", "e-")
+        return click.option("--accuracy", type=click.Choice(list(PRESETS)), default=default,
                             show_default=True,
-                            help="Solver preset trading speed for accuracy: fast 1e-3 N, balanced 1e-6 N, "
-                                 "precise 1e-9 N (measured errors: docs/solver-accuracy.md).")(fn)
+                            help=f"Solver preset trading speed for accuracy: {presets} "
+                                 "(measured errors: docs/solver-accuracy.md).")(fn)
     return decorate
 
 
 accuracy_options = accuracy_options_with("balanced")  # for every command that relaxes
+FLAGS = {"accuracy": "--accuracy", "tol": "--tol", "max_iter": "--max-iter"}
 
 
-def solver_options(accuracy, tol, max_iter) -> dict:
-    from ..relax.presets import solver_options as options
-    return options(accuracy, tol, max_iter)
+def solver_options(accuracy, tol, max_iter):
+    """The SolverOptions of --accuracy, --tol and --max-iter; an error names the flag."""
+    from ..relax.options import SolverOptions, SolverOptionsError
+    try:
+        return SolverOptions.resolve(accuracy, tol, max_iter)
+    except SolverOptionsError as exc:
+        raise TenslabError(FLAGS[exc.option] + str(exc).removeprefix(exc.option)) from None
 
 
 json_option = click.option("--json", "as_json", is_flag=True, help="Print machine-readable JSON (SI units).")

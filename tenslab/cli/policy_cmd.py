@@ -32,24 +32,24 @@ def policy():
     """
 
 
-def _replayed(policy_file, numbering, accuracy, tol, max_iter):
+def _replayed(policy_file, numbering, options):
     from ..policies.replay import replay
     pol = common.load_policy_arg(policy_file)
     if numbering is not None:
         pol.robot.label(0, numbering)  # unknown numbering -> a clear error now
-    return replay(pol, **common.solver_options(accuracy, tol, max_iter)), numbering or pol.numbering
+    return replay(pol, options), numbering or pol.numbering
 
 
 @policy.command()
 @replay_options
 @click.option("--edges", is_flag=True, help="Also print every edge's length and tension.")
-def show(policy_file, numbering, accuracy, tol, max_iter, as_json, edges):
+def show(policy_file, numbering, options, as_json, edges):
     """Replay a policy: heuristic, predicted landing, actuated edges, energies.
 
     \b
     Example: tenslab policy show table2-mgmc-co
     """
-    rep, num = _replayed(policy_file, numbering, accuracy, tol, max_iter)
+    rep, num = _replayed(policy_file, numbering, options)
     if as_json:
         common.emit_json(common.replay_json(rep, num))
     else:
@@ -60,10 +60,10 @@ def show(policy_file, numbering, accuracy, tol, max_iter, as_json, edges):
 
 @policy.command()
 @replay_options
-def check(policy_file, numbering, accuracy, tol, max_iter, as_json):
+def check(policy_file, numbering, options, as_json):
     """Check a policy: it loads, its relaxation converges, its heuristic is <= 0, and it is
     predicted to land where the file says. Exit status 1 if any of this fails."""
-    rep, num = _replayed(policy_file, numbering, accuracy, tol, max_iter)
+    rep, num = _replayed(policy_file, numbering, options)
     problems = rep.problems()
     if as_json:
         common.emit_json({**common.replay_json(rep, num), "ok": not problems})
@@ -76,9 +76,9 @@ def check(policy_file, numbering, accuracy, tol, max_iter, as_json):
 
 @policy.command()
 @replay_options
-def predict(policy_file, numbering, accuracy, tol, max_iter, as_json):
+def predict(policy_file, numbering, options, as_json):
     """Predict the step: quasi-static tipping from the base until the shape comes to rest."""
-    rep, num = _replayed(policy_file, numbering, accuracy, tol, max_iter)
+    rep, num = _replayed(policy_file, numbering, options)
     robot, landing = rep.policy.robot, rep.landing
     if as_json:
         common.emit_json(common.replay_json(rep, num))
@@ -98,7 +98,7 @@ def predict(policy_file, numbering, accuracy, tol, max_iter, as_json):
 @common.numbering_option
 @common.accuracy_options
 @common.json_option
-def map_cmd(policy_file, base, axis, output, numbering, accuracy, tol, max_iter, as_json):
+def map_cmd(policy_file, base, axis, output, numbering, options, as_json):
     """Map a policy by the robot's symmetry onto another base polygon and axis.
 
     --base and --axis are in --numbering (default: the policy file's). The mapped policy is
@@ -114,7 +114,7 @@ def map_cmd(policy_file, base, axis, output, numbering, accuracy, tol, max_iter,
     new_axis = common.parse_nodes(pol.robot, axis, num, "--axis", size=2)
     mapped = map_policy(pol, new_base, new_axis, name=output.stem if output else None)
     mapped = _in_numbering(mapped, num)
-    rep = replay(mapped, **common.solver_options(accuracy, tol, max_iter))
+    rep = replay(mapped, options)
     if output:
         write_policy(mapped, output, num, comments=(f"{pol.name} mapped by symmetry onto base {base}, axis {axis} "
                                                     f"(tenslab policy map)",))
@@ -144,7 +144,7 @@ def _in_numbering(policy, numbering):
 @common.numbering_option
 @common.accuracy_options
 @common.json_option
-def primitive(policy_file, kind, then_policy, steps, output_dir, numbering, accuracy, tol, max_iter, as_json):
+def primitive(policy_file, kind, then_policy, steps, output_dir, numbering, options, as_json):
     """Chain steps into a motion primitive: forward, turn left or turn right.
 
     \b
@@ -158,7 +158,7 @@ def primitive(policy_file, kind, then_policy, steps, output_dir, numbering, accu
     first = common.load_policy_arg(policy_file)
     policies = [first] + ([common.load_policy_arg(then_policy, first.robot)] if then_policy else [])
     num = numbering or first.numbering
-    result = chain(policies, kind, steps, **common.solver_options(accuracy, tol, max_iter))
+    result = chain(policies, kind, steps, options)
     robot = first.robot
     rows = []
     for n, step in enumerate(result.steps, start=1):

@@ -31,8 +31,8 @@ from . import main
 @common.numbering_option
 @common.accuracy_options
 @common.json_option
-def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, nominal_driver, numbering, accuracy,
-          tol, max_iter, as_json):
+def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, nominal_driver, numbering, options,
+          as_json):
     """Relax the robot for an actuation and print each edge's predicted length.
 
     \b
@@ -55,9 +55,8 @@ def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, 
         if nominal_driver:
             d, neutral_d = true_actuation(cal, robot, d), true_actuation(cal, robot, neutral_d)
         robot = apply_calibration(robot, cal)
-    options = common.solver_options(accuracy, tol, max_iter)
-    batch = solve(robot, d, x0, **options)
-    neutral = solve(robot, neutral_d, x0, **options)
+    batch = solve(robot, d, x0, options=options)
+    neutral = solve(robot, neutral_d, x0, options=options)
     result = batch[0]
     energy = {k: float(v[0]) for k, v in energies(batch).items()}
     actuation = {k: float(v[0]) for k, v in actuation_energies(batch, neutral).items()}

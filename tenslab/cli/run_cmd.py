@@ -31,7 +31,7 @@ runs_dir_option = click.option("--runs-dir", type=click.Path(file_okay=False), d
 @click.option("--list", "list_only", is_flag=True, help="List the shipped experiments and exit.")
 @runs_dir_option
 @common.accuracy_options
-def run(experiment, resume_spec, dry_run, port, spawn, quiet, list_only, runs_dir, accuracy, tol, max_iter):
+def run(experiment, resume_spec, dry_run, port, spawn, quiet, list_only, runs_dir, options):
     """Run an experiment step by step and print the Table-3 style comparison.
 
     \b
@@ -53,7 +53,6 @@ def run(experiment, resume_spec, dry_run, port, spawn, quiet, list_only, runs_di
         for name in shipped_experiments():
             click.echo(name)
         return
-    options = common.solver_options(accuracy, tol, max_iter)
     if resume_spec:
         if experiment or dry_run or port:
             raise click.UsageError("--resume takes no EXPERIMENT, --dry-run or --port: it reruns what the run ran")
@@ -62,13 +61,13 @@ def run(experiment, resume_spec, dry_run, port, spawn, quiet, list_only, runs_di
         outcome = session.resume(resume_spec, runs_dir=_runs_dir(runs_dir), spawn=spawn,
                                  progress=None if quiet else Progress(n_units))
         return _conclude(outcome)
-    exp = load_experiment(experiment or DEFAULT_EXPERIMENT, port=port, **options)
+    exp = load_experiment(experiment or DEFAULT_EXPERIMENT, port=port, options=options)
     progress = None if quiet else Progress(len(exp.units))
     if dry_run:
-        outcome = session.dry_run(exp, solver=options, accuracy=accuracy, sinks=[progress] if progress else [])
+        outcome = session.dry_run(exp, options=options, sinks=[progress] if progress else [])
         click.echo(outcome.report, nl=False)
         return
-    outcome = session.start(exp, runs_dir=_runs_dir(runs_dir), solver=options, accuracy=accuracy, spawn=spawn,
+    outcome = session.start(exp, runs_dir=_runs_dir(runs_dir), options=options, spawn=spawn,
                             progress=progress)
     _conclude(outcome)
 

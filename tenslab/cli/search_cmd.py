@@ -56,11 +56,13 @@ def _setup(robot_name, step, base, axis, numbering, neutral_cm):
     return robot, dict(base=base_nodes, axis=axis_nodes, neutral=neutral, numbering=numbering)
 
 
-def _report(result, numbering, accuracy, tol, max_iter, extra) -> dict:
+def _report(result, numbering, options, extra) -> dict:
     from ..policies.replay import replay
+    from ..relax.options import PRESETS
     # A fast search's answer is still reported (and comparable with `policy show`) at balanced or better.
-    report_accuracy = "balanced" if accuracy == "fast" and tol is None else accuracy
-    rep = replay(result.policy, **common.solver_options(report_accuracy, tol, max_iter))
+    if options.accuracy == "fast" and options.tol == PRESETS["fast"][0]:
+        options = options.replace(accuracy="balanced", tol=PRESETS["balanced"][0])
+    rep = replay(result.policy, options)
     return {**common.replay_json(rep, numbering), **extra}, rep
 
 
@@ -75,7 +77,7 @@ def _write_policy(result, out, numbering, comment):
 @search_options
 @click.option("--cold-start", is_flag=True, help="Relax every child from the start geometry, not its parent's equilibrium.")
 @click.option("--max-evaluations", type=int, default=20_000, show_default=True, help="Give up after this many relaxations.")
-def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mirror_pairs, out, accuracy, tol, max_iter,
+def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mirror_pairs, out, options,
            as_json, cold_start, max_evaluations):
     """Greedy best-first search: fully actuate one more edge (or mirror pair) per expansion.
 
@@ -89,7 +91,7 @@ def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, 
     robot, where = _setup(robot_name, step, base, axis, numbering, neutral_cm)
     result = run(robot, step, start_geometry=start_geometry, mirror_pairs=mirror_pairs, warm_start=not cold_start,
                  max_evaluations=max_evaluations, name=Path(out).name if out else None,
-                 **where, **common.solver_options(accuracy, tol, max_iter))
+                 **where, options=options)
     num = numbering or robot.numbering
     units = result.space.units
     order = [" ".join(robot.edge_name(e, num) for e in units[u]) for u in result.order]
@@ -99,7 +101,7 @@ def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, 
                    "search_value_m": result.search_value, "seconds": result.seconds}
     path = _write_policy(result, out, num, f"tenslab search greedy --step {step}: {result.evaluations} evaluations "
                                            f"({result.evaluations_one_by_one} one by one)") if out and result.found else None
-    out_json, rep = _report(result, num, accuracy, tol, max_iter, {"evaluations": result.evaluations, "search": search_info,
+    out_json, rep = _report(result, num, options, {"evaluations": result.evaluations, "search": search_info,
                                                          "output": str(path) if path else None})
     if as_json:
         common.emit_json(out_json)
@@ -122,7 +124,7 @@ def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, 
 @click.option("--delta-cm", type=float, default=1.0, show_default=True, help="Half-width of later generations' sampling, cm.")
 @click.option("--seed", type=int, default=1, show_default=True, help="Random seed: a run is reproducible from it.")
 @click.option("--progress/--no-progress", default=None, help="Progress bar on stderr (default: when stderr is a terminal).")
-def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mirror_pairs, out, accuracy, tol, max_iter,
+def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mirror_pairs, out, options,
          as_json, generations, samples, delta_cm, seed, progress):
     """Multi-generation Monte Carlo: sample around the best actuation so far.
 
@@ -150,7 +152,7 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
         update = (lambda j: bar.update(1)) if show else None
         result = run(robot, step, generations=generations, samples=samples, delta=delta_cm / 100.0, seed=seed,
                      start_geometry=start_geometry, mirror_pairs=mirror_pairs, name=Path(out).name, progress=update,
-                     **where, **common.solver_options(accuracy, tol, max_iter))
+                     **where, options=options)
     path = _write_policy(result, out, num, f"tenslab search mgmc --step {step} --generations {generations} --samples "
                                            f"{samples} --delta-cm {delta_cm:g} --seed {seed}: heuristic "
                                            f"{result.value * 100:+.2f} cm")
@@ -162,7 +164,7 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
     search_info = {"kind": "mgmc", "generations": generations, "samples": samples, "delta_m": delta_cm / 100.0,
                    "seed": seed, "evaluations": result.evaluations, "non_converged": result.non_converged,
                    "mirror_pairs": result.space.mirror_pairs, "seconds": result.seconds, "per_generation": stats}
-    out_json, rep = _report(result, num, accuracy, tol, max_iter, {
+    out_json, rep = _report(result, num, options, {
         "evaluations": result.evaluations, "search": search_info,
         "output": {"policy": str(path), "csv": str(csv_path), "plot": str(png_path)}})
     if as_json:

@@ -14,6 +14,7 @@ import tomllib
 from pathlib import Path
 
 from ..errors import TenslabError
+from ..relax.options import SolverOptions
 from . import DATA
 from .measurements import load_measurements, load_reference
 from .schema import SECTIONS, STEP_KEYS, STEP_KINDS, ExperimentFileError, check_table
@@ -97,19 +98,21 @@ def experiment_path(name_or_path: str | Path) -> Path:
     return path
 
 
-def load_experiment(name_or_path: str | Path, *, port: str | None = None, tol: float | None = None,
-                    max_iter: int | None = None) -> Experiment:
-    """A shipped experiment by name (e.g. "table3") or an experiment file; `port` overrides its port."""
+def load_experiment(name_or_path: str | Path, *, port: str | None = None,
+                    options: SolverOptions | None = None) -> Experiment:
+    """A shipped experiment by name (e.g. "table3") or an experiment file; `port` overrides its port.
+
+    options: SolverOptions of the relaxations that plan motion primitives (default balanced)."""
     path = experiment_path(name_or_path)
     try:
         text = path.read_text()
     except OSError as exc:
         raise ExperimentFileError(f"{path}: cannot read: {exc.strerror}") from None
-    return experiment_from_text(text, str(path), path.parent, port=port, tol=tol, max_iter=max_iter)
+    return experiment_from_text(text, str(path), path.parent, port=port, options=options)
 
 
 def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | None = None,
-                         tol: float | None = None, max_iter: int | None = None) -> Experiment:
+                         options: SolverOptions | None = None) -> Experiment:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -132,8 +135,7 @@ def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | 
     reference = _reference(measure["reference"], robot, numbering, base_dir, source)
     port_url = port if port is not None else head["port"]
     port_url = f"sim://{robot.name.split('+')[0]}" if port_url is None else port_url
-    solver = {k: v for k, v in (("tol", tol), ("max_iter", max_iter)) if v is not None}
-    units = _units(data.get("steps"), nominal, sec["motion"]["ramp_speed_m_per_s"], base_dir, source, solver)
+    units = _units(data.get("steps"), nominal, sec["motion"]["ramp_speed_m_per_s"], base_dir, source, options)
     if robot is not nominal:  # policies name the robot file's robot; they run on the calibrated model
         units = tuple(dataclasses.replace(u, parts=tuple(dataclasses.replace(p, robot=robot) for p in u.parts))
                       for u in units)
@@ -204,7 +206,7 @@ def _measurements(measure, robot, numbering, base_dir, source):
         raise ExperimentFileError(f"{source}: key 'measure.file': {exc}") from None
 
 
-def _units(steps, robot, ramp_speed, base_dir, source, solver) -> tuple[Unit, ...]:
+def _units(steps, robot, ramp_speed, base_dir, source, options) -> tuple[Unit, ...]:
     if not isinstance(steps, list) or not steps:
         raise ExperimentFileError(f"{source}: key 'steps' is missing: give at least one [[steps]] table")
     units = []
@@ -229,7 +231,7 @@ def _units(steps, robot, ramp_speed, base_dir, source, solver) -> tuple[Unit, ..
         policies = [_policy(name, robot, base_dir, source, f"{where}.{key}" + ("" if kind == "policy" else f"[{n}]"))
                     for n, name in enumerate(names)]
         if kind == "primitive":
-            chains = _primitive(policies, spec, robot, source, where, solver)
+            chains = _primitive(policies, spec, robot, source, where, options)
         else:
             chains = [tuple(policies)] * spec["repeat"]
         label = spec["name"] or (spec["primitive"] if kind == "primitive" else " + ".join(names))
@@ -251,16 +253,12 @@ def _policy(name, robot, base_dir, source, where):
     return policy
 
 
-def _primitive(policies, spec, robot, source, where, solver):
+def _primitive(policies, spec, robot, source, where, options):
     """The chains of mapped policies of a motion primitive, one chain per COC step."""
-    try:
-        from ..policies.primitives import primitive
-    except ImportError:
-        raise ExperimentFileError(f"{source}: key '{where}.primitive': this tenslab has no motion "
-                                  f"primitives installed (tenslab.policies.primitives)") from None
+    from ..policies.primitives import primitive
     n_steps = spec["count"] * spec["repeat"]  # a repeated primitive carries on from where it landed
     try:
-        result = primitive(policies, spec["primitive"], n_steps=n_steps, **solver)
+        result = primitive(policies, spec["primitive"], n_steps=n_steps, options=options)
     except TenslabError as exc:
         raise ExperimentFileError(f"{source}: key '{where}': {exc}") from None
     if not result.complete:

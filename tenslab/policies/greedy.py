@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from ..errors import TenslabError
-from ..relax import DEFAULT_MAX_ITER, DEFAULT_TOL
+from ..relax import SolverOptions
 from .files import Policy
 from .space import Scored, SearchSpace, search_space
 from .stepping import Landing
@@ -58,8 +58,8 @@ class GreedyResult:
 
 
 def greedy(robot, step: str, *, base=None, axis=None, neutral=None, start_geometry: str | None = None,
-           mirror_pairs: bool | None = None, warm_start: bool = True, tol: float = DEFAULT_TOL,
-           max_iter: int = DEFAULT_MAX_ITER, max_evaluations: int = DEFAULT_MAX_EVALUATIONS,
+           mirror_pairs: bool | None = None, warm_start: bool = True,
+           options: SolverOptions | None = None, max_evaluations: int = DEFAULT_MAX_EVALUATIONS,
            tie_m: float = TIE_M, numbering=None, name: str | None = None) -> GreedyResult:
     """Best-first greedy search for a `step` policy (see module docstring).
 
@@ -71,7 +71,7 @@ def greedy(robot, step: str, *, base=None, axis=None, neutral=None, start_geomet
     if start_geometry is None:
         start_geometry = "regular" if "regular" in robot.geometries else "initial"
     space = search_space(robot, step, base=base, axis=axis, neutral=robot.d_max if neutral is None else neutral,
-                         start_geometry=start_geometry, mirror_pairs=mirror_pairs, tol=tol, max_iter=max_iter,
+                         start_geometry=start_geometry, mirror_pairs=mirror_pairs, options=options,
                          numbering=numbering)
     n_units = len(space.units)
     full = space.unit_min

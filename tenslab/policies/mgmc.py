@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import TenslabError
 from ..fileio import write_atomic
-from ..relax import DEFAULT_MAX_ITER, DEFAULT_TOL
+from ..relax import SolverOptions
 from .files import Policy
 from .space import Scored, SearchSpace, search_space
 from .stepping import Landing
@@ -51,7 +51,7 @@ class MGMCResult:
 
 def mgmc(robot, step: str, *, generations: int, samples: int, delta: float, seed: int, base=None, axis=None,
          neutral=None, start_geometry: str | None = None, mirror_pairs: bool | None = None,
-         tol: float = DEFAULT_TOL, max_iter: int = DEFAULT_MAX_ITER, numbering=None, name: str | None = None,
+         options: SolverOptions | None = None, numbering=None, name: str | None = None,
          progress=None) -> MGMCResult:
     """Run MGMC for a `step` policy. delta in m; progress(generation) is called after each one."""
     if generations < 1 or samples < 1:
@@ -60,7 +60,7 @@ def mgmc(robot, step: str, *, generations: int, samples: int, delta: float, seed
         raise TenslabError(f"delta must be a positive length, got {delta!r} m")
     t0 = time.perf_counter()
     space = search_space(robot, step, base=base, axis=axis, neutral=neutral, start_geometry=start_geometry,
-                         mirror_pairs=mirror_pairs, tol=tol, max_iter=max_iter, numbering=numbering)
+                         mirror_pairs=mirror_pairs, options=options, numbering=numbering)
     rng = np.random.default_rng(seed)
     lo, hi = space.unit_min, space.unit_max
     x_best = space.score(space.neutral[None], count=False).batch.positions[0]

@@ -27,7 +27,7 @@ import dataclasses
 import numpy as np
 
 from ..errors import TenslabError
-from ..relax import DEFAULT_MAX_ITER, DEFAULT_TOL
+from ..relax import SolverOptions
 from .files import Policy
 from .polygons import beyond, find_polygon, polygon_sides
 from .replay import Replay, replay
@@ -55,8 +55,8 @@ class Primitive:
     message: str
 
 
-def primitive(policies: list[Policy], kind: str, n_steps: int = 3, tol: float = DEFAULT_TOL,
-              max_iter: int = DEFAULT_MAX_ITER) -> Primitive:
+def primitive(policies: list[Policy], kind: str, n_steps: int = 3,
+              options: SolverOptions | None = None) -> Primitive:
     """Chain `n_steps` steps: the first as `policies[0]` is, the rest going `kind`."""
     if kind not in KINDS:
         raise TenslabError(f"unknown motion primitive {kind!r} (known: {', '.join(KINDS)})")
@@ -72,14 +72,14 @@ def primitive(policies: list[Policy], kind: str, n_steps: int = 3, tol: float = 
     steps, previous, base, side, zigzags = [], None, find_polygon(robot, first.base), tuple(first.axis), 0
     for n in range(n_steps):
         if n > 0:
-            options = _options(robot, shape, base, previous)
-            if not options:
+            ways_on = _options(robot, shape, base, previous)
+            if not ways_on:
                 return Primitive(kind, steps, False, f"no way on from {_names(robot, base)}")
-            direction, side = _choose(options, kind, zigzags)
+            direction, side = _choose(ways_on, kind, zigzags)
             zigzags += kind == "forward" and direction != "forward"
         else:
             direction = "given"
-        parts = _step(policies, base, side, tol, max_iter)
+        parts = _step(policies, base, side, options)
         steps.append(PrimitiveStep(direction, parts))
         rest = steps[-1].rest
         if robot.polygon_type(rest) != base_type:
@@ -94,17 +94,17 @@ def _names(robot, poly):
     return [robot.label(v) for v in poly]
 
 
-def _step(policies, base, side, tol, max_iter) -> list[tuple[Policy, Replay]]:
+def _step(policies, base, side, solver_options) -> list[tuple[Policy, Replay]]:
     """One primitive step: the first policy mapped onto (base, side), the second if needed."""
     robot = policies[0].robot
     mapped = map_onto(policies[0], base, side)
-    parts = [(mapped, replay(mapped, tol, max_iter))]
+    parts = [(mapped, replay(mapped, solver_options))]
     landing = parts[-1][1].landing
     if robot.polygon_type(landing.rest) != robot.polygon_type(base) and len(policies) > 1 and landing.axes:
         on = _onward_side(robot, landing.rest, landing.axes[-1], robot.polygon_type(base))
         if on is not None:
             mapped = map_onto(policies[1], landing.rest, on)
-            parts.append((mapped, replay(mapped, tol, max_iter)))
+            parts.append((mapped, replay(mapped, solver_options)))
     return parts
 
 

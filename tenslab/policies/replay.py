@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 
-from ..relax import DEFAULT_MAX_ITER, DEFAULT_TOL, relax
+from ..relax import SolverOptions, relax
 from ..relax.energy import actuation_energies, energies
 from .files import Policy
 from .heuristic import Heuristic, candidates, evaluate
@@ -51,11 +51,13 @@ class Replay:
         return out
 
 
-def replay(policy: Policy, tol: float = DEFAULT_TOL, max_iter: int = DEFAULT_MAX_ITER) -> Replay:
-    """Relax the policy from its start geometry and score it on its base (see Replay)."""
+def replay(policy: Policy, options: SolverOptions | None = None) -> Replay:
+    """Relax the policy from its start geometry and score it on its base (see Replay).
+
+    options: the relaxations' SolverOptions (default balanced)."""
     robot = policy.robot
     d = np.stack([policy.d, policy.neutral_d])
-    batch = relax(robot, d, policy.start_positions, tol=tol, max_iter=max_iter)
+    batch = relax(robot, d, policy.start_positions, options=options)
     shape, neutral = batch.select(0), batch.select(1)
     converged = shape.converged
     lowest = _lowest(shape.positions, converged, _type_candidates(robot, policy.step))

@@ -14,7 +14,7 @@ import dataclasses
 import numpy as np
 
 from ..errors import TenslabError
-from ..relax import DEFAULT_MAX_ITER, DEFAULT_TOL, relax
+from ..relax import SolverOptions, relax
 from ..relax.scene import FORM_FINDING, Scene, mirror_symmetric_start
 from .files import Policy
 from .heuristic import Candidates, Heuristic, candidates, evaluate
@@ -55,8 +55,7 @@ class SearchSpace:
     start_geometry: str
     units: list[tuple[int, ...]]
     mirror_pairs: bool
-    tol: float = DEFAULT_TOL
-    max_iter: int = DEFAULT_MAX_ITER
+    options: SolverOptions = SolverOptions()
     relaxations: int = 0  # every relaxation this space ran
     non_converged: int = 0  # of which did not converge
 
@@ -85,7 +84,7 @@ class SearchSpace:
 
     def score(self, d: np.ndarray, x0=None, count: bool = True) -> Scored:
         """Relax a batch of actuations [B, E] (from x0, default the start geometry) and score it."""
-        batch = relax(self.robot, d, self.start_positions if x0 is None else x0, tol=self.tol, max_iter=self.max_iter,
+        batch = relax(self.robot, d, self.start_positions if x0 is None else x0, options=self.options,
                       scene=self.scene)
         if count:
             self.relaxations += len(batch)
@@ -109,7 +108,7 @@ class SearchSpace:
 
 def search_space(robot, step: str, *, base=None, axis=None, neutral: float | np.ndarray | None = None,
                  start_geometry: str | None = None, mirror_pairs: bool | None = None,
-                 tol: float = DEFAULT_TOL, max_iter: int = DEFAULT_MAX_ITER, numbering=None) -> SearchSpace:
+                 options: SolverOptions | None = None, numbering=None) -> SearchSpace:
     """A search space; base/axis are node indices (None: the minimum over the step's candidates)."""
     cand = candidates(robot, step, base, axis, numbering)
     if neutral is None:
@@ -126,4 +125,4 @@ def search_space(robot, step: str, *, base=None, axis=None, neutral: float | np.
         raise TenslabError(f"{start!r} is not a geometry of {robot.name} ({', '.join(robot.geometries)})")
     pairs = default_mirror_pairs(robot) if mirror_pairs is None else mirror_pairs
     return SearchSpace(robot, step, cand, neutral_d, start, actuation_units(robot, pairs), pairs,
-                       tol=tol, max_iter=max_iter)
+                       options=options or SolverOptions())

@@ -1,5 +1,15 @@
-"""The bundled relaxation solver: kinetic-damping dynamic relaxation, batched, no I/O."""
+"""The bundled relaxation solver: kinetic-damping dynamic relaxation, batched, no I/O.
 
-from .solver import DEFAULT_MAX_ITER, DEFAULT_TOL, RelaxBatch, RelaxResult, relax, stable_time_step
+    >>> from tenslab.relax import relax, SolverOptions
+    >>> batch = relax(robot, d, options=SolverOptions.preset("precise"))
+"""
 
-__all__ = ["DEFAULT_MAX_ITER", "DEFAULT_TOL", "RelaxBatch", "RelaxResult", "relax", "stable_time_step"]
+from .._lazy import lazy_exports
+
+_EXPORTS = {
+    "DEFAULT_MAX_ITER": ".options", "DEFAULT_TOL": ".options", "PRESETS": ".options", "SolverOptions": ".options",
+    "SolverOptionsError": ".options", "Scene": ".scene", "FORM_FINDING": ".scene", "RelaxBatch": ".solver",
+    "RelaxResult": ".solver", "relax": ".solver", "stable_time_step": ".solver",
+}
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
+__all__ = sorted(_EXPORTS)

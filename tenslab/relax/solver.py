@@ -20,8 +20,7 @@ from . import kernel
 from .kernel import CONVERGED, DIVERGED, MAX_ITER, NOT_FINITE
 from .scene import FORM_FINDING, GRAVITY, Scene, check_mirror_symmetric, tables, unfold
 
-DEFAULT_TOL = 1e-6  # N, largest residual force on any node
-DEFAULT_MAX_ITER = 20_000
+from .options import DEFAULT_MAX_ITER, DEFAULT_TOL, SolverOptions
 DT_SAFETY = 0.9  # fraction of the stability bound used by the automatic time step
 
 STATUS_NAMES = {CONVERGED: "converged", MAX_ITER: "max_iter", DIVERGED: "diverged", NOT_FINITE: "not_finite"}
@@ -190,9 +189,9 @@ class RelaxResult:
         return f"<RelaxResult {self.status}: {self.message}>"
 
 
-def relax(robot, d, x0=None, *, tol: float = DEFAULT_TOL, max_iter: int = DEFAULT_MAX_ITER,
-          dt: float | np.ndarray | None = None, k_eff=None, l0_sum=None, rod_length=None,
-          scene: Scene = FORM_FINDING) -> RelaxBatch:
+def relax(robot, d, x0=None, *, options: SolverOptions | None = None, tol: float | None = None,
+          max_iter: int | None = None, dt: float | np.ndarray | None = None, k_eff=None, l0_sum=None,
+          rod_length=None, scene: Scene = FORM_FINDING) -> RelaxBatch:
     """Relax `robot` for actuation `d` ([n_edges] or [batch, n_edges], m).
 
     x0: start positions [n_nodes, 3] or [batch, n_nodes, 3] (default: the robot's initial
@@ -201,7 +200,11 @@ def relax(robot, d, x0=None, *, tol: float = DEFAULT_TOL, max_iter: int = DEFAUL
     rest length overriding the robot's springs, broadcastable to [batch, n_edges].
     rod_length: per-rod lengths overriding the robot's (broadcastable to [n_rods]).
     scene: what is modelled besides the springs and rods (scene.py; default free-floating).
+    options: tol and max_iter as a SolverOptions (default balanced); tol=, max_iter= override it.
     """
+    options = (options or SolverOptions()).replace(**{k: v for k, v in (("tol", tol), ("max_iter", max_iter))
+                                                     if v is not None})
+    tol, max_iter = options.tol, options.max_iter
     d = np.asarray(d, dtype=np.float64)
     if d.ndim == 1:
         d = d[None, :]

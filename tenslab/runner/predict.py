@@ -16,6 +16,8 @@ import dataclasses
 
 import numpy as np
 
+from ..relax.options import SolverOptions
+
 
 @dataclasses.dataclass
 class Prediction:
@@ -44,10 +46,11 @@ class Predictor:
     """Predicts stages for one robot and scene with fixed solver settings."""
 
     def __init__(self, robot, scene: str = "form-finding", numbering: str | None = None, true_actuation=None,
-                 **solver):
+                 options: SolverOptions | None = None):
         """true_actuation: commanded d -> the actuators' true lengths (a calibration's zero
-        offsets and gains, `Experiment.true_actuation`); default: the commanded lengths."""
-        self.robot, self.scene, self.numbering, self.solver = robot, scene, numbering, solver
+        offsets and gains, `Experiment.true_actuation`); default: the commanded lengths.
+        options: the relaxations' SolverOptions (default balanced)."""
+        self.robot, self.scene, self.numbering, self.options = robot, scene, numbering, options
         self.true_actuation = true_actuation or (lambda d: d)
 
     def predict(self, stage: str, policy, d) -> Prediction:
@@ -57,7 +60,7 @@ class Predictor:
         if self.scene == "standing":
             return self._standing(stage, policy, d)
         from ..relax import relax
-        result = relax(self.robot, self.true_actuation(d), policy.start_positions, **self.solver)[0]
+        result = relax(self.robot, self.true_actuation(d), policy.start_positions, options=self.options)[0]
         return self._prediction(stage, d, result)
 
     def _prediction(self, stage, d, result, **ground) -> Prediction:
@@ -67,7 +70,7 @@ class Predictor:
 
     def _on_ground(self, stage, policy, d) -> Prediction:
         from ..policies.replay import replay
-        rep = replay(dataclasses.replace(policy, d=self.true_actuation(d), robot=self.robot), **self.solver)
+        rep = replay(dataclasses.replace(policy, d=self.true_actuation(d), robot=self.robot), self.options)
         landing = rep.landing
         labels = self._labels
         ground = {"heuristic": rep.value, "base": rep.heuristic.base(0), "axis": rep.heuristic.axis(0),
@@ -84,7 +87,7 @@ class Predictor:
         free = self._on_ground(stage, policy, d)
         start = place_on(free.positions, free.base)
         result = relax(self.robot, self.true_actuation(d), start, scene=Scene(gravity=True, ground=True),
-                       **self.solver)[0]
+                       options=self.options)[0]
         cand = candidates(self.robot, None, free.base, free.axis)
         heuristic = float(evaluate(result.positions[None], cand, np.array([result.converged])).value[0])
         return self._prediction(stage, d, result, heuristic=heuristic, base=free.base, axis=free.axis,

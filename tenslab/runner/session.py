@@ -24,6 +24,7 @@ from .executor import Executor, MemoryJournal, RunStopped, Terminated
 from .plan import plan
 from .predict import Predictor
 from ..fileio import write_atomic
+from ..relax.options import SolverOptions
 from .store import COMPLETED, EXPERIMENT, FAILED, INTERRUPTED, REPORT, RUNNING, RunFolder, RunFolderError
 
 
@@ -35,22 +36,25 @@ class Outcome:
     report: str
 
 
-def dry_run(experiment: Experiment, *, solver: dict | None = None, accuracy: str | None = None, sinks=()) -> Outcome:
-    """The plan against the solver alone: predictions (and file measurements), no robot, no folder."""
+def dry_run(experiment: Experiment, *, options: SolverOptions | None = None, sinks=()) -> Outcome:
+    """The plan against the solver alone: predictions (and file measurements), no robot, no folder.
+
+    options: the relaxations' SolverOptions (default balanced), recorded in the report."""
     from .report import build_report
+    options = options or SolverOptions()
     journal = MemoryJournal()
-    Executor(experiment, _predictor(experiment, solver or {}), journal, sinks=sinks).run(plan(experiment))
-    manifest = _manifest(experiment, solver or {}, accuracy) | {"status": "dry run", "id": "(dry run)"}
+    Executor(experiment, _predictor(experiment, options), journal, sinks=sinks).run(plan(experiment))
+    manifest = _manifest(experiment, options) | {"status": "dry run", "id": "(dry run)"}
     return Outcome(None, "dry run", None, build_report(manifest, journal.records()))
 
 
-def start(experiment: Experiment, *, runs_dir, solver: dict | None = None, accuracy: str | None = None,
+def start(experiment: Experiment, *, runs_dir, options: SolverOptions | None = None,
           spawn: bool = False, progress=None, robot_factory=None) -> Outcome:
-    """A new run of `experiment` in a new folder of `runs_dir`."""
-    solver = solver or {}
-    run = RunFolder.create(Path(runs_dir), experiment.name, _manifest(experiment, solver, accuracy) | {
+    """A new run of `experiment` in a new folder of `runs_dir`; options: as for dry_run."""
+    options = options or SolverOptions()
+    run = RunFolder.create(Path(runs_dir), experiment.name, _manifest(experiment, options) | {
         "status": RUNNING, "started": None, "units_done": 0}, experiment.text)
-    return _execute(run, experiment, frozenset(), solver, spawn, progress, robot_factory)
+    return _execute(run, experiment, frozenset(), options, spawn, progress, robot_factory)
 
 
 def resume(spec, *, runs_dir=None, spawn: bool = False, progress=None, robot_factory=None) -> Outcome:
@@ -61,40 +65,35 @@ def resume(spec, *, runs_dir=None, spawn: bool = False, progress=None, robot_fac
     run.acquire()
     try:
         m = run.manifest
-        solver = {k: m["solver"][k] for k in ("tol", "max_iter")}
+        options = SolverOptions.from_manifest(m["solver"])
         experiment = experiment_from_text((run.path / EXPERIMENT).read_text(), m["experiment"]["file"],
                                           Path(m["experiment"]["base_dir"]), port=m["experiment"]["port"] or "none",
-                                          **solver)
+                                          options=options)
         if experiment.robot.edge_names(experiment.numbering) != m["edges"]:
             raise RunFolderError(f"run {run.path.name}: the robot's edges changed since the run started")
         done = frozenset(r["unit"] for r in run.records() if r["kind"] == "unit_done")
     except BaseException:
         run.release()
         raise
-    return _execute(run, experiment, done, solver, spawn, progress, robot_factory, resumed=True)
+    return _execute(run, experiment, done, options, spawn, progress, robot_factory, resumed=True)
 
 
-def _manifest(experiment: Experiment, solver: dict, accuracy) -> dict:
-    from ..relax.presets import solver_options
-    options = solver_options(accuracy, solver.get("tol"), solver.get("max_iter"))
+def _manifest(experiment: Experiment, options: SolverOptions) -> dict:
     return {"experiment": experiment.summary() | {"base_dir": str(experiment.base_dir.resolve())},
             "robot": {"name": experiment.robot.name, "source": experiment.robot.source,
                       "numbering": experiment.numbering or experiment.robot.numbering},
             "edges": experiment.robot.edge_names(experiment.numbering), "units_total": len(experiment.units),
-            "solver": {"accuracy": accuracy, **options}, "tenslab_version": __version__,
+            "solver": options.manifest(), "tenslab_version": __version__,
             "host": platform.node(), "python": platform.python_version()}
 
 
-def _predictor(experiment: Experiment, solver: dict) -> Predictor:
-    from ..relax.presets import solver_options
-    options = solver_options(None, solver.get("tol"), solver.get("max_iter"))
-    return Predictor(experiment.robot, experiment.scene, experiment.numbering, experiment.true_actuation, **options)
+def _predictor(experiment: Experiment, options: SolverOptions) -> Predictor:
+    return Predictor(experiment.robot, experiment.scene, experiment.numbering, experiment.true_actuation, options)
 
 
-def _execute(run: RunFolder, experiment, done, solver, spawn, progress, robot_factory, resumed=False) -> Outcome:
+def _execute(run: RunFolder, experiment, done, options, spawn, progress, robot_factory, resumed=False) -> Outcome:
     from .dashboard import Dashboard
     from .robot import DriverRobot
-    solver = {k: run.manifest["solver"][k] for k in ("tol", "max_iter")} | solver
     previous = run.records()
     board = None
     robot = None
@@ -110,7 +109,7 @@ def _execute(run: RunFolder, experiment, done, solver, spawn, progress, robot_fa
         if run.manifest.get("started") is None:
             run.write_manifest(started=run.manifest["attempts"][0]["started"])
         sinks = [s for s in (progress, board) if s is not None]
-        executor = Executor(experiment, _predictor(experiment, solver), run, sinks=sinks, attempt=attempt)
+        executor = Executor(experiment, _predictor(experiment, options), run, sinks=sinks, attempt=attempt)
         try:
             if experiment.port is not None:
                 robot = _connect(experiment, robot_factory or DriverRobot.open, executor, run, resumed)
