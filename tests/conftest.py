@@ -1,16 +1,42 @@
-"""Shared fixtures: the shipped robots and the paper's data (../shared/paper, as CI has it)."""
+"""Shared fixtures: the shipped robots and the paper's data.
+
+Table 3 is read from the package's own copy (tenslab/experiments/data); the paper's derived
+topologies, which the package does not ship, are kept in tests/data (copied unchanged from
+the project's paper folder), so a clone alone runs every test.
+"""
 
 import csv
+import os
 from pathlib import Path
 
 import pytest
 
-SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "paper"
+from tenslab.experiments import DATA as SHIPPED
+
+TEST_DATA = Path(__file__).resolve().parent / "data"
+# where `note` keeps the numbers tests measure (also printed: shown with `pytest -s`)
+DIAGNOSTICS = Path(os.environ.get("TENSLAB_TEST_DIAGNOSTICS",
+                                  Path(__file__).resolve().parents[1] / ".pytest_cache" / "tenslab-diagnostics.txt"))
+SHIPPED_CSV = {"table3_edge_lengths.csv": SHIPPED / "table3-edge-lengths.csv"}
+
+
+def paper_path(name: str) -> Path:
+    """One of the paper's data files by its name in the paper folder (e.g. table3_edge_lengths.csv)."""
+    return SHIPPED_CSV.get(name, TEST_DATA / name)
 
 
 def paper_csv(name: str) -> list[dict]:
-    with open(SHARED / name, newline="") as f:
+    with open(paper_path(name), newline="") as f:
         return list(csv.DictReader(f))
+
+
+def note(text: str) -> None:
+    """A number the acceptance asks to see: printed (`pytest -s` shows it, a failure report
+    holds it) and appended to DIAGNOSTICS, so `pytest -q` stays quiet."""
+    print(text)
+    DIAGNOSTICS.parent.mkdir(parents=True, exist_ok=True)
+    with open(DIAGNOSTICS, "a") as f:
+        f.write(text + "\n")
 
 
 @pytest.fixture(scope="session")

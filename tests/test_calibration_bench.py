@@ -5,18 +5,13 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
+from conftest import note
 from tenslab.calibration.bench import BenchFitError, fit_bench_file, fit_spring
 from tenslab.calibration.files import apply_calibration, bench_prior, load_calibration
 from tenslab.calibration.tables import DataFileError
 from tenslab.calibration.synthetic import bench_samples, hidden_parameters
 from tenslab.cli import main
 from tenslab.robots import load_robot
-
-
-def shout(capsys, text):
-    """Numbers the acceptance asks to see: printed past pytest's capture, in the normal test output."""
-    with capsys.disabled():
-        print(text)
 
 
 def write_csv(path, length_m, force_n, length_unit="mm", force_unit="N", extra=None):
@@ -29,18 +24,18 @@ def write_csv(path, length_m, force_n, length_unit="mm", force_unit="N", extra=N
 
 
 @pytest.mark.parametrize("robot_name", ["six-rod", "twelve-rod"])
-def test_bench_fit_recovers_hidden_springs(robot_name, capsys):
+def test_bench_fit_recovers_hidden_springs(robot_name):
     """Acceptance: k within 2 %, l0 within 1 mm, from noisy samples with 5 % gross outliers."""
     robot = load_robot(robot_name)
     truth = hidden_parameters(robot, seed=3)
     worst_k, worst_l0 = 0.0, 0.0
-    shout(capsys, "")
+    note("")
     for e in range(4):
         k, l0 = truth.spring_k[e, 0], truth.spring_l0[e, 0]
         length, force = bench_samples(k, l0, seed=100 + e)
         fit = fit_spring(length, force, spring=robot.edge_name(e))
         k_err, l0_err = fit.k / k - 1.0, fit.l0 - l0
-        shout(capsys, f"{robot_name} spring {fit.spring}: k {fit.k:.1f} (true {k:.1f}, error {k_err:+.2%}, se {fit.k_se:.1f}) "
+        note(f"{robot_name} spring {fit.spring}: k {fit.k:.1f} (true {k:.1f}, error {k_err:+.2%}, se {fit.k_se:.1f}) "
               f"l0 {fit.l0 * 1e3:.2f} mm (true {l0 * 1e3:.2f}, error {l0_err * 1e3:+.3f} mm, se {fit.l0_se * 1e3:.3f}); "
               f"{fit.n_outliers} outliers flagged")
         assert abs(k_err) < 0.02 and abs(l0_err) < 1e-3
@@ -48,7 +43,7 @@ def test_bench_fit_recovers_hidden_springs(robot_name, capsys):
         assert abs(fit.k - k) < 4 * fit.k_se and abs(l0_err) < 4 * fit.l0_se
         assert fit.n_outliers >= 2  # 4 gross outliers were planted; the robust fit sees them
         worst_k, worst_l0 = max(worst_k, abs(k_err)), max(worst_l0, abs(l0_err))
-    shout(capsys, f"{robot_name}: worst k error {worst_k:.2%}, worst l0 error {worst_l0 * 1e3:.3f} mm")
+    note(f"{robot_name}: worst k error {worst_k:.2%}, worst l0 error {worst_l0 * 1e3:.3f} mm")
 
 
 def test_robust_loss_matters():

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from conftest import note
 from tenslab.calibration.bench import fit_spring
 from tenslab.calibration.files import bench_document, bench_prior, load_calibration, save_calibration
 from tenslab.calibration.fit import (EdgeModel, InRobotFitError, fit_recording, full_layout, identifiability,
@@ -21,12 +22,6 @@ from tenslab.relax import relax
 from tenslab.robots import load_robot
 
 REPEATS = 5
-
-
-def shout(capsys, text):
-    """Numbers the acceptance asks to see: printed past pytest's capture, in the normal test output."""
-    with capsys.disabled():
-        print(text)
 
 
 def simulate(robot_name, seed=1, tensions=False, schedule=None):
@@ -53,20 +48,20 @@ def calibrated_lengths(robot, fit, d):
     return relax(robot, d, tol=1e-9, k_eff=fit.k_eff, l0_sum=fit.rest_lengths(d) - d).lengths
 
 
-def report(capsys, name, robot, truth, measurer, rec, fit):
+def report(name, robot, truth, measurer, rec, fit):
     rest_err = (fit.rest - truth.rest_at(fit.d_ref)) * 1e3
     hold = rec.select("holdout")
     vs_truth = np.sqrt(np.mean((calibrated_lengths(robot, fit, rec.d[hold]) - measurer.exact(rec.d[hold]).lengths) ** 2))
     row = fit.rms["holdout"]
-    shout(capsys, f"\n{name}: {fit.n_poses['fit']} fit poses, {fit.n_poses['holdout']} held out, {REPEATS} readings; "
+    note(f"\n{name}: {fit.n_poses['fit']} fit poses, {fit.n_poses['holdout']} held out, {REPEATS} readings; "
           f"{fit.nfev} evaluations, {fit.seconds:.1f} s")
-    shout(capsys, f"  effective rest length error: max {np.abs(rest_err).max():.2f} mm, rms "
+    note(f"  effective rest length error: max {np.abs(rest_err).max():.2f} mm, rms "
           f"{np.sqrt(np.mean(rest_err ** 2)):.2f} mm; largest standard error {fit.ident.se['rest'].max() * 1e3:.2f} mm")
-    shout(capsys, f"  held-out rms predicted - measured (mean of {REPEATS} readings): nominal {row['nominal'] * 1e3:.2f} mm, "
+    note(f"  held-out rms predicted - measured (mean of {REPEATS} readings): nominal {row['nominal'] * 1e3:.2f} mm, "
           f"calibrated {row['calibrated'] * 1e3:.2f} mm: {row['nominal'] / row['calibrated']:.1f}x; "
           f"calibrated vs noise-free truth {vs_truth * 1e3:.2f} mm")
     for text in fit.not_identified:
-        shout(capsys, f"  not identified: {text[:150]}")
+        note(f"  not identified: {text[:150]}")
     return rest_err
 
 
@@ -76,9 +71,9 @@ def within(fit, block, error, sigmas=4.0):
     return bool(np.all(np.abs(error[ok]) < sigmas * fit.ident.se[block][ok]))
 
 
-def test_six_rod_recovers_rest_lengths_and_cuts_error(six, capsys):
+def test_six_rod_recovers_rest_lengths_and_cuts_error(six):
     robot, truth, measurer, rec, fit = six
-    rest_err = report(capsys, "six-rod (lengths only)", *six)
+    rest_err = report("six-rod (lengths only)", *six)
     assert fit.ident.identified["rest"].all()
     assert np.abs(rest_err).max() < 2.0  # acceptance: every effective rest length within 2 mm
     assert within(fit, "rest", rest_err / 1e3)
@@ -88,7 +83,7 @@ def test_six_rod_recovers_rest_lengths_and_cuts_error(six, capsys):
     rel_true = np.log(truth.k_eff / robot.k_eff)
     rel_true -= rel_true.mean()
     ok = fit.ident.identified["logk"]
-    shout(capsys, f"  relative stiffness identified on {ok.sum()} of {robot.n_edges} edges; max error "
+    note(f"  relative stiffness identified on {ok.sum()} of {robot.n_edges} edges; max error "
           f"{np.abs(fit.logk - rel_true)[ok].max():.2%}")
     assert ok.sum() >= robot.n_edges // 2 and within(fit, "logk", fit.logk - rel_true)
     assert not fit.ident.identified["gain"].any()  # linear actuators: no gain fitted by default
@@ -102,9 +97,9 @@ def test_six_rod_names_what_lengths_cannot_tell(six):
     assert np.exp(np.mean(fit.logk)) == pytest.approx(1.0, abs=1e-9)  # the scale is the prior's, not a guess
 
 
-def test_twelve_rod_with_spool_tensions(twelve, capsys):
+def test_twelve_rod_with_spool_tensions(twelve):
     robot, truth, measurer, rec, fit = twelve
-    rest_err = report(capsys, "twelve-rod (lengths + spool tension readings)", *twelve)
+    rest_err = report("twelve-rod (lengths + spool tension readings)", *twelve)
     assert fit.ident.identified["rest"].all() and np.abs(rest_err).max() < 2.0
     assert within(fit, "rest", rest_err / 1e3)
     row = fit.rms["holdout"]
@@ -113,7 +108,7 @@ def test_twelve_rod_with_spool_tensions(twelve, capsys):
     # right on average, so the truth is compared in that gauge (its own mean tension gain)
     gauge = np.mean(np.log(truth.tension_gain))
     k_err = fit.k_eff / truth.k_eff - 1
-    shout(capsys, f"  absolute k_eff error: max {np.abs(k_err).max():.2%} (of which the current constants' mean "
+    note(f"  absolute k_eff error: max {np.abs(k_err).max():.2%} (of which the current constants' mean "
           f"{gauge:+.2%}); standard errors up to {np.nanmax(fit.k_eff_se / fit.k_eff):.2%}")
     assert np.abs(k_err).max() < 0.05
     assert within(fit, "logk", fit.logk - np.log(truth.k_eff / robot.k_eff) - gauge)
@@ -122,18 +117,18 @@ def test_twelve_rod_with_spool_tensions(twelve, capsys):
                          ("tgain", fit.params["tgain"] - (np.log(truth.tension_gain) - gauge)),
                          ("toffset", fit.params["toffset"] - truth.tension_offset)):
         ok = fit.ident.identified[block]
-        shout(capsys, f"  {block}: identified on {ok.sum()} of {robot.n_edges} edges, max error {np.abs(error[ok]).max():.3g}, "
+        note(f"  {block}: identified on {ok.sum()} of {robot.n_edges} edges, max error {np.abs(error[ok]).max():.3g}, "
               f"largest standard error {fit.ident.se[block][ok].max():.3g}")
         assert ok.all() and within(fit, block, error)
     text = " | ".join(fit.not_identified)
     assert "motor-current constants" in text and "overall stiffness scale:" not in text
 
 
-def test_twelve_rod_lengths_only(capsys):
+def test_twelve_rod_lengths_only():
     """Without tension readings: rest lengths within 2 mm; what lengths cannot fix is named."""
     robot, truth, measurer, rec = simulate("twelve-rod")
     fit = fit_recording(rec)
-    rest_err = report(capsys, "twelve-rod (lengths only)", robot, truth, measurer, rec, fit)
+    rest_err = report("twelve-rod (lengths only)", robot, truth, measurer, rec, fit)
     assert fit.ident.identified["rest"].all() and np.abs(rest_err).max() < 2.0
     row = fit.rms["holdout"]
     assert row["nominal"] / row["calibrated"] >= 3.0
@@ -141,7 +136,7 @@ def test_twelve_rod_lengths_only(capsys):
     assert "overall stiffness scale" in text and "zero offset vs spring l0" in text
     # spool radii (gains, +-1 %) are weakly seen by lengths alone: those not identified are named, kept at 0
     unseen = ~fit.ident.identified["gain"]
-    shout(capsys, f"  gain not identified on {unseen.sum()} of {robot.n_edges} edges")
+    note(f"  gain not identified on {unseen.sum()} of {robot.n_edges} edges")
     assert np.all(fit.params["gain"][unseen] == 0.0)
     assert (not unseen.any()) or "gain of" in text
     assert within(fit, "gain", fit.params["gain"] - truth.gain)
@@ -183,7 +178,7 @@ def test_poor_schedule_reports_instead_of_guessing():
     assert any(t.startswith("ln k of") for t in fit.not_identified)
 
 
-def test_bench_prior_separates_zero_offsets(tmp_path, capsys):
+def test_bench_prior_separates_zero_offsets(tmp_path):
     """With every spring's l0 and k from the bench, zero offsets and absolute k come out."""
     robot, truth, measurer, rec = simulate("six-rod", seed=2)
     fits = []
@@ -197,7 +192,7 @@ def test_bench_prior_separates_zero_offsets(tmp_path, capsys):
     fit = fit_recording(rec, prior)
     offset_err = (fit.rest - prior.l0_sum - truth.zero_offset) * 1e3
     k_err = fit.k_eff / truth.k_eff - 1
-    shout(capsys, f"\nbench prior: zero offset error max {np.abs(offset_err).max():.2f} mm; absolute k error max "
+    note(f"\nbench prior: zero offset error max {np.abs(offset_err).max():.2f} mm; absolute k error max "
           f"{np.abs(k_err).max():.2%}; not identified: {fit.not_identified}")
     assert np.abs(offset_err).max() < 2.0
     assert np.abs(k_err).max() < 0.03
@@ -330,7 +325,7 @@ def test_cli_simulate_fit_show(tmp_path):
     assert result.exit_code == 0 and "in-robot calibration of six-rod" in result.output
 
 
-def test_edges_without_length_sensors_and_glitches(six, capsys):
+def test_edges_without_length_sensors_and_glitches(six):
     """Three edges without a length sensor and three gross glitches: the fit uses what there is."""
     robot, truth, measurer, rec, _ = six
     rec = dataclasses.replace(rec, lengths=rec.lengths.copy())
@@ -341,7 +336,7 @@ def test_edges_without_length_sensors_and_glitches(six, capsys):
     rec.lengths[40, 1, 15] += 0.03
     fit = fit_recording(rec)
     rest_err = (fit.rest - truth.rest_at(fit.d_ref)) * 1e3
-    shout(capsys, f"\nno length sensor on {', '.join(robot.edge_name(e) for e in blind)}: their rest error "
+    note(f"\nno length sensor on {', '.join(robot.edge_name(e) for e in blind)}: their rest error "
           f"{np.abs(rest_err[blind]).max():.2f} mm (standard error up to {fit.ident.se['rest'][blind].max() * 1e3:.2f} "
           f"mm); all edges max {np.abs(rest_err).max():.2f} mm; held-out {fit.rms['holdout']['nominal'] * 1e3:.2f} -> "
           f"{fit.rms['holdout']['calibrated'] * 1e3:.2f} mm")

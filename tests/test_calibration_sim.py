@@ -8,17 +8,12 @@ import pytest
 from click.testing import CliRunner
 
 from tenslab import sim
+from conftest import note
 from tenslab.calibration.files import driver_conversions, load_calibration
 from tenslab.cli import main
 from tenslab.robots import load_robot
 
 SEED = 3
-
-
-def shout(capsys, text):
-    """Numbers the acceptance asks to see: printed past pytest's capture, in the normal test output."""
-    with capsys.disabled():
-        print(text)
 
 
 def true_rest_at(robot, hidden, channels, d_ref):
@@ -34,7 +29,7 @@ def true_rest_at(robot, hidden, channels, d_ref):
 
 
 @pytest.mark.parametrize("robot_name", ["six-rod", "twelve-rod"])
-def test_calibrate_on_the_simulated_robot(tmp_path, robot_name, capsys):
+def test_calibrate_on_the_simulated_robot(tmp_path, robot_name):
     robot = load_robot(robot_name)
     url = f"sim://{robot_name}?seed={SEED}&speed=1.0&watchdog=30&name=cal-{robot_name}"
     out = tmp_path / "cal.toml"
@@ -53,7 +48,7 @@ def test_calibrate_on_the_simulated_robot(tmp_path, robot_name, capsys):
     err = (rest - true_rest_at(robot, hidden, channels, d_ref)) * 1e3
     fit = cal.doc["fit"]
     ratio = fit["rms_holdout_nominal_m"] / fit["rms_holdout_calibrated_m"]
-    shout(capsys, f"{robot_name} on the sim: rest error max {np.abs(err).max():.2f} mm; held-out rms "
+    note(f"{robot_name} on the sim: rest error max {np.abs(err).max():.2f} mm; held-out rms "
           f"{fit['rms_holdout_nominal_m'] * 1e3:.2f} -> {fit['rms_holdout_calibrated_m'] * 1e3:.2f} mm ({ratio:.1f}x)")
     assert np.abs(err).max() < 2.0 and ratio >= 3.0
     conversions = driver_conversions(cal, robot)
@@ -61,5 +56,5 @@ def test_calibrate_on_the_simulated_robot(tmp_path, robot_name, capsys):
     if robot.edge_kind == "spool":
         true = [hidden.calibration(ch) for ch in channels]
         radius = np.array([c["radius_m"] / t.radius_m - 1 for c, t in zip(conversions, true)])
-        shout(capsys, f"  spool radius error max {np.abs(radius).max():.2%}")
+        note(f"  spool radius error max {np.abs(radius).max():.2%}")
         assert np.abs(radius).max() < 0.015

@@ -6,7 +6,7 @@ import pytest
 from click.testing import CliRunner
 
 from tenslab.cli import main
-from conftest import SHARED
+from conftest import paper_path
 
 
 def run(*args):
@@ -30,7 +30,7 @@ def test_json_shape_is_stable():
 
 
 def test_compare_adds_table3_columns_with_paper_error_convention():
-    result = run("relax", "--policy", "table2-mgmc-co", "--compare", str(SHARED / "table3_edge_lengths.csv"), "--json")
+    result = run("relax", "--policy", "table2-mgmc-co", "--compare", str(paper_path("table3_edge_lengths.csv")), "--json")
     assert result.exit_code == 0, result.output
     edge = json.loads(result.output)["edges"]["3-6"]
     assert edge["measured_m"] == pytest.approx(0.401)

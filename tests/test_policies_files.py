@@ -40,7 +40,7 @@ def test_mgmc_policies_of_the_paper_tip(name):
 
 
 def test_twelve_rod_mgmc_steps_are_those_of_the_topology():
-    # shared/paper/topology-twelve-rod.json "steps": PD (2,4,6,8) -> (2,8,21,23) and back, axis (2,8)
+    # tests/data/topology-twelve-rod.json "steps": PD (2,4,6,8) -> (2,8,21,23) and back, axis (2,8)
     for name, start, land in (("table4-mgmc-pd", {2, 4, 6, 8}, {2, 8, 21, 23}),
                               ("table4-mgmc-dp", {2, 8, 21, 23}, {2, 4, 6, 8})):
         pol = load_policy(name)

@@ -1,4 +1,4 @@
-"""The robot models against the paper's derived topologies (shared/paper/topology-*.json)."""
+"""The robot models against the paper's derived topologies (tests/data/topology-*.json)."""
 
 import json
 import textwrap
@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from tenslab.robots import RobotFileError, load_robot, load_robot_file
-from conftest import SHARED
+from conftest import TEST_DATA
 
 
 def topology(name):
-    return json.loads((SHARED / f"topology-{name}.json").read_text())
+    return json.loads((TEST_DATA / f"topology-{name}.json").read_text())
 
 
 def labelled(robot, pairs):

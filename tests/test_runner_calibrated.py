@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pandas as pd
 from click.testing import CliRunner
+from conftest import note
 from runner_helpers import experiment_text, write_experiment
 
 from tenslab.cli import main
@@ -29,7 +30,7 @@ def deformation_error(run_path) -> float:
     return float(np.sqrt(np.mean((per_edge.measured - per_edge.predicted) ** 2)))
 
 
-def test_a_calibrated_run_predicts_what_the_robot_measures(tmp_path, capsys):
+def test_a_calibrated_run_predicts_what_the_robot_measures(tmp_path):
     url = f"sim://six-rod?seed={SEED}&speed=1.0&watchdog=30&name=cal-e2e"
     cal = tmp_path / "cal.toml"
     result = CliRunner().invoke(main, ["calibrate", "--port", url, "--robot", "six-rod", "--out", str(cal),
@@ -50,9 +51,8 @@ def test_a_calibrated_run_predicts_what_the_robot_measures(tmp_path, capsys):
             assert exp.true_actuation is not None  # predictions at the true actuator lengths
         else:
             assert manifest["experiment"]["calibration"] is None
-    with capsys.disabled():
-        print(f"\nTable 2 policy on the simulated six-rod (seed {SEED}), rms of mean measured - predicted: "
-              f"nominal {errors['nominal'] * 1e3:.2f} mm, calibrated {errors['calibrated'] * 1e3:.2f} mm")
+    note(f"\nTable 2 policy on the simulated six-rod (seed {SEED}), rms of mean measured - predicted: "
+         f"nominal {errors['nominal'] * 1e3:.2f} mm, calibrated {errors['calibrated'] * 1e3:.2f} mm")
     assert errors["calibrated"] < 0.5 * errors["nominal"]
 
     # tenslab move --calibration: lengths are true lengths, through the fitted conversions

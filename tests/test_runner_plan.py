@@ -4,7 +4,7 @@ import csv
 
 import numpy as np
 import pytest
-from conftest import SHARED
+from conftest import paper_path
 from runner_helpers import report_rows as _report_rows, experiment_text, write_experiment
 
 from tenslab.experiments.loader import load_experiment
@@ -80,7 +80,7 @@ def test_dry_run_of_the_manual_table3_compares_with_the_papers_measurements():
     """Measured column = the paper's Table 3 as typed in; error % computed as the paper does."""
     exp = load_experiment("table3-manual")
     out = dry_run(exp)
-    with open(SHARED / "table3_edge_lengths.csv", newline="") as f:
+    with open(paper_path("table3_edge_lengths.csv"), newline="") as f:
         table = list(csv.DictReader(f))
     paper = {r["edge"]: float(r["measured_cm"]) for r in table}
     rows = _report_rows(out.report)
@@ -187,7 +187,6 @@ def test_a_mocap_run_compares_the_captured_lengths_and_draws_the_capture(tmp_pat
 
 
 def test_a_calibration_file_changes_the_springs_the_solver_predicts_with(tmp_path):
-    pytest.importorskip("tenslab.calibration.files")
     (tmp_path / "cal.toml").write_text('[calibration]\nformat = "tenslab-calibration"\nformat_version = 1\n'
                                        'kind = "bench"\nrobot = "six-rod"\n\n[springs."*"]\n'
                                        'k_N_per_m = 1300.0\nl0_m = 0.040\n')

@@ -28,8 +28,9 @@ from tenslab.runner import session
 from tenslab.runner.progress import Progress
 from tenslab.runner.robot import DriverRobot
 from tenslab.runner.store import RunFolder
+import tenslab.sim as sim_mod
 
-sim_mod = pytest.importorskip("tenslab.sim")
+
 ROOT = Path(__file__).resolve().parents[1]
 RUN_FILES = ("manifest.json", "journal.jsonl", "samples.parquet", "report.md", "recording.rrd", "experiment.toml")
 
