@@ -107,10 +107,6 @@ class Recording:
     def mean_lengths(self) -> np.ndarray:
         return self.lengths.mean(axis=1)
 
-    @property
-    def mean_tensions(self) -> np.ndarray | None:
-        return None if self.tensions is None else self.tensions.mean(axis=1)
-
     def select(self, which: str) -> np.ndarray:
         return self.sets == which
 

@@ -73,12 +73,7 @@ def calibrate(ctx, port, robot_name, out_path, bench_path, repeats, seed, ramp_s
 
 def _open_driver(port, robot):
     """The robot driver on `port` (nominal conversions: the fit corrects them) and its handshake facts."""
-    try:
-        from ..drivers import connect
-    except ImportError:
-        raise TenslabError("the robot drivers (tenslab.drivers) are not in this build: record a "
-                           "schedule and fit it with 'tenslab calibrate fit RECORDING.csv', or try "
-                           "'tenslab calibrate simulate'") from None
+    from ..drivers import connect
     driver = connect(port, robot)
     hand = driver.handshake
     meta = {"port": port, "firmware_serial": hand.serial, "firmware_version": hand.firmware,

@@ -81,10 +81,6 @@ def encode(frame_id: int, verb: str, *args) -> bytes:
     return line
 
 
-def encode_frame(frame: Frame) -> bytes:
-    return encode(frame.id, frame.verb, *frame.args)
-
-
 def decode(line: bytes, *, allow_unchecked: bool = False) -> Frame:
     """One frame from its line ("$" up to, not including, the end-of-line); FrameError if invalid.
 

@@ -26,7 +26,6 @@ import time
 
 import numpy as np
 
-from ..errors import TenslabError
 from ..relax import SolverOptions
 from .files import Policy
 from .space import Scored, SearchSpace, search_space
@@ -134,10 +133,3 @@ def _order(parents, mask) -> tuple[int, ...]:
             return tuple(reversed(out))
         out.append(unit)
         key = parent
-
-
-def require_found(result: GreedyResult) -> GreedyResult:
-    if not result.found:
-        raise TenslabError(f"greedy search found no policy with heuristic <= 0 within {result.evaluations} "
-                           f"evaluations (best {result.value * 100:.2f} cm)")
-    return result

@@ -87,8 +87,3 @@ class SolverOptions:
     @classmethod
     def from_manifest(cls, entry: dict) -> "SolverOptions":
         return cls(entry["tol"], entry["max_iter"], entry.get("accuracy"))
-
-
-def options_or_default(options: SolverOptions | None) -> SolverOptions:
-    """What a function taking `options=None` uses: the balanced preset."""
-    return SolverOptions() if options is None else options

@@ -20,13 +20,12 @@ import json
 import math
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import TenslabError
-from ..fileio import FILE_MODE, fsync_dir, write_atomic
+from ..fileio import fsync_dir, write_atomic
 
 FORMAT, FORMAT_VERSION = "tenslab-run", 1
 MANIFEST, JOURNAL, SAMPLES = "manifest.json", "journal.jsonl", "samples.parquet"
@@ -237,19 +236,7 @@ class RunFolder:
 
     def compact(self) -> Path:
         """Write samples.parquet from the journal (atomically); the journal stays as the record."""
-        frame = self.samples()
-        fd, tmp = tempfile.mkstemp(dir=self.path, prefix=f".{SAMPLES}.", suffix=".tmp")
-        os.fchmod(fd, FILE_MODE)
-        os.close(fd)
-        try:
-            frame.to_parquet(tmp, index=False)
-            with open(tmp, "rb") as f:
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path / SAMPLES)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return self.path / SAMPLES
+        return write_atomic(self.path / SAMPLES, self.samples().to_parquet(None, index=False))
 
 
 def samples_frame(records: list[dict], edges: list[str]):
