@@ -82,9 +82,8 @@ def _open_driver(port, robot):
 
 
 def _prior(robot, bench_path):
-    from ..calibration.files import bench_prior, load_calibration
-    from ..calibration.fit import nominal_prior
-    return nominal_prior(robot) if not bench_path else bench_prior(robot, load_calibration(bench_path))
+    from ..model import Model
+    return Model.load(robot, calibration=bench_path or None).prior()
 
 
 @calibrate.command()

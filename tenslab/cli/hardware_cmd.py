@@ -105,10 +105,11 @@ def move(url, timeout, robot_name, numbering, ramp_speed, no_wait, calibration_p
 
     calibrations = None
     if calibration_path:
-        from ..calibration.files import driver_calibrations, load_calibration
+        from ..calibration.files import load_calibration
+        from ..model import Model
         cal = load_calibration(calibration_path)
         robot_name = robot_name or cal.robot
-        calibrations = driver_calibrations(cal, common.load_robot_arg(robot_name))
+        calibrations = Model.load(common.load_robot_arg(robot_name), calibration=cal).driver_calibrations()
         if calibrations is None:
             raise TenslabError(f"{calibration_path}: has no actuator conversions (an in-robot calibration "
                                f"recorded by tenslab calibrate --port has them)")

@@ -43,20 +43,16 @@ def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, 
 
     Without --policy every edge starts at the robot's neutral.
     """
-    from ..relax import relax as solve
+    from ..model import Model
     from ..relax.energy import actuation_energies, energies
 
     robot, d, neutral_d, x0, label = _actuation(robot_name, policy, [*lengths, *more_lengths], numbering)
     if nominal_driver and not calibration_path:
         raise TenslabError("--nominal-driver needs --calibration")
-    if calibration_path:
-        from ..calibration.files import apply_calibration, load_calibration, true_actuation
-        cal = load_calibration(calibration_path)
-        if nominal_driver:
-            d, neutral_d = true_actuation(cal, robot, d), true_actuation(cal, robot, neutral_d)
-        robot = apply_calibration(robot, cal)
-    batch = solve(robot, d, x0, options=options)
-    neutral = solve(robot, neutral_d, x0, options=options)
+    model = Model.load(robot, calibration=calibration_path, options=options)
+    batch = model.relax(d, x0, commanded=nominal_driver)
+    neutral = model.relax(neutral_d, x0, commanded=nominal_driver)
+    robot = model.physical
     result = batch[0]
     energy = {k: float(v[0]) for k, v in energies(batch).items()}
     actuation = {k: float(v[0]) for k, v in actuation_energies(batch, neutral).items()}

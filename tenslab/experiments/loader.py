@@ -8,12 +8,12 @@ the key, and nothing is sent to a robot. Relative paths are relative to the expe
 from __future__ import annotations
 
 import dataclasses
-import functools
 import hashlib
 import tomllib
 from pathlib import Path
 
 from ..errors import TenslabError
+from ..model import Model
 from ..relax.options import SolverOptions
 from . import DATA
 from .measurements import load_measurements, load_reference
@@ -57,11 +57,9 @@ class Experiment:
     text: str  # the file as written (copied into every run folder)
     base_dir: Path  # where relative paths were resolved
     robot_spec: str
-    robot: object  # tenslab.robots.Robot, with the calibration applied
+    model: Model  # robot, calibration, scene and solver options: what predicts the run
     numbering: str | None
     port: str | None  # None: no robot
-    calibration: dict | None  # calibration.files.manifest_entry + "file"
-    true_actuation: object  # commanded d -> true actuator lengths under the calibration (None: the same)
     settle: Settle
     measure_source: str
     measurements: object  # .measurements.Measurements or None
@@ -69,6 +67,21 @@ class Experiment:
     scene: str
     fault_retries: int
     units: tuple[Unit, ...]
+
+    @property
+    def robot(self):
+        """The robot the solver predicts with (the calibration's springs, if any)."""
+        return self.model.physical
+
+    @property
+    def calibration(self) -> dict | None:
+        """What the manifest records about the calibration (calibration.files.manifest_entry + "file")."""
+        return self.model.manifest_entry()
+
+    @property
+    def true_actuation(self):
+        """Commanded d -> true actuator lengths under the calibration (None: the same)."""
+        return self.model.true_actuation_map
 
     @property
     def sha256(self) -> str:
@@ -123,7 +136,8 @@ def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | 
             raise ExperimentFileError(f"{source}: key '{name}': unknown table (allowed: {', '.join(allowed)})")
     sec = {name: check_table(data.get(name), keys, name, source) for name, keys in SECTIONS.items()}
     head = sec["experiment"]
-    nominal, robot, calibration, true_actuation = _robot(head, base_dir, source)
+    model = _model(head, sec["scene"]["model"], options, base_dir, source)
+    nominal, robot = model.robot, model.physical
     numbering = head["numbering"]
     if numbering is not None:
         try:
@@ -134,7 +148,7 @@ def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | 
     measurements = _measurements(measure, robot, numbering, base_dir, source)
     reference = _reference(measure["reference"], robot, numbering, base_dir, source)
     port_url = port if port is not None else head["port"]
-    port_url = f"sim://{robot.name.split('+')[0]}" if port_url is None else port_url
+    port_url = f"sim://{nominal.name}" if port_url is None else port_url
     units = _units(data.get("steps"), nominal, sec["motion"]["ramp_speed_m_per_s"], base_dir, source, options)
     if robot is not nominal:  # policies name the robot file's robot; they run on the calibrated model
         units = tuple(dataclasses.replace(u, parts=tuple(dataclasses.replace(p, robot=robot) for p in u.parts))
@@ -144,34 +158,27 @@ def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | 
                                   f"measure.source = \"mocap\" or \"manual\"")
     return Experiment(
         name=head["name"] or Path(source).stem, description=head["description"], source=source, text=text,
-        base_dir=base_dir, robot_spec=head["robot"], robot=robot, numbering=numbering,
-        port=None if port_url == NO_PORT else port_url, calibration=calibration,
-        true_actuation=true_actuation,
+        base_dir=base_dir, robot_spec=head["robot"], model=model.replace(numbering=numbering), numbering=numbering,
+        port=None if port_url == NO_PORT else port_url,
         settle=Settle(**sec["settle"]), measure_source=measure["source"], measurements=measurements,
         reference=reference,
         scene=sec["scene"]["model"], fault_retries=sec["faults"]["retries"], units=units)
 
 
-def _robot(head, base_dir, source):
+def _model(head, scene, options, base_dir, source) -> Model:
+    """The experiment's robot and calibration as one Model. The policies' lengths are
+    commanded as written, through the drivers' nominal conversions (so a policy at the end of
+    the range stays runnable); the model predicts with the physical springs at the
+    actuators' true lengths (tenslab.model)."""
     from ..robots import load_robot
     spec = head["robot"]
     try:
         robot = load_robot(spec if not spec.endswith(".toml") else base_dir / spec)
     except TenslabError as exc:
         raise ExperimentFileError(f"{source}: key 'experiment.robot': {exc}") from None
-    if head["calibration"] is None:
-        return robot, robot, None, None
-    from ..calibration.files import apply_calibration, load_calibration, manifest_entry, true_actuation
-    path = base_dir / head["calibration"]
+    calibration = None if head["calibration"] is None else base_dir / head["calibration"]
     try:
-        cal = load_calibration(path)
-        # The policies' lengths are commanded as written, through the drivers' nominal
-        # conversions (so a policy at the end of the range stays runnable); the solver
-        # predicts with the physical springs at the actuators' true lengths: the commanded
-        # ones corrected by the calibration's zero offsets and gains.
-        calibrated = apply_calibration(robot, cal)
-        actual = functools.partial(true_actuation, cal, robot) if cal.kind == "in-robot" else None
-        return robot, calibrated, manifest_entry(cal) | {"file": str(path)}, actual
+        return Model.load(robot, calibration=calibration, scene=scene, options=options)
     except TenslabError as exc:
         raise ExperimentFileError(f"{source}: key 'experiment.calibration': {exc}") from None
 

@@ -39,9 +39,9 @@ class Outcome:
 def dry_run(experiment: Experiment, *, options: SolverOptions | None = None, sinks=()) -> Outcome:
     """The plan against the solver alone: predictions (and file measurements), no robot, no folder.
 
-    options: the relaxations' SolverOptions (default balanced), recorded in the report."""
+    options: the relaxations' SolverOptions (default the experiment model's), recorded in the report."""
     from .report import build_report
-    options = options or SolverOptions()
+    options = options or experiment.model.options
     journal = MemoryJournal()
     Executor(experiment, _predictor(experiment, options), journal, sinks=sinks).run(plan(experiment))
     manifest = _manifest(experiment, options) | {"status": "dry run", "id": "(dry run)"}
@@ -51,7 +51,7 @@ def dry_run(experiment: Experiment, *, options: SolverOptions | None = None, sin
 def start(experiment: Experiment, *, runs_dir, options: SolverOptions | None = None,
           spawn: bool = False, progress=None, robot_factory=None) -> Outcome:
     """A new run of `experiment` in a new folder of `runs_dir`; options: as for dry_run."""
-    options = options or SolverOptions()
+    options = options or experiment.model.options
     run = RunFolder.create(Path(runs_dir), experiment.name, _manifest(experiment, options) | {
         "status": RUNNING, "started": None, "units_done": 0}, experiment.text)
     return _execute(run, experiment, frozenset(), options, spawn, progress, robot_factory)
@@ -88,7 +88,7 @@ def _manifest(experiment: Experiment, options: SolverOptions) -> dict:
 
 
 def _predictor(experiment: Experiment, options: SolverOptions) -> Predictor:
-    return Predictor(experiment.robot, experiment.scene, experiment.numbering, experiment.true_actuation, options)
+    return experiment.model.replace(options=options).predictor
 
 
 def _execute(run: RunFolder, experiment, done, options, spawn, progress, robot_factory, resumed=False) -> Outcome:
