@@ -36,7 +36,7 @@ from . import main
 @common.accuracy_options
 @common.json_option
 def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, nominal_driver, physics, numbering,
-          accuracy, tol, max_iter, as_json):
+          options, as_json):
     """Relax the robot for an actuation and print each edge's predicted length.
 
     \b
@@ -47,21 +47,19 @@ def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, 
 
     Without --policy every edge starts at the robot's neutral.
     """
+    from ..model import Model
     from ..relax.energy import actuation_energies, energies
 
-    solve = _solver(physics)
+    if physics not in ("relax", "mujoco"):
+        raise TenslabError(f"--physics {physics!r} is not one of relax, mujoco")
+
     robot, d, neutral_d, x0, label = _actuation(robot_name, policy, [*lengths, *more_lengths], numbering)
     if nominal_driver and not calibration_path:
         raise TenslabError("--nominal-driver needs --calibration")
-    if calibration_path:
-        from ..calibration.files import apply_calibration, load_calibration, true_actuation
-        cal = load_calibration(calibration_path)
-        if nominal_driver:
-            d, neutral_d = true_actuation(cal, robot, d), true_actuation(cal, robot, neutral_d)
-        robot = apply_calibration(robot, cal)
-    options = common.solver_options(accuracy, tol, max_iter)
-    batch = solve(robot, d, x0, **options)
-    neutral = solve(robot, neutral_d, x0, **options)
+    model = Model.load(robot, calibration=calibration_path, options=options)
+    batch = model.relax(d, x0, commanded=nominal_driver, physics=physics)
+    neutral = model.relax(neutral_d, x0, commanded=nominal_driver, physics=physics)
+    robot = model.physical
     result = batch[0]
     energy = {k: float(v[0]) for k, v in energies(batch).items()}
     actuation = {k: float(v[0]) for k, v in actuation_energies(batch, neutral).items()}
@@ -79,17 +77,6 @@ def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, 
         _print_table(robot, result, numbering, label, comparison, energy, actuation)
     if not result.converged:
         raise SystemExit(1)
-
-
-def _solver(physics):
-    """relax(robot, d, x0, tol=, max_iter=) -> RelaxBatch of the chosen engine."""
-    if physics == "relax":
-        from ..relax import relax
-        return relax
-    if physics == "mujoco":
-        from ..physics.statics import rest_shape
-        return lambda robot, d, x0, tol, max_iter: rest_shape(robot, d, x0, tol=tol)
-    raise TenslabError(f"--physics {physics!r} is not one of relax, mujoco")
 
 
 def _actuation(robot_name, policy, assignments, numbering):

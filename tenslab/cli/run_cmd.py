@@ -36,7 +36,7 @@ runs_dir_option = click.option("--runs-dir", type=click.Path(file_okay=False), d
 @click.option("--list", "list_only", is_flag=True, help="List the shipped experiments and exit.")
 @runs_dir_option
 @common.accuracy_options
-def run(experiment, resume_spec, run_name, dry_run, port, spawn, quiet, list_only, runs_dir, accuracy, tol, max_iter):
+def run(experiment, resume_spec, run_name, dry_run, port, spawn, quiet, list_only, runs_dir, options):
     """Run an experiment step by step and print the Table-3 style comparison.
 
     \b
@@ -59,7 +59,6 @@ def run(experiment, resume_spec, run_name, dry_run, port, spawn, quiet, list_onl
         for name in shipped_experiments():
             click.echo(name)
         return
-    options = common.solver_options(accuracy, tol, max_iter)
     if resume_spec:
         if experiment or dry_run or run_name:
             raise click.UsageError("--resume takes no EXPERIMENT, --dry-run or --name: it reruns what the run ran")
@@ -69,13 +68,13 @@ def run(experiment, resume_spec, run_name, dry_run, port, spawn, quiet, list_onl
         outcome = session.resume(resume_spec, runs_dir=_runs_dir(runs_dir), port=port, spawn=spawn,
                                  progress=None if quiet else Progress(folder.manifest["units_total"]))
         return _conclude(outcome)
-    exp = load_experiment(experiment or DEFAULT_EXPERIMENT, port=port, name=run_name, **options)
+    exp = load_experiment(experiment or DEFAULT_EXPERIMENT, port=port, name=run_name, options=options)
     progress = None if quiet else Progress(len(exp.units))
     if dry_run:
-        outcome = session.dry_run(exp, solver=options, accuracy=accuracy, sinks=[progress] if progress else [])
+        outcome = session.dry_run(exp, options=options, sinks=[progress] if progress else [])
         click.echo(outcome.report, nl=False)
         return
-    outcome = session.start(exp, runs_dir=_runs_dir(runs_dir), solver=options, accuracy=accuracy, spawn=spawn,
+    outcome = session.start(exp, runs_dir=_runs_dir(runs_dir), options=options, spawn=spawn,
                             progress=progress)
     _conclude(outcome)
 

@@ -26,6 +26,7 @@ import math
 import threading
 import time
 
+from ..errors import InvalidValue
 from . import protocol
 from .codec import BadFrame, Decoder, Frame, encode
 from .errors import DriverError, FirmwareError, LinkDown, LinkError, LinkTimeout
@@ -90,7 +91,7 @@ class Link:
         handshake_retries: extra attempts of each handshake read (HELLO, CHAN): they change
         nothing, and a connection must come up through the faults a session survives."""
         if not (0 < timeout < math.inf) or retries < 0 or handshake_retries < 0 or reconnect_timeout < 0:
-            raise ValueError("timeout must be > 0 and finite, retries and reconnect_timeout >= 0")
+            raise InvalidValue("timeout must be > 0 and finite, retries and reconnect_timeout >= 0")
         self._factory = port_factory
         self.url = url  # what was opened (Link.open), for messages and the port's owner lock
         self._owner = None  # (PortOwner, its estop callable) while this link owns the port

@@ -8,12 +8,13 @@ the key, and nothing is sent to a robot. Relative paths are relative to the expe
 from __future__ import annotations
 
 import dataclasses
-import functools
 import hashlib
 import tomllib
 from pathlib import Path
 
 from ..errors import TenslabError
+from ..model import Model
+from ..relax.options import SolverOptions
 from . import DATA
 from .measurements import load_measurements, load_reference
 from .schema import SECTIONS, STEP_KEYS, STEP_KINDS, ExperimentFileError, check_table
@@ -56,11 +57,9 @@ class Experiment:
     text: str  # the file as written (copied into every run folder)
     base_dir: Path  # where relative paths were resolved
     robot_spec: str
-    robot: object  # tenslab.robots.Robot, with the calibration applied
+    model: Model  # robot, calibration, scene and solver options: what predicts the run
     numbering: str | None
     port: str | None  # None: no robot
-    calibration: dict | None  # calibration.files.manifest_entry + "file"
-    true_actuation: object  # commanded d -> true actuator lengths under the calibration (None: the same)
     settle: Settle
     measure_source: str
     measurements: object  # .measurements.Measurements or None
@@ -68,6 +67,21 @@ class Experiment:
     scene: str
     fault_retries: int
     units: tuple[Unit, ...]
+
+    @property
+    def robot(self):
+        """The robot the solver predicts with (the calibration's springs, if any)."""
+        return self.model.physical
+
+    @property
+    def calibration(self) -> dict | None:
+        """What the manifest records about the calibration (calibration.files.manifest_entry + "file")."""
+        return self.model.manifest_entry()
+
+    @property
+    def true_actuation(self):
+        """Commanded d -> true actuator lengths under the calibration (None: the same)."""
+        return self.model.true_actuation_map
 
     @property
     def sha256(self) -> str:
@@ -97,14 +111,16 @@ def experiment_path(name_or_path: str | Path) -> Path:
     return path
 
 
-def load_experiment(name_or_path: str | Path, *, port: str | None = None, tol: float | None = None,
-                    max_iter: int | None = None, name: str | None = None) -> Experiment:
+def load_experiment(name_or_path: str | Path, *, port: str | None = None,
+                    options: SolverOptions | None = None, name: str | None = None) -> Experiment:
     """A shipped experiment by name (e.g. "table3") or an experiment file; `port` overrides its
-    port, `name` its name (that of its run folders)."""
+    port, `name` its name (that of its run folders).
+
+    options: SolverOptions of the relaxations that plan motion primitives (default balanced)."""
     from ..fileio import read_text
     path = experiment_path(name_or_path)
     text = read_text(path, ExperimentFileError)
-    return experiment_from_text(text, str(path), path.parent, port=port, tol=tol, max_iter=max_iter, name=name)
+    return experiment_from_text(text, str(path), path.parent, port=port, options=options, name=name)
 
 
 def _run_name(head: dict, source: str, override: str | None) -> str:
@@ -126,8 +142,7 @@ def _run_name(head: dict, source: str, override: str | None) -> str:
 
 
 def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | None = None,
-                         tol: float | None = None, max_iter: int | None = None,
-                         name: str | None = None) -> Experiment:
+                         options: SolverOptions | None = None, name: str | None = None) -> Experiment:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -139,7 +154,8 @@ def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | 
     sec = {table: check_table(data.get(table), keys, table, source) for table, keys in SECTIONS.items()}
     head = sec["experiment"]
     run_name = _run_name(head, source, name)
-    nominal, robot, calibration, true_actuation = _robot(head, base_dir, source)
+    model = _model(head, sec["scene"]["model"], options, base_dir, source)
+    nominal, robot = model.robot, model.physical
     numbering = head["numbering"]
     if numbering is not None:
         try:
@@ -150,9 +166,8 @@ def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | 
     measurements = _measurements(measure, robot, numbering, base_dir, source)
     reference = _reference(measure["reference"], robot, numbering, base_dir, source)
     port_url = port if port is not None else head["port"]
-    port_url = f"sim://{robot.name.split('+')[0]}" if port_url is None else port_url
-    solver = {k: v for k, v in (("tol", tol), ("max_iter", max_iter)) if v is not None}
-    units = _units(data.get("steps"), nominal, sec["motion"]["ramp_speed_m_per_s"], base_dir, source, solver)
+    port_url = f"sim://{nominal.name}" if port_url is None else port_url
+    units = _units(data.get("steps"), nominal, sec["motion"]["ramp_speed_m_per_s"], base_dir, source, options)
     if robot is not nominal:  # policies name the robot file's robot; they run on the calibrated model
         units = tuple(dataclasses.replace(u, parts=tuple(dataclasses.replace(p, robot=robot) for p in u.parts))
                       for u in units)
@@ -161,34 +176,27 @@ def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | 
                                   f"measure.source = \"mocap\" or \"manual\"")
     return Experiment(
         name=run_name, description=head["description"], source=source, text=text,
-        base_dir=base_dir, robot_spec=head["robot"], robot=robot, numbering=numbering,
-        port=None if port_url == NO_PORT else port_url, calibration=calibration,
-        true_actuation=true_actuation,
+        base_dir=base_dir, robot_spec=head["robot"], model=model.replace(numbering=numbering), numbering=numbering,
+        port=None if port_url == NO_PORT else port_url,
         settle=Settle(**sec["settle"]), measure_source=measure["source"], measurements=measurements,
         reference=reference,
         scene=sec["scene"]["model"], fault_retries=sec["faults"]["retries"], units=units)
 
 
-def _robot(head, base_dir, source):
+def _model(head, scene, options, base_dir, source) -> Model:
+    """The experiment's robot and calibration as one Model. The policies' lengths are
+    commanded as written, through the drivers' nominal conversions (so a policy at the end of
+    the range stays runnable); the model predicts with the physical springs at the
+    actuators' true lengths (tenslab.model)."""
     from ..robots import load_robot
     spec = head["robot"]
     try:
         robot = load_robot(spec if not spec.endswith(".toml") else base_dir / spec)
     except TenslabError as exc:
         raise ExperimentFileError(f"{source}: key 'experiment.robot': {exc}") from None
-    if head["calibration"] is None:
-        return robot, robot, None, None
-    from ..calibration.files import apply_calibration, load_calibration, manifest_entry, true_actuation
-    path = base_dir / head["calibration"]
+    calibration = None if head["calibration"] is None else base_dir / head["calibration"]
     try:
-        cal = load_calibration(path)
-        # The policies' lengths are commanded as written, through the drivers' nominal
-        # conversions (so a policy at the end of the range stays runnable); the solver
-        # predicts with the physical springs at the actuators' true lengths: the commanded
-        # ones corrected by the calibration's zero offsets and gains.
-        calibrated = apply_calibration(robot, cal)
-        actual = functools.partial(true_actuation, cal, robot) if cal.kind == "in-robot" else None
-        return robot, calibrated, manifest_entry(cal) | {"file": str(path)}, actual
+        return Model.load(robot, calibration=calibration, scene=scene, options=options)
     except TenslabError as exc:
         raise ExperimentFileError(f"{source}: key 'experiment.calibration': {exc}") from None
 
@@ -223,7 +231,7 @@ def _measurements(measure, robot, numbering, base_dir, source):
         raise ExperimentFileError(f"{source}: key 'measure.file': {exc}") from None
 
 
-def _units(steps, robot, ramp_speed, base_dir, source, solver) -> tuple[Unit, ...]:
+def _units(steps, robot, ramp_speed, base_dir, source, options) -> tuple[Unit, ...]:
     if not isinstance(steps, list) or not steps:
         raise ExperimentFileError(f"{source}: key 'steps' is missing: give at least one [[steps]] table")
     units = []
@@ -248,7 +256,7 @@ def _units(steps, robot, ramp_speed, base_dir, source, solver) -> tuple[Unit, ..
         policies = [_policy(name, robot, base_dir, source, f"{where}.{key}" + ("" if kind == "policy" else f"[{n}]"))
                     for n, name in enumerate(names)]
         if kind == "primitive":
-            chains = _primitive(policies, spec, robot, source, where, solver)
+            chains = _primitive(policies, spec, robot, source, where, options)
         else:
             chains = [tuple(policies)] * spec["repeat"]
         label = spec["name"] or (spec["primitive"] if kind == "primitive" else " + ".join(names))
@@ -270,16 +278,12 @@ def _policy(name, robot, base_dir, source, where):
     return policy
 
 
-def _primitive(policies, spec, robot, source, where, solver):
+def _primitive(policies, spec, robot, source, where, options):
     """The chains of mapped policies of a motion primitive, one chain per COC step."""
-    try:
-        from ..policies.primitives import primitive
-    except ImportError:
-        raise ExperimentFileError(f"{source}: key '{where}.primitive': this tenslab has no motion "
-                                  f"primitives installed (tenslab.policies.primitives)") from None
+    from ..policies.primitives import primitive
     n_steps = spec["count"] * spec["repeat"]  # a repeated primitive carries on from where it landed
     try:
-        result = primitive(policies, spec["primitive"], n_steps=n_steps, **solver)
+        result = primitive(policies, spec["primitive"], n_steps=n_steps, options=options)
     except TenslabError as exc:
         raise ExperimentFileError(f"{source}: key '{where}': {exc}") from None
     if not result.complete:

@@ -30,6 +30,7 @@ from .executor import Executor, MemoryJournal, RunStopped, Terminated
 from .plan import plan
 from .predict import Predictor
 from ..fileio import read_text, write_atomic
+from ..relax.options import SolverOptions
 from .store import (COMPLETED, DERIVED, EXPERIMENT, FAILED, INTERRUPTED, RECORDING, REPORT, RUNNING, SAMPLES,
                     RunFolder, RunFolderError, RunWriteError, disk_message, trace)
 
@@ -42,25 +43,28 @@ class Outcome:
     report: str
 
 
-def dry_run(experiment: Experiment, *, solver: dict | None = None, accuracy: str | None = None, sinks=()) -> Outcome:
-    """The plan against the solver alone: predictions (and file measurements), no robot, no folder."""
+def dry_run(experiment: Experiment, *, options: SolverOptions | None = None, sinks=()) -> Outcome:
+    """The plan against the solver alone: predictions (and file measurements), no robot, no folder.
+
+    options: the relaxations' SolverOptions (default the experiment model's), recorded in the report."""
     from .report import build_report
+    options = options or experiment.model.options
     journal = MemoryJournal()
-    Executor(experiment, _predictor(experiment, solver or {}), journal, sinks=sinks).run(plan(experiment))
-    manifest = _manifest(experiment, solver or {}, accuracy) | {"status": "dry run", "id": "(dry run)"}
+    Executor(experiment, _predictor(experiment, options), journal, sinks=sinks).run(plan(experiment))
+    manifest = _manifest(experiment, options) | {"status": "dry run", "id": "(dry run)"}
     return Outcome(None, "dry run", None, build_report(manifest, journal.records()))
 
 
-def start(experiment: Experiment, *, runs_dir, solver: dict | None = None, accuracy: str | None = None,
+def start(experiment: Experiment, *, runs_dir, options: SolverOptions | None = None,
           spawn: bool = False, progress=None, robot_factory=None) -> Outcome:
-    """A new run of `experiment` in a new folder of `runs_dir`."""
-    solver = solver or {}
+    """A new run of `experiment` in a new folder of `runs_dir`; options: as for dry_run."""
+    options = options or experiment.model.options
     if experiment.port is not None:
         from ..drivers.ports import check_url
         check_url(experiment.port)  # a typo'd URL scheme is one line, and no failed run folder
-    run = RunFolder.create(Path(runs_dir), experiment.name, _manifest(experiment, solver, accuracy) | {
+    run = RunFolder.create(Path(runs_dir), experiment.name, _manifest(experiment, options) | {
         "status": RUNNING, "started": None, "units_done": 0}, experiment.text)
-    return _execute(run, experiment, frozenset(), solver, spawn, progress, robot_factory)
+    return _execute(run, experiment, frozenset(), options, spawn, progress, robot_factory)
 
 
 def resume(spec, *, runs_dir=None, port: str | None = None, spawn: bool = False, progress=None,
@@ -82,8 +86,8 @@ def resume(spec, *, runs_dir=None, port: str | None = None, spawn: bool = False,
     except BaseException:
         run.release()
         raise
-    solver = {k: run.manifest["solver"][k] for k in ("tol", "max_iter")}
-    return _execute(run, experiment, done, solver, spawn, progress, robot_factory, resumed=True)
+    options = SolverOptions.from_manifest(run.manifest["solver"])
+    return _execute(run, experiment, done, options, spawn, progress, robot_factory, resumed=True)
 
 
 def run_experiment(run: RunFolder, port: str | None = None) -> Experiment:
@@ -92,7 +96,7 @@ def run_experiment(run: RunFolder, port: str | None = None) -> Experiment:
     m = run.manifest
     try:
         exp = m["experiment"]
-        solver = {k: m["solver"][k] for k in ("tol", "max_iter")}
+        options = SolverOptions.from_manifest(m["solver"])
         source, base_dir = exp["file"], Path(exp["base_dir"])
         attempts = [a for a in m.get("attempts") or [] if "port" in a]
         port = port or (attempts[-1]["port"] if attempts else exp["port"]) or "none"
@@ -101,33 +105,29 @@ def run_experiment(run: RunFolder, port: str | None = None) -> Experiment:
     path = run.path / EXPERIMENT
     if not path.exists():
         raise RunFolderError(f"{path}: missing (the run's copy of its experiment): damaged run folder")
-    experiment = experiment_from_text(read_text(path, RunFolderError), source, base_dir, port=port, **solver)
+    experiment = experiment_from_text(read_text(path, RunFolderError), source, base_dir, port=port,
+                                      options=options)
     if experiment.robot.edge_names(experiment.numbering) != m["edges"]:
         raise RunFolderError(f"run {run.path.name}: the robot's edges changed since the run started")
     return experiment
 
 
-def _manifest(experiment: Experiment, solver: dict, accuracy) -> dict:
-    from ..relax.presets import solver_options
-    options = solver_options(accuracy, solver.get("tol"), solver.get("max_iter"))
+def _manifest(experiment: Experiment, options: SolverOptions) -> dict:
     return {"experiment": experiment.summary() | {"base_dir": str(experiment.base_dir.resolve())},
             "robot": {"name": experiment.robot.name, "source": experiment.robot.source,
                       "numbering": experiment.numbering or experiment.robot.numbering},
             "edges": experiment.robot.edge_names(experiment.numbering), "units_total": len(experiment.units),
-            "solver": {"accuracy": accuracy, **options}, "tenslab_version": __version__,
+            "solver": options.manifest(), "tenslab_version": __version__,
             "host": platform.node(), "python": platform.python_version()}
 
 
-def _predictor(experiment: Experiment, solver: dict) -> Predictor:
-    from ..relax.presets import solver_options
-    options = solver_options(None, solver.get("tol"), solver.get("max_iter"))
-    return Predictor(experiment.robot, experiment.scene, experiment.numbering, experiment.true_actuation, **options)
+def _predictor(experiment: Experiment, options: SolverOptions) -> Predictor:
+    return experiment.model.replace(options=options).predictor
 
 
-def _execute(run: RunFolder, experiment, done, solver, spawn, progress, robot_factory, resumed=False) -> Outcome:
+def _execute(run: RunFolder, experiment, done, options, spawn, progress, robot_factory, resumed=False) -> Outcome:
     from .dashboard import Dashboard
     from .robot import DriverRobot
-    solver = {k: run.manifest["solver"][k] for k in ("tol", "max_iter")} | solver
     previous = run.records()
     board = None
     robot = None
@@ -144,7 +144,7 @@ def _execute(run: RunFolder, experiment, done, solver, spawn, progress, robot_fa
         if run.manifest.get("started") is None:
             run.write_manifest(started=run.manifest["attempts"][0]["started"])
         sinks = [s for s in (progress, board) if s is not None]
-        executor = Executor(experiment, _predictor(experiment, solver), run, sinks=sinks, attempt=attempt)
+        executor = Executor(experiment, _predictor(experiment, options), run, sinks=sinks, attempt=attempt)
         try:
             if experiment.port is not None and len(done) < len(experiment.units):  # else: nothing to move
                 robot = _connect(experiment, robot_factory or DriverRobot.open, executor, run, resumed)

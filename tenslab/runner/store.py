@@ -315,7 +315,7 @@ class RunFolder:
 
     def compact(self, records: list[dict] | None = None) -> Path:
         """Write samples.parquet from the journal (atomically); the journal stays as the record."""
-        return write_atomic(self.path / SAMPLES, self.samples(records).to_parquet(index=False))
+        return write_atomic(self.path / SAMPLES, self.samples(records).to_parquet(None, index=False))
 
 
 def _record(raw: bytes, path: Path, number: int) -> dict:

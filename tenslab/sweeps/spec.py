@@ -83,9 +83,9 @@ def build_sweep(data: dict, path: Path) -> Sweep:
     robot_name = _get(head, "robot", str, "sweep.robot", fail)
     robot = _load_robot(robot_name, path, fail)
     accuracy = head.get("accuracy", "fast")
-    from ..relax.presets import ACCURACY
-    if accuracy not in ACCURACY:
-        fail("sweep.accuracy", f"{accuracy!r} is not one of {', '.join(ACCURACY)}")
+    from ..relax.options import PRESETS
+    if accuracy not in PRESETS:
+        fail("sweep.accuracy", f"{accuracy!r} is not one of {', '.join(PRESETS)}")
 
     sampling = data.get("sampling", {})
     if not isinstance(sampling, dict):

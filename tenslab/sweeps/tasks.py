@@ -64,9 +64,9 @@ def parse_task(item: dict, robot) -> list[Task]:
         raise TenslabError(f"step: {step!r} is not a step type of {robot.name} ({', '.join(robot.steps)})")
     settings = {}
     accuracy = item.get("accuracy")
-    from ..relax.presets import ACCURACY
-    if accuracy is not None and accuracy not in ACCURACY:
-        raise TenslabError(f"accuracy: {accuracy!r} is not one of {', '.join(ACCURACY)}")
+    from ..relax.options import PRESETS
+    if accuracy is not None and accuracy not in PRESETS:
+        raise TenslabError(f"accuracy: {accuracy!r} is not one of {', '.join(PRESETS)}")
     if "mirror_pairs" in item:
         settings["mirror_pairs"] = _typed(item, "mirror_pairs", bool)
     if kind == "greedy":
@@ -107,12 +107,12 @@ def _positive_int(item, key) -> int:
 # -- running --------------------------------------------------------------------------------------
 def run(robot, task: Task, accuracy: str) -> dict:
     """Run one task on one design's robot (at the task's accuracy, else `accuracy`): the row's columns, SI."""
-    from ..relax.presets import solver_options
+    from ..relax.options import SolverOptions
     accuracy = task.accuracy or accuracy
     t0 = time.perf_counter()
-    policy, columns = SEARCHES[task.kind](robot, task, solver_options(accuracy))
+    policy, columns = SEARCHES[task.kind](robot, task, SolverOptions.preset(accuracy))
     # As `tenslab search` reports: a fast search's answer is scored at balanced or better.
-    columns.update(_replay_columns(policy, solver_options("balanced" if accuracy == "fast" else accuracy)))
+    columns.update(_replay_columns(policy, SolverOptions.preset("balanced" if accuracy == "fast" else accuracy)))
     columns["task_seconds"] = time.perf_counter() - t0
     return columns
 
@@ -120,7 +120,7 @@ def run(robot, task: Task, accuracy: str) -> dict:
 def _greedy(robot, task, options):
     from ..policies.greedy import greedy
     r = greedy(robot, task.step, mirror_pairs=task.option("mirror_pairs"),
-               max_evaluations=task.option("max_evaluations", 20_000), **options)
+               max_evaluations=task.option("max_evaluations", 20_000), options=options)
     return r.policy, {"search_found": r.found, "evaluations": r.evaluations,
                       "evaluations_one_by_one": r.evaluations_one_by_one, "search_non_converged": r.non_converged,
                       "search_value_m": r.search_value}
@@ -129,7 +129,7 @@ def _greedy(robot, task, options):
 def _mgmc(robot, task, options):
     from ..policies.mgmc import mgmc
     r = mgmc(robot, task.step, generations=task.option("generations"), samples=task.option("samples"),
-             delta=task.option("delta_m"), seed=task.seed, mirror_pairs=task.option("mirror_pairs"), **options)
+             delta=task.option("delta_m"), seed=task.seed, mirror_pairs=task.option("mirror_pairs"), options=options)
     return r.policy, {"search_found": bool(r.stats["best_so_far_m"][-1] <= 0.0), "evaluations": r.evaluations,
                       "evaluations_one_by_one": None, "search_non_converged": r.non_converged,
                       "search_value_m": float(r.stats["best_so_far_m"][-1])}
@@ -141,7 +141,7 @@ KINDS = tuple(SEARCHES)
 
 def _replay_columns(policy, options) -> dict:
     from ..policies.replay import replay
-    rep = replay(policy, **options)
+    rep = replay(policy, options)
     energy = rep.energies()["actuation_energy_J"]
     result = rep.result
     off = policy.actuated_edges()
