@@ -189,3 +189,50 @@ def test_tension_conversion_correction():
     reading = used["newton_per_mA"] * (current - used["current_offset_mA"])
     true = (reading - 0.3) / 1.04  # reading = gain * true + offset
     assert np.allclose(new["newton_per_mA"] * (current - new["current_offset_mA"]), true)
+
+
+@pytest.mark.parametrize("key, value, shown, allowed", [
+    ("spring_l0_m", [1e300, 0.038], "1e+300", "0.0001 .. 0.5 m"),  # the issue's overflow: a 67 cm slack edge
+    ("spring_k_N_per_m", [1193.0, 5e7], "50000000.0", "1 .. 100000 N/m"),
+    ("k_eff_N_per_m", 1e-3, "0.001", "1 .. 100000 N/m"),
+    ("rest_m", 3.0, "3.0", "0.0001 .. 1 m"),
+    ("zero_offset_m", 0.2, "0.2", "-0.05 .. 0.05 m"),
+    ("gain", -0.9, "-0.9", "-0.5 .. 0.5"),
+    ("d_ref_m", 40.0, "40.0", "0.001 .. 1 m"),
+])
+def test_values_outside_physical_bounds_are_named(six_cal, key, value, shown, allowed):
+    """Issue 10 item 15: an absurd finite value is refused, naming file, key, value and range."""
+    import tomllib
+    robot, _, _, path, _ = six_cal
+    doc = tomllib.loads(path.read_text())
+    doc["edges"]["1-5"][key] = value
+    save_calibration(doc, path)
+    with pytest.raises(CalibrationFileError) as err:
+        load_calibration(path)
+    text = str(err.value)
+    assert text.startswith(f"{path}: key 'edges.1-5.{key}': {shown} is outside the physical range {allowed}"), text
+    assert "\n" not in text
+
+
+def test_driver_conversion_and_bench_values_are_bounded(six_cal, tmp_path):
+    import tomllib
+    from tenslab.calibration.bench import fit_spring
+    from tenslab.calibration.files import bench_document
+    robot, _, _, path, _ = six_cal
+    doc = tomllib.loads(path.read_text())
+    doc["edges"]["1-5"]["driver"] = {"metres_per_unit": 1e-6, "offset_m": 0.0}
+    save_calibration(doc, path)
+    load_calibration(path)  # a sane conversion loads
+    doc["edges"]["1-5"]["driver"]["metres_per_unit"] = 5.0
+    save_calibration(doc, path)
+    with pytest.raises(CalibrationFileError, match=r"edges\.1-5\.driver\.metres_per_unit': 5\.0 is outside"):
+        load_calibration(path)
+
+    length = np.linspace(0.03, 0.06, 40)
+    fit = fit_spring(length, 1193.0 * np.maximum(length - 0.038, 0), n_bootstrap=5)
+    bench = bench_document([fit])
+    bench["springs"]["*"]["l0_m"] = 1e300
+    bench_path = tmp_path / "bench.toml"
+    save_calibration(bench, bench_path)
+    with pytest.raises(CalibrationFileError, match=r"key 'springs\.\*\.l0_m': 1e\+300 is outside the physical range"):
+        load_calibration(bench_path)

@@ -27,6 +27,42 @@ KINDS = ("bench", "in-robot")
 ANY_SPRING = "*"
 SIGNED_KEYS = ("zero_offset_m", "gain")  # may be negative
 
+# Physical bounds of every number a calibration file holds (inclusive; SI units): generous for
+# any cable-driven tensegrity a lab builds (the paper's springs: k 770-1193 N/m, l0 3.8 cm;
+# its actuators 8-30 cm), tight enough that a typo or an overflow (l0 = 1e300) is refused by
+# name instead of becoming a "converged" fit with a slack robot. (low, high, unit, what).
+_K, _L0, _LEN = (1.0, 1e5, "N/m", "a spring stiffness"), (1e-4, 0.5, "m", "a spring rest length"), \
+    (1e-3, 1.0, "m", "an edge or actuator length")
+BOUNDS = {
+    "k_N_per_m": _K, "k_eff_N_per_m": _K, "spring_k_N_per_m": _K,
+    "k_se_N_per_m": (0.0, 1e5, "N/m", "a standard error of k"),
+    "k_se_jacobian_N_per_m": (0.0, 1e5, "N/m", "a standard error of k"),
+    "k_eff_se_N_per_m": (0.0, 1e5, "N/m", "a standard error of k"),
+    "l0_m": _L0, "spring_l0_m": _L0,
+    "l0_se_m": (0.0, 0.5, "m", "a standard error of l0"), "spring_l0_se_m": (0.0, 0.5, "m", "a standard error of l0"),
+    "l0_se_jacobian_m": (0.0, 0.5, "m", "a standard error of l0"),
+    "rest_m": (1e-4, 1.0, "m", "an edge's rest length (springs' l0 + zero offset)"),
+    "rest_se_m": (0.0, 1.0, "m", "a standard error of a rest length"),
+    "d_ref_m": _LEN,
+    "zero_offset_m": (-0.05, 0.05, "m", "an actuator zero offset"),
+    "zero_offset_se_m": (0.0, 0.05, "m", "a standard error of a zero offset"),
+    "gain": (-0.5, 0.5, "", "an actuator gain (true/commanded slope - 1)"),
+    "gain_se": (0.0, 0.5, "", "a standard error of a gain"),
+    "tension_reading_gain": (0.1, 10.0, "", "a tension reading's gain"),
+    "tension_reading_gain_se": (0.0, 10.0, "", "a standard error of a tension gain"),
+    "tension_reading_offset_N": (-50.0, 50.0, "N", "a tension reading's offset"),
+    "tension_reading_offset_se_N": (0.0, 50.0, "N", "a standard error of a tension offset"),
+}
+DRIVER_BOUNDS = {  # [edges.X.driver]: the fields of LinearCalibration / SpoolCalibration
+    "metres_per_unit": (1e-9, 1e-2, "m", "metres per actuator unit"),
+    "offset_m": (-1.0, 1.0, "m", "an actuator's offset"),
+    "radius_m": (1e-3, 0.1, "m", "a spool radius"),
+    "zero_m": (-1.0, 1.0, "m", "a spool's zero length"),
+    "counts_per_rev": (1, 1e7, "", "encoder counts per spool turn"),
+    "newton_per_mA": (1e-5, 10.0, "N/mA", "a motor's current constant"),
+    "current_offset_mA": (-1e4, 1e4, "mA", "a current reading's offset"),
+}
+
 
 class CalibrationFileError(TenslabError):
     """A calibration file is missing, malformed, or does not fit the robot."""
@@ -228,7 +264,24 @@ def load_calibration(path) -> Calibration:
                 raise CalibrationFileError(f"{path}: key '{section}.{name}.{key}': {entry[key]!r} is not a "
                                            f"{'finite' if signed else 'positive'} number"
                                            + (" list" if isinstance(entry[key], list) else ""))
+        _check_bounds(path, f"{section}.{name}", entry, BOUNDS)
+        if isinstance(entry.get("driver"), dict):
+            _check_bounds(path, f"{section}.{name}.driver", entry["driver"], DRIVER_BOUNDS)
     return Calibration(doc=doc, path=str(path), sha256=hashlib.sha256(raw).hexdigest())
+
+
+def _check_bounds(path, where: str, entry: dict, bounds: dict) -> None:
+    """Every value of `entry` that `bounds` knows must be a number within its physical range."""
+    for key, (low, high, unit, what) in bounds.items():
+        if key not in entry:
+            continue
+        values = entry[key] if isinstance(entry[key], list) else [entry[key]]
+        for v in values:
+            number = isinstance(v, (int, float)) and not isinstance(v, bool)
+            if not (number and math.isfinite(v) and low <= v <= high):
+                raise CalibrationFileError(
+                    f"{path}: key '{where}.{key}': {v!r} is outside the physical range {low:g} .. {high:g}"
+                    f"{' ' + unit if unit else ''} ({what})")
 
 
 def manifest_entry(cal: Calibration) -> dict:
