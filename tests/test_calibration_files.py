@@ -236,3 +236,22 @@ def test_driver_conversion_and_bench_values_are_bounded(six_cal, tmp_path):
     save_calibration(bench, bench_path)
     with pytest.raises(CalibrationFileError, match=r"key 'springs\.\*\.l0_m': 1e\+300 is outside the physical range"):
         load_calibration(bench_path)
+
+
+@pytest.mark.parametrize("unknown", [[], ["overall stiffness scale: nothing in the data sets it"]])
+def test_fit_summary_names_units_and_never_an_empty_list(unknown, capsys):
+    """Issue 10 item 17: the offset column has its unit; "not identified" is never followed by nothing."""
+    import dataclasses
+    from tenslab.cli.calibrate_cmd import _print_fit
+    robot = load_robot("six-rod")
+    fit = dataclasses.replace(fake_fit(robot, np.full(robot.n_edges, 1e-3), np.ones(robot.n_edges)),
+                              not_identified=unknown)
+    _print_fit(fit, in_robot_document(fit))
+    lines = capsys.readouterr().out.splitlines()
+    header = next(line for line in lines if line.split()[:1] == ["edge"])
+    assert "offset mm" in header
+    assert lines[2].split()[3] == "+1.00"  # edge 1's zero offset, 1 mm, under that header
+    if unknown:
+        assert lines[-2].startswith("not identified (kept at the prior") and lines[-1] == f"  - {unknown[0]}"
+    else:
+        assert lines[-1] == "not identified: nothing (the data pin every fitted parameter)"

@@ -211,7 +211,7 @@ def _print_fit(result, doc):
                f"{result.n_readings} readings each; length noise {result.data_fit.length_sigma * 1e3:.2f} mm "
                f"({result.data_fit.sigma_source}); chi2/dof {result.ident.chi2_per_dof:.2f}")
     gains = bool(result.ident.identified["gain"].any())
-    click.echo(f"{'edge':>7s} {'rest mm':>9s} {'± mm':>6s} {'offset':>7s} {'k_eff N/m':>10s} {'± N/m':>7s} "
+    click.echo(f"{'edge':>7s} {'rest mm':>9s} {'± mm':>6s} {'offset mm':>9s} {'k_eff N/m':>10s} {'± N/m':>7s} "
                f"{'k':>8s}" + ("   gain %   ± %" if gains else ""))
 
     def value(entry, key, scale, width, digits):
@@ -220,7 +220,7 @@ def _print_fit(result, doc):
     for name in robot.edge_names():
         entry = doc["edges"][name]
         line = (f"{name:>7s} {entry['rest_m'] * 1e3:9.2f} {value(entry, 'rest_se_m', 1e3, 6, 2)} "
-                f"{entry['zero_offset_m'] * 1e3:+7.2f} {entry['k_eff_N_per_m']:10.1f} "
+                f"{entry['zero_offset_m'] * 1e3:+9.2f} {entry['k_eff_N_per_m']:10.1f} "
                 f"{value(entry, 'k_eff_se_N_per_m', 1, 7, 1)} {entry['k_identified']:>8s}")
         if gains:
             line += f" {entry['gain'] * 100:+8.2f} {value(entry, 'gain_se', 100, 5, 2)}"
@@ -232,6 +232,9 @@ def _print_fit(result, doc):
         click.echo(f"rms predicted - measured, {which} poses: nominal {row['nominal'] * 1e3:.2f} mm -> "
                    f"calibrated {row['calibrated'] * 1e3:.2f} mm ({ratio:.1f}x)")
     click.echo(f"stiffness scale from: {result.scale_from}")
+    if not result.not_identified:
+        click.echo("not identified: nothing (the data pin every fitted parameter)")
+        return
     click.echo("not identified (kept at the prior, not guessed):")
     for text in result.not_identified:
         click.echo(f"  - {text}")

@@ -181,6 +181,11 @@ def _spawn_viewer(rec) -> bool:
     from pathlib import Path
 
     import rerun as rr
+    missing = no_display()
+    if missing:  # said at once: the viewer would try for ~22 s, logging rerun ERRORs, then fail
+        _warn(f"cannot start a rerun viewer: {missing}; the recording is saved to the run folder only "
+              f"(open it later with `rerun RUN/recording.rrd`)")
+        return False
     # the viewer pip installs beside this Python, also when the venv is not on PATH
     beside = Path(sys.executable).with_name("rerun")
     executable = str(beside) if beside.exists() else shutil.which("rerun")
@@ -190,6 +195,17 @@ def _spawn_viewer(rec) -> bool:
     except Exception as exc:  # noqa: BLE001 (no viewer is no reason to lose a run)
         _warn(f"cannot start a rerun viewer ({exc}); the recording is saved to the run folder only")
         return False
+
+
+def no_display(environ=None) -> str | None:
+    """Why no viewer window can open here (None: it can): a Linux/BSD desktop needs an X11 or
+    Wayland display; macOS and Windows always have one."""
+    import os
+    import sys
+    env = os.environ if environ is None else environ
+    if sys.platform.startswith(("darwin", "win")) or env.get("DISPLAY") or env.get("WAYLAND_DISPLAY"):
+        return None
+    return "no display (neither DISPLAY nor WAYLAND_DISPLAY is set: an ssh session or a headless machine?)"
 
 
 def _warn(text: str) -> None:
