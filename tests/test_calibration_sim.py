@@ -39,12 +39,14 @@ def test_calibrate_on_the_simulated_robot(tmp_path, robot_name, capsys):
     url = f"sim://{robot_name}?seed={SEED}&speed=1.0&watchdog=30&name=cal-{robot_name}"
     out = tmp_path / "cal.toml"
     result = CliRunner().invoke(main, ["calibrate", "--port", url, "--robot", robot_name, "--out", str(out),
-                                       "--ramp-speed", "100", "--settle", "0"])
+                                       "--ramp-speed", "100", "--settle", "0", "--dir", str(tmp_path / "sessions")])
     print(result.output)
     assert result.exit_code == 0, result.output
     cal = load_calibration(out)
     assert cal.header["firmware_serial"] == f"SIM-{robot_name}-{SEED:04d}"
     assert (tmp_path / "cal.data.csv").exists()  # the raw recording, kept beside the calibration
+    (session,) = (tmp_path / "sessions").iterdir()  # and the session folder, its journal and the same recording
+    assert (session / "recording.csv").read_text() == (tmp_path / "cal.data.csv").read_text()
     hidden = sim.hidden_parameters(robot, SEED)
     channels = sim.channel_table(robot, sim.SimConfig(seed=SEED))
     entries = [cal.doc["edges"][n] for n in robot.edge_names()]

@@ -37,6 +37,29 @@ class Schedule:
     def __len__(self) -> int:
         return len(self.d)
 
+    def to_csv_text(self, robot) -> str:
+        """One row per pose: pose, set, label, then d per edge in m (`<edge>_m`), exact floats."""
+        import pandas as pd
+        frame = pd.DataFrame(self.d, columns=[f"{n}_m" for n in robot.edge_names()])
+        frame.insert(0, "label", self.labels)
+        frame.insert(0, "set", self.sets)
+        return frame.to_csv(index_label="pose")
+
+
+def load_schedule(path, robot, margin: float, seed: int) -> Schedule:
+    """A schedule written by `Schedule.to_csv_text`; TenslabError naming the file if it is not one."""
+    import pandas as pd
+    columns = [f"{n}_m" for n in robot.edge_names()]
+    try:
+        frame = pd.read_csv(path, keep_default_na=False)
+        d = frame[columns].to_numpy(dtype=float)
+        sets, labels = tuple(frame["set"].astype(str)), tuple(frame["label"].astype(str))
+    except (OSError, ValueError, KeyError) as exc:
+        raise TenslabError(f"{path}: not a calibration schedule of robot {robot.name!r}: {exc}") from None
+    if not np.isfinite(d).all() or not set(sets) <= {"fit", "holdout"}:
+        raise TenslabError(f"{path}: a pose has a non-finite d or a set other than fit/holdout")
+    return Schedule(d=d, sets=sets, labels=labels, margin=margin, seed=seed)
+
 
 def safe_box(robot, margin: float = DEFAULT_MARGIN) -> tuple[np.ndarray, np.ndarray]:
     low, high = robot.d_min + margin, robot.d_max - margin

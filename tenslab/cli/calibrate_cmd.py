@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import click
@@ -22,22 +21,33 @@ GAINS = click.option("--gains/--no-gains", default=None,
 @click.option("--port", metavar="URL", help="Robot (or simulated robot) serial URL: run the in-robot calibration.")
 @common.robot_option(required=False)
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), help=OUT_HELP)
+@click.option("--resume", "resume_spec", metavar="SESSION",
+              help="Go on with an interrupted calibration session (its folder, or its id in --dir): read the "
+                   "poses its journal lacks, then fit. --port, --out and --bench may change; the schedule not.")
+@click.option("--dir", "cal_dir", type=click.Path(file_okay=False), default=None,
+              help="Folder of calibration sessions (default: ./calibrations, or $TENSLAB_CALIBRATIONS).")
 @click.option("--bench", "bench_path", type=click.Path(exists=True, dir_okay=False),
               help="Bench calibration (tenslab calibrate bench) fixing the stiffness scale and spring l0.")
 @click.option("--repeats", type=int, default=8, show_default=True,
               help="Readings per pose (their mean is fitted: 1 mm sensor noise -> 0.35 mm).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the schedule's random poses.")
+@click.option("--random", "n_random", type=int, default=None,
+              help="Random fit poses (default: one per edge); fewer make a shorter, less informative session.")
+@click.option("--holdout-random", "n_holdout", type=int, default=8, show_default=True,
+              help="Random held-out poses (besides the shipped policies).")
 @click.option("--ramp-speed", type=float, default=1.0, show_default=True, help="Actuator ramp speed, cm/s.")
 @click.option("--settle", type=float, default=1.0, show_default=True, help="Wait after each move, s.")
 @GAINS
 @ACCURACY
 @click.pass_context
-def calibrate(ctx, port, robot_name, out_path, bench_path, repeats, seed, ramp_speed, settle, gains, accuracy, tol,
-              max_iter):
+def calibrate(ctx, port, robot_name, out_path, resume_spec, cal_dir, bench_path, repeats, seed, n_random, n_holdout,
+              ramp_speed, settle, gains, accuracy, tol, max_iter):
     """Calibrate springs and actuators (docs/calibration.md).
 
     \b
     On the robot:   tenslab calibrate --port URL --robot six-rod --out cal.toml
+                    (a session folder in ./calibrations journals every pose as it is read;
+                    after Ctrl-C or a crash: tenslab calibrate --resume SESSION)
     From files:     tenslab calibrate bench spring.csv --out bench.toml --plot fit.png
                     tenslab calibrate fit recording.csv --robot six-rod --out cal.toml
     Inspect:        tenslab calibrate schedule --robot six-rod
@@ -45,35 +55,195 @@ def calibrate(ctx, port, robot_name, out_path, bench_path, repeats, seed, ramp_s
     """
     if ctx.invoked_subcommand is not None:
         return
+    from ..runner import calibration as session
+
+    directory = session.default_dir() if cal_dir is None else Path(cal_dir)
+    solver = common.solver_options(accuracy, tol, max_iter)
+    if resume_spec:
+        if robot_name:
+            raise click.UsageError("--resume takes no --robot: the session says which robot it calibrates")
+        folder = session.open_folder(resume_spec, directory)
+        m = folder.manifest
+        if m.get("status") == session.COMPLETED:
+            raise TenslabError(f"calibration {folder.path.name} is already completed (it wrote {m.get('out')}); "
+                               f"nothing to resume, the robot was not touched")
+        folder.acquire()
+        robot = common.load_robot_arg(m["robot"]["source"] or m["robot"]["name"])
+        settings = {**m["settings"], "out": out_path or m["out"], "bench": bench_path or m.get("bench"),
+                    "port": port or m["port"]}
+        _session(folder, robot, session.load_schedule(folder, robot), settings, gains, solver, resumed=True)
+        return
     if not port:
         click.echo(ctx.get_help())
         raise TenslabError("give --port URL (and --robot, --out) to calibrate on the robot, or a subcommand")
     if not robot_name or not out_path:
         raise TenslabError("calibrating on the robot needs --robot and --out")
-    from ..calibration.record import DriverMeasurer, record
     from ..calibration.schedule import build_schedule
 
     robot = common.load_robot_arg(robot_name)
-    prior = _prior(robot, bench_path)
-    driver, meta = _open_driver(port, robot)
-    schedule = build_schedule(robot, seed=seed)
-    click.echo(f"calibrating {robot.name} on {port}: {len(schedule)} poses x {repeats} readings", err=True)
-    measurer = DriverMeasurer(driver, ramp_speed=ramp_speed / 100.0, settle_s=settle)
-    conversions = measurer.conversions()
-    if conversions:
-        meta["conversions"] = json.dumps(conversions, separators=(",", ":"))
+    _prior(robot, bench_path)  # a bad bench file is refused before the robot moves
+    schedule = build_schedule(robot, seed=seed, n_random=n_random, n_holdout_random=n_holdout)
+    settings = {"repeats": repeats, "ramp_speed_m_per_s": ramp_speed / 100.0, "settle_s": settle}
+    driver, hand = _open_driver(port, robot)
     try:
-        rec = record(robot, schedule, measurer, repeats=repeats, meta=meta)
-    finally:
+        folder = session.create(robot, schedule, {"port": port, "out": str(Path(out_path).resolve()),
+                                                  "bench": str(Path(bench_path).resolve()) if bench_path else None,
+                                                  "settings": settings, "firmware": hand}, directory)
+    except BaseException:
         driver.close()
-    data_path = Path(out_path).with_suffix(".data.csv")
+        raise
+    _session(folder, robot, schedule, {**settings, "out": folder.manifest["out"], "bench": bench_path, "port": port},
+             gains, solver, resumed=False, driver=driver)
+
+
+def _session(folder, robot, schedule, settings, gains, solver, resumed, driver=None):
+    """Read the poses the session's journal lacks (progress on stderr), then fit; every way out
+    leaves the folder saying how it ended and the robot stopped."""
+    from ..calibration.record import DriverMeasurer
+    from ..runner import calibration as session
+    from ..runner.executor import Terminated
+    from ..runner.session import _on_sigterm
+
+    port, total = settings["port"], len(schedule)
+    done = len(session.poses_done(folder))
+    status, reason = session.FAILED, "the session did not start"
+    moved = False  # a robot this attempt never moved (refused: another robot, a latch) is left as it is
+    restore = _on_sigterm()
+    try:
+        folder.open_journal()
+        folder.start_attempt(port=port, resumed=resumed, done=done)
+        if folder.manifest.get("started") is None:
+            folder.write_manifest(started=folder.manifest["attempts"][0]["started"])
+        if done < total:
+            if driver is None:
+                driver, hand = _open_driver(port, robot)
+                session.check_robot(folder, robot, hand)
+            folder.append("session_start", port=port, resumed=resumed, done=done, firmware=driver.handshake.as_dict())
+            if resumed:
+                session.prepare(folder, driver, port)
+            measurer = DriverMeasurer(driver, ramp_speed=settings["ramp_speed_m_per_s"], settle_s=settings["settle_s"])
+            _check_conversions(folder, measurer.conversions())
+            moved = True
+            click.echo(f"calibrating {robot.name} on {port}: {total} poses x {settings['repeats']} readings"
+                       + (f", {done} already read" if done else "") + f"; session {folder.path}", err=True)
+            session.record_poses(folder, schedule, measurer, settings["repeats"],
+                                 on_pose=PoseProgress(schedule, done))
+        if driver is not None:
+            driver.close()
+            driver = None
+        _fit_session(folder, robot, schedule, settings, gains, solver)
+        status, reason = session.COMPLETED, None
+    except KeyboardInterrupt as exc:
+        status = session.INTERRUPTED
+        reason = f"{'SIGTERM' if isinstance(exc, Terminated) else 'Ctrl-C'} after {_n_done(folder)} of {total} poses"
+    except TenslabError as exc:
+        status, reason = session.FAILED, str(exc)
+    finally:
+        stopped = _stop(driver) if status != session.COMPLETED and driver is not None and moved else None
+        if status != session.COMPLETED and folder._journal is not None:
+            folder.append("stopped", reason=reason, safe_state=stopped or "no robot connected")
+        if folder._journal is not None:
+            folder.append("session_end", status=status, reason=reason)
+        folder.finish(status, reason, poses_done=_n_done(folder))
+        folder.release()
+        restore()
+        if driver is not None:
+            try:
+                driver.close()
+            except Exception:  # noqa: BLE001 (a dead link may not close cleanly; the session is over)
+                pass
+    if status != session.COMPLETED:
+        _conclude(folder, status, reason, stopped, port)
+
+
+def _n_done(folder) -> int:
+    from ..runner.calibration import poses_done
+    return len(poses_done(folder))
+
+
+def _stop(driver) -> str:
+    """The robot's safe state after an interruption or a failure: its emergency stop latched."""
+    try:
+        driver.estop()
+        return "emergency stop latched"
+    except Exception as exc:  # noqa: BLE001 (the link may be the very thing that failed)
+        return f"NOT stopped: could not reach the robot ({exc}); stop it by hand"
+
+
+def _conclude(folder, status, reason, stopped, port):
+    from ..runner.store import INTERRUPTED
+    m = folder.manifest
+    click.echo(f"calibration {status}: {reason}", err=True)
+    click.echo(f"{m['poses_done']} of {m['poses_total']} poses kept in {folder.path}"
+               + (f"; the robot: {stopped}" if stopped else ""), err=True)
+    clear = f"tenslab estop --port {port} --clear, then " if stopped == "emergency stop latched" else ""
+    click.echo(f"go on with: {clear}tenslab calibrate --resume {folder.path}", err=True)
+    raise SystemExit(130 if status == INTERRUPTED else 1)
+
+
+def _check_conversions(folder, conversions):
+    """The driver's conversions are the recording's header: they must not change within a session."""
+    known = folder.manifest.get("conversions")
+    if known is None:
+        folder.write_manifest(conversions=conversions)
+    elif conversions != known:
+        raise TenslabError(f"calibration {folder.path.name}: the driver's conversions differ from those the "
+                           f"session started with; its readings would not be one recording")
+
+
+def _fit_session(folder, robot, schedule, settings, gains, solver):
+    """The journal's readings -> recording.csv in the folder and OUT.data.csv beside OUT, then the fit."""
+    from ..runner import calibration as session
+    from ..fileio import write_atomic
+    rec = session.recording(folder, robot, schedule, session.handshake_meta(folder))
+    out = Path(settings["out"])
+    data_path = out.with_suffix(".data.csv")
     rec.save(data_path)  # the raw readings first: a failed fit can be redone from them
-    _fit_and_write(rec, prior, out_path, data_path, as_json=False, gains=gains,
-                   solver=common.solver_options(accuracy, tol, max_iter))
+    write_atomic(folder.path / session.RECORDING, rec.to_csv_text())
+    _fit_and_write(rec, _prior(robot, settings.get("bench")), out, data_path, as_json=False, gains=gains,
+                   solver=solver)
+    folder.append("fit", out=str(out), data_file=str(data_path), data_sha256=rec.sha256)
+    folder.write_manifest(out=str(out))
+
+
+class PoseProgress:
+    """Progress of a session on stderr: the pose, the time spent and the time left, estimated from
+    this attempt's poses so far (redrawn in place on a terminal, a line a pose elsewhere)."""
+
+    def __init__(self, schedule, done: int, stream=None):
+        import sys
+        import time
+        self.schedule, self.first_done = schedule, done
+        self.stream = stream or sys.stderr
+        self.live = self.stream.isatty()
+        self.t0 = time.monotonic()
+
+    def __call__(self, pose: int, n_done: int, seconds: float) -> None:
+        import time
+        total = len(self.schedule)
+        elapsed = time.monotonic() - self.t0
+        left = elapsed / (n_done - self.first_done) * (total - n_done)
+        text = (f"pose {n_done}/{total} ({self.schedule.labels[pose]}, {seconds:.1f} s): {duration(elapsed)} so far, "
+                + (f"about {duration(left)} left" if n_done < total else "all read; fitting"))
+        if self.live:
+            self.stream.write("\r\033[K" + text + ("\n" if n_done == total else ""))
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
+
+
+def duration(seconds: float) -> str:
+    """12 s, 4 min 05 s, 1 h 02 min: as a person reads a time left."""
+    s = int(round(seconds))
+    if s < 60:
+        return f"{s} s"
+    if s < 3600:
+        return f"{s // 60} min {s % 60:02d} s"
+    return f"{s // 3600} h {s % 3600 // 60:02d} min"
 
 
 def _open_driver(port, robot):
-    """The robot driver on `port` (nominal conversions: the fit corrects them) and its handshake facts."""
+    """The robot driver on `port` (nominal conversions: the fit corrects them) and its handshake."""
     try:
         from ..drivers import connect
     except ImportError:
@@ -81,10 +251,7 @@ def _open_driver(port, robot):
                            "schedule and fit it with 'tenslab calibrate fit RECORDING.csv', or try "
                            "'tenslab calibrate simulate'") from None
     driver = connect(port, robot)
-    hand = driver.handshake
-    meta = {"port": port, "firmware_serial": hand.serial, "firmware_version": hand.firmware,
-            "robot_id": hand.serial}
-    return driver, meta
+    return driver, driver.handshake.as_dict()
 
 
 def _prior(robot, bench_path):
@@ -150,17 +317,13 @@ def bench(csv_path, out_path, plot_path, l0_cm, spring_id, spring_column, robot_
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), help="CSV of the poses (one row per pose, d in m).")
 def schedule(robot_name, seed, n_random, margin_cm, out_path):
     """Print (or write) the calibration schedule: every pose, in order."""
-    import pandas as pd
     from ..fileio import write_atomic
     from ..calibration.schedule import build_schedule
 
     robot = common.load_robot_arg(robot_name)
     sched = build_schedule(robot, margin=margin_cm / 100.0, n_random=n_random, seed=seed)
-    frame = pd.DataFrame(sched.d, columns=[f"{n}_m" for n in robot.edge_names()])
-    frame.insert(0, "label", sched.labels)
-    frame.insert(0, "set", sched.sets)
     if out_path:
-        write_atomic(out_path, frame.to_csv(index_label="pose", float_format="%.6g"))
+        write_atomic(out_path, sched.to_csv_text(robot))
         click.echo(f"wrote {len(sched)} poses to {out_path}")
         return
     click.echo(f"{robot.name}: {len(sched)} poses ({sched.sets.count('fit')} fit, {sched.sets.count('holdout')} "

@@ -77,6 +77,9 @@ def per_edge(values, n: int) -> np.ndarray:
 
 
 class RunFolder:
+    # what kind of folder: a subclass keeps its own (a calibration session, runner/calibration.py)
+    FORMAT, DEFINITION = FORMAT, EXPERIMENT
+
     def __init__(self, path: Path, manifest: dict):
         self.path = Path(path)
         self.manifest = manifest
@@ -100,9 +103,9 @@ class RunFolder:
         else:
             raise RunFolderError(f"{runs_dir}: cannot make a new run folder for {name!r}")
         fsync_dir(runs_dir)
-        run = cls(path, {"format": FORMAT, "format_version": FORMAT_VERSION, "id": path.name, **manifest})
+        run = cls(path, {"format": cls.FORMAT, "format_version": FORMAT_VERSION, "id": path.name, **manifest})
         run.acquire()
-        write_atomic(path / EXPERIMENT, experiment_text)
+        write_atomic(path / cls.DEFINITION, experiment_text)
         run.write_manifest()
         return run
 
@@ -119,8 +122,8 @@ class RunFolder:
                                  + (f"; runs are in {runs_dir}" if runs_dir else "") + ")") from None
         except json.JSONDecodeError as exc:
             raise RunFolderError(f"{path / MANIFEST}: not valid JSON: {exc}") from None
-        if manifest.get("format") != FORMAT:
-            raise RunFolderError(f"{path / MANIFEST}: not a tenslab run manifest")
+        if manifest.get("format") != cls.FORMAT:
+            raise RunFolderError(f"{path / MANIFEST}: not a {cls.FORMAT.replace('-', ' ')} manifest")
         run = cls(path, manifest)
         run.reconcile()
         return run
