@@ -11,9 +11,16 @@ Entities (lengths in cm, as a person reads them; docs/run-folder.md lists them):
     robot/ground/{base,axis,gcom}   ground scene only: base polygon, rotation axis, GCoM
     lengths/<edge>/{predicted,measured}   one series per edge
     error/<edge>                    |measured - predicted| / predicted x 100
+    tension/<edge>/{predicted,measured}   N (measured where the firmware estimates it)
+    actuator/<edge>/{commanded,actual}    cm: what the run commanded, where the actuator is
+    table3/{table,error_percent}    per stage measured: Table 3 at a glance (markdown; bars)
     heuristic/{predicted,measured}  ground scene only, cm
     events                          stages, settling, faults, predicted landings
     report                          the run's report.md, at the end
+
+Per edge one colour: the prediction (or command) a solid line, the measurement points on it
+(rerun 0.41's series lines have no dash pattern). The views group the edges by the robot's
+polygons (six-rod: its 8 closed triangles, 3 edges each), so no plot holds more than 8 series.
 """
 
 from __future__ import annotations
@@ -33,18 +40,74 @@ SLACK_COLOUR = (170, 170, 170)
 TIMELINE_SEQ, TIMELINE_TIME = "journal", "time"
 
 
-def blueprint(scene: str):
+# distinct within a group (matplotlib's tab10): a group never holds more than 4 edges
+PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40))
+GROUP_SIZE = 4  # edges left over by the polygons go in groups of this many
+
+
+def edge_groups(robot, numbering=None) -> list[tuple[str, list[int]]]:
+    """Every edge in exactly one group: the robot's outer polygons in order (a polygon takes its
+    cables not yet taken), then what is left, GROUP_SIZE at a time. (name, edge indices)."""
+    taken, groups = set(), []
+    for kind, polygons in robot.polygons.items():
+        for poly in polygons:
+            members = []
+            for a, b in zip(poly, poly[1:] + poly[:1]):
+                e = _edge_of(robot, a, b)
+                if e is not None and e not in taken:
+                    members.append(e)
+            if members and len(members) <= GROUP_SIZE:
+                taken.update(members)
+                nodes = "-".join(str(robot.label(n, numbering)) for n in poly)
+                groups.append((f"{kind.replace('_', ' ')} {nodes}", members))
+    rest = [e for e in range(robot.n_edges) if e not in taken]
+    for i in range(0, len(rest), GROUP_SIZE):
+        chunk = rest[i:i + GROUP_SIZE]
+        groups.append((", ".join(robot.edge_name(e, numbering) for e in chunk), chunk))
+    return groups
+
+
+def _edge_of(robot, a: int, b: int) -> int | None:
+    hits = np.flatnonzero(((robot.edges[:, 0] == a) & (robot.edges[:, 1] == b))
+                          | ((robot.edges[:, 0] == b) & (robot.edges[:, 1] == a)))
+    return int(hits[0]) if len(hits) else None
+
+
+def blueprint(scene: str, robot=None, numbering=None):
+    import rerun as rr
     import rerun.blueprint as rrb
-    series = [rrb.TimeSeriesView(origin="lengths", name="edge lengths (cm)"),
-              rrb.TimeSeriesView(origin="error", name="error % (|measured - predicted| / predicted)")]
+    tabs = []
+    if robot is not None:
+        groups = edge_groups(robot, numbering)
+        names = robot.edge_names(numbering)
+
+        def grid(root: str, title: str, unit: str):
+            views = [rrb.TimeSeriesView(origin=root, name=f"{group}: {title}",
+                                        contents=[f"+ /{root}/{rr.escape_entity_path_part(names[e])}/**"
+                                                  for e in members])
+                     for group, members in groups]
+            return rrb.Grid(*views, name=f"{title} ({unit})" if unit else title)
+
+        tabs += [grid("lengths", "edge lengths: predicted line, measured points", "cm"),
+                 grid("error", "error % (|measured - predicted| / predicted)", ""),
+                 grid("tension", "tensions: predicted line, measured points", "N"),
+                 grid("actuator", "actuators: commanded line, actual points", "cm")]
+    else:
+        tabs += [rrb.TimeSeriesView(origin="lengths", name="edge lengths (cm)"),
+                 rrb.TimeSeriesView(origin="error", name="error % (|measured - predicted| / predicted)")]
     if scene in GROUND_SCENES:
-        series.append(rrb.TimeSeriesView(origin="heuristic", name="heuristic (cm)"))
+        tabs.append(rrb.TimeSeriesView(origin="heuristic", name="heuristic (cm)"))
+    tabs.append(rrb.Vertical(rrb.BarChartView(origin="table3/error_percent",
+                                              name="error % per edge (bar i: the table's row i)"),
+                             rrb.TextDocumentView(origin="table3/table", name="predicted vs measured per edge"),
+                             name="Table 3 at a glance", row_shares=[1, 2]))
+    tabs.append(rrb.TextDocumentView(origin="report", name="report"))
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(rrb.Spatial3DView(origin="robot", name="robot: predicted (grey) and measured (orange)"),
                          rrb.TextLogView(origin="events", name="events"), row_shares=[3, 1]),
-            rrb.Tabs(rrb.Vertical(*series, name="time series"), rrb.TextDocumentView(origin="report", name="report")),
-            column_shares=[1, 1]),
+            rrb.Tabs(*tabs, active_tab=0),
+            column_shares=[1, 2]),
         collapse_panels=True)
 
 
@@ -53,9 +116,12 @@ class Dashboard:
         import rerun as rr
         self.rr, self.robot, self.scene = rr, robot, scene
         self.edges = robot.edge_names(numbering)
+        self.numbering = numbering
+        self.settled: dict | None = None  # the settled record of the stage in progress
+        self.unit: dict | None = None  # the unit_start record of the step in progress
         self.path = str(path)
         self.rec = rr.RecordingStream("tenslab", recording_id=recording_id)
-        bp = blueprint(scene)
+        bp = blueprint(scene, robot, numbering)
         self.spawned = spawn and _spawn_viewer(self.rec)
         if self.spawned:  # the file and the viewer get the same stream
             self.rec.set_sinks(rr.FileSink(self.path), rr.GrpcSink(), default_blueprint=bp)
@@ -68,11 +134,20 @@ class Dashboard:
     def _static(self) -> None:
         rr = self.rr
         self.rec.log("robot", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        colour = {}
+        for _, members in edge_groups(self.robot, self.numbering):
+            colour.update({e: PALETTE[i] for i, e in enumerate(members)})
         for e, name in enumerate(self.edges):
-            part = rr.escape_entity_path_part(name)
-            self.rec.log(f"lengths/{part}/predicted", rr.SeriesLines(names=f"{name} predicted"), static=True)
-            self.rec.log(f"lengths/{part}/measured", rr.SeriesLines(names=f"{name} measured"), static=True)
-            self.rec.log(f"error/{part}", rr.SeriesLines(names=f"{name} error %"), static=True)
+            part, c = rr.escape_entity_path_part(name), colour[e]
+            for root, model, measured, unit in (("lengths", "predicted", "measured", ""),
+                                               ("tension", "predicted", "measured", " N"),
+                                               ("actuator", "commanded", "actual", " cm")):
+                self.rec.log(f"{root}/{part}/{model}", rr.SeriesLines(colors=c, widths=2.0, names=f"{name} {model}{unit}"),
+                             static=True)
+                self.rec.log(f"{root}/{part}/{measured}",
+                             rr.SeriesPoints(colors=c, markers="circle", marker_sizes=2.5,
+                                             names=f"{name} {measured}{unit}"), static=True)
+            self.rec.log(f"error/{part}", rr.SeriesLines(colors=c, widths=1.5, names=f"{name} error %"), static=True)
 
     # -- the sink --------------------------------------------------------------------------
     def handle(self, r: dict) -> None:
@@ -88,6 +163,14 @@ class Dashboard:
             self._sample(r)
         elif kind in ("stage", "settled", "fault", "link", "event", "stopped", "unit_start", "run_end", "comparison"):
             self._event(r)
+        if kind == "unit_start":
+            self.unit = r
+        elif kind == "stage":
+            self.settled = None
+        elif kind == "settled":
+            self.settled = r
+        elif kind == "comparison":
+            self._table3(r)
 
     def _prediction(self, r: dict) -> None:
         self.prediction = r
@@ -103,12 +186,19 @@ class Dashboard:
         rr, n = self.rr, len(self.edges)
         predicted, measured = per_edge(r["predicted_m"], n), per_edge(r["measured_m"], n)
         errors = per_edge(r["error_percent"], n)
+        series = {"tension/{}/predicted": per_edge(r.get("predicted_tension_N"), n),
+                  "tension/{}/measured": per_edge(r.get("tension_N"), n),
+                  "actuator/{}/commanded": per_edge(r.get("commanded_m"), n) * 100.0,
+                  "actuator/{}/actual": per_edge(r.get("actuator_m"), n) * 100.0}
         for e, name in enumerate(self.edges):
             part = rr.escape_entity_path_part(name)
             self.rec.log(f"lengths/{part}/predicted", rr.Scalars(predicted[e] * 100.0))
             if np.isfinite(measured[e]):
                 self.rec.log(f"lengths/{part}/measured", rr.Scalars(measured[e] * 100.0))
                 self.rec.log(f"error/{part}", rr.Scalars(errors[e]))
+            for path, values in series.items():
+                if np.isfinite(values[e]):  # an edge without that sensor has no series, not a zero
+                    self.rec.log(path.format(part), rr.Scalars(values[e]))
         if r["phase"] == "measure" and self.prediction is not None and np.isfinite(measured).any():
             self._measured_shape(r, measured)
 
@@ -158,6 +248,21 @@ class Dashboard:
         self.rec.log("robot/ground/gcom", rr.Points3D([[gcom[0], gcom[1], 0.0]], radii=0.012, colors=(40, 90, 220)))
         if r.get("heuristic_m") is not None:
             self.rec.log("heuristic/predicted", rr.Scalars(r["heuristic_m"] * 100.0))
+
+    def _table3(self, c: dict) -> None:
+        """The stage's Table 3 (report.md's table: predicted, measured, error % per edge) and its
+        errors as bars, logged at the comparison: scrubbing the time line shows every stage's."""
+        from .report import _deformation
+        p = self.prediction
+        if p is None or (p.get("unit"), p.get("stage"), p.get("part")) != (c.get("unit"), c.get("stage"), c.get("part")):
+            return
+        errors = per_edge(c["error_percent"], len(self.edges))
+        head = f"## Step {c.get('unit')}, {c.get('stage')}" + (f" ({c['policy']})" if c.get("policy") else "")
+        table = _deformation({"prediction": p, "comparison": c, "settled": self.settled}, c.get("part"), self.edges,
+                             self.unit or {"parts": [c.get("policy")]})
+        self.rec.log("table3/table", self.rr.TextDocument("\n".join([head, ""] + table), media_type="text/markdown"))
+        self.rec.log("table3/error_percent", self.rr.BarChart(np.nan_to_num(errors), color=(214, 39, 40),
+                                                              abscissa=np.arange(1, len(errors) + 1)))
 
     def _event(self, r: dict) -> None:
         text, level = event_text(r)
