@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import TenslabError
-from .store import COMPLETED, FAILED, INTERRUPTED, RUNNING, RunFolder, RunFolderError, per_edge
+from .store import COMPLETED, FAILED, INTERRUPTED, MANIFEST, RUNNING, RunFolder, RunFolderError, per_edge
 
 FORMAT = "tenslab-calibration-session"
 SCHEDULE, RECORDING = "schedule.csv", "recording.csv"
@@ -52,10 +52,13 @@ def create(robot, schedule, settings: dict, directory) -> CalibrationFolder:
 
 def open_folder(spec, directory=None) -> CalibrationFolder:
     """A session folder by path or by id in `directory`; a dead "running" one becomes "interrupted"."""
-    try:
-        return CalibrationFolder.open(spec, directory)
-    except RunFolderError as exc:
-        raise RunFolderError(f"{exc} (calibration sessions are folders made by `tenslab calibrate --port`)") from None
+    path = Path(spec)
+    if not (path / MANIFEST).exists() and directory is not None:
+        path = Path(directory) / str(spec)
+    if not (path / MANIFEST).exists():
+        raise RunFolderError(f"{spec}: not a calibration session (no {MANIFEST}"
+                             + (f"; sessions are in {directory}" if directory is not None else "") + ")")
+    return CalibrationFolder.open(path)
 
 
 def load_schedule(folder: CalibrationFolder, robot):

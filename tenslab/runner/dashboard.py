@@ -73,7 +73,7 @@ def _edge_of(robot, a: int, b: int) -> int | None:
     return int(hits[0]) if len(hits) else None
 
 
-def blueprint(scene: str, robot=None, numbering=None):
+def blueprint(scene: str, robot=None, numbering=None, active_tab: int | str = 0):
     import rerun as rr
     import rerun.blueprint as rrb
     tabs = []
@@ -82,7 +82,7 @@ def blueprint(scene: str, robot=None, numbering=None):
         names = robot.edge_names(numbering)
 
         def grid(root: str, title: str, unit: str):
-            views = [rrb.TimeSeriesView(origin=root, name=f"{group}: {title}",
+            views = [rrb.TimeSeriesView(origin=root, name=group, plot_legend=rrb.PlotLegend(corner="LeftTop"),
                                         contents=[f"+ /{root}/{rr.escape_entity_path_part(names[e])}/**"
                                                   for e in members])
                      for group, members in groups]
@@ -106,8 +106,11 @@ def blueprint(scene: str, robot=None, numbering=None):
         rrb.Horizontal(
             rrb.Vertical(rrb.Spatial3DView(origin="robot", name="robot: predicted (grey) and measured (orange)"),
                          rrb.TextLogView(origin="events", name="events"), row_shares=[3, 1]),
-            rrb.Tabs(*tabs, active_tab=0),
+            rrb.Tabs(*tabs, active_tab=active_tab),
             column_shares=[1, 2]),
+        # following: a live run shows its latest stage; a finished one opens at its end (every
+        # stage's Table 3 a scrub back along the time line)
+        rrb.TimePanel(timeline=TIMELINE_TIME, play_state="following", state="collapsed"),
         collapse_panels=True)
 
 
