@@ -85,7 +85,7 @@ def test_ctrl_c_keeps_every_pose_and_resume_leaves_the_estop_to_a_person(tmp_pat
     # (Ctrl-C may land between a pose's journal record and its progress line)
     assert len(kept) - 1 <= len(lines) <= len(kept) and lines[0].startswith(f"pose 1/{N_POSES} (neutral, ")
     assert all(" left" in line for line in lines)
-    assert "the robot: emergency stop latched" in first.output
+    assert "\nthe robot: emergency stop latched\n" in first.output
     assert f"go on with: tenslab estop --port {url} --clear, then tenslab calibrate --resume {folder}" in first.output
     assert [r for r in journal(folder) if r["kind"] == "stopped"][0]["safe_state"] == "emergency stop latched"
     assert not out.exists()

@@ -33,7 +33,8 @@ def test_a_calibrated_run_predicts_what_the_robot_measures(tmp_path, capsys):
     url = f"sim://six-rod?seed={SEED}&speed=1.0&watchdog=30&name=cal-e2e"
     cal = tmp_path / "cal.toml"
     result = CliRunner().invoke(main, ["calibrate", "--port", url, "--robot", "six-rod", "--out", str(cal),
-                                       "--ramp-speed", "100", "--settle", "0", "--repeats", "4"])
+                                       "--ramp-speed", "100", "--settle", "0", "--repeats", "4",
+                                       "--dir", str(tmp_path / "sessions")])
     assert result.exit_code == 0, result.output
     errors = {}
     for name, extra in (("nominal", ""), ("calibrated", 'calibration = "cal.toml"')):

@@ -71,6 +71,7 @@ def calibrate(ctx, port, robot_name, out_path, resume_spec, cal_dir, bench_path,
         robot = common.load_robot_arg(m["robot"]["source"] or m["robot"]["name"])
         settings = {**m["settings"], "out": out_path or m["out"], "bench": bench_path or m.get("bench"),
                     "port": port or m["port"]}
+        gains = settings.get("gains") if gains is None else gains
         _session(folder, robot, session.load_schedule(folder, robot), settings, gains, solver, resumed=True)
         return
     if not port:
@@ -83,7 +84,7 @@ def calibrate(ctx, port, robot_name, out_path, resume_spec, cal_dir, bench_path,
     robot = common.load_robot_arg(robot_name)
     _prior(robot, bench_path)  # a bad bench file is refused before the robot moves
     schedule = build_schedule(robot, seed=seed, n_random=n_random, n_holdout_random=n_holdout)
-    settings = {"repeats": repeats, "ramp_speed_m_per_s": ramp_speed / 100.0, "settle_s": settle}
+    settings = {"repeats": repeats, "ramp_speed_m_per_s": ramp_speed / 100.0, "settle_s": settle, "gains": gains}
     driver, hand = _open_driver(port, robot)
     try:
         folder = session.create(robot, schedule, {"port": port, "out": str(Path(out_path).resolve()),
@@ -92,7 +93,7 @@ def calibrate(ctx, port, robot_name, out_path, resume_spec, cal_dir, bench_path,
     except BaseException:
         driver.close()
         raise
-    _session(folder, robot, schedule, {**settings, "out": folder.manifest["out"], "bench": bench_path, "port": port},
+    _session(folder, robot, schedule, {**settings, "out": out_path, "bench": bench_path, "port": port},
              gains, solver, resumed=False, driver=driver)
 
 
@@ -138,6 +139,8 @@ def _session(folder, robot, schedule, settings, gains, solver, resumed, driver=N
         reason = f"{'SIGTERM' if isinstance(exc, Terminated) else 'Ctrl-C'} after {_n_done(folder)} of {total} poses"
     except TenslabError as exc:
         status, reason = session.FAILED, str(exc)
+    except OSError as exc:  # the port itself went away (a cable pulled): said, not a traceback
+        status, reason = session.FAILED, f"the port {port} failed: {exc}"
     finally:
         stopped = _stop(driver) if status != session.COMPLETED and driver is not None and moved else None
         if status != session.COMPLETED and folder._journal is not None:
@@ -174,8 +177,9 @@ def _conclude(folder, status, reason, stopped, port):
     from ..runner.store import INTERRUPTED
     m = folder.manifest
     click.echo(f"calibration {status}: {reason}", err=True)
-    click.echo(f"{m['poses_done']} of {m['poses_total']} poses kept in {folder.path}"
-               + (f"; the robot: {stopped}" if stopped else ""), err=True)
+    click.echo(f"{m['poses_done']} of {m['poses_total']} poses kept in {folder.path}", err=True)
+    if stopped:  # a robot that could not be stopped is said in red: a person must act
+        click.secho(f"the robot: {stopped}", err=True, fg="red" if stopped.startswith("NOT") else None)
     clear = f"tenslab estop --port {port} --clear, then " if stopped == "emergency stop latched" else ""
     click.echo(f"go on with: {clear}tenslab calibrate --resume {folder.path}", err=True)
     raise SystemExit(130 if status == INTERRUPTED else 1)
@@ -203,7 +207,7 @@ def _fit_session(folder, robot, schedule, settings, gains, solver):
     _fit_and_write(rec, _prior(robot, settings.get("bench")), out, data_path, as_json=False, gains=gains,
                    solver=solver)
     folder.append("fit", out=str(out), data_file=str(data_path), data_sha256=rec.sha256)
-    folder.write_manifest(out=str(out))
+    folder.write_manifest(out=str(out.resolve()))  # where a later --resume or a person finds it
 
 
 class PoseProgress:
