@@ -48,6 +48,10 @@ def sweep():
 def run(spec, out, workers, scheduler, progress, as_json):
     """Run (or resume) the sweep SPEC: one row per design x task in DIR/results/.
 
+    SPEC: a sweep file (format: docs/sweep-format.md) or a shipped example (stiffness).
+    Rerunning the same command skips the tasks done and retries the failed ones; the rows'
+    columns are in docs/sweeps.md.
+
     \b
     Examples:
       tenslab sweep stiffness --out stiffness-sweep          # local cluster, one worker per core
