@@ -82,7 +82,8 @@ def roll(policy, base=None, friction=DEFAULT_FRICTION, ramp_s=DEFAULT_RAMP_S, se
     """Simulate `policy` from `base` (node indices; default the policy's base). `options`
     overrides the plant (time step, integrator, ...); its friction is replaced by `friction`.
     progress: called with the simulated seconds done after every FRAME_S. recover_s: a recovery
-    stage (PAPER.md "Steps"): as soon as it leaves the start base (it tips), the actuation goes
+    stage (PAPER.md "Steps"): as soon as it leaves the start base (it tips: fewer than three
+    nodes on the floor, or another face held STAND_S), the actuation goes
     back linearly to the neutral over recover_s seconds (recovering on landing is too late:
     the momentum carries it on, docs/rolling.md)."""
     check_roll_inputs(friction, ramp_s, settle_s)
@@ -118,9 +119,10 @@ def roll(policy, base=None, friction=DEFAULT_FRICTION, ramp_s=DEFAULT_RAMP_S, se
         now = plant.base()
         if _key(now) != _key(stance):
             stance, since = now, plant.time
-            if recover_s is not None and recovery is None:  # it leaves the start base: it tips
-                recovery = (plant.time, plant.d.copy())
         held = plant.time - since >= STAND_S - 1e-9
+        tipping = now is None or (held and _key(stance) != _key(base))  # on a side, or on another face
+        if recover_s is not None and recovery is None and tipping:
+            recovery = (plant.time, plant.d.copy())
         if stance is not None and held and _key(stance) != _key(bases[-1]):
             bases.append(tuple(stance))
         if not times or plant.time - times[-1] >= FRAME_S - 1e-9:
