@@ -43,7 +43,7 @@ class Clocks:
         return owner, name, real
 
     def __enter__(self):
-        self._restore = [self._wrap(solver.kernel, "relax_many", "kernel"), self._wrap(space, "relax", "relax")]
+        self._restore = [self._wrap(solver, "_run_kernel", "kernel"), self._wrap(space, "relax", "relax")]
         return self
 
     def __exit__(self, *exc):

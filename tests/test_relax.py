@@ -169,3 +169,48 @@ def test_parallel_and_serial_batches_are_cached_apart():
     assert kernel.relax_many.targetoptions.get("parallel") is True
     assert not kernel.relax_serial.targetoptions.get("parallel")
     assert kernel.relax_many._cache._cache_file._index_name != kernel.relax_serial._cache._cache_file._index_name
+
+
+@pytest.mark.parametrize("name, half", [("six-rod", False), ("twelve-rod", False), ("twelve-rod", True)])
+def test_lane_batch_equals_one_sample_at_a_time(name, half, request):
+    """The lane-parallel batch (kernel.relax_lanes, used from PARALLEL_FROM samples on) runs
+    the per-sample kernel's scheme step for step: same status, iterations and resets, shapes
+    within 1e-9 m, on a batch that does not fill its last chunk. One sample is diverged by a
+    time step beyond the stability bound and one stops on its iteration budget."""
+    from tenslab.relax import kernel
+    from tenslab.relax.scene import Scene
+    robot = request.getfixturevalue({"six-rod": "six", "twelve-rod": "twelve"}[name])
+    n = kernel.LANES + 7
+    d = np.random.default_rng(13).uniform(robot.d_min, robot.d_max, (n, robot.n_edges))
+    scene = Scene(mirror_half=half)
+    if half:
+        d = robot.mirror_symmetric(d)
+    dt = 0.9 * stable_time_step(robot)
+    dt = np.full(n, dt)
+    dt[3] *= 3.0  # diverges
+    batch = relax(robot, d, dt=dt, scene=scene, max_iter=400)
+    assert n >= kernel.PARALLEL_FROM
+    singles = [relax(robot, d[i], dt=dt[i], scene=scene, max_iter=400) for i in range(n)]
+    status = np.array([s.status[0] for s in singles])
+    assert (status == 0).sum() > n // 2  # most converge
+    assert status[3] >= 2
+    np.testing.assert_array_equal(batch.status, status)
+    np.testing.assert_array_equal(batch.iterations, [s.iterations[0] for s in singles])
+    np.testing.assert_array_equal(batch.resets, [s.resets[0] for s in singles])
+    assert np.max(np.abs(batch.positions - np.array([s.positions[0] for s in singles]))) < 1e-9
+    np.testing.assert_allclose(batch.residual, [s.residual[0] for s in singles], rtol=1e-6, atol=1e-12)
+
+
+def test_lane_batch_budget_and_gravity_match_one_sample_at_a_time(six):
+    """Stopping on max_iter and a constant load (gravity without ground: the robot falls)."""
+    from tenslab.relax import kernel
+    from tenslab.relax.scene import Scene
+    n = kernel.PARALLEL_FROM + 3
+    d = np.random.default_rng(14).uniform(six.d_min, six.d_max, (n, six.n_edges))
+    for scene, max_iter in ((Scene(), 30), (Scene(gravity=True), 5000)):
+        batch = relax(six, d, max_iter=max_iter, scene=scene)
+        singles = [relax(six, d[i], max_iter=max_iter, scene=scene) for i in range(n)]
+        np.testing.assert_array_equal(batch.status, [s.status[0] for s in singles])
+        np.testing.assert_array_equal(batch.iterations, [s.iterations[0] for s in singles])
+        assert np.max(np.abs(batch.positions - np.array([s.positions[0] for s in singles]))) < 1e-9
+    assert (relax(six, d, max_iter=30).status == kernel.MAX_ITER).all()

@@ -282,4 +282,242 @@ def relax_serial(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, b
                       status, iterations, resets, residual)
 
 
-PARALLEL_FROM = 16  # batch size from which `relax_many` is used
+PARALLEL_FROM = 16  # batch size from which `relax_lanes` (`relax_many` with a ground) is used
+
+
+# ---------------------------------------------------------------------------------------------
+# Lane-parallel batch (structure of arrays): LANES samples advance together, the sample index
+# innermost, so every loop over an edge or a rod runs over 64 independent samples and LLVM
+# turns it into SIMD code. Same scheme and same arithmetic as `relax_one`, step for step; a
+# lane that stops (converged, diverged, budget) is frozen (its step coefficients are zero)
+# while the others in its chunk go on. Scenes with a ground use the per-sample kernel: the
+# contact active set is a branch per node and sample.
+
+LANES = 64  # samples per chunk: 16 AVX2 vectors of float64, small enough to stay in L1/L2
+
+
+@njit(cache=True, inline="always", fastmath=FAST)
+def _lane_forces(X, edges, K, REST, load, F):
+    """Spring forces (eq 9) plus the constant load, for every lane."""
+    n_lanes = X.shape[2]
+    for i in range(X.shape[0]):
+        for c in range(3):
+            F[i, c, :] = load[c]
+    for e in range(edges.shape[0]):
+        i, j, mirrored = edges[e, 0], edges[e, 1], edges[e, 2]
+        sign = -1.0 if mirrored else 1.0  # the far end is b's mirror image: it receives nothing
+        far = 0.0 if mirrored else 1.0
+        xi0, xi1, xi2, xj0, xj1, xj2 = X[i, 0], X[i, 1], X[i, 2], X[j, 0], X[j, 1], X[j, 2]
+        fi0, fi1, fi2, fj0, fj1, fj2 = F[i, 0], F[i, 1], F[i, 2], F[j, 0], F[j, 1], F[j, 2]
+        ke, rest = K[e], REST[e]
+        for l in range(n_lanes):
+            dx = sign * xj0[l] - xi0[l]
+            dy = xj1[l] - xi1[l]
+            dz = xj2[l] - xi2[l]
+            length = math.sqrt(dx * dx + dy * dy + dz * dz)
+            stretch = length - rest[l]
+            t = ke[l] * stretch / length if stretch > 0.0 and length > 0.0 else 0.0
+            fi0[l] += t * dx
+            fi1[l] += t * dy
+            fi2[l] += t * dz
+            fj0[l] -= far * t * dx
+            fj1[l] -= far * t * dy
+            fj2[l] -= far * t * dz
+
+
+@njit(cache=True, inline="always", fastmath=FAST)
+def _lane_constrain(X, F, rods, axes, store_axes, worst):
+    """`_constrain` without a ground, for every lane: each rod takes the axial part of its end
+    forces (or velocities). With `store_axes` the rod directions are computed into `axes` and
+    the largest squared |F| on a node goes into `worst` [lanes]; otherwise `axes` is read."""
+    n_lanes = X.shape[2]
+    for r in range(rods.shape[0]):
+        a, b, mirrored = rods[r, 0], rods[r, 1], rods[r, 2]
+        fa0, fa1, fa2 = F[a, 0], F[a, 1], F[a, 2]
+        if mirrored:  # a rod from a to its own image lies along x: it takes the x part
+            fa0[:] = 0.0
+            if store_axes:
+                for l in range(n_lanes):
+                    worst[l] = max(worst[l], fa1[l] * fa1[l] + fa2[l] * fa2[l])
+            continue
+        fb0, fb1, fb2 = F[b, 0], F[b, 1], F[b, 2]
+        e0, e1, e2 = axes[r, 0], axes[r, 1], axes[r, 2]
+        if store_axes:
+            xa0, xa1, xa2, xb0, xb1, xb2 = X[a, 0], X[a, 1], X[a, 2], X[b, 0], X[b, 1], X[b, 2]
+            for l in range(n_lanes):
+                ex = xb0[l] - xa0[l]
+                ey = xb1[l] - xa1[l]
+                ez = xb2[l] - xa2[l]
+                norm = math.sqrt(ex * ex + ey * ey + ez * ez)
+                inv = 1.0 / norm if norm > 0.0 else 1.0
+                e0[l], e1[l], e2[l] = ex * inv, ey * inv, ez * inv
+        for l in range(n_lanes):
+            lam = 0.5 * ((fb0[l] - fa0[l]) * e0[l] + (fb1[l] - fa1[l]) * e1[l] + (fb2[l] - fa2[l]) * e2[l])
+            fa0[l] += lam * e0[l]
+            fa1[l] += lam * e1[l]
+            fa2[l] += lam * e2[l]
+            fb0[l] -= lam * e0[l]
+            fb1[l] -= lam * e1[l]
+            fb2[l] -= lam * e2[l]
+        if store_axes:
+            for l in range(n_lanes):
+                wa = fa0[l] * fa0[l] + fa1[l] * fa1[l] + fa2[l] * fa2[l]
+                wb = fb0[l] * fb0[l] + fb1[l] * fb1[l] + fb2[l] * fb2[l]
+                worst[l] = max(worst[l], max(wa, wb))
+
+
+@njit(cache=True, inline="always", fastmath=FAST)
+def _lane_project(X, rods, rod_length):
+    """`_project_positions` without a ground, for every lane."""
+    n_lanes = X.shape[2]
+    for r in range(rods.shape[0]):
+        a, b, mirrored = rods[r, 0], rods[r, 1], rods[r, 2]
+        half = 0.5 * rod_length[r]
+        xa0, xa1, xa2 = X[a, 0], X[a, 1], X[a, 2]
+        if mirrored:
+            for l in range(n_lanes):
+                xa0[l] = half if xa0[l] >= 0.0 else -half
+            continue
+        xb0, xb1, xb2 = X[b, 0], X[b, 1], X[b, 2]
+        for l in range(n_lanes):
+            ex = xb0[l] - xa0[l]
+            ey = xb1[l] - xa1[l]
+            ez = xb2[l] - xa2[l]
+            norm = math.sqrt(ex * ex + ey * ey + ez * ez)
+            s = 0.5 * (norm - rod_length[r]) / norm if norm > 0.0 else 0.0
+            xa0[l] += s * ex
+            xa1[l] += s * ey
+            xa2[l] += s * ez
+            xb0[l] -= s * ex
+            xb1[l] -= s * ey
+            xb2[l] -= s * ez
+
+
+@njit(cache=True, fastmath=FAST)
+def _relax_chunk(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load,
+                 status, iterations, resets, residual, lo, hi):
+    """`relax_one` for samples lo..hi-1 of a batch at once (lanes innermost), in place."""
+    n_lanes, n, n_edges = hi - lo, x.shape[1], edges.shape[0]
+    X = np.empty((n, 3, n_lanes))
+    V = np.zeros((n, 3, n_lanes))
+    F = np.empty((n, 3, n_lanes))
+    axes = np.empty((rods.shape[0], 3, n_lanes))
+    K = np.empty((n_edges, n_lanes))
+    REST = np.empty((n_edges, n_lanes))
+    for l in range(n_lanes):
+        for i in range(n):
+            for c in range(3):
+                X[i, c, l] = x[lo + l, i, c]
+        for e in range(n_edges):
+            K[e, l] = k[lo + l, e]
+            REST[e, l] = rest[lo + l, e]
+    centre = np.empty((3, n_lanes))
+    for c in range(3):
+        for l in range(n_lanes):
+            centre[c, l] = 0.0
+        for i in range(n):
+            for l in range(n_lanes):
+                centre[c, l] += X[i, c, l] / n
+    step = dt[lo:hi].copy()
+    active = np.ones(n_lanes)  # 1.0 while a lane runs, 0.0 once it stopped
+    fresh = np.ones(n_lanes)  # velocities just zeroed: the next update is eq 5's half step
+    ke_prev, ke_prev2 = np.zeros(n_lanes), np.zeros(n_lanes)
+    h, ke, worst = np.empty(n_lanes), np.empty(n_lanes), np.zeros(n_lanes)
+    move_v, move_f, keep_v = np.empty(n_lanes), np.empty(n_lanes), np.empty(n_lanes)
+    res, bad = np.empty(n_lanes), np.zeros(n_lanes, np.int64)
+    st = np.full(n_lanes, MAX_ITER)
+    its = np.full(n_lanes, max_iter)
+    nr = np.zeros(n_lanes, np.int64)
+
+    _lane_project(X, rods, rod_length)
+    _lane_forces(X, edges, K, REST, load, F)
+    _lane_constrain(X, F, rods, axes, True, worst)
+    for l in range(n_lanes):
+        res[l] = math.sqrt(worst[l])
+    running = n_lanes
+    for it in range(max_iter):
+        for l in range(n_lanes):  # stop the lanes that are done (relax_one's two returns)
+            if active[l] == 1.0 and (not math.isfinite(res[l]) or res[l] < tol):
+                st[l] = NOT_FINITE if not math.isfinite(res[l]) else CONVERGED
+                its[l] = it
+                active[l] = 0.0
+                running -= 1
+        if running == 0:
+            break
+        for l in range(n_lanes):
+            h[l] = active[l] * (0.5 if fresh[l] == 1.0 else 1.0) * step[l] / mass
+            ke[l] = 0.0
+        for i in range(n):
+            for c in range(3):
+                vi, fi = V[i, c], F[i, c]
+                for l in range(n_lanes):
+                    vi[l] += h[l] * fi[l]
+        _lane_constrain(X, V, rods, axes, False, worst)
+        for i in range(n):
+            for c in range(3):
+                vi = V[i, c]
+                for l in range(n_lanes):
+                    ke[l] += vi[l] * vi[l]
+        for l in range(n_lanes):  # kinetic damping (eq 6) with Barnes' correction, as relax_one
+            energy = 0.5 * mass * ke[l]
+            if active[l] == 0.0:
+                move_v[l], move_f[l], keep_v[l] = 0.0, 0.0, 1.0
+            elif fresh[l] == 0.0 and energy < ke_prev[l]:
+                denom = ke_prev2[l] - 2.0 * ke_prev[l] + energy
+                s = 0.5 * (ke_prev2[l] - energy) / denom if denom < 0.0 else 0.0
+                back = step[l] * min(max(0.5 - s, 0.0), 1.0)
+                move_v[l], move_f[l], keep_v[l] = -back, back * h[l], 0.0
+                fresh[l] = 1.0
+                nr[l] += 1
+                ke_prev[l], ke_prev2[l] = 0.0, 0.0
+            else:
+                move_v[l], move_f[l], keep_v[l] = step[l], 0.0, 1.0
+                fresh[l] = 0.0
+                ke_prev2[l], ke_prev[l] = ke_prev[l], energy
+        for i in range(n):
+            for c in range(3):
+                xi, vi, fi = X[i, c], V[i, c], F[i, c]
+                for l in range(n_lanes):
+                    xi[l] += move_v[l] * vi[l] + move_f[l] * fi[l]
+                    vi[l] *= keep_v[l]
+        _lane_project(X, rods, rod_length)
+        for l in range(n_lanes):
+            bad[l] = 0
+        for i in range(n):  # 1: ran away, 2: NaN or inf (the first such node decides, as relax_one)
+            for l in range(n_lanes):
+                d2 = (X[i, 0, l] - centre[0, l]) ** 2 + (X[i, 1, l] - centre[1, l]) ** 2 + (X[i, 2, l] - centre[2, l]) ** 2
+                if bad[l] == 0 and not d2 < blowup * blowup:
+                    bad[l] = 1 if math.isfinite(d2) else 2
+        for l in range(n_lanes):
+            if active[l] == 1.0 and bad[l] != 0:
+                st[l] = DIVERGED if bad[l] == 1 else NOT_FINITE
+                its[l] = it + 1
+                active[l] = 0.0
+                running -= 1
+            worst[l] = 0.0
+        _lane_forces(X, edges, K, REST, load, F)
+        _lane_constrain(X, F, rods, axes, True, worst)
+        for l in range(n_lanes):
+            if active[l] == 1.0:
+                res[l] = math.sqrt(worst[l])
+    for l in range(n_lanes):
+        status[lo + l], iterations[lo + l], resets[lo + l], residual[lo + l] = st[l], its[l], nr[l], res[l]
+        for i in range(n):
+            for c in range(3):
+                x[lo + l, i, c] = X[i, c, l]
+
+
+@njit(cache=True, parallel=True, fastmath=FAST)
+def relax_lanes(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load,
+                status, iterations, resets, residual, lanes):
+    """A batch without a ground, `lanes` (<= LANES) samples per chunk, the chunks over the cores."""
+    n_batch = x.shape[0]
+    for chunk in prange((n_batch + lanes - 1) // lanes):
+        lo = chunk * lanes
+        _relax_chunk(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load,
+                     status, iterations, resets, residual, lo, min(lo + lanes, n_batch))
+
+
+def chunk_lanes(n_batch: int, n_threads: int) -> int:
+    """Samples per chunk: LANES, or fewer so that a small batch still gives every core a chunk."""
+    return max(1, min(LANES, -(-n_batch // n_threads)))

@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.optimize import minimize
 
 
 @dataclasses.dataclass
@@ -93,6 +92,7 @@ def relax_reference(robot, d, x0=None, *, k_eff=None, l0_sum=None, rod_length=No
     q = _rod_coordinates(robot, robot.initial_positions if x0 is None else np.asarray(x0, float))
     if scene is not None and (scene.gravity or scene.ground):
         return _with_ground(robot, fun, q, scene)
+    from scipy.optimize import minimize  # here, not at import: stability.py uses this module on every solve
     result = minimize(fun, q, jac=True, method="BFGS", options={"gtol": gtol, "maxiter": 20_000})
     q = result.x
     q = _newton_polish(fun, q, newton_steps, gtol)

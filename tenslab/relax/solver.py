@@ -13,6 +13,7 @@ import dataclasses
 import functools
 import time
 
+import numba
 import numpy as np
 
 from ..errors import TenslabError
@@ -235,9 +236,8 @@ def relax(robot, d, x0=None, *, tol: float = DEFAULT_TOL, max_iter: int = DEFAUL
     resets = np.empty(n_batch, np.int64)
     residual = np.empty(n_batch, np.float64)
     t0 = time.perf_counter()
-    run = kernel.relax_many if n_batch >= kernel.PARALLEL_FROM else kernel.relax_serial
-    run(xs, rods_t, edges_t, ks, rests, rods_len, robot.node_mass, step, float(tol), int(max_iter), blowup,
-        load, scene.ground, status, iterations, resets, residual)
+    _run_kernel(xs, rods_t, edges_t, ks, rests, rods_len, robot.node_mass, step, float(tol), int(max_iter), blowup,
+                load, scene.ground, status, iterations, resets, residual)
     seconds = time.perf_counter() - t0
     if scene.mirror_half:
         x = unfold(robot, xs)
@@ -249,6 +249,18 @@ def relax(robot, d, x0=None, *, tol: float = DEFAULT_TOL, max_iter: int = DEFAUL
                       status=status, iterations=iterations, resets=resets, residual=residual,
                       dt=step, dt_bound=bound, tol=float(tol), max_iter=int(max_iter), seconds=seconds,
                       scene=scene)
+
+
+def _run_kernel(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground, *out):
+    """The batch on the kernel that is fastest at its size (benchmarks/issue13.py measures the switch)."""
+    n_batch = len(x)
+    if n_batch < kernel.PARALLEL_FROM:
+        kernel.relax_serial(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground, *out)
+    elif ground:  # the contact active set branches per node and sample: one sample per thread
+        kernel.relax_many(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground, *out)
+    else:
+        lanes = kernel.chunk_lanes(n_batch, numba.get_num_threads())
+        kernel.relax_lanes(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, *out, lanes)
 
 
 def _check_inputs(d, k, rest, rods_len, x0_ok):
