@@ -32,6 +32,7 @@ everywhere.
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 from numba import njit, prange
@@ -521,3 +522,25 @@ def relax_lanes(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, bl
 def chunk_lanes(n_batch: int, n_threads: int) -> int:
     """Samples per chunk: LANES, or fewer so that a small batch still gives every core a chunk."""
     return max(1, min(LANES, -(-n_batch // n_threads)))
+
+
+_CHECKED: set = set()
+
+
+def announce_compile(dispatcher) -> None:
+    """Say on stderr when the first call of `dispatcher` in this process must compile it.
+
+    Numba compiles on a fresh install (or after an upgrade) and then loads the machine code
+    from its disk cache; compiling takes seconds in which a command would otherwise be silent.
+    The check reads numba's cache index once per function and process (a few small files).
+    """
+    if dispatcher in _CHECKED or dispatcher.signatures:
+        return
+    _CHECKED.add(dispatcher)
+    try:
+        cached = bool(dispatcher._cache._cache_file._load_index())  # {} if absent or stale
+    except Exception:  # numba internals moved: say nothing rather than fail a solve
+        return
+    if not cached:
+        print(f"tenslab: compiling the relaxation kernel ({dispatcher.__name__}) for this machine; "
+              "once per install, this takes a few seconds", file=sys.stderr, flush=True)

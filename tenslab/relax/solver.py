@@ -4,7 +4,8 @@
     >>> batch.converged, batch.lengths   # arrays over the batch
     >>> batch[0].message                 # one sample as a RelaxResult
 
-Pure numerics: no I/O. The compiled kernel is in `kernel.py`.
+Pure numerics: no I/O (but one line on stderr when the kernel must first be compiled). The compiled
+kernel is in `kernel.py`.
 """
 
 from __future__ import annotations
@@ -43,18 +44,18 @@ def stable_time_step(robot, k_eff=None, mass=None) -> float:
     return 2.0 / np.sqrt(omega2)
 
 
-_INCIDENCE: dict[int, np.ndarray] = {}
-
-
+@functools.lru_cache(maxsize=64)
 def _incidence(robot) -> np.ndarray:
-    """[n_edges, n_nodes] matrix with a 1 at both ends of every edge (cached per robot)."""
-    key = id(robot.edges)
-    if key not in _INCIDENCE:
-        m = np.zeros((robot.n_edges, robot.n_nodes))
-        m[np.arange(robot.n_edges), robot.edges[:, 0]] = 1.0
-        m[np.arange(robot.n_edges), robot.edges[:, 1]] = 1.0
-        _INCIDENCE[key] = m
-    return _INCIDENCE[key]
+    """[n_edges, n_nodes] matrix with a 1 at both ends of every edge, read-only.
+
+    Cached per robot object (robots are frozen and hash by identity; the cache holds the robot,
+    so its key cannot be reused by another robot, as an id() key could once the first is freed).
+    """
+    m = np.zeros((robot.n_edges, robot.n_nodes))
+    m[np.arange(robot.n_edges), robot.edges[:, 0]] = 1.0
+    m[np.arange(robot.n_edges), robot.edges[:, 1]] = 1.0
+    m.flags.writeable = False
+    return m
 
 
 @dataclasses.dataclass
@@ -95,24 +96,24 @@ class RelaxBatch:
     def tensions(self) -> np.ndarray:
         return np.where(self.slack, 0.0, self.k_eff * (self.lengths - self.rest))
 
-    @property
+    @functools.cached_property
     def spring_lengths(self) -> np.ndarray:
         """Length of each spring of an edge: (L - d)/2 on the six-rod (eq 10), L - d on the twelve-rod (eq 11)."""
         return (self.lengths - self.d) / self.robot.springs_per_edge
 
-    @property
+    @functools.cached_property
     def energy_springs(self) -> np.ndarray:
         """[B] eq 15 over every physical spring: sum_s k_s (l_s - l0_s)^2 / 2 = T^2 / (2 k_eff) per edge."""
         return np.sum(self.tensions ** 2 / (2.0 * self.k_eff), axis=1)
 
-    @property
+    @functools.cached_property
     def energy_paper_edge(self) -> np.ndarray:
         """[B] eq 15 on the whole edge length with one spring's k and l0 (the paper's printed energies)."""
         k_member = self.robot.spring_k.mean(axis=1)
         l0_member = self.robot.spring_l0.mean(axis=1)
         return np.sum(0.5 * k_member * (self.lengths - l0_member) ** 2, axis=1)
 
-    @property
+    @functools.cached_property
     def rod_error(self) -> np.ndarray:
         """[B] largest |rod length - nominal|, m."""
         rods = self.robot.rods
@@ -142,16 +143,17 @@ class RelaxBatch:
     def converged(self) -> np.ndarray:
         return self.status == CONVERGED
 
-    @property
+    @functools.cached_property
     def n_slack(self) -> np.ndarray:
         return self.slack.sum(axis=1)
 
     def message(self, i: int) -> str:
-        s, it, nr, res = self.status[i], self.iterations[i], self.resets[i], self.residual[i]
+        # Python scalars: formatting numpy scalars costs several times more per sample
+        s, it, nr, res = int(self.status[i]), int(self.iterations[i]), int(self.resets[i]), float(self.residual[i])
         if s == CONVERGED:
             text = (f"converged: largest residual force {res:.2e} N < tol {self.tol:.1e} N after {it} "
                     f"iterations ({nr} kinetic-energy resets)")
-            n_slack = int(self.slack[i].sum())
+            n_slack = int(self.n_slack[i])
             if n_slack == self.slack.shape[1]:
                 text += "; every spring is slack: the equilibrium is not unique (any shape with slack springs)"
             elif n_slack:
@@ -161,8 +163,8 @@ class RelaxBatch:
             return (f"not converged: iteration budget of {self.max_iter} used up with largest residual "
                     f"force {res:.2e} N > tol {self.tol:.1e} N (raise max_iter or tol)")
         why = "a node ran away" if s == DIVERGED else "positions became NaN or infinite"
-        return (f"diverged: {why} after {it} iterations (time step {self.dt[i]:.3g} s, stability bound "
-                f"{self.dt_bound[i]:.3g} s); the start geometry is returned, not a shape")
+        return (f"diverged: {why} after {it} iterations (time step {float(self.dt[i]):.3g} s, stability bound "
+                f"{float(self.dt_bound[i]):.3g} s); the start geometry is returned, not a shape")
 
 
 class RelaxResult:
@@ -172,13 +174,26 @@ class RelaxResult:
                "energy_paper_edge", "iterations", "resets", "residual", "rod_error", "dt", "dt_bound")
 
     def __init__(self, batch: RelaxBatch, i: int):
+        # O(1): every field is read from the batch on first use (the batch computes each derived
+        # array once for all its samples), so iterating a batch costs little per sample
         self._batch, self._i = batch, i
-        for name in self._ARRAYS:
-            setattr(self, name, getattr(batch, name)[i])
         self.converged = bool(batch.status[i] == CONVERGED)
         self.status = STATUS_NAMES[int(batch.status[i])]
-        self.message = batch.message(i)
-        self.n_slack = int(self.slack.sum())
+
+    def __getattr__(self, name):
+        if name not in RelaxResult._ARRAYS:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        value = getattr(self._batch, name)[self._i]
+        setattr(self, name, value)
+        return value
+
+    @functools.cached_property
+    def message(self) -> str:
+        return self._batch.message(self._i)
+
+    @functools.cached_property
+    def n_slack(self) -> int:
+        return int(self._batch.n_slack[self._i])
 
     @property
     def unique(self) -> bool:
@@ -255,10 +270,13 @@ def _run_kernel(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, bl
     """The batch on the kernel that is fastest at its size (benchmarks/issue13.py measures the switch)."""
     n_batch = len(x)
     if n_batch < kernel.PARALLEL_FROM:
+        kernel.announce_compile(kernel.relax_serial)
         kernel.relax_serial(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground, *out)
     elif ground:  # the contact active set branches per node and sample: one sample per thread
+        kernel.announce_compile(kernel.relax_many)
         kernel.relax_many(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground, *out)
     else:
+        kernel.announce_compile(kernel.relax_lanes)
         lanes = kernel.chunk_lanes(n_batch, numba.get_num_threads())
         kernel.relax_lanes(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, *out, lanes)
 
@@ -278,8 +296,12 @@ def _check_inputs(d, k, rest, rods_len, x0_ok):
 
 
 def _per_sample(value, shape) -> np.ndarray:
-    """A C-contiguous float64 array of `shape` (broadcast, copied only when needed)."""
+    """A C-contiguous, writable float64 array of `shape` (broadcast, copied only when needed).
+
+    Writable even when the caller's is not: numba compiles a read-only array as another type,
+    so a read-only input would cost a second compilation of the kernel.
+    """
     value = np.asarray(value, dtype=np.float64)
-    if value.shape == shape and value.flags.c_contiguous:
+    if value.shape == shape and value.flags.c_contiguous and value.flags.writeable:
         return value
     return np.ascontiguousarray(np.broadcast_to(value, shape))
