@@ -63,6 +63,17 @@ def test_search_mgmc_writes_policy_csv_and_plot(tmp_path):
     assert again["heuristic"]["value_m"] == pytest.approx(out["heuristic"]["value_m"], abs=1e-12)
 
 
+def test_search_mgmc_writes_into_searches_by_default(tmp_path, monkeypatch):
+    """Without --out the three files go to searches/, not loose into the working folder."""
+    monkeypatch.chdir(tmp_path)
+    out = as_json("search", "mgmc", "--robot", "six-rod", "--step", "CO", "--generations", 1, "--samples", 4)
+    assert out["output"] == {kind: f"searches/mgmc-co-seed1.{ext}"
+                             for kind, ext in (("policy", "toml"), ("csv", "csv"), ("plot", "png"))}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["searches"]
+    assert sorted(p.name for p in (tmp_path / "searches").iterdir()) == [
+        "mgmc-co-seed1.csv", "mgmc-co-seed1.png", "mgmc-co-seed1.toml"]
+
+
 def test_policy_map_and_back(tmp_path):
     first = invoke("policy", "map", "table2-mgmc-co", "--base", "1 5 9", "--axis", "1 5", "-o", tmp_path / "m.toml")
     assert first.exit_code == 0, first.output

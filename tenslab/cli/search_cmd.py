@@ -128,7 +128,8 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
 
     Writes PREFIX.toml (the best policy), PREFIX.csv (per-generation min, mean, std of the
     heuristic) and PREFIX.png (the heuristic per generation); PREFIX defaults to
-    mgmc-STEP-seedSEED.
+    searches/mgmc-STEP-seedSEED (the folder searches/ is created in the working folder,
+    as runs/ is for `tenslab run`).
 
     \b
     Example:
@@ -142,7 +143,8 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
     if not delta_cm > 0:
         raise TenslabError(f"--delta-cm must be positive, got {delta_cm}")
     num = numbering or robot.numbering
-    out = out or f"mgmc-{step.lower()}-seed{seed}"
+    out = out or str(Path("searches") / f"mgmc-{step.lower()}-seed{seed}")
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
     show = sys.stderr.isatty() if progress is None else progress
     bar = click.progressbar(length=generations, label=f"MGMC {step} {generations}x{samples}", file=sys.stderr) \
         if show else contextlib.nullcontext()

@@ -527,19 +527,22 @@ def chunk_lanes(n_batch: int, n_threads: int) -> int:
 _CHECKED: set = set()
 
 
-def announce_compile(dispatcher) -> None:
-    """Say on stderr when the first call of `dispatcher` in this process must compile it.
+def announce_compile(dispatcher, args) -> None:
+    """Say on stderr when calling `dispatcher` with `args` must first compile it.
 
-    Numba compiles on a fresh install (or after an upgrade) and then loads the machine code
-    from its disk cache; compiling takes seconds in which a command would otherwise be silent.
-    The check reads numba's cache index once per function and process (a few small files).
+    Numba compiles on a fresh install (or after an upgrade or a change of the kernel) and
+    then loads the machine code from its disk cache; compiling takes seconds in which a
+    command would otherwise be silent. The check looks the call's types up in numba's cache
+    index, once per function and process, before the first call.
     """
-    if dispatcher in _CHECKED or dispatcher.signatures:
+    if dispatcher.signatures or dispatcher in _CHECKED:
         return
     _CHECKED.add(dispatcher)
     try:
-        cached = bool(dispatcher._cache._cache_file._load_index())  # {} if absent or stale
-    except Exception:  # numba internals moved: say nothing rather than fail a solve
+        sig = tuple(dispatcher.typeof_pyval(a) for a in args)
+        key = dispatcher._cache._index_key(sig, dispatcher.targetctx.codegen())
+        cached = key in dispatcher._cache._cache_file._load_index()  # {} if absent or stale
+    except Exception:  # numba's internals moved: say nothing rather than fail a solve
         return
     if not cached:
         print(f"tenslab: compiling the relaxation kernel ({dispatcher.__name__}) for this machine; "

@@ -269,16 +269,15 @@ def relax(robot, d, x0=None, *, tol: float = DEFAULT_TOL, max_iter: int = DEFAUL
 def _run_kernel(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground, *out):
     """The batch on the kernel that is fastest at its size (benchmarks/issue13.py measures the switch)."""
     n_batch = len(x)
+    args = (x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load)
     if n_batch < kernel.PARALLEL_FROM:
-        kernel.announce_compile(kernel.relax_serial)
-        kernel.relax_serial(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground, *out)
+        run, args = kernel.relax_serial, (*args, ground, *out)
     elif ground:  # the contact active set branches per node and sample: one sample per thread
-        kernel.announce_compile(kernel.relax_many)
-        kernel.relax_many(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground, *out)
+        run, args = kernel.relax_many, (*args, ground, *out)
     else:
-        kernel.announce_compile(kernel.relax_lanes)
-        lanes = kernel.chunk_lanes(n_batch, numba.get_num_threads())
-        kernel.relax_lanes(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, *out, lanes)
+        run, args = kernel.relax_lanes, (*args, *out, kernel.chunk_lanes(n_batch, numba.get_num_threads()))
+    kernel.announce_compile(run, args)
+    run(*args)
 
 
 def _check_inputs(d, k, rest, rods_len, x0_ok):

@@ -1,0 +1,225 @@
+"""Issue 13's figures, each beside its anchor measured in the same run (ratios are what count).
+
+    python benchmarks/issue13.py [--repeats 5] [--skip-run]
+
+1. batch of 500, tol 1e-6 N, per sample: tenslab's `relax` vs the lane-SIMD anchor
+   (benchmarks/lane_anchor.py), both robots, with a check that both give the same shapes;
+   and the switch point between the per-sample and the lane kernel, by batch size;
+2. one warm six-rod solve (Table 2 policy): `relax` (and the kernel call inside it) vs one
+   plain numpy DR solve (tenslab.relax.literal, PAPER.md's scheme; musclepy, the issue's
+   anchor, is not a dependency);
+3. the CLI: `tenslab --help` and `tenslab relax --policy table2-mgmc-co --json` as whole
+   processes vs `python -c "import numpy"`;
+4. `tenslab search mgmc` six-rod CO 30 x 500 per relaxation (the full run minus a 1 x 500
+   run, which loads the same kernels) vs the same search inside Python, and vs the numpy DR;
+5. peak resident memory of `tenslab run` (Table 3 on the simulated six-rod), the MGMC run
+   and a 10,000-sample batch, each a process of its own.
+
+Wall-time medians of interleaved repeats (the machine is shared: absolute times drift).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numba
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from lane_anchor import anchor_relax  # noqa: E402
+
+from tenslab.relax import kernel, relax, solver  # noqa: E402
+from tenslab.relax.scene import tables  # noqa: E402
+from tenslab.robots import load_robot  # noqa: E402
+
+PY = sys.executable
+TENSLAB = [PY, "-m", "tenslab.cli"]
+
+
+def interleaved(fns: dict, repeats: int) -> dict:
+    """Median wall seconds of each callable, the callables taking turns (after one warm-up each)."""
+    for fn in fns.values():
+        fn()
+    times = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    return {name: float(np.median(t)) for name, t in times.items()}
+
+
+def kernel_call(robot, d, fn, tol=1e-6):
+    """A callable running kernel function `fn` on the batch as `relax` would (form-finding)."""
+    n = len(d)
+    rods, edges, _, _ = tables(robot, solver.FORM_FINDING)
+    k = np.ascontiguousarray(np.broadcast_to(robot.k_eff, d.shape))
+    rest = np.ascontiguousarray(d + robot.l0_sum)
+    rod_length = np.ascontiguousarray(np.broadcast_to(robot.rod_length, (len(robot.rods),)), float)
+    dt = solver.DT_SAFETY * solver.stable_time_step(robot, k)
+    args = (rods, edges, k, rest, rod_length, robot.node_mass, dt, tol, solver.DEFAULT_MAX_ITER,
+            100 * rod_length.max(), np.zeros(3))
+
+    def run():
+        x = np.ascontiguousarray(np.broadcast_to(robot.initial_positions, (n, robot.n_nodes, 3)))
+        out = (np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n))
+        if fn is kernel.relax_lanes:
+            fn(x, *args, *out, kernel.chunk_lanes(n, numba.get_num_threads()))
+        else:
+            fn(x, *args, False, *out)
+    return run
+
+
+def batch_figures(repeats, rng):
+    print("\n1. batch of 500, tol 1e-6 N, us per sample (wall, 2 threads)")
+    print(f"{'robot':<11} {'relax()':>9} {'anchor':>9} {'ratio':>6} {'old per-sample kernel':>22} "
+          f"{'max |dx| m':>11} {'same iterations':>16}")
+    for name in ("six-rod", "twelve-rod"):
+        robot = load_robot(name)
+        d = rng.uniform(robot.d_min, robot.d_max, (500, robot.n_edges))
+        t = interleaved({"lib": lambda: relax(robot, d), "anchor": lambda: anchor_relax(robot, d, 1e-6),
+                         "old": kernel_call(robot, d, kernel.relax_many)}, repeats)
+        lib, (x_anchor, it_anchor) = relax(robot, d), anchor_relax(robot, d, 1e-6)
+        gap = np.max(np.abs(lib.positions - x_anchor))
+        same = bool(np.array_equal(lib.iterations, it_anchor))
+        per = {k: v / len(d) * 1e6 for k, v in t.items()}
+        print(f"{name:<11} {per['lib']:9.1f} {per['anchor']:9.1f} {per['lib'] / per['anchor']:6.2f} "
+              f"{per['old']:22.1f} {gap:11.1e} {str(same):>16}")
+
+    print("\n   switch point (six-rod), us per sample: per-sample kernel on one core (relax_serial) vs "
+          f"lanes (relax_lanes, chunks over {numba.get_num_threads()} threads) vs one sample per thread (relax_many)")
+    robot = load_robot("six-rod")
+    for n in (2, 4, 8, 16, 32, 64, 128):
+        d = rng.uniform(robot.d_min, robot.d_max, (n, robot.n_edges))
+        t = interleaved({f.__name__: kernel_call(robot, d, f)
+                         for f in (kernel.relax_serial, kernel.relax_lanes, kernel.relax_many)},
+                        max(repeats, 200 // n))
+        best = min(t, key=t.get)
+        print(f"   B={n:<4} " + "  ".join(f"{k} {v / n * 1e6:7.1f}" for k, v in t.items()) + f"   fastest: {best}")
+    print(f"   relax() uses relax_serial below {kernel.PARALLEL_FROM} samples, relax_lanes from there on")
+
+
+def single_figures(repeats):
+    from tenslab.policies import load_policy
+    from tenslab.relax.literal import relax_literal
+    policy = load_policy("table2-mgmc-co")
+    robot, d = policy.robot, policy.d
+    n = max(50, 40 * repeats)
+    t = interleaved({"relax": lambda: relax(robot, d)}, n)["relax"]
+    kernel_seconds = float(np.median([relax(robot, d).seconds for _ in range(n)]))
+    numpy_dr = interleaved({"dr": lambda: relax_literal(robot, d, tol=1e-6, project_rods=True)}, 3)["dr"]
+    print("\n2. one warm six-rod solve (Table 2 policy, tol 1e-6 N)")
+    print(f"   relax(): {t * 1e6:.1f} us (the kernel call inside it {kernel_seconds * 1e6:.1f} us, the Python around "
+          f"it {(t - kernel_seconds) * 1e6:.1f} us); numpy DR: {numpy_dr * 1e3:.2f} ms; ratio {numpy_dr / t:,.0f}x")
+    return numpy_dr
+
+
+def run_process(cmd, cwd=None, timeout=900):
+    """(wall seconds, peak RSS in MB) of one process."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + timeout
+    while True:
+        pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+        if pid:
+            break
+        if time.monotonic() > deadline:
+            proc.kill()
+            proc.wait()
+            raise TimeoutError(" ".join(map(str, cmd)))
+        time.sleep(0.01)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode:
+        raise RuntimeError(f"{' '.join(map(str, cmd))} exited {proc.returncode}")
+    return time.perf_counter() - t0, usage.ru_maxrss / 1024.0
+
+
+def median_process(cmd, repeats, cwd=None):
+    runs = [run_process(cmd, cwd) for _ in range(repeats)]
+    return float(np.median([r[0] for r in runs])), max(r[1] for r in runs)
+
+
+def cli_figures(repeats):
+    run_process(TENSLAB + ["relax", "--policy", "table2-mgmc-co", "--json"])  # fills the numba cache if empty
+    numpy_s, _ = median_process([PY, "-c", "import numpy"], repeats)
+    pass_s, _ = median_process([PY, "-c", "pass"], repeats)
+    help_s, _ = median_process(TENSLAB + ["--help"], repeats)
+    relax_s, relax_mb = median_process(TENSLAB + ["relax", "--policy", "table2-mgmc-co", "--json"], repeats)
+    print("\n3. the CLI, whole processes (numba cache warm)")
+    print(f"   tenslab --help: {help_s * 1e3:.0f} ms (python -c pass: {pass_s * 1e3:.0f} ms; goal < 150 ms)")
+    print(f"   tenslab relax --policy table2-mgmc-co --json: {relax_s * 1e3:.0f} ms, python -c 'import numpy': "
+          f"{numpy_s * 1e3:.0f} ms, ratio {relax_s / numpy_s:.1f}x (goal <= 4x); peak RSS {relax_mb:.0f} MB")
+
+
+def mgmc_figures(numpy_dr, repeats):
+    from tenslab.policies.mgmc import mgmc
+    from tenslab.relax.presets import ACCURACY
+    robot = load_robot("six-rod")
+    options = ACCURACY["fast"]  # the CLI's default for mgmc
+    inside = interleaved({"m": lambda: mgmc(robot, "CO", generations=30, samples=500, delta=0.01, seed=1, **options)},
+                         repeats)["m"]
+    with tempfile.TemporaryDirectory() as tmp:
+        def cli(g, s):
+            return TENSLAB + ["search", "mgmc", "--robot", "six-rod", "--step", "CO", "--generations", str(g),
+                              "--samples", str(s), "--seed", "1", "--out", str(Path(tmp) / f"m{g}x{s}"), "--json"]
+        tiny, _ = median_process(cli(1, 10), repeats)
+        small, _ = median_process(cli(1, 500), repeats)
+        full, full_mb = median_process(cli(30, 500), repeats)
+    # The baseline is a 1 x 500 run: it loads the same (parallel) kernel as the full run. A 1 x 10
+    # run loads only the serial one, and the parallel kernel's one-off load (machine code from
+    # the disk cache, numba's thread pool) would be counted as a cost per relaxation.
+    per_cli = (full - small) / (15000 - 500)
+    print("\n4. tenslab search mgmc six-rod CO 30 x 500, accuracy fast, per relaxation")
+    print(f"   one-off in the CLI: a 1 x 500 run {small:.2f} s vs a 1 x 10 run {tiny:.2f} s (the parallel kernel's "
+          f"load and 490 relaxations); the issue's old figure divided this by the run's relaxations")
+    print(f"   CLI (full run {full:.2f} s minus the 1 x 500 run): {per_cli * 1e6:.1f} us; the search inside "
+          f"Python: {inside / 15000 * 1e6:.1f} us (CLI / inside {per_cli / (inside / 15000):.2f}x); numpy DR solve "
+          f"{numpy_dr * 1e3:.1f} ms: {numpy_dr / per_cli:,.0f}x (goal >= 1,000x)")
+    return full_mb
+
+
+def memory_figures(mgmc_mb, skip_run):
+    code = ("import numpy as np; from tenslab.relax import relax; from tenslab.robots import load_robot; "
+            "r = load_robot('six-rod'); n = {n}; "
+            "d = np.random.default_rng(0).uniform(r.d_min, r.d_max, (n, r.n_edges)); b = relax(r, d); "
+            "b.lengths; b.tensions; list(b)")
+    _, base_mb = run_process([PY, "-c", code.format(n=16)])
+    _, big_mb = run_process([PY, "-c", code.format(n=10_000)])
+    print("\n5. peak resident memory, each a process of its own")
+    print(f"   a 10,000-sample six-rod batch (relax, lengths, tensions, list(batch)): {big_mb:.0f} MB "
+          f"(the same for 16 samples: {base_mb:.0f} MB, so {(big_mb - base_mb) * 1e3 / 10_000:.1f} kB per sample)")
+    print(f"   tenslab search mgmc six-rod CO 30 x 500: {mgmc_mb:.0f} MB")
+    if skip_run:
+        print("   tenslab run: skipped (--skip-run)")
+        return
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            seconds, run_mb = run_process(TENSLAB + ["run", "--runs-dir", tmp, "-q"], timeout=1800)
+            print(f"   tenslab run (Table 3, simulated six-rod): {run_mb:.0f} MB ({seconds:.0f} s)")
+        except (TimeoutError, RuntimeError) as exc:
+            print(f"   tenslab run: not measured ({exc})")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--skip-run", action="store_true", help="Do not measure `tenslab run` (it drives the sim).")
+    args = parser.parse_args()
+    print(f"cores: {os.cpu_count()}, numba threads: {numba.get_num_threads()}, repeats: {args.repeats} "
+          f"(medians, interleaved); load average {os.getloadavg()[0]:.1f}")
+    rng = np.random.default_rng(2024)
+    batch_figures(args.repeats, rng)
+    numpy_dr = single_figures(args.repeats)
+    cli_figures(args.repeats)
+    mgmc_mb = mgmc_figures(numpy_dr, max(1, args.repeats // 2))
+    memory_figures(mgmc_mb, args.skip_run)
+
+
+if __name__ == "__main__":
+    main()
