@@ -200,7 +200,7 @@ def memory_figures(mgmc_mb, skip_run):
         return
     with tempfile.TemporaryDirectory() as tmp:
         try:
-            seconds, run_mb = run_process(TENSLAB + ["run", "--runs-dir", tmp, "-q"], timeout=1800)
+            seconds, run_mb = run_process(TENSLAB + ["run", "--runs-dir", tmp, "-q"], timeout=600)
             print(f"   tenslab run (Table 3, simulated six-rod): {run_mb:.0f} MB ({seconds:.0f} s)")
         except (TimeoutError, RuntimeError) as exc:
             print(f"   tenslab run: not measured ({exc})")

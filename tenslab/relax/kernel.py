@@ -32,7 +32,6 @@ everywhere.
 from __future__ import annotations
 
 import math
-import sys
 
 import numpy as np
 from numba import njit, prange
@@ -523,27 +522,3 @@ def chunk_lanes(n_batch: int, n_threads: int) -> int:
     """Samples per chunk: LANES, or fewer so that a small batch still gives every core a chunk."""
     return max(1, min(LANES, -(-n_batch // n_threads)))
 
-
-_CHECKED: set = set()
-
-
-def announce_compile(dispatcher, args) -> None:
-    """Say on stderr when calling `dispatcher` with `args` must first compile it.
-
-    Numba compiles on a fresh install (or after an upgrade or a change of the kernel) and
-    then loads the machine code from its disk cache; compiling takes seconds in which a
-    command would otherwise be silent. The check looks the call's types up in numba's cache
-    index, once per function and process, before the first call.
-    """
-    if dispatcher.signatures or dispatcher in _CHECKED:
-        return
-    _CHECKED.add(dispatcher)
-    try:
-        sig = tuple(dispatcher.typeof_pyval(a) for a in args)
-        key = dispatcher._cache._index_key(sig, dispatcher.targetctx.codegen())
-        cached = key in dispatcher._cache._cache_file._load_index()  # {} if absent or stale
-    except Exception:  # numba's internals moved: say nothing rather than fail a solve
-        return
-    if not cached:
-        print(f"tenslab: compiling the relaxation kernel ({dispatcher.__name__}) for this machine; "
-              "once per install, this takes a few seconds", file=sys.stderr, flush=True)

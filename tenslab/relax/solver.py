@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import sys
 import time
 
 import numba
@@ -224,15 +225,17 @@ def relax(robot, d, x0=None, *, tol: float = DEFAULT_TOL, max_iter: int = DEFAUL
     n_batch, n_edges = d.shape
     if n_edges != robot.n_edges:
         raise TenslabError(f"relax: actuation has {n_edges} entries per sample, robot {robot.name!r} has {robot.n_edges} edges")
-    k = _per_sample(robot.k_eff if k_eff is None else k_eff, d.shape)
+    own_k, own_bound, own_rods = _own_springs(robot)
+    k = _per_sample(own_k if k_eff is None else k_eff, d.shape)
     rest = np.ascontiguousarray(d + (robot.l0_sum if l0_sum is None else l0_sum))
-    rods_len = _per_sample(robot.rod_length if rod_length is None else rod_length, (len(robot.rods),))
+    rods_len = own_rods.copy() if rod_length is None else _per_sample(rod_length, (len(robot.rods),))
     start = robot.initial_positions if x0 is None else np.asarray(x0, dtype=np.float64)
     x = np.empty((n_batch, robot.n_nodes, 3))
     x[:] = start
-    x0_ok = np.isfinite(start).all()
-    _check_inputs(d, k, rest, rods_len, x0_ok)
-    bound = stable_time_step(robot, k)
+    # what comes from the robot was checked once (_own_springs); only the caller's is checked here
+    _check_inputs(d, None if k_eff is None else k, rest, None if rod_length is None else rods_len,
+                  x0 is None or np.isfinite(start).all())
+    bound = np.full(n_batch, own_bound) if k_eff is None else stable_time_step(robot, k)
     step = DT_SAFETY * bound if dt is None else _per_sample(dt, (n_batch,)).copy()
     if not (np.isfinite(step).all() and (step > 0).all()):
         raise TenslabError(f"relax: time step dt must be positive and finite, got {dt!r}")
@@ -276,19 +279,61 @@ def _run_kernel(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, bl
         run, args = kernel.relax_many, (*args, ground, *out)
     else:
         run, args = kernel.relax_lanes, (*args, *out, kernel.chunk_lanes(n_batch, numba.get_num_threads()))
-    kernel.announce_compile(run, args)
+    _announce_compile(run, args)
     run(*args)
 
 
+_CHECKED: set = set()
+
+
+def _announce_compile(dispatcher, args) -> None:
+    """Say on stderr when calling kernel function `dispatcher` with `args` must first compile it.
+
+    Numba compiles on a fresh install (or after an upgrade or a change of the kernel) and
+    then loads the machine code from its disk cache; compiling takes seconds in which a
+    command would otherwise be silent. The call's types are looked up in numba's cache
+    index once per function and process, before its first call. Only on a terminal, as the
+    progress bars: output captured for a program (a test's CliRunner mixes stderr into
+    stdout) stays what the command prints.
+    """
+    if dispatcher in _CHECKED or not sys.stderr.isatty():
+        return
+    _CHECKED.add(dispatcher)
+    if dispatcher.signatures:
+        return
+    try:
+        sig = tuple(dispatcher.typeof_pyval(a) for a in args)
+        key = dispatcher._cache._index_key(sig, dispatcher.targetctx.codegen())
+        cached = key in dispatcher._cache._cache_file._load_index()  # {} if absent or stale
+    except Exception:  # numba's internals moved: say nothing rather than fail a solve
+        return
+    if not cached:
+        print(f"tenslab: compiling the relaxation kernel ({dispatcher.__name__}) for this machine; "
+              "once per install, this takes a few seconds", file=sys.stderr, flush=True)
+
+
+@functools.lru_cache(maxsize=64)
+def _own_springs(robot):
+    """The robot's own k_eff [E], its stability bound and rod lengths [R], checked once per robot
+    object (robots are frozen and hash by identity; the cache keeps the robot alive)."""
+    k = _per_sample(robot.k_eff, (robot.n_edges,))
+    rods_len = _per_sample(robot.rod_length, (len(robot.rods),))
+    _check_inputs(np.zeros(1), k, np.zeros(1), rods_len, True)
+    return k, float(stable_time_step(robot, k)), rods_len
+
+
 def _check_inputs(d, k, rest, rods_len, x0_ok):
-    """Refuse input no physics can relax, naming it (instead of returning NaN shapes)."""
+    """Refuse input no physics can relax, naming it (instead of returning NaN shapes).
+
+    k or rods_len None: already checked (the robot's own, `_own_springs`).
+    """
     if not np.isfinite(d).all():
         raise TenslabError("relax: actuation d contains NaN or infinite values")
-    if not (np.isfinite(k).all() and (k > 0).all()):
+    if k is not None and not (np.isfinite(k).all() and (k > 0).all()):
         raise TenslabError("relax: spring stiffness k_eff must be positive and finite")
     if not np.isfinite(rest).all():
         raise TenslabError("relax: spring rest lengths l0 must be finite")
-    if not (np.isfinite(rods_len).all() and (rods_len > 0).all()):
+    if rods_len is not None and not (np.isfinite(rods_len).all() and (rods_len > 0).all()):
         raise TenslabError("relax: rod lengths must be positive and finite")
     if not x0_ok:
         raise TenslabError("relax: start positions x0 contain NaN or infinite values")
