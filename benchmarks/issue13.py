@@ -1,6 +1,6 @@
 """Issue 13's figures, each beside its anchor measured in the same run (ratios are what count).
 
-    python benchmarks/issue13.py [--repeats 5] [--skip-run]
+    python benchmarks/issue13.py [--repeats 5] [--skip-run] [--sections 1,2,3,4,5]
 
 1. batch of 500, tol 1e-6 N, per sample: tenslab's `relax` vs the lane-SIMD anchor
    (benchmarks/lane_anchor.py), both robots, with a check that both give the same shapes;
@@ -121,23 +121,18 @@ def single_figures(repeats):
 
 
 def run_process(cmd, cwd=None, timeout=900):
-    """(wall seconds, peak RSS in MB) of one process."""
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + timeout
-    while True:
-        pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
-        if pid:
-            break
-        if time.monotonic() > deadline:
-            proc.kill()
-            proc.wait()
-            raise TimeoutError(" ".join(map(str, cmd)))
-        time.sleep(0.01)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    if proc.returncode:
-        raise RuntimeError(f"{' '.join(map(str, cmd))} exited {proc.returncode}")
-    return time.perf_counter() - t0, usage.ru_maxrss / 1024.0
+    """(wall seconds, peak RSS in MB) of one process.
+
+    The peak comes from GNU time run as the process's parent: a child forked from this
+    (numba-loaded) Python would report this process's peak as its own (Linux carries the
+    parent's high-water mark across fork and exec).
+    """
+    with tempfile.NamedTemporaryFile("r") as peak:
+        t0 = time.perf_counter()
+        subprocess.run(["/usr/bin/time", "-f", "%M", "-o", peak.name, *map(str, cmd)], cwd=cwd, check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=timeout)
+        seconds = time.perf_counter() - t0
+        return seconds, int(peak.read().split()[-1]) / 1024.0
 
 
 def median_process(cmd, repeats, cwd=None):
@@ -170,7 +165,7 @@ def mgmc_figures(numpy_dr, repeats):
                               "--samples", str(s), "--seed", "1", "--out", str(Path(tmp) / f"m{g}x{s}"), "--json"]
         tiny, _ = median_process(cli(1, 10), repeats)
         small, _ = median_process(cli(1, 500), repeats)
-        full, full_mb = median_process(cli(30, 500), repeats)
+        full, _ = median_process(cli(30, 500), repeats)
     # The baseline is a 1 x 500 run: it loads the same (parallel) kernel as the full run. A 1 x 10
     # run loads only the serial one, and the parallel kernel's one-off load (machine code from
     # the disk cache, numba's thread pool) would be counted as a cost per relaxation.
@@ -181,10 +176,9 @@ def mgmc_figures(numpy_dr, repeats):
     print(f"   CLI (full run {full:.2f} s minus the 1 x 500 run): {per_cli * 1e6:.1f} us; the search inside "
           f"Python: {inside / 15000 * 1e6:.1f} us (CLI / inside {per_cli / (inside / 15000):.2f}x); numpy DR solve "
           f"{numpy_dr * 1e3:.1f} ms: {numpy_dr / per_cli:,.0f}x (goal >= 1,000x)")
-    return full_mb
 
 
-def memory_figures(mgmc_mb, skip_run):
+def memory_figures(skip_run):
     code = ("import numpy as np; from tenslab.relax import relax; from tenslab.robots import load_robot; "
             "r = load_robot('six-rod'); n = {n}; "
             "d = np.random.default_rng(0).uniform(r.d_min, r.d_max, (n, r.n_edges)); b = relax(r, d); "
@@ -194,7 +188,11 @@ def memory_figures(mgmc_mb, skip_run):
     print("\n5. peak resident memory, each a process of its own")
     print(f"   a 10,000-sample six-rod batch (relax, lengths, tensions, list(batch)): {big_mb:.0f} MB "
           f"(the same for 16 samples: {base_mb:.0f} MB, so {(big_mb - base_mb) * 1e3 / 10_000:.1f} kB per sample)")
-    print(f"   tenslab search mgmc six-rod CO 30 x 500: {mgmc_mb:.0f} MB")
+    with tempfile.TemporaryDirectory() as tmp:
+        _, mgmc_mb = run_process(TENSLAB + ["search", "mgmc", "--robot", "six-rod", "--step", "CO", "--generations", "30",
+                                            "--samples", "500", "--out", str(Path(tmp) / "m"), "--json"])
+    _, numpy_mb = run_process([PY, "-c", "import numpy"])
+    print(f"   tenslab search mgmc six-rod CO 30 x 500: {mgmc_mb:.0f} MB (python -c 'import numpy': {numpy_mb:.0f} MB)")
     if skip_run:
         print("   tenslab run: skipped (--skip-run)")
         return
@@ -202,7 +200,7 @@ def memory_figures(mgmc_mb, skip_run):
         try:
             seconds, run_mb = run_process(TENSLAB + ["run", "--runs-dir", tmp, "-q"], timeout=600)
             print(f"   tenslab run (Table 3, simulated six-rod): {run_mb:.0f} MB ({seconds:.0f} s)")
-        except (TimeoutError, RuntimeError) as exc:
+        except (subprocess.TimeoutExpired, subprocess.CalledProcessError) as exc:
             print(f"   tenslab run: not measured ({exc})")
 
 
@@ -210,15 +208,22 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--skip-run", action="store_true", help="Do not measure `tenslab run` (it drives the sim).")
+    parser.add_argument("--sections", default="1,2,3,4,5", help="Which of the figures (1-5) to measure.")
     args = parser.parse_args()
     print(f"cores: {os.cpu_count()}, numba threads: {numba.get_num_threads()}, repeats: {args.repeats} "
           f"(medians, interleaved); load average {os.getloadavg()[0]:.1f}")
     rng = np.random.default_rng(2024)
-    batch_figures(args.repeats, rng)
-    numpy_dr = single_figures(args.repeats)
-    cli_figures(args.repeats)
-    mgmc_mb = mgmc_figures(numpy_dr, max(1, args.repeats // 2))
-    memory_figures(mgmc_mb, args.skip_run)
+    sections = {int(n) for n in args.sections.split(",")}
+    if 1 in sections:
+        batch_figures(args.repeats, rng)
+    if 2 in sections or 4 in sections:
+        numpy_dr = single_figures(args.repeats)
+    if 3 in sections:
+        cli_figures(args.repeats)
+    if 4 in sections:
+        mgmc_figures(numpy_dr, max(1, args.repeats // 2))
+    if 5 in sections:
+        memory_figures(args.skip_run)
 
 
 if __name__ == "__main__":
