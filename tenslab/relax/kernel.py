@@ -282,7 +282,7 @@ def relax_serial(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, b
                       status, iterations, resets, residual)
 
 
-PARALLEL_FROM = 16  # batch size from which `relax_lanes` (`relax_many` with a ground) is used
+PARALLEL_FROM = 64  # batch size from which `relax_lanes` (`relax_many` with a ground) is used (benchmarks/issue13.py)
 
 
 # ---------------------------------------------------------------------------------------------
