@@ -4,15 +4,18 @@
     >>> batch.converged, batch.lengths   # arrays over the batch
     >>> batch[0].message                 # one sample as a RelaxResult
 
-Pure numerics: no I/O. The compiled kernel is in `kernel.py`.
+Pure numerics: no I/O (but one line on stderr when the kernel must first be compiled). The compiled
+kernel is in `kernel.py`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import sys
 import time
 
+import numba
 import numpy as np
 
 from ..errors import TenslabError
@@ -41,18 +44,18 @@ def stable_time_step(robot, k_eff=None, mass=None) -> float:
     return 2.0 / np.sqrt(omega2)
 
 
-_INCIDENCE: dict[int, np.ndarray] = {}
-
-
+@functools.lru_cache(maxsize=64)
 def _incidence(robot) -> np.ndarray:
-    """[n_edges, n_nodes] matrix with a 1 at both ends of every edge (cached per robot)."""
-    key = id(robot.edges)
-    if key not in _INCIDENCE:
-        m = np.zeros((robot.n_edges, robot.n_nodes))
-        m[np.arange(robot.n_edges), robot.edges[:, 0]] = 1.0
-        m[np.arange(robot.n_edges), robot.edges[:, 1]] = 1.0
-        _INCIDENCE[key] = m
-    return _INCIDENCE[key]
+    """[n_edges, n_nodes] matrix with a 1 at both ends of every edge, read-only.
+
+    Cached per robot object (robots are frozen and hash by identity; the cache holds the robot,
+    so its key cannot be reused by another robot, as an id() key could once the first is freed).
+    """
+    m = np.zeros((robot.n_edges, robot.n_nodes))
+    m[np.arange(robot.n_edges), robot.edges[:, 0]] = 1.0
+    m[np.arange(robot.n_edges), robot.edges[:, 1]] = 1.0
+    m.flags.writeable = False
+    return m
 
 
 @dataclasses.dataclass
@@ -93,24 +96,24 @@ class RelaxBatch:
     def tensions(self) -> np.ndarray:
         return np.where(self.slack, 0.0, self.k_eff * (self.lengths - self.rest))
 
-    @property
+    @functools.cached_property
     def spring_lengths(self) -> np.ndarray:
         """Length of each spring of an edge: (L - d)/2 on the six-rod (eq 10), L - d on the twelve-rod (eq 11)."""
         return (self.lengths - self.d) / self.robot.springs_per_edge
 
-    @property
+    @functools.cached_property
     def energy_springs(self) -> np.ndarray:
         """[B] eq 15 over every physical spring: sum_s k_s (l_s - l0_s)^2 / 2 = T^2 / (2 k_eff) per edge."""
         return np.sum(self.tensions ** 2 / (2.0 * self.k_eff), axis=1)
 
-    @property
+    @functools.cached_property
     def energy_paper_edge(self) -> np.ndarray:
         """[B] eq 15 on the whole edge length with one spring's k and l0 (the paper's printed energies)."""
         k_member = self.robot.spring_k.mean(axis=1)
         l0_member = self.robot.spring_l0.mean(axis=1)
         return np.sum(0.5 * k_member * (self.lengths - l0_member) ** 2, axis=1)
 
-    @property
+    @functools.cached_property
     def rod_error(self) -> np.ndarray:
         """[B] largest |rod length - nominal|, m."""
         rods = self.robot.rods
@@ -140,16 +143,17 @@ class RelaxBatch:
     def converged(self) -> np.ndarray:
         return self.status == CONVERGED
 
-    @property
+    @functools.cached_property
     def n_slack(self) -> np.ndarray:
         return self.slack.sum(axis=1)
 
     def message(self, i: int) -> str:
-        s, it, nr, res = self.status[i], self.iterations[i], self.resets[i], self.residual[i]
+        # Python scalars: formatting numpy scalars costs several times more per sample
+        s, it, nr, res = int(self.status[i]), int(self.iterations[i]), int(self.resets[i]), float(self.residual[i])
         if s == CONVERGED:
             text = (f"converged: largest residual force {res:.2e} N < tol {self.tol:.1e} N after {it} "
                     f"iterations ({nr} kinetic-energy resets)")
-            n_slack = int(self.slack[i].sum())
+            n_slack = int(self.n_slack[i])
             if n_slack == self.slack.shape[1]:
                 text += "; every spring is slack: the equilibrium is not unique (any shape with slack springs)"
             elif n_slack:
@@ -159,8 +163,8 @@ class RelaxBatch:
             return (f"not converged: iteration budget of {self.max_iter} used up with largest residual "
                     f"force {res:.2e} N > tol {self.tol:.1e} N (raise max_iter or tol)")
         why = "a node ran away" if s == DIVERGED else "positions became NaN or infinite"
-        return (f"diverged: {why} after {it} iterations (time step {self.dt[i]:.3g} s, stability bound "
-                f"{self.dt_bound[i]:.3g} s); the start geometry is returned, not a shape")
+        return (f"diverged: {why} after {it} iterations (time step {float(self.dt[i]):.3g} s, stability bound "
+                f"{float(self.dt_bound[i]):.3g} s); the start geometry is returned, not a shape")
 
 
 class RelaxResult:
@@ -170,13 +174,26 @@ class RelaxResult:
                "energy_paper_edge", "iterations", "resets", "residual", "rod_error", "dt", "dt_bound")
 
     def __init__(self, batch: RelaxBatch, i: int):
+        # O(1): every field is read from the batch on first use (the batch computes each derived
+        # array once for all its samples), so iterating a batch costs little per sample
         self._batch, self._i = batch, i
-        for name in self._ARRAYS:
-            setattr(self, name, getattr(batch, name)[i])
         self.converged = bool(batch.status[i] == CONVERGED)
         self.status = STATUS_NAMES[int(batch.status[i])]
-        self.message = batch.message(i)
-        self.n_slack = int(self.slack.sum())
+
+    def __getattr__(self, name):
+        if name not in RelaxResult._ARRAYS:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        value = getattr(self._batch, name)[self._i]
+        setattr(self, name, value)
+        return value
+
+    @functools.cached_property
+    def message(self) -> str:
+        return self._batch.message(self._i)
+
+    @functools.cached_property
+    def n_slack(self) -> int:
+        return int(self._batch.n_slack[self._i])
 
     @property
     def unique(self) -> bool:
@@ -211,15 +228,17 @@ def relax(robot, d, x0=None, *, options: SolverOptions | None = None, tol: float
     n_batch, n_edges = d.shape
     if n_edges != robot.n_edges:
         raise TenslabError(f"relax: actuation has {n_edges} entries per sample, robot {robot.name!r} has {robot.n_edges} edges")
-    k = _per_sample(robot.k_eff if k_eff is None else k_eff, d.shape)
+    own_k, own_bound, own_rods = _own_springs(robot)
+    k = _per_sample(own_k if k_eff is None else k_eff, d.shape)
     rest = np.ascontiguousarray(d + (robot.l0_sum if l0_sum is None else l0_sum))
-    rods_len = _per_sample(robot.rod_length if rod_length is None else rod_length, (len(robot.rods),))
+    rods_len = own_rods.copy() if rod_length is None else _per_sample(rod_length, (len(robot.rods),))
     start = robot.initial_positions if x0 is None else np.asarray(x0, dtype=np.float64)
     x = np.empty((n_batch, robot.n_nodes, 3))
     x[:] = start
-    x0_ok = np.isfinite(start).all()
-    _check_inputs(d, k, rest, rods_len, x0_ok)
-    bound = stable_time_step(robot, k)
+    # what comes from the robot was checked once (_own_springs); only the caller's is checked here
+    _check_inputs(d, None if k_eff is None else k, rest, None if rod_length is None else rods_len,
+                  x0 is None or np.isfinite(start).all())
+    bound = np.full(n_batch, own_bound) if k_eff is None else stable_time_step(robot, k)
     step = DT_SAFETY * bound if dt is None else _per_sample(dt, (n_batch,)).copy()
     if not (np.isfinite(step).all() and (step > 0).all()):
         raise TenslabError(f"relax: time step dt must be positive and finite, got {dt!r}")
@@ -238,9 +257,8 @@ def relax(robot, d, x0=None, *, options: SolverOptions | None = None, tol: float
     resets = np.empty(n_batch, np.int64)
     residual = np.empty(n_batch, np.float64)
     t0 = time.perf_counter()
-    run = kernel.relax_many if n_batch >= kernel.PARALLEL_FROM else kernel.relax_serial
-    run(xs, rods_t, edges_t, ks, rests, rods_len, robot.node_mass, step, float(tol), int(max_iter), blowup,
-        load, scene.ground, status, iterations, resets, residual)
+    _run_kernel(xs, rods_t, edges_t, ks, rests, rods_len, robot.node_mass, step, float(tol), int(max_iter), blowup,
+                load, scene.ground, status, iterations, resets, residual)
     seconds = time.perf_counter() - t0
     if scene.mirror_half:
         x = unfold(robot, xs)
@@ -254,23 +272,83 @@ def relax(robot, d, x0=None, *, options: SolverOptions | None = None, tol: float
                       scene=scene)
 
 
+def _run_kernel(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground, *out):
+    """The batch on the kernel that is fastest at its size (benchmarks/issue13.py measures the switch)."""
+    n_batch = len(x)
+    args = (x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load)
+    if n_batch < kernel.PARALLEL_FROM:
+        run, args = kernel.relax_serial, (*args, ground, *out)
+    elif ground:  # the contact active set branches per node and sample: one sample per thread
+        run, args = kernel.relax_many, (*args, ground, *out)
+    else:
+        run, args = kernel.relax_lanes, (*args, *out, kernel.chunk_lanes(n_batch, numba.get_num_threads()))
+    _announce_compile(run, args)
+    run(*args)
+
+
+_CHECKED: set = set()
+
+
+def _announce_compile(dispatcher, args) -> None:
+    """Say on stderr when calling kernel function `dispatcher` with `args` must first compile it.
+
+    Numba compiles on a fresh install (or after an upgrade or a change of the kernel) and
+    then loads the machine code from its disk cache; compiling takes seconds in which a
+    command would otherwise be silent. The call's types are looked up in numba's cache
+    index once per function and process, before its first call. Only on a terminal, as the
+    progress bars: output captured for a program (a test's CliRunner mixes stderr into
+    stdout) stays what the command prints.
+    """
+    if dispatcher in _CHECKED or not sys.stderr.isatty():
+        return
+    _CHECKED.add(dispatcher)
+    if dispatcher.signatures:
+        return
+    try:
+        sig = tuple(dispatcher.typeof_pyval(a) for a in args)
+        key = dispatcher._cache._index_key(sig, dispatcher.targetctx.codegen())
+        cached = key in dispatcher._cache._cache_file._load_index()  # {} if absent or stale
+    except Exception:  # numba's internals moved: say nothing rather than fail a solve
+        return
+    if not cached:
+        print(f"tenslab: compiling the relaxation kernel ({dispatcher.__name__}) for this machine; "
+              "once per install, this takes a few seconds", file=sys.stderr, flush=True)
+
+
+@functools.lru_cache(maxsize=64)
+def _own_springs(robot):
+    """The robot's own k_eff [E], its stability bound and rod lengths [R], checked once per robot
+    object (robots are frozen and hash by identity; the cache keeps the robot alive)."""
+    k = _per_sample(robot.k_eff, (robot.n_edges,))
+    rods_len = _per_sample(robot.rod_length, (len(robot.rods),))
+    _check_inputs(np.zeros(1), k, np.zeros(1), rods_len, True)
+    return k, float(stable_time_step(robot, k)), rods_len
+
+
 def _check_inputs(d, k, rest, rods_len, x0_ok):
-    """Refuse input no physics can relax, naming it (instead of returning NaN shapes)."""
+    """Refuse input no physics can relax, naming it (instead of returning NaN shapes).
+
+    k or rods_len None: already checked (the robot's own, `_own_springs`).
+    """
     if not np.isfinite(d).all():
         raise TenslabError("relax: actuation d contains NaN or infinite values")
-    if not (np.isfinite(k).all() and (k > 0).all()):
+    if k is not None and not (np.isfinite(k).all() and (k > 0).all()):
         raise TenslabError("relax: spring stiffness k_eff must be positive and finite")
     if not np.isfinite(rest).all():
         raise TenslabError("relax: spring rest lengths l0 must be finite")
-    if not (np.isfinite(rods_len).all() and (rods_len > 0).all()):
+    if rods_len is not None and not (np.isfinite(rods_len).all() and (rods_len > 0).all()):
         raise TenslabError("relax: rod lengths must be positive and finite")
     if not x0_ok:
         raise TenslabError("relax: start positions x0 contain NaN or infinite values")
 
 
 def _per_sample(value, shape) -> np.ndarray:
-    """A C-contiguous float64 array of `shape` (broadcast, copied only when needed)."""
+    """A C-contiguous, writable float64 array of `shape` (broadcast, copied only when needed).
+
+    Writable even when the caller's is not: numba compiles a read-only array as another type,
+    so a read-only input would cost a second compilation of the kernel.
+    """
     value = np.asarray(value, dtype=np.float64)
-    if value.shape == shape and value.flags.c_contiguous:
+    if value.shape == shape and value.flags.c_contiguous and value.flags.writeable:
         return value
     return np.ascontiguousarray(np.broadcast_to(value, shape))
