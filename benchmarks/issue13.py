@@ -154,10 +154,11 @@ def cli_figures(repeats):
 
 def mgmc_figures(numpy_dr, repeats):
     from tenslab.policies.mgmc import mgmc
-    from tenslab.relax.presets import ACCURACY
+    from tenslab.relax.options import SolverOptions
     robot = load_robot("six-rod")
-    options = ACCURACY["fast"]  # the CLI's default for mgmc
-    inside = interleaved({"m": lambda: mgmc(robot, "CO", generations=30, samples=500, delta=0.01, seed=1, **options)},
+    options = SolverOptions.preset("fast")  # the CLI's default for mgmc
+    inside = interleaved({"m": lambda: mgmc(robot, "CO", generations=30, samples=500, delta=0.01, seed=1,
+                                            options=options)},
                          repeats)["m"]
     with tempfile.TemporaryDirectory() as tmp:
         def cli(g, s):
