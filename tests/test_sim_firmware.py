@@ -238,3 +238,16 @@ def test_firmware_output_is_always_valid_frames(bench):
     out = b"".join(bench.fw.feed(b"\xff\x00$$$garbage\n$1 SET*0000\n" + encode(9, "STAT"), 1.0))
     items, tail, _ = split(out)
     assert tail == b"" and all(isinstance(i, Frame) for i in items)
+
+
+def test_estop_with_extra_words_still_stops_and_says_they_were_ignored(bench):
+    """Issue 10 item 13 made extra arguments a SYNTAX error; a stop is the exception."""
+    assert error_code(bench.send(1.0, "PING", "now")) == protocol.Err.SYNTAX
+    bench.ok(1.0, "SETALL", *[200000] * 24)
+    reply = bench.ok(2.0, "ESTOP", "now", "please")
+    assert reply.args == ("ignored=2",)
+    frozen = bench.positions(2.0)
+    assert np.all(frozen == 280000)
+    assert error_code(bench.send(3.0, "SET", 0, 250000)) == protocol.Err.ESTOP
+    assert np.array_equal(bench.positions(3.0), frozen)
+    assert bench.status(3.0)["latch"] == "ESTOP" and bench.status(3.0)["estops"] == "1"

@@ -112,7 +112,7 @@ def test_two_moves_in_a_row_succeed(served):
     assert sim.true_d()[edge] - sim.firmware.hidden.d_offset[edge] == pytest.approx(0.24, abs=1e-4)
 
 
-@pytest.mark.parametrize("verb", ["PING", "ESTOP", "BYE"])
+@pytest.mark.parametrize("verb", ["PING", "BYE"])  # ESTOP with extra words stops: below
 def test_ping_estop_and_bye_take_no_arguments(verb):
     with raw(sim_url()) as port:
         reply = exchange(port, 1, verb, "now")
@@ -191,3 +191,17 @@ def test_a_restarted_sim_serve_keeps_counting_boots(tmp_path):
 def test_sim_serve_refuses_bad_values_in_one_line(args, named):
     result = CliRunner().invoke(main, ["sim", "serve", "--robot", "six-rod", *args])
     assert result.exit_code == 1 and len(result.output.strip().splitlines()) == 1 and named in result.output
+
+
+def test_a_person_typing_estop_with_extra_words_stops_the_robot(served):
+    """`$5 ESTOP now` typed without checksum on a second connection: stopped, latched."""
+    sim, server = served
+    with Link.open(server.url, heartbeat=False) as owner:
+        owner.request("CLEAR")
+        with raw(server.url) as person:
+            person.write(b"$5 ESTOP now\r")
+            assert person.read_until(b"\n") == encode(5, "OK", "ignored=1")
+        assert "ESTOP" in sim.firmware.latches
+        with pytest.raises(FirmwareError, match="ESTOP"):
+            owner.request("SET", 0, 250000)
+    assert sim.firmware.stats.motion_commands == 0

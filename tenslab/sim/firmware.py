@@ -353,11 +353,12 @@ class Firmware:
         return []
 
     def _estop(self, args, t):
-        _count(args, 0)
+        """Stop and latch ESTOP. Extra words (a person typing `$1 ESTOP now`) still stop the
+        robot: a stop is never refused for its syntax; the reply says how many were ignored."""
         self.latches.add("ESTOP")
         self.motion.hold(t)
         self.stats.estops += 1
-        return []
+        return [f"ignored={len(args)}"] if args else []
 
     def _bye(self, args, t):
         """A host ends its session cleanly: the watchdog disarms until the next valid frame, so
