@@ -14,6 +14,7 @@ from runner_helpers import experiment_text, write_experiment
 from tenslab.cli import main
 from tenslab.experiments.loader import load_experiment
 from tenslab.runner import session
+from tenslab.sim import SimConfig
 
 SEED = 5
 
@@ -61,8 +62,13 @@ def test_a_calibrated_run_predicts_what_the_robot_measures(tmp_path):
                                       "1-5=25", "--json"])
     assert moved.exit_code == 0, moved.output
     edge = json.loads(moved.output)["edges"]["1-5"]
-    assert abs(edge["d_m"] - 0.25) < 2e-5  # read back through the same conversion
+    # read back through the same conversion: one reading of a position sensor with noise sigma
+    # SimConfig.position_noise (2e-5 m), so 5 sigma (a false alarm once in ~2 million) is the
+    # tolerance; a move that ignored the calibration would be off by the offset checked below
+    tolerance = 5 * SimConfig().position_noise
+    assert abs(edge["d_m"] - 0.25) < tolerance
     from tenslab.calibration.files import driver_calibrations, load_calibration
     from tenslab.robots import load_robot
-    conversion = driver_calibrations(load_calibration(cal), load_robot("six-rod"))[0]
-    assert conversion.offset_m != 0.0  # so the firmware was sent other units than 25 cm nominal
+    robot = load_robot("six-rod")
+    conversion = driver_calibrations(load_calibration(cal), robot)[robot.parse_edge("1-5")]
+    assert abs(conversion.offset_m) > 5 * tolerance  # so the firmware was sent other units than 25 cm nominal
