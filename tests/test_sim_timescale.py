@@ -75,3 +75,13 @@ def test_bad_time_scales_and_non_finite_options_are_refused_naming_the_option(op
     key = option.split("=")[0]
     with pytest.raises(TenslabError, match=f"sim option {key}="):
         tenslab.sim.attach(f"sim://six-rod?{option}")
+
+
+def test_without_watchdog_option_the_watchdog_is_a_second_of_wall_clock():
+    """A loaded machine pauses a host for tens of ms: a time-scaled robot keeps the real one's 1 s."""
+    from tenslab.sim import SimConfig
+    assert SimConfig().watchdog == 1.0
+    assert SimConfig(timescale=20).watchdog == 20.0
+    assert SimConfig(timescale=20, watchdog=1.0).watchdog == 1.0
+    with Link.open(sim_url(timescale=20), heartbeat=False) as link:
+        assert link.hello["wd"] == "20000"  # firmware ms: 1 s of wall clock at 20x

@@ -20,7 +20,10 @@ from ..errors import TenslabError
 class SimConfig:
     seed: int = 0  # hidden parameters, noise and faults
     speed: float = 0.02  # m/s: how fast actuators / spools move
-    watchdog: float = 1.0  # s of host silence before the watchdog trips
+    # s (firmware clock) of host silence before the watchdog trips; unset: 1 s of wall clock,
+    # i.e. `timescale` s of the firmware's (a real robot's 1 s: a loaded machine's host pauses
+    # of tens of ms would trip a 50 ms watchdog at timescale=20; give watchdog= to test it fast)
+    watchdog: float | None = None
     watchdog_action: str = "hold"  # what a tripped watchdog does: hold | release
     stall_time: float = 0.2  # s a driven channel may make no progress before it is a FAULT
     noise: float = 1e-3  # m: standard deviation of the edge-length sensors
@@ -37,6 +40,9 @@ class SimConfig:
     physics: str = "relax"  # the twin: relax (tenslab's solver) | mujoco (the MuJoCo plant, standing on the floor)
 
     def __post_init__(self):
+        if self.watchdog is None:
+            valid = math.isfinite(self.timescale) and self.timescale > 0  # else refused below, by its name
+            object.__setattr__(self, "watchdog", float(self.timescale) if valid else 1.0)
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
             if isinstance(value, float) and not math.isfinite(value):
@@ -65,7 +71,7 @@ class SimConfig:
         for key, text in options.items():
             if key not in fields:
                 raise TenslabError(f"unknown sim option {key!r} (known: {', '.join(fields)})")
-            kind = type(fields[key].default)
+            kind = float if fields[key].default is None else type(fields[key].default)
             try:
                 if kind is bool:
                     values[key] = str(text).lower() in ("1", "true", "yes", "on")
