@@ -85,3 +85,15 @@ def test_without_watchdog_option_the_watchdog_is_a_second_of_wall_clock():
     assert SimConfig(timescale=20, watchdog=1.0).watchdog == 1.0
     with Link.open(sim_url(timescale=20), heartbeat=False) as link:
         assert link.hello["wd"] == "20000"  # firmware ms: 1 s of wall clock at 20x
+
+
+def test_the_calibration_settle_wait_is_robot_time():
+    """`tenslab calibrate --settle 1` on a robot at timescale=20 waits 1 s of the robot's clock."""
+    from tenslab.calibration.record import DriverMeasurer
+    waits = []
+    for timescale in (1, 20):
+        with connect(sim_url(timescale=timescale)) as driver:
+            measurer = DriverMeasurer(driver, ramp_speed=0.02, settle_s=1.0, sleep=waits.append)
+            readings = measurer.measure(driver.present_actuation(), repeats=2)
+        assert readings.lengths.shape == (1, 2, driver.robot.n_edges)
+    assert waits == [1.0, 0.05]

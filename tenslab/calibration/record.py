@@ -54,12 +54,17 @@ class DriverMeasurer:
         lengths, tensions = [], []
         for row in d:
             self.driver.command(row, ramp_speed=self.ramp_speed)
-            self.sleep(self.settle_s)  # let the structure stop swinging before reading
+            self.sleep(self.settle_s / self._timescale())  # let the structure stop swinging before reading
             reads = [self.driver.measure() for _ in range(repeats)]
             lengths.append([_field(r, "edge_lengths", "lengths") for r in reads])
             tensions.append([self._tensions(r, len(row)) for r in reads])
         tensions = np.array(tensions, float)
         return Readings(np.array(lengths, float), None if np.isnan(tensions).all() else tensions)
+
+    def _timescale(self) -> float:
+        """How much faster than the wall clock the robot's clock runs (a simulated robot's
+        ``timescale=``; 1 for a real one): settle_s is the robot's time, like its ramps."""
+        return float(getattr(getattr(self.driver, "link", None), "timescale", 1.0))
 
     def _tensions(self, reading, n_edge):
         currents = _field(reading, "currents_mA")
