@@ -20,11 +20,17 @@ pytestmark = pytest.mark.usefixtures("fresh_sims")
 FAULTS = {"corrupt": 0.01, "drop": 0.01}
 
 
+# A lost frame costs one per-attempt timeout (0.25 s by default) before the retry; the sim
+# answers within milliseconds, so 0.1 s still leaves a loaded machine 100x that and makes
+# each of the 100 connections quicker (a late reply is a stale id the link already drops)
+ATTEMPT_TIMEOUT_S = 0.1
+
+
 def _soak(url, tries):
     ok, failures, started = 0, [], time.monotonic()
     for _ in range(tries):
         try:
-            with connect(url) as driver:  # HELLO, 24 CHAN, STAT, CLEAR of the boot: the CLI's connect
+            with connect(url, timeout=ATTEMPT_TIMEOUT_S) as driver:  # HELLO, 24 CHAN, STAT, CLEAR: the CLI's connect
                 ok += driver.handshake.n_channels == 24
         except DriverError as exc:
             failures.append(str(exc))
