@@ -12,7 +12,11 @@ _names = itertools.count(1)
 
 
 def sim_url(speed=0.2, **options) -> str:
-    """A fresh simulated six-rod (its own name: no state shared with other tests)."""
+    """A fresh simulated six-rod (its own name: no state shared with other tests).
+
+    Its watchdog is 10 s unless given: a loaded 2-core machine has stalled the host past the
+    real robot's 1 s (a runner test that means to trip it says watchdog= itself)."""
+    options.setdefault("watchdog", 10)
     extra = "".join(f"&{k}={v}" for k, v in options.items())
     return f"sim://six-rod?seed=1&speed={speed}{extra}&name=runner-test-{next(_names)}"
 

@@ -163,7 +163,7 @@ def _serve(speed=0.2):
     from tenslab.robots import load_robot
     from tenslab.sim import SimConfig, SimRobot
     from tenslab.sim.server import SimServer
-    sim = SimRobot(load_robot("six-rod"), SimConfig(seed=3, speed=speed))
+    sim = SimRobot(load_robot("six-rod"), SimConfig(seed=3, speed=speed, watchdog=10))  # no trip under load
     return sim, SimServer(sim).start()
 
 
@@ -224,7 +224,10 @@ def test_ctrl_c_puts_the_robot_in_its_safe_state_and_the_run_resumes(tmp_path):
     sim, server = _serve()
     try:
         runs = tmp_path / "runs"
-        child = _child(write_experiment(tmp_path, experiment_text(server.url)), runs)
+        # three units: after the 10th sample the child has more left than a loaded machine's
+        # scheduling lag (with one unit it sometimes finished before the signal reached it)
+        text = experiment_text(server.url, 'policy = "table2-mgmc-co"\nrepeat = 3')
+        child = _child(write_experiment(tmp_path, text), runs)
         _until(child, 10)
         child.send_signal(signal.SIGINT)
         child.stderr.read()
