@@ -102,13 +102,14 @@ def _session(folder, robot, schedule, settings, gains, options, resumed, driver=
     from ..calibration.record import DriverMeasurer
     from ..runner import calibration as session
     from ..runner.executor import Terminated
-    from ..runner.session import _on_sigterm
+    from ..runner.records import Kind
+    from ..runner.session import on_sigterm
 
     port, total = settings["port"], len(schedule)
     done = len(session.poses_done(folder))
     status, reason = session.FAILED, "the session did not start"
     moved = False  # a robot this attempt never moved (refused: another robot, a latch) is left as it is
-    restore = _on_sigterm()
+    restore = on_sigterm()
     try:
         folder.open_journal()
         folder.start_attempt(port=port, resumed=resumed, done=done)
@@ -118,7 +119,7 @@ def _session(folder, robot, schedule, settings, gains, options, resumed, driver=
             if driver is None:
                 driver, hand = _open_driver(port, robot)
                 session.check_robot(folder, robot, hand)
-            folder.append("session_start", port=port, resumed=resumed, done=done, firmware=driver.handshake.as_dict())
+            folder.append(Kind.SESSION_START, port=port, resumed=resumed, done=done, firmware=driver.handshake.as_dict())
             if resumed:
                 session.prepare(folder, driver, port)
             measurer = DriverMeasurer(driver, ramp_speed=settings["ramp_speed_m_per_s"], settle_s=settings["settle_s"])
@@ -142,10 +143,10 @@ def _session(folder, robot, schedule, settings, gains, options, resumed, driver=
         status, reason = session.FAILED, f"the port {port} failed: {exc}"
     finally:
         stopped = _stop(driver) if status != session.COMPLETED and driver is not None and moved else None
-        if status != session.COMPLETED and folder._journal is not None:
-            folder.append("stopped", reason=reason, safe_state=stopped or "no robot connected")
-        if folder._journal is not None:
-            folder.append("session_end", status=status, reason=reason)
+        if status != session.COMPLETED and folder.journal_open:
+            folder.append(Kind.STOPPED, reason=reason, safe_state=stopped or "no robot connected")
+        if folder.journal_open:
+            folder.append(Kind.SESSION_END, status=status, reason=reason)
         folder.finish(status, reason, poses_done=_n_done(folder))
         folder.release()
         restore()
@@ -196,8 +197,9 @@ def _check_conversions(folder, conversions):
 
 def _fit_session(folder, robot, schedule, settings, gains, options):
     """The journal's readings -> recording.csv in the folder and OUT.data.csv beside OUT, then the fit."""
-    from ..runner import calibration as session
     from ..fileio import write_atomic
+    from ..runner import calibration as session
+    from ..runner.records import Kind
     rec = session.recording(folder, robot, schedule, session.handshake_meta(folder))
     out = Path(settings["out"])
     data_path = out.with_suffix(".data.csv")
@@ -205,7 +207,7 @@ def _fit_session(folder, robot, schedule, settings, gains, options):
     write_atomic(folder.path / session.RECORDING, rec.to_csv_text())
     _fit_and_write(rec, _prior(robot, settings.get("bench")), out, data_path, as_json=False, gains=gains,
                    options=options)
-    folder.append("fit", out=str(out), data_file=str(data_path), data_sha256=rec.sha256)
+    folder.append(Kind.FIT, out=str(out), data_file=str(data_path), data_sha256=rec.sha256)
     folder.write_manifest(out=str(out.resolve()))  # where a later --resume or a person finds it
 
 

@@ -87,7 +87,7 @@ def solver_json(result, seconds=None) -> dict:
             "residual_N": float(result.residual), "rod_error_m": float(result.rod_error),
             "dt_s": float(result.dt), "dt_bound_s": float(result.dt_bound),
             "slack_springs": result.n_slack, "unique": result.unique,
-            "seconds": float(result._batch.seconds if seconds is None else seconds)}
+            "seconds": float(result.seconds if seconds is None else seconds)}
 
 
 def edges_json(robot, result, numbering=None) -> dict:

@@ -204,7 +204,7 @@ class RobotDriver:
         while True:
             status = self.status()
             if status.faults.any() or status.latches:
-                raise GuardTripped(self._latch_message(status))
+                raise GuardTripped(self.latch_message(status))
             self._guard()
             if not status.moving.any():
                 return status
@@ -214,7 +214,7 @@ class RobotDriver:
                 raise GuardTripped(f"edges {', '.join(moving)} still moving after {timeout:.3g} s: told to hold")
             time.sleep(poll)
 
-    def _latch_message(self, status: Status) -> str:
+    def latch_message(self, status: Status) -> str:
         stalled = [self.edges[i].name for i in np.flatnonzero(status.faults)]
         text = f"firmware {status.state}: latched {', '.join(status.latches) or '-'}"
         return text + (f"; stalled: {', '.join(stalled)}" if stalled else "") + " (clear() to go on)"

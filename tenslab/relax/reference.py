@@ -30,7 +30,7 @@ class ReferenceResult:
     message: str
 
 
-class _Energy:
+class Energy:
     def __init__(self, robot, d, k_eff=None, l0_sum=None, rod_length=None):
         self.robot = robot
         k = robot.k_eff if k_eff is None else np.broadcast_to(np.asarray(k_eff, float), (robot.n_edges,))
@@ -89,7 +89,7 @@ def relax_reference(robot, d, x0=None, *, k_eff=None, l0_sum=None, rod_length=No
     With a scene that has gravity and ground (tenslab.relax.scene), the weight's potential
     energy is added and z >= 0 at every node is an inequality constraint (SLSQP).
     """
-    fun = _Energy(robot, d, k_eff, l0_sum, rod_length)
+    fun = Energy(robot, d, k_eff, l0_sum, rod_length)
     q = _rod_coordinates(robot, robot.initial_positions if x0 is None else np.asarray(x0, float))
     if scene is not None and (scene.gravity or scene.ground):
         return _with_ground(robot, fun, q, scene)

@@ -179,6 +179,11 @@ class RelaxResult:
         self.n_slack = int(self.slack.sum())
 
     @property
+    def seconds(self) -> float:
+        """Wall time of the whole batch this sample was solved in, s."""
+        return self._batch.seconds
+
+    @property
     def unique(self) -> bool:
         """Is the equilibrium unique up to rigid motion? (tangent stiffness, see stability.py)"""
         from .stability import is_unique

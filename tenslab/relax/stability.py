@@ -11,14 +11,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from .reference import _Energy, _rod_coordinates, hessian
+from .reference import Energy, _rod_coordinates, hessian
 
 RELATIVE_ZERO = 1e-7  # eigenvalues below this fraction of the largest count as zero
 
 
 def mechanism_count(robot, positions, d, k_eff=None, l0_sum=None, rod_length=None) -> int:
     """Zero-stiffness modes beyond rigid motions at `positions` for actuation `d`."""
-    fun = _Energy(robot, d, k_eff, l0_sum, rod_length)
+    fun = Energy(robot, d, k_eff, l0_sum, rod_length)
     eig = np.linalg.eigvalsh(hessian(fun, _rod_coordinates(robot, positions)))
     scale = np.max(np.abs(eig))
     if scale == 0.0:

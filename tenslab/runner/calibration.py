@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import TenslabError
+from .records import Kind
 from .store import COMPLETED, FAILED, INTERRUPTED, MANIFEST, RUNNING, RunFolder, RunFolderError, per_edge
 
 FORMAT = "tenslab-calibration-session"
@@ -71,7 +72,7 @@ def poses_done(folder: CalibrationFolder) -> dict[int, dict]:
     """pose index -> its journal record (the first, should a pose ever be read twice)."""
     done = {}
     for r in folder.records():
-        if r["kind"] == "pose":
+        if r["kind"] == Kind.POSE:
             done.setdefault(r["pose"], r)
     return done
 
@@ -94,12 +95,12 @@ def prepare(folder: CalibrationFolder, driver, port: str) -> None:
         return
     others = [latch for latch in latches if latch not in CLEARABLE]
     if others:
-        folder.append("latch", latches=list(latches), action="refused: left for a person to clear")
+        folder.append(Kind.LATCH, latches=list(latches), action="refused: left for a person to clear")
         raise TenslabError(f"the robot on {port} has {', '.join(others)} latched (an emergency stop or a fault "
                            f"someone or something set); nothing was moved. Clear it on purpose, e.g. "
                            f"`tenslab estop --port {port} --clear`, then resume")
     driver.clear()
-    folder.append("latch", latches=list(latches), action="cleared",
+    folder.append(Kind.LATCH, latches=list(latches), action="cleared",
                   text="the firmware's watchdog tripped when the previous attempt's host went silent")
 
 
@@ -111,7 +112,7 @@ def record_poses(folder: CalibrationFolder, schedule, measurer, repeats: int, on
         started = time.monotonic()
         readings = measurer.measure(schedule.d[b][None], repeats)
         tensions = None if readings.tensions is None else readings.tensions[0]
-        folder.append("pose", pose=b, set=schedule.sets[b], label=schedule.labels[b], d_m=schedule.d[b],
+        folder.append(Kind.POSE, pose=b, set=schedule.sets[b], label=schedule.labels[b], d_m=schedule.d[b],
                       lengths_m=readings.lengths[0], tensions_N=tensions, seconds=time.monotonic() - started)
         folder.write_manifest(poses_done=len(done) + n + 1)
         if on_pose is not None:

@@ -31,6 +31,7 @@ import numpy as np
 
 from ..experiments.schema import GROUND_SCENES
 from ..relax.scene import ground_frame
+from .records import Kind
 from .shape import align, fit_to_lengths
 from .store import per_edge
 
@@ -160,19 +161,20 @@ class Dashboard:
         elif r.get("time"):
             self.rec.set_time(TIMELINE_TIME, timestamp=datetime.datetime.fromisoformat(r["time"]))
         kind = r["kind"]
-        if kind == "prediction":
+        if kind == Kind.PREDICTION:
             self._prediction(r)
-        elif kind == "sample":
+        elif kind == Kind.SAMPLE:
             self._sample(r)
-        elif kind in ("stage", "settled", "fault", "link", "event", "stopped", "unit_start", "run_end", "comparison"):
+        elif kind in (Kind.STAGE, Kind.SETTLED, Kind.FAULT, Kind.LINK, Kind.EVENT, Kind.STOPPED, Kind.UNIT_START, Kind.RUN_END,
+                      Kind.COMPARISON):
             self._event(r)
-        if kind == "unit_start":
+        if kind == Kind.UNIT_START:
             self.unit = r
-        elif kind == "stage":
+        elif kind == Kind.STAGE:
             self.settled = None
-        elif kind == "settled":
+        elif kind == Kind.SETTLED:
             self.settled = r
-        elif kind == "comparison":
+        elif kind == Kind.COMPARISON:
             self._table3(r)
 
     def _prediction(self, r: dict) -> None:
@@ -255,13 +257,13 @@ class Dashboard:
     def _table3(self, c: dict) -> None:
         """The stage's Table 3 (report.md's table: predicted, measured, error % per edge) and its
         errors as bars, logged at the comparison: scrubbing the time line shows every stage's."""
-        from .report import _deformation
+        from .report import deformation_table
         p = self.prediction
         if p is None or (p.get("unit"), p.get("stage"), p.get("part")) != (c.get("unit"), c.get("stage"), c.get("part")):
             return
         errors = per_edge(c["error_percent"], len(self.edges))
         head = f"## Step {c.get('unit')}, {c.get('stage')}" + (f" ({c['policy']})" if c.get("policy") else "")
-        table = _deformation({"prediction": p, "comparison": c, "settled": self.settled}, c.get("part"), self.edges,
+        table = deformation_table({"prediction": p, "comparison": c, "settled": self.settled}, c.get("part"), self.edges,
                              self.unit or {"parts": [c.get("policy")]})
         self.rec.log("table3/table", self.rr.TextDocument("\n".join([head, ""] + table), media_type="text/markdown"))
         self.rec.log("table3/error_percent", self.rr.BarChart(np.nan_to_num(errors), color=(214, 39, 40),
@@ -336,26 +338,26 @@ def tension_colours(tensions, fallback) -> np.ndarray:
 def event_text(r: dict) -> tuple[str, str]:
     kind = r["kind"]
     where = f"step {r.get('unit')}" + (f" {r['stage']}" if r.get("stage") else "")
-    if kind == "fault":
+    if kind == Kind.FAULT:
         return f"{where}: FAULT in {r['action']}: {r['error']}: {r['message']} -> {r['outcome']}", "ERROR"
-    if kind == "link":
+    if kind == Kind.LINK:
         return f"{where}: link trouble during {r['action']} (recovered by the link): {r['text']}", "WARN"
-    if kind == "stopped":
+    if kind == Kind.STOPPED:
         return f"stopped: {r['reason']}; robot: {r['safe_state']}", "WARN"
-    if kind == "settled":
+    if kind == Kind.SETTLED:
         if r["settled"]:
             return f"{where}: settled in {r['seconds']:.2f} s", "INFO"
         return f"{where}: {r.get('text', 'not settled')}", "WARN"
-    if kind == "comparison":
+    if kind == Kind.COMPARISON:
         if r["max_percent"] is None:
             return f"{where}: nothing measured", "INFO"
         return (f"{where}: error max {r['max_percent']:.2f} %, mean {r['mean_percent']:.2f} %, "
                 f"rms {r['rms_percent']:.2f} % over {r['n_edges']} edges"), "INFO"
-    if kind == "unit_start":
+    if kind == Kind.UNIT_START:
         return f"step {r['unit']}: {r['name']} ({', '.join(r['parts'])})", "INFO"
-    if kind == "run_end":
+    if kind == Kind.RUN_END:
         return f"run {r['status']}" + (f": {r['reason']}" if r.get("reason") else ""), "INFO"
-    if kind == "event":
+    if kind == Kind.EVENT:
         return f"{where}: {r['text']}", "INFO"
     return f"{where} ({r.get('policy', '')})", "DEBUG"
 

@@ -21,8 +21,9 @@ import numpy as np
 
 from ..errors import TenslabError
 from .compare import error_percent, summary
-from .plan import Msg
+from .plan import Msg, MsgKind
 from .predict import Predictor
+from .records import Kind, check_fields, new_record
 from .robot import Reading
 from .store import RunWriteError
 
@@ -50,8 +51,8 @@ class MemoryJournal:
     def __init__(self):
         self._records: list[dict] = []
 
-    def append(self, kind: str, **fields) -> dict:
-        record = {"seq": len(self._records) + 1, "kind": kind, **fields}
+    def append(self, kind: Kind, **fields) -> dict:
+        record = new_record(len(self._records) + 1, kind, fields)
         self._records.append(record)
         return record
 
@@ -87,9 +88,9 @@ class Executor:
     # -- the loop ------------------------------------------------------------------------
     def run(self, plan) -> None:
         """Run every message of `plan`; RunStopped or KeyboardInterrupt propagate after the safe stop."""
-        handlers = {"begin": self._begin, "predict": self._predict, "command": self._command,
-                    "settle": self._settle, "measure": self._measure, "compare": self._compare,
-                    "event": self._event, "end": self._end}
+        handlers = {MsgKind.BEGIN: self._begin, MsgKind.PREDICT: self._predict, MsgKind.COMMAND: self._command,
+                    MsgKind.SETTLE: self._settle, MsgKind.MEASURE: self._measure, MsgKind.COMPARE: self._compare,
+                    MsgKind.EVENT: self._event, MsgKind.END: self._end}
         reply = None
         try:
             while True:
@@ -112,15 +113,16 @@ class Executor:
             self.safe_stop(f"internal error during {self._where()}: {type(exc).__name__}: {exc}")
             raise
 
-    def record(self, kind: str, **fields) -> dict:
+    def record(self, kind: Kind, **fields) -> dict:
         fields.setdefault("t", time.time())  # wall clock: one time line over every attempt of a run
+        check_fields(kind, fields)
         rec = self.journal.append(kind, **fields)
         for sink in list(self.sinks):
             try:
                 sink.handle(rec)
             except Exception as exc:  # noqa: BLE001 (a display is never worth a run: the journal has it all)
                 self.sinks.remove(sink)
-                self.record("sink_failed", sink=type(sink).__name__, error=f"{type(exc).__name__}: {exc}",
+                self.record(Kind.SINK_FAILED, sink=type(sink).__name__, error=f"{type(exc).__name__}: {exc}",
                             text="dropped; `tenslab report RUN --recording` rebuilds the recording from the journal")
         return rec
 
@@ -130,7 +132,7 @@ class Executor:
         if self.robot is not None:
             done = self._stop_robot()
         try:
-            self.record("stopped", reason=reason, safe_state=done, **self.position)
+            self.record(Kind.STOPPED, reason=reason, safe_state=done, **self.position)
         except RunWriteError:
             pass  # the robot is stopped; a full disk cannot take the record of it (the reason says so)
 
@@ -150,17 +152,17 @@ class Executor:
     def _begin(self, msg: Msg):
         u = msg.unit
         self.position = {"unit": u.key, "index": u.index, "name": u.name, "stage": None, "part": 0}
-        self.record("unit_start", unit=u.key, index=u.index, step=u.step, repeat=u.repeat, sub=u.sub,
+        self.record(Kind.UNIT_START, unit=u.key, index=u.index, step=u.step, repeat=u.repeat, sub=u.sub,
                     name=u.name, parts=[p.name for p in u.parts], recover=u.recover)
         self.journal.write_manifest(position=self.position)
 
     def _predict(self, msg: Msg):
         self.position.update(stage=msg.stage, part=msg.part)
         self.journal.write_manifest(position=self.position)
-        self.record("stage", unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name)
+        self.record(Kind.STAGE, unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name)
         self.prediction = self.predictor.predict(msg.stage, msg.policy, msg.d)
         self.measured, self.settled = None, None
-        self.record("prediction", unit=msg.unit.key, part=msg.part, policy=msg.policy.name,
+        self.record(Kind.PREDICTION, unit=msg.unit.key, part=msg.part, policy=msg.policy.name,
                     **self.prediction.record())
         return self.prediction
 
@@ -174,7 +176,7 @@ class Executor:
         self._ramp_s = 0.0 if self.commanded is None else float(np.max(np.abs(d - self.commanded))) / msg.ramp_speed
         self._attempt(msg, "command", lambda: self.robot.command(d, msg.ramp_speed))
         self.commanded = d
-        self.record("command", unit=msg.unit.key, stage=msg.stage, part=msg.part, d_m=d,
+        self.record(Kind.COMMAND, unit=msg.unit.key, stage=msg.stage, part=msg.part, d_m=d,
                     ramp_speed_m_per_s=msg.ramp_speed, seconds=self.clock() - self._commanded_at)
 
     def _settle(self, msg: Msg):
@@ -194,13 +196,13 @@ class Executor:
                 spread = float(np.nanmax(block.max(axis=0) - block.min(axis=0)))
                 held = now - window[0][0] >= s.hold_s and now - start >= self._ramp_s
                 if held and spread <= s.tolerance_m and reading.moving is not True:
-                    self.record("settled", unit=msg.unit.key, stage=msg.stage, part=msg.part, settled=True,
+                    self.record(Kind.SETTLED, unit=msg.unit.key, stage=msg.stage, part=msg.part, settled=True,
                                 seconds=now - start, spread_m=spread)
                     self.settled = True
                     return
             if now - start > s.timeout_s:
                 self.settled = False
-                self.record("settled", unit=msg.unit.key, stage=msg.stage, part=msg.part, settled=False,
+                self.record(Kind.SETTLED, unit=msg.unit.key, stage=msg.stage, part=msg.part, settled=False,
                             seconds=now - start, spread_m=spread if window else None,
                             text=f"not settled within {s.timeout_s:g} s")
                 if s.on_timeout == "abort":
@@ -227,17 +229,17 @@ class Executor:
             return
         lengths, source = self.measured
         errors = error_percent(lengths, self.prediction.lengths)
-        self.record("comparison", unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name,
+        self.record(Kind.COMPARISON, unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name,
                     source=source, predicted_m=self.prediction.lengths, measured_m=lengths,
                     error_percent=errors, settled=self.settled,
                     **summary(errors))
 
     def _event(self, msg: Msg):
-        self.record("event", unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name,
+        self.record(Kind.EVENT, unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name,
                     text=msg.text, data=msg.data)
 
     def _end(self, msg: Msg):
-        self.record("unit_done", unit=msg.unit.key, index=msg.unit.index)
+        self.record(Kind.UNIT_DONE, unit=msg.unit.key, index=msg.unit.index)
         self.journal.write_manifest(units_done=self.position.get("index"))
 
     # -- the robot, with faults logged ---------------------------------------------------
@@ -263,7 +265,7 @@ class Executor:
                 self.failures += 1
                 fatal = isinstance(exc, FirmwareError) or not isinstance(exc, LinkError)
                 give_up = fatal or self.failures > self.exp.fault_retries
-                self.record("fault", unit=msg.unit.key, stage=msg.stage, part=msg.part, poll=poll, action=what,
+                self.record(Kind.FAULT, unit=msg.unit.key, stage=msg.stage, part=msg.part, poll=poll, action=what,
                             error=type(exc).__name__, message=str(exc), in_a_row=self.failures,
                             outcome="stop" if give_up else "retry")
                 if give_up:
@@ -280,7 +282,7 @@ class Executor:
         changed = {k: stats[k] - self._link.get(k, 0) for k in LINK_TROUBLE if stats.get(k, 0) != self._link.get(k, 0)}
         self._link = stats
         if changed:
-            self.record("link", unit=msg.unit.key, stage=msg.stage, part=msg.part, poll=poll, action=what,
+            self.record(Kind.LINK, unit=msg.unit.key, stage=msg.stage, part=msg.part, poll=poll, action=what,
                         changes=changed, text=", ".join(f"{k} +{v}" for k, v in changed.items()))
 
     def _sample(self, msg: Msg, phase: str, reading: Reading, source: str, poll: int, positions=None):
@@ -291,7 +293,7 @@ class Executor:
             raise TenslabError(f"the robot reported {lengths.size} edge lengths, the model has {n} edges")
         if phase == "measure":
             self.measured = (lengths, source)
-        self.record("sample", attempt=self.attempt, elapsed_s=self.clock() - self.t0,
+        self.record(Kind.SAMPLE, attempt=self.attempt, elapsed_s=self.clock() - self.t0,
                     unit=msg.unit.key, step=msg.unit.step, repeat=msg.unit.repeat, sub=msg.unit.sub,
                     part=msg.part, stage=msg.stage, phase=phase, poll=poll, policy=msg.policy.name, source=source,
                     settled=self.settled if phase == "measure" else None,

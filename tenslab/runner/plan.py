@@ -15,20 +15,38 @@ deforms once per policy, each into the next, then recovers once.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Iterator
+import enum
+from typing import TYPE_CHECKING, Iterator
 
 from ..experiments.loader import Experiment, Unit
 from ..experiments.schema import GROUND_SCENES
 
+if TYPE_CHECKING:
+    import numpy as np
+
+    from ..policies.files import Policy
+
+
+class MsgKind(enum.StrEnum):
+    """What a message asks the executor to do (each has one handler in runner/executor.py)."""
+    BEGIN = "begin"
+    PREDICT = "predict"
+    COMMAND = "command"
+    SETTLE = "settle"
+    MEASURE = "measure"
+    COMPARE = "compare"
+    EVENT = "event"
+    END = "end"
+
 
 @dataclasses.dataclass(frozen=True)
 class Msg:
-    kind: str  # begin, predict, command, settle, measure, compare, event, end
+    kind: MsgKind
     unit: Unit
     stage: str | None = None
     part: int = 0  # 1-based policy of the unit's chain; 0: not a part (rest, recovery)
-    policy: Any = None  # the Policy the stage's actuation comes from
-    d: Any = None  # actuation [E], m (predict, command)
+    policy: Policy | None = None  # the policy the stage's actuation comes from
+    d: np.ndarray | None = None  # actuation [E], m (predict, command)
     ramp_speed: float | None = None
     text: str = ""  # event: what happened
     data: dict = dataclasses.field(default_factory=dict)
@@ -41,7 +59,7 @@ def plan(experiment: Experiment, done: frozenset[str] = frozenset()) -> Iterator
         if unit.key in done:
             at_rest = None  # whatever state a finished step left, the next one starts from scratch
             continue
-        yield Msg("begin", unit)
+        yield Msg(MsgKind.BEGIN, unit)
         first = unit.parts[0]
         if at_rest is not False:  # false only straight after a step that did not recover
             yield from _hold(unit, "rest", first, first.neutral_d)
@@ -53,16 +71,16 @@ def plan(experiment: Experiment, done: frozenset[str] = frozenset()) -> Iterator
             last = unit.parts[-1]
             yield from _hold(unit, "recovery", last, last.neutral_d)
         at_rest = unit.recover
-        yield Msg("end", unit)
+        yield Msg(MsgKind.END, unit)
 
 
 def _hold(unit, stage, policy, d, part=0):
     """Predict, command, settle, measure and compare one actuation; returns the prediction."""
-    prediction = yield Msg("predict", unit, stage, part, policy, d)
-    yield Msg("command", unit, stage, part, policy, d, ramp_speed=unit.ramp_speed)
-    yield Msg("settle", unit, stage, part, policy, d)
-    yield Msg("measure", unit, stage, part, policy, d)
-    yield Msg("compare", unit, stage, part, policy, d)
+    prediction = yield Msg(MsgKind.PREDICT, unit, stage, part, policy, d)
+    yield Msg(MsgKind.COMMAND, unit, stage, part, policy, d, ramp_speed=unit.ramp_speed)
+    yield Msg(MsgKind.SETTLE, unit, stage, part, policy, d)
+    yield Msg(MsgKind.MEASURE, unit, stage, part, policy, d)
+    yield Msg(MsgKind.COMPARE, unit, stage, part, policy, d)
     return prediction
 
 
@@ -72,12 +90,12 @@ def _tipping(unit, part, policy, prediction):
         return
     landing = prediction.landing
     for n, axis in enumerate(landing["axes"]):
-        yield Msg("event", unit, "rotation", part, policy,
+        yield Msg(MsgKind.EVENT, unit, "rotation", part, policy,
                   text=f"rotates about edge {axis} (GCoM {landing['margins'][n] * 100:+.2f} cm from it)",
                   data={"axis": axis, "margin_m": landing["margins"][n]})
-        yield Msg("event", unit, "strike", part, policy,
+        yield Msg(MsgKind.EVENT, unit, "strike", part, policy,
                   text=f"lands on the {landing['kinds'][n + 1]} {landing['polygons'][n + 1]}",
                   data={"polygon": landing["polygons"][n + 1], "kind": landing["kinds"][n + 1]})
     if not landing["axes"]:
-        yield Msg("event", unit, "rotation", part, policy, text="does not tip: the GCoM stays inside the base",
+        yield Msg(MsgKind.EVENT, unit, "rotation", part, policy, text="does not tip: the GCoM stays inside the base",
                   data={"margin_m": landing["margins"][0]})

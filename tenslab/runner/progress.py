@@ -10,6 +10,7 @@ import sys
 import time
 
 from .dashboard import event_text
+from .records import Kind
 
 
 class Progress:
@@ -36,16 +37,16 @@ class Progress:
 
     def handle(self, r: dict) -> None:
         kind = r["kind"]
-        if kind == "unit_start":
+        if kind == Kind.UNIT_START:
             self._write(f"step {r['index']}/{self.n_units} [{r['unit']}] {r['name']}: {', '.join(r['parts'])}")
-        elif kind == "stage":
+        elif kind == Kind.STAGE:
             self._settle_start = time.monotonic()
             self._write(f"  {r['stage']}" + (f" ({r['policy']})" if r.get("part") else ""))
-        elif kind == "sample" and r["phase"] == "settle":
+        elif kind == Kind.SAMPLE and r["phase"] == "settle":
             waited = time.monotonic() - (self._settle_start or self.t0)
             self._status(f"settling: {waited:4.1f} s, poll {r['poll']}")
-        elif kind in ("settled", "fault", "link", "comparison", "event", "stopped"):
+        elif kind in (Kind.SETTLED, Kind.FAULT, Kind.LINK, Kind.COMPARISON, Kind.EVENT, Kind.STOPPED):
             text, _level = event_text(r)
-            self._write("    " + text.split(": ", 1)[-1] if kind != "stopped" else text)
-        elif kind == "run_end":
+            self._write("    " + text.split(": ", 1)[-1] if kind != Kind.STOPPED else text)
+        elif kind == Kind.RUN_END:
             self._write(f"run {r['status']}" + (f": {r['reason']}" if r.get("reason") else ""))

@@ -10,6 +10,7 @@ import numpy as np
 
 from .compare import summary
 from .executor import LINK_TROUBLE
+from .records import Kind, of_kind
 from .store import per_edge
 
 DEFORMATION = "deformation"
@@ -20,11 +21,11 @@ def stage_results(records: list[dict]) -> dict:
     out: dict = {}
     for r in records:
         key = (r.get("unit"), r.get("stage"), r.get("part", 0))
-        if r["kind"] == "prediction":
+        if r["kind"] == Kind.PREDICTION:
             out[key] = {"prediction": r, "comparison": None, "settled": None}
-        elif r["kind"] == "comparison" and key in out:
+        elif r["kind"] == Kind.COMPARISON and key in out:
             out[key]["comparison"] = r
-        elif r["kind"] == "settled" and key in out:
+        elif r["kind"] == Kind.SETTLED and key in out:
             out[key]["settled"] = r
     return out
 
@@ -32,10 +33,10 @@ def stage_results(records: list[dict]) -> dict:
 def build_report(manifest: dict, records: list[dict]) -> str:
     edges = manifest["edges"]
     lines = _header(manifest, records)
-    units = {r["unit"]: r for r in records if r["kind"] == "unit_start"}  # last attempt's
-    done = {r["unit"] for r in records if r["kind"] == "unit_done"}
+    units = {r["unit"]: r for r in of_kind(records, Kind.UNIT_START)}  # last attempt's
+    done = {r["unit"] for r in of_kind(records, Kind.UNIT_DONE)}
     results = stage_results(records)
-    events = [r for r in records if r["kind"] == "event"]
+    events = list(of_kind(records, Kind.EVENT))
     all_errors = []
     for key, start in units.items():
         state = "" if key in done else " (not finished)"
@@ -43,7 +44,7 @@ def build_report(manifest: dict, records: list[dict]) -> str:
         for (unit, stage, part), res in results.items():
             if unit != key or stage != DEFORMATION:
                 continue
-            lines += _deformation(res, part, edges, start, manifest["experiment"].get("reference"))
+            lines += deformation_table(res, part, edges, start, manifest["experiment"].get("reference"))
             comparison = res["comparison"]
             if comparison:
                 all_errors.append(per_edge(comparison["error_percent"], len(edges)))
@@ -79,7 +80,7 @@ def _settled(res) -> str:
     return f"yes ({s['seconds']:.1f} s)" if s["settled"] else f"NO ({s.get('text', 'timed out')})"
 
 
-def _deformation(res, part, edges, start, reference=None) -> list[str]:
+def deformation_table(res, part, edges, start, reference=None) -> list[str]:
     p, c = res["prediction"], res["comparison"]
     n = len(edges)
     d, predicted = per_edge(p["d_m"], n), per_edge(p["lengths_m"], n)
@@ -157,9 +158,9 @@ def _header(m: dict, records: list[dict]) -> list[str]:
     if m.get("started"):
         lines.append(f"- started {m['started']}, stopped {m.get('stopped') or '-'}, "
                      f"{len(m.get('attempts') or [])} attempt(s)")
-    n_samples = sum(r["kind"] == "sample" for r in records)
-    faults = [r for r in records if r["kind"] == "fault"]
-    recovered = sum(r["kind"] == "link" for r in records)
+    n_samples = sum(r["kind"] == Kind.SAMPLE for r in records)
+    faults = list(of_kind(records, Kind.FAULT))
+    recovered = sum(r["kind"] == Kind.LINK for r in records)
     if status == "dry run":
         lines.append("- dry run: the solver's predictions" + (" and the file's measurements" if n_samples else "")
                      + "; no robot was connected")
@@ -173,9 +174,9 @@ def _header(m: dict, records: list[dict]) -> list[str]:
                      f"{f['message']} -> {f['outcome']}")
     attempt = 1
     for r in records:  # a stop of an earlier attempt is history: a later attempt resumed from it
-        if r["kind"] == "run_start":
+        if r["kind"] == Kind.RUN_START:
             attempt = r.get("attempt", attempt)
-        elif r["kind"] == "stopped":
+        elif r["kind"] == Kind.STOPPED:
             if attempt < len(m.get("attempts") or [attempt]):
                 lines.append(f"- attempt {attempt} stopped: {r['reason']}; a later attempt resumed the run")
             else:

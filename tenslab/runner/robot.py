@@ -11,6 +11,8 @@ import dataclasses
 
 import numpy as np
 
+from .records import Kind
+
 
 @dataclasses.dataclass
 class Reading:
@@ -60,14 +62,14 @@ class DriverRobot:
             own = _own_estop(records, self.driver.handshake.serial, status.estops)
             if not own:
                 why = _estop_owner_text(records, self.driver.handshake.serial, status.estops)
-                self._journal("robot_latch", latches=found, estops=status.estops, action="refused", why=why)
+                self._journal(Kind.ROBOT_LATCH, latches=found, estops=status.estops, action="refused", why=why)
                 from .executor import RunStopped
                 from .store import INTERRUPTED
                 raise RunStopped(INTERRUPTED, f"the robot's emergency stop is latched and this run did not latch it "
                                               f"({why}); a resume never clears a person's stop. Clear it on purpose "
                                               f"with: tenslab estop --port {self._url} --clear, then resume again")
         self.driver.clear()
-        self._journal("robot_latch", latches=found, estops=status.estops, action="cleared",
+        self._journal(Kind.ROBOT_LATCH, latches=found, estops=status.estops, action="cleared",
                       why="this run's own emergency stop" if "ESTOP" in found else "left by the interrupted attempt")
 
     @property
@@ -90,7 +92,7 @@ class DriverRobot:
         from ..drivers import DriverError
         m = self.driver.measure()
         if m.status.latches or m.status.faults.any():  # an e-stop, a watchdog trip or a stall
-            raise DriverError(self.driver._latch_message(m.status))
+            raise DriverError(self.driver.latch_message(m.status))
         return Reading(lengths=m.edge_lengths, actuator=m.d, tension=m.tensions,
                        moving=bool(m.status.moving.any()))
 
@@ -108,7 +110,7 @@ class DriverRobot:
         own = (before is not None and after is not None and before.estops is not None and after.estops is not None
                and after.estops == before.estops + 1)
         if own:
-            self._journal("robot_latch", event="own_estop", serial=self.driver.handshake.serial, estops=after.estops)
+            self._journal(Kind.ROBOT_LATCH, event="own_estop", serial=self.driver.handshake.serial, estops=after.estops)
             return "emergency stop latched (actuators halted; --resume clears it)"
         return "emergency stop latched (actuators halted; clear it with tenslab estop --clear before --resume)"
 
@@ -128,12 +130,12 @@ class DriverRobot:
 
 def _own_estop(records, serial: str, estops) -> bool:
     """The latched ESTOP is the last one this run journalled as its own, and none came since."""
-    own = [r for r in records if r.get("kind") == "robot_latch" and r.get("event") == "own_estop"]
+    own = [r for r in records if r.get("kind") == Kind.ROBOT_LATCH and r.get("event") == "own_estop"]
     return bool(own) and estops is not None and own[-1]["serial"] == serial and own[-1]["estops"] == estops
 
 
 def _estop_owner_text(records, serial: str, estops) -> str:
-    own = [r for r in records if r.get("kind") == "robot_latch" and r.get("event") == "own_estop"]
+    own = [r for r in records if r.get("kind") == Kind.ROBOT_LATCH and r.get("event") == "own_estop"]
     if estops is None:
         return "the firmware does not count its stops, so it cannot be told from a person's"
     if not own or own[-1]["serial"] != serial:

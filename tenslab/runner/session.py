@@ -29,6 +29,7 @@ from ..experiments.loader import Experiment, experiment_from_text
 from .executor import Executor, MemoryJournal, RunStopped, Terminated
 from .plan import plan
 from .predict import Predictor
+from .records import Kind, last_of
 from ..fileio import read_text, write_atomic
 from ..relax.options import SolverOptions
 from .store import (COMPLETED, DERIVED, EXPERIMENT, FAILED, INTERRUPTED, RECORDING, REPORT, RUNNING, SAMPLES,
@@ -82,7 +83,7 @@ def resume(spec, *, runs_dir=None, port: str | None = None, spawn: bool = False,
     run.acquire()
     try:
         experiment = run_experiment(run, port)
-        done = frozenset(r["unit"] for r in run.records() if r["kind"] == "unit_done")
+        done = frozenset(r["unit"] for r in run.records() if r["kind"] == Kind.UNIT_DONE)
     except BaseException:
         run.release()
         raise
@@ -132,7 +133,7 @@ def _execute(run: RunFolder, experiment, done, options, spawn, progress, robot_f
     board = None
     robot = None
     status, reason = FAILED, "the run did not start"
-    restore = _on_sigterm()
+    restore = on_sigterm()
     finishing = contextlib.ExitStack()
     try:
         run.open_journal()
@@ -149,7 +150,7 @@ def _execute(run: RunFolder, experiment, done, options, spawn, progress, robot_f
             if experiment.port is not None and len(done) < len(experiment.units):  # else: nothing to move
                 robot = _connect(experiment, robot_factory or DriverRobot.open, executor, run, resumed)
                 _preflight(experiment, robot, done)
-            executor.record("run_start", attempt=attempt, resumed=resumed, done=sorted(done),
+            executor.record(Kind.RUN_START, attempt=attempt, resumed=resumed, done=sorted(done),
                             port=experiment.port, firmware=robot.info if robot else None)
             executor.run(plan(experiment, done))
             status, reason = COMPLETED, None
@@ -170,7 +171,7 @@ def _execute(run: RunFolder, experiment, done, options, spawn, progress, robot_f
         finally:
             finishing.enter_context(_signals_wait())
             try:
-                executor.record("run_end", status=status, reason=reason)
+                executor.record(Kind.RUN_END, status=status, reason=reason)
             except RunWriteError:
                 pass  # the reason already says the run folder cannot be written; the manifest may still be
     except RunWriteError as exc:  # before the executor ran: the journal or manifest cannot be written
@@ -348,11 +349,11 @@ def _warn(text: str) -> None:
 
 
 def _last_stop(run: RunFolder) -> str | None:
-    stops = [r for r in run.records() if r["kind"] == "stopped"]
-    return stops[-1]["reason"] if stops else None
+    stop = last_of(run.records(), Kind.STOPPED)
+    return stop["reason"] if stop else None
 
 
-def _on_sigterm():
+def on_sigterm():
     """SIGTERM raises Terminated (a KeyboardInterrupt) in the main thread; returns the undo."""
     if os.name != "posix":
         return lambda: None

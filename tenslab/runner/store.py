@@ -31,6 +31,7 @@ import numpy as np
 
 from ..errors import TenslabError
 from ..fileio import fsync_dir, write_atomic
+from .records import BadRecord, Kind, new_record, of_kind, parse_line
 
 FORMAT, FORMAT_VERSION = "tenslab-run", 1
 MANIFEST, JOURNAL, SAMPLES = "manifest.json", "journal.jsonl", "samples.parquet"
@@ -178,7 +179,7 @@ class RunFolder:
                                  f"{LOCK}: {exc.strerror or exc}") from None
         try:
             last = self.records()[-1:] or [{}]
-            if last[0].get("kind") == "run_end":  # died during the finishing writes: finish them
+            if last[0].get("kind") == Kind.RUN_END:  # died during the finishing writes: finish them
                 from .session import finish_from_journal
                 finish_from_journal(self, last[0])
                 return
@@ -262,6 +263,11 @@ class RunFolder:
             attempts[-1].update(stopped=now_iso(), status=status, reason=reason)
 
     # -- journal -------------------------------------------------------------------------
+    @property
+    def journal_open(self) -> bool:
+        """Is the journal open for appending (open_journal() was called, release() not yet)?"""
+        return self._journal is not None
+
     def open_journal(self) -> None:
         """Open the journal for appending (repairing a line torn by a crash) and continue its numbering."""
         path = self.path / JOURNAL
@@ -270,12 +276,12 @@ class RunFolder:
         self._seq = records[-1]["seq"] if records else 0
         self._journal = open(path, "ab", buffering=0)  # each record one os.write, so a failed one can be undone
         if torn:
-            self.append("journal_repaired", bytes_dropped=torn,
+            self.append(Kind.JOURNAL_REPAIRED, bytes_dropped=torn,
                         text=f"dropped a torn last line of {torn} bytes left by a crash")
 
     def append(self, kind: str, **fields) -> dict:
         """Write one record and make it durable (flush + fsync) before returning it."""
-        record = {"seq": self._seq + 1, "kind": kind, "time": now_iso(), **jsonable(fields)}
+        record = new_record(self._seq + 1, kind, {"time": now_iso(), **jsonable(fields)})
         line = (json.dumps(record, allow_nan=False, separators=(",", ":")) + "\n").encode()
         fd = self._journal.fileno()
         size = os.fstat(fd).st_size
@@ -324,19 +330,14 @@ class RunFolder:
 def _record(raw: bytes, path: Path, number: int) -> dict:
     """One complete journal line; a damaged one is a RunFolderError naming the file and line."""
     try:
-        record = json.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise RunFolderError(f"{path}: line {number} is not UTF-8 text: damaged journal") from None
-    except json.JSONDecodeError as exc:
-        raise RunFolderError(f"{path}: line {number} is not valid JSON ({exc.msg}): damaged journal") from None
-    if not isinstance(record, dict) or "kind" not in record or "seq" not in record:
-        raise RunFolderError(f"{path}: line {number} is not a journal record (no seq or kind): damaged journal")
-    return record
+        return parse_line(raw)
+    except BadRecord as exc:
+        raise RunFolderError(f"{path}: line {number} {exc.why}: damaged journal") from None
 
 
 def samples_frame(records: list[dict], edges: list[str]):
     import pandas as pd
-    samples = [r for r in records if r["kind"] == "sample"]
+    samples = list(of_kind(records, Kind.SAMPLE))
     n, m = len(edges), len(samples)
     columns = {name: np.repeat(np.array([s.get(name) for s in samples], dtype=object), n)
                for name in SAMPLE_FIELDS}
