@@ -70,7 +70,7 @@ def test_apply_calibration_makes_the_solver_predict_with_it(six_cal):
     # by default the springs are physical (for true lengths: the driver corrects its commands)
     springs_only = apply_calibration(robot, cal)
     assert np.allclose(springs_only.l0_sum, robot.l0_sum) and np.allclose(springs_only.k_eff, calibrated.k_eff)
-    assert calibrated.name.startswith("six-rod+cal:")
+    assert calibrated.name == "six-rod"  # the calibration's identity is in the Model, not the name (issue 11)
 
 
 def test_calibration_for_another_robot_is_refused(six_cal):
@@ -133,7 +133,8 @@ def test_relax_cli_predicts_with_a_calibration(six_cal):
     # a calibrated driver: the lengths are true, only the springs change
     expected = relax(robot, policy.d, policy.start_positions, tol=1e-9, k_eff=robot.k_eff * factor).lengths[0]
     assert np.abs(got - expected).max() < 1e-9
-    assert calibrated["robot"] == f"six-rod+cal:{digest[:8]}"
+    assert calibrated["robot"] == "six-rod"
+    assert calibrated["calibration"]["sha256"] == digest and calibrated["calibration"]["file"] == str(path)
     moved = max(abs(calibrated["edges"][n]["length_m"] - nominal["edges"][n]["length_m"]) for n in robot.edge_names())
     assert moved > 1e-4  # the calibration changed the prediction
     # a nominal driver: the zero offsets shift every rest length too

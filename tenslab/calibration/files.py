@@ -348,10 +348,9 @@ def apply_calibration(robot, cal: Calibration, offsets: bool = False):
     """
     if cal.robot and cal.robot != robot.name:
         raise CalibrationFileError(f"{cal.path}: calibration is for robot {cal.robot!r}, not {robot.name!r}")
-    suffix = f"+cal:{cal.sha256[:8]}"
     if cal.kind == "bench":
         prior = bench_prior(robot, cal)
-        return robot.with_springs(prior.spring_k, prior.spring_l0, name_suffix=suffix)
+        return robot.with_springs(prior.spring_k, prior.spring_l0)
     entries = _edge_entries(robot, cal)
     k, l0 = robot.spring_k.copy(), robot.spring_l0.copy()
     for e, entry in enumerate(entries):
@@ -365,7 +364,7 @@ def apply_calibration(robot, cal: Calibration, offsets: bool = False):
                 raise CalibrationFileError(f"{cal.path}: edge {robot.edge_name(e)} has an actuator gain: its zero "
                                            f"offset cannot be folded into l0; use true_actuation(cal, robot, d)")
             l0[e] += entry["zero_offset_m"] / robot.springs_per_edge
-    return robot.with_springs(k, l0, name_suffix=suffix)
+    return robot.with_springs(k, l0)
 
 
 def _edge_entries(robot, cal: Calibration) -> list[dict]:

@@ -69,12 +69,14 @@ def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, 
         out = {"robot": robot.name, "numbering": numbering or robot.numbering, "policy": label,
                "edges": common.edges_json(robot, result, numbering),
                "energy_J": energy, "actuation_energy_J": actuation, "solver": common.solver_json(result)}
+        if model.calibration is not None:  # the calibration's identity (issue 11: no longer a robot-name suffix)
+            out["calibration"] = model.manifest_entry(calibration_path)
         if comparison:
             for name, row in comparison.items():
                 out["edges"][name].update(_compare_fields(row, result.lengths[robot.parse_edge(name, numbering)]))
         common.emit_json(out)
     else:
-        _print_table(robot, result, numbering, label, comparison, energy, actuation)
+        _print_table(robot, result, numbering, label, comparison, energy, actuation, model.manifest_entry())
     if not result.converged:
         raise SystemExit(1)
 
@@ -131,8 +133,10 @@ def _compare_fields(row, predicted_m):
     return fields
 
 
-def _print_table(robot, result, numbering, label, comparison, energy, actuation):
+def _print_table(robot, result, numbering, label, comparison, energy, actuation, calibration=None):
     title = f"{robot.name} ({numbering or robot.numbering})" + (f", policy {label}" if label else "")
+    if calibration:
+        title += f", calibration {Path(calibration['path']).name} (sha256 {calibration['sha256'][:8]})"
     click.echo(title)
     head = f"{'edge':>7} {'d cm':>6} {'length cm':>10} {'tension N':>10} {'slack':>5}"
     if comparison:
