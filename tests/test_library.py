@@ -20,6 +20,15 @@ def test_presets_and_overrides():
     assert SolverOptions.from_manifest(SolverOptions.preset("fast").manifest()) == SolverOptions.preset("fast")
 
 
+def test_a_fast_search_is_reported_at_balanced():
+    # the one rule `tenslab search` and the sweeps' tasks both follow (SolverOptions.for_report)
+    assert SolverOptions.preset("fast").for_report() == SolverOptions(1e-6, 20_000, "balanced")
+    assert SolverOptions.resolve("fast", max_iter=7).for_report() == SolverOptions(1e-6, 7, "balanced")
+    given = SolverOptions.resolve("fast", tol=1e-4)  # a tol of its own is reported as given
+    assert given.for_report() == given
+    assert SolverOptions.preset("precise").for_report() == SolverOptions.preset("precise")
+
+
 @pytest.mark.parametrize("kwargs, option", [({"accuracy": "sloppy"}, "accuracy"), ({"tol": 0.0}, "tol"),
                                             ({"max_iter": 0}, "max_iter"), ({"max_iter": 2.5}, "max_iter")])
 def test_bad_options_name_the_option_and_are_value_errors(kwargs, option):

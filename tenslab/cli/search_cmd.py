@@ -58,11 +58,7 @@ def _setup(robot_name, step, base, axis, numbering, neutral_cm):
 
 def _report(result, numbering, options, extra) -> dict:
     from ..policies.replay import replay
-    from ..relax.options import SolverOptions
-    # A fast search's answer is still reported (and comparable with `policy show`) at balanced or better.
-    if options == SolverOptions.resolve("fast", max_iter=options.max_iter):  # fast, and no --tol
-        options = SolverOptions.resolve("balanced", max_iter=options.max_iter)
-    rep = replay(result.policy, options)
+    rep = replay(result.policy, options.for_report())
     return {**common.replay_json(rep, numbering), **extra}, rep
 
 

@@ -80,6 +80,13 @@ class SolverOptions:
     def replace(self, **changes) -> "SolverOptions":
         return dataclasses.replace(self, **changes)
 
+    def for_report(self) -> "SolverOptions":
+        """The options a search's answer is reported (replayed) at: a fast search's at balanced,
+        so that it compares with `policy show`; any other options (a given tol too) as they are."""
+        if self == SolverOptions.resolve("fast", max_iter=self.max_iter):  # fast, and no tol of its own
+            return SolverOptions.resolve("balanced", max_iter=self.max_iter)
+        return self
+
     def manifest(self) -> dict:
         """What a run manifest records (and `resume` reads back)."""
         return {"accuracy": self.accuracy, "tol": self.tol, "max_iter": self.max_iter}

@@ -110,9 +110,9 @@ def run(robot, task: Task, accuracy: str) -> dict:
     from ..relax.options import SolverOptions
     accuracy = task.accuracy or accuracy
     t0 = time.perf_counter()
-    policy, columns = SEARCHES[task.kind](robot, task, SolverOptions.preset(accuracy))
-    # As `tenslab search` reports: a fast search's answer is scored at balanced or better.
-    columns.update(_replay_columns(policy, SolverOptions.preset("balanced" if accuracy == "fast" else accuracy)))
+    options = SolverOptions.preset(accuracy)
+    policy, columns = SEARCHES[task.kind](robot, task, options)
+    columns.update(_replay_columns(policy, options.for_report()))  # as `tenslab search` reports it
     columns["task_seconds"] = time.perf_counter() - t0
     return columns
 
