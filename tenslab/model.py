@@ -20,16 +20,21 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import TYPE_CHECKING
 from pathlib import Path
 
 import numpy as np
 
 from .relax.options import SolverOptions
 
+if TYPE_CHECKING:
+    from .calibration.files import Calibration
+    from .robots.model import Robot
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Model:
-    robot: object  # tenslab.robots.Robot, nominal: as its file describes it (policies name it)
-    calibration: object = None  # tenslab.calibration.files.Calibration or None
+    robot: Robot  # nominal: as its file describes it (policies name it)
+    calibration: Calibration | None = None
     scene: str = "form-finding"
     options: SolverOptions = SolverOptions()
     numbering: str | None = None  # labels in what the model prints and reads (None: the robot's own)

@@ -97,3 +97,19 @@ def test_error_hierarchy():
     assert issubclass(DriverError, tenslab.TenslabError) and issubclass(RunStopped, tenslab.TenslabError)
     with pytest.raises(ValueError):  # a bad edge name: a TenslabError that is also a ValueError
         tenslab.load_robot("six-rod").parse_edge("1-3")
+
+
+def test_the_runners_duck_types_follow_their_protocols():
+    from tenslab.calibration.record import DriverMeasurer, Measurer
+    from tenslab.calibration.synthetic import SolverMeasurer
+    from tenslab.runner import protocols
+    from tenslab.runner.dashboard import Dashboard
+    from tenslab.runner.executor import MemoryJournal
+    from tenslab.runner.progress import Progress
+    from tenslab.runner.robot import DriverRobot
+    from tenslab.runner.store import RunFolder
+    assert issubclass(MemoryJournal, protocols.Journal) and issubclass(RunFolder, protocols.Journal)
+    assert issubclass(Progress, protocols.Sink) and issubclass(Dashboard, protocols.Sink)
+    assert issubclass(DriverRobot, protocols.Robot)
+    assert not issubclass(Progress, protocols.Robot)  # the check can fail
+    assert issubclass(DriverMeasurer, Measurer) and issubclass(SolverMeasurer, Measurer)

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import optimize
@@ -36,6 +37,9 @@ from ..errors import TenslabError
 from ..relax import relax
 from ..relax.options import CALIBRATION_PRESET, SolverOptions
 from .sensitivity import sensitivities
+
+if TYPE_CHECKING:
+    from ..robots.model import Robot
 
 # The relaxations' options unless the caller chooses (tenslab calibrate --accuracy): tight
 # (1e-9 N), because the exact Jacobian assumes precise equilibria.
@@ -391,7 +395,7 @@ def describe_direction(robot, raw: np.ndarray, top: int = 4) -> str:
 
 @dataclasses.dataclass
 class InRobotFit:
-    robot: object
+    robot: Robot
     prior: Prior
     params: dict[str, np.ndarray]  # block -> [E], see BLOCKS
     d_ref: np.ndarray  # [E] actuation at which `rest` holds

@@ -14,13 +14,16 @@ import hashlib
 import io
 import time
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 import pandas as pd
 
 from ..fileio import write_atomic
 from .tables import DataFileError, describe_rows, nan_rows, read_columns, read_csv, text_column
+
+if TYPE_CHECKING:
+    from ..robots.model import Robot
 
 SETS = ("fit", "holdout")
 
@@ -31,6 +34,7 @@ class Readings:
     tensions: np.ndarray | None = None  # [B, R, E] N (from motor current; NaN where none)
 
 
+@runtime_checkable
 class Measurer(Protocol):
     def measure(self, d: np.ndarray, repeats: int = 1) -> Readings: ...
 
@@ -94,7 +98,7 @@ def _field(reading, *names):
 class Recording:
     """Measured readings of a schedule. Arrays over poses B, readings R, edges E; SI units."""
 
-    robot: object
+    robot: Robot
     d: np.ndarray  # [B, E] commanded actuation
     lengths: np.ndarray  # [B, R, E]
     tensions: np.ndarray | None  # [B, R, E] or None

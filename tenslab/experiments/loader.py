@@ -16,7 +16,7 @@ from ..errors import TenslabError
 from ..model import Model
 from ..relax.options import SolverOptions
 from . import DATA
-from .measurements import load_measurements, load_reference
+from .measurements import Measurements, load_measurements, load_reference
 from .schema import SECTIONS, STEP_KEYS, STEP_KINDS, ExperimentFileError, check_table
 
 NO_PORT = "none"
@@ -62,7 +62,7 @@ class Experiment:
     port: str | None  # None: no robot
     settle: Settle
     measure_source: str
-    measurements: object  # .measurements.Measurements or None
+    measurements: Measurements | None
     reference: dict | None  # {"file", "edges": {name: {simulated_cm, measured_cm}}}: shown beside, not compared
     scene: str
     fault_retries: int

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -12,12 +13,15 @@ from .files import Policy
 from .heuristic import Heuristic, candidates, evaluate
 from .stepping import Landing, predict_landing
 
+if TYPE_CHECKING:
+    from ..relax.solver import RelaxBatch
+
 
 @dataclasses.dataclass
 class Replay:
     policy: Policy
-    batch: object  # RelaxBatch of one: the policy's shape
-    neutral: object  # RelaxBatch of one: the policy's neutral, for the actuation energy
+    batch: RelaxBatch  # of one: the policy's shape
+    neutral: RelaxBatch  # of one: the policy's neutral, for the actuation energy
     heuristic: Heuristic  # on the policy's own base and axis (if it names them)
     heuristic_min: Heuristic  # the minimum over every polygon of the base's type and their sides
     landing: Landing

@@ -10,6 +10,7 @@ it can never win a search (and is counted).
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,6 +20,10 @@ from ..relax.scene import FORM_FINDING, Scene, mirror_symmetric_start
 from .files import Policy
 from .heuristic import Candidates, Heuristic, candidates, evaluate
 from .stepping import Landing, predict_landing
+
+if TYPE_CHECKING:
+    from ..relax.solver import RelaxBatch
+    from ..robots.model import Robot
 
 
 def actuation_units(robot, mirror_pairs: bool) -> list[tuple[int, ...]]:
@@ -38,7 +43,7 @@ def default_mirror_pairs(robot) -> bool:
 class Scored:
     """A scored batch: the relaxation and its heuristic."""
 
-    batch: object  # RelaxBatch
+    batch: RelaxBatch
     heuristic: Heuristic
 
     @property
@@ -48,7 +53,7 @@ class Scored:
 
 @dataclasses.dataclass
 class SearchSpace:
-    robot: object
+    robot: Robot
     step: str
     cand: Candidates
     neutral: np.ndarray  # [E] every unit's start (and, for greedy, "not actuated") length

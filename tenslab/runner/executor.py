@@ -16,6 +16,7 @@ How a run stops early (docs/run-folder.md, "How a run ends"):
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING, Iterable
 
 import numpy as np
 
@@ -26,6 +27,10 @@ from .predict import Predictor
 from .records import Kind, check_fields, new_record
 from .robot import Reading
 from .store import RunWriteError
+
+if TYPE_CHECKING:
+    from ..experiments.loader import Experiment
+    from .protocols import Journal, Robot, Sink
 
 
 # Link counters that mean trouble (tenslab.drivers.LinkStats); a change is logged with the step it hit.
@@ -64,8 +69,8 @@ class MemoryJournal:
 
 
 class Executor:
-    def __init__(self, experiment, predictor: Predictor, journal, *, robot=None, sinks=(), attempt: int = 1,
-                 clock=time.monotonic, sleep=time.sleep):
+    def __init__(self, experiment: Experiment, predictor: Predictor, journal: Journal, *, robot: Robot | None = None,
+                 sinks: Iterable[Sink] = (), attempt: int = 1, clock=time.monotonic, sleep=time.sleep):
         self.exp, self.predictor, self.journal, self.robot = experiment, predictor, journal, robot
         self.sinks, self.attempt, self.clock, self.sleep = list(sinks), attempt, clock, sleep
         self.t0 = clock()
@@ -80,7 +85,7 @@ class Executor:
         self._link: dict = {}  # the link's counters at the last look
         self.attach(robot)
 
-    def attach(self, robot) -> None:
+    def attach(self, robot: Robot | None) -> None:
         """The robot to run against (None: the solver alone)."""
         self.robot = robot
         self._link = robot.stats() if robot is not None else {}

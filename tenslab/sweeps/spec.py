@@ -14,12 +14,16 @@ import itertools
 import json
 import tomllib
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import TenslabError
 from . import params as P
 from . import tasks as T
+
+if TYPE_CHECKING:
+    from ..robots.model import Robot
 
 DATA = Path(__file__).parent / "data"
 METHODS = ("grid", "random", "latin-hypercube")
@@ -36,7 +40,7 @@ class Sweep:
     description: str
     source: str  # the file, for messages
     robot_name: str  # as written (shipped name or path relative to the file)
-    robot: object  # the base Robot
+    robot: Robot  # the base robot
     parameters: tuple[str, ...]  # swept keys, in file order
     designs: tuple[dict, ...]  # design number -> {key: value}
     tasks: tuple[T.Task, ...]
