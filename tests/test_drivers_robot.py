@@ -8,8 +8,8 @@ import pytest
 
 import tenslab.sim
 from tenslab.drivers import (ChannelInfo, DriverError, FirmwareError, GuardTripped, LengthOutOfRange,
-                             LinearActuatorEdge, LinearCalibration, SpoolCalibration, SpoolMotorEdge, connect,
-                             protocol)
+                             LinearActuatorEdge, LinearCalibration, Link, RobotDriver, SpoolCalibration, SpoolMotorEdge,
+                             connect, protocol)
 from tenslab.errors import TenslabError
 
 from _drivers_support import fresh_sims, sim_url  # noqa: F401 (fixture)
@@ -298,3 +298,45 @@ def test_range_ends_within_half_a_firmware_unit_are_accepted(fresh_sims):
         driver.units(load_policy("table4-mgmc-pd").d)  # has 16 cm strings: every one accepted
     finally:
         driver.close()
+
+
+class ManualClock:
+    """A clock that only moves when slept on: the driver's pacing without the wall clock's jitter."""
+
+    def __init__(self):
+        self.now, self.pauses = 100.0, []
+
+    def __call__(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.pauses.append(seconds)
+        self.now += seconds
+
+
+def test_ramps_are_paced_by_the_injected_clock():
+    url = sim_url(**FAST)
+    clock = ManualClock()
+    with Link.open(url, heartbeat=False) as link:
+        driver = RobotDriver(link, clock=clock, sleep=clock.sleep)
+        driver.ramp_interval = 0.02
+        start = driver.positions()
+        target = start.copy()
+        target[0] = start[0] - 0.05  # 5 cm at 0.5 m/s in 20 ms steps of 1 cm: 5 steps
+        driver.command(target, ramp_speed=0.5, wait=False)
+        steps = len(tenslab.sim.attach(url).firmware.motion_log)
+    assert steps in (5, 6)  # 5 cm in steps of at most 1 cm (6: the sensed start is a hair further)
+    assert clock.pauses == pytest.approx([0.02] * (steps - 1))  # a whole interval between steps, none after
+
+
+def test_wait_settled_gives_up_after_the_timeout_of_the_injected_clock():
+    url = sim_url(speed=0.01)
+    clock = ManualClock()
+    with Link.open(url, heartbeat=False) as link:
+        driver = RobotDriver(link, clock=clock, sleep=clock.sleep)
+        target = driver.robot.d_neutral.copy()
+        target[0] = 0.20  # 5 cm at 1 cm/s: still moving when the (injected) 0.5 s run out
+        driver.set_all(target)
+        with pytest.raises(GuardTripped, match="still moving after 0.5 s"):
+            driver.wait_settled(0.5, poll=0.1)
+    assert sum(clock.pauses) == pytest.approx(0.5, abs=0.1 + 1e-9) and len(clock.pauses) in (5, 6)

@@ -113,13 +113,16 @@ class RobotDriver:
     """Drive a robot over a `Link`: handshake, validated ramped commands, measurements."""
 
     def __init__(self, link: Link, robot=None, calibrations=None, *, ramp_interval: float = 0.05,
-                 max_tension_N: float | None = None, clear_reset: bool = True):
+                 max_tension_N: float | None = None, clear_reset: bool = True, clock=time.monotonic,
+                 sleep=time.sleep):
         """robot: a Robot, a shipped name or file, or None (the robot the firmware names).
         calibrations: {edge index: calibration} or a sequence (None: nominal).
         clear_reset: acknowledge a fresh boot (RESET as the only latch) on connecting; an
-        emergency stop is never cleared here."""
+        emergency stop is never cleared here.
+        clock, sleep: the wall clock that paces ramps and bounds waits (injected by tests, as
+        the sim hub's clock is; the link keeps real time for its replies)."""
         from ..robots import load_robot
-        self.link = link
+        self.link, self.clock, self.sleep = link, clock, sleep
         self.handshake = read_handshake(link)
         robot = self.handshake.robot if robot is None else robot
         self.robot = load_robot(robot) if isinstance(robot, str) else robot
@@ -185,14 +188,14 @@ class RobotDriver:
         # run faster than the wall clock, so each wall-clock interval covers that much more
         steps = max(1, math.ceil(distance / (speed * self.ramp_interval * self.link.timescale)))
         for k in range(1, steps + 1):
-            sent = time.monotonic()
+            sent = self.clock()
             self.set_all(start + (target - start) * (k / steps))
             self._guard()
             # pace from this step, never catch up: after a late step the next one still waits a
             # whole interval, so no edge ever goes faster than ramp_speed on average
-            pause = sent + self.ramp_interval - time.monotonic()
+            pause = sent + self.ramp_interval - self.clock()
             if k < steps and pause > 0:
-                time.sleep(pause)
+                self.sleep(pause)
         if wait:
             slowest = min(e.speed_m_s for e in self.edges)
             self.wait_settled(timeout if timeout is not None else
@@ -200,7 +203,7 @@ class RobotDriver:
 
     def wait_settled(self, timeout: float, poll: float = 0.02) -> Status:
         """Poll until nothing moves; GuardTripped on a stall, a latch or when `timeout` s pass."""
-        deadline = time.monotonic() + timeout
+        deadline = self.clock() + timeout
         while True:
             status = self.status()
             if status.faults.any() or status.latches:
@@ -208,11 +211,11 @@ class RobotDriver:
             self._guard()
             if not status.moving.any():
                 return status
-            if time.monotonic() > deadline:
+            if self.clock() > deadline:
                 self.hold()
                 moving = [self.edges[i].name for i in np.flatnonzero(status.moving)]
                 raise GuardTripped(f"edges {', '.join(moving)} still moving after {timeout:.3g} s: told to hold")
-            time.sleep(poll)
+            self.sleep(poll)
 
     def latch_message(self, status: Status) -> str:
         stalled = [self.edges[i].name for i in np.flatnonzero(status.faults)]
