@@ -13,6 +13,7 @@ import argparse
 import os
 
 import numpy as np
+from timing import median_time
 
 from tenslab.calibration.fit import fit_recording
 from tenslab.calibration.record import record
@@ -21,7 +22,6 @@ from tenslab.calibration.sensitivity import sensitivities
 from tenslab.calibration.synthetic import SolverMeasurer, hidden_parameters
 from tenslab.relax import relax
 from tenslab.robots import load_robot
-from timing import median_time
 
 
 def forward_differences(robot, d, base, k, l0, step=1e-5):

@@ -16,9 +16,9 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 
 import numpy as np
+from timing import median_time
 
 from tenslab.errors import TenslabError
 from tenslab.physics import PlantOptions
@@ -27,7 +27,6 @@ from tenslab.physics.statics import rest_shape, statics_options
 from tenslab.policies import load_policy
 from tenslab.policies.replay import replay
 from tenslab.relax import relax
-from timing import median_time
 
 
 def statics_error(pol, options) -> float:

@@ -17,13 +17,13 @@ import os
 
 import numpy as np
 from scipy.optimize import brentq
+from timing import median_time
 
 from tenslab.policies import load_policy
 from tenslab.policies.heuristic import candidates, evaluate
 from tenslab.policies.replay import replay
 from tenslab.relax import relax
 from tenslab.relax.scene import Scene, place_on
-from timing import median_time
 
 STANDING = Scene(gravity=True, ground=True)
 

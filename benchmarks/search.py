@@ -17,11 +17,10 @@ import time
 
 import numba
 
-from tenslab.policies.greedy import greedy
 from tenslab.policies import space
+from tenslab.policies.greedy import greedy
 from tenslab.policies.mgmc import mgmc
-from tenslab.relax import SolverOptions
-from tenslab.relax import solver
+from tenslab.relax import SolverOptions, solver
 from tenslab.robots import load_robot
 
 

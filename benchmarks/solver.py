@@ -19,12 +19,12 @@ import sys
 import time
 
 import numpy as np
+from timing import median_time
 
 from tenslab.relax import relax
 from tenslab.relax.literal import relax_literal
 from tenslab.relax.reference import relax_reference
 from tenslab.robots import load_robot
-from timing import median_time
 
 TOLERANCES = (1e-3, 1e-6, 1e-9)
 

@@ -22,6 +22,7 @@ import os
 import time
 
 import numpy as np
+from timing import median_time
 
 from tenslab.policies.heuristic import candidates, evaluate
 from tenslab.relax import relax
@@ -29,7 +30,6 @@ from tenslab.relax.literal import relax_literal
 from tenslab.relax.reference import relax_reference
 from tenslab.relax.scene import Scene
 from tenslab.robots import load_robot
-from timing import median_time
 
 TOLERANCES = [10.0 ** -p for p in range(1, 10)]
 MAIN_STEP = {"six-rod": "CO", "twelve-rod": "PD"}

@@ -107,6 +107,7 @@ def main():
     import numba
     import pandas as pd
     from distributed import Client, LocalCluster
+
     from tenslab.sweeps import load_sweep
 
     print(f"cores: {os.cpu_count()}, load average {os.getloadavg()[0]:.1f}; designs: {args.designs} "
@@ -153,7 +154,7 @@ def main():
                     p.wait()
 
         reference = rows["one"].drop(columns=TIMING)
-        for name, frame in rows.items():
+        for frame in rows.values():
             pd.testing.assert_frame_equal(frame.drop(columns=TIMING), reference)
         base = timings["one process, 1 thread"]
         print(f"\n{'mode':<40} {'seconds':>8} {'designs/s':>10} {'time / one process, 1 thread':>29} "

@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import TYPE_CHECKING
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -54,7 +54,7 @@ class Model:
         if scene not in SCENES:
             raise InvalidValue(f"unknown scene {scene!r} (choose from {', '.join(SCENES)})")
         model = cls(robot, calibration, scene, options or SolverOptions(), numbering)
-        model.physical  # a calibration that does not fit the robot fails here, not mid-run
+        model.physical  # noqa: B018 (a property with a check:) a calibration that does not fit the robot fails here, not mid-run
         return model
 
     def replace(self, **changes) -> "Model":

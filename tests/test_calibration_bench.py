@@ -4,12 +4,12 @@ import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
-
 from conftest import note
+
 from tenslab.calibration.bench import BenchFitError, fit_bench_file, fit_spring
 from tenslab.calibration.files import apply_calibration, bench_prior, load_calibration
-from tenslab.calibration.tables import DataFileError
 from tenslab.calibration.synthetic import bench_samples, hidden_parameters
+from tenslab.calibration.tables import DataFileError
 from tenslab.cli import main
 from tenslab.robots import load_robot
 

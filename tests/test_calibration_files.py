@@ -5,10 +5,16 @@ import os
 import numpy as np
 import pytest
 
-from tenslab.calibration.files import (CalibrationFileError, apply_calibration, file_sha256, in_robot_document,
-                                       load_calibration, save_calibration)
-from tenslab.fileio import write_atomic
+from tenslab.calibration.files import (
+    CalibrationFileError,
+    apply_calibration,
+    file_sha256,
+    in_robot_document,
+    load_calibration,
+    save_calibration,
+)
 from tenslab.calibration.fit import Data, Identifiability, InRobotFit, nominal_prior, reference_d
+from tenslab.fileio import write_atomic
 from tenslab.relax import relax
 from tenslab.robots import load_robot
 
@@ -118,7 +124,9 @@ def test_write_atomic_replaces_whole_file_and_leaves_no_temp(tmp_path):
 
 def test_relax_cli_predicts_with_a_calibration(six_cal):
     import json
+
     from click.testing import CliRunner
+
     from tenslab.cli import main
     robot, shift, factor, path, digest = six_cal
     runner = CliRunner()
@@ -173,7 +181,8 @@ def test_conversions_with_gains(tmp_path):
     # the corrected spool conversion maps encoder counts to the true length of what was commanded
     for e, conv in enumerate(driver_conversions(cal, robot)):
         old, new = used[e], conv
-        per_count = lambda c: 2 * math.pi * c["radius_m"] / c["counts_per_rev"]
+        def per_count(c):
+            return 2 * math.pi * c["radius_m"] / c["counts_per_rev"]
         counts = (d[:, e] - old["zero_m"]) / per_count(old)  # what the nominal driver sent for d
         assert np.allclose(new["zero_m"] + per_count(new) * counts, true[:, e], atol=1e-12)
     with pytest.raises(CalibrationFileError, match="actuator gain"):
@@ -217,6 +226,7 @@ def test_values_outside_physical_bounds_are_named(six_cal, key, value, shown, al
 
 def test_driver_conversion_and_bench_values_are_bounded(six_cal, tmp_path):
     import tomllib
+
     from tenslab.calibration.bench import fit_spring
     from tenslab.calibration.files import bench_document
     robot, _, _, path, _ = six_cal
@@ -243,6 +253,7 @@ def test_driver_conversion_and_bench_values_are_bounded(six_cal, tmp_path):
 def test_fit_summary_names_units_and_never_an_empty_list(unknown, capsys):
     """Issue 10 item 17: the offset column has its unit; "not identified" is never followed by nothing."""
     import dataclasses
+
     from tenslab.cli.calibrate_cmd import _print_fit
     robot = load_robot("six-rod")
     fit = dataclasses.replace(fake_fit(robot, np.full(robot.n_edges, 1e-3), np.ones(robot.n_edges)),

@@ -7,13 +7,19 @@ import types
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
 from conftest import note
+
 from tenslab.calibration.bench import fit_spring
 from tenslab.calibration.files import bench_document, bench_prior, load_calibration, save_calibration
-from tenslab.calibration.fit import (EdgeModel, InRobotFitError, fit_recording, full_layout, identifiability,
-                                    prepare_data,
-                                    reference_d)
+from tenslab.calibration.fit import (
+    EdgeModel,
+    InRobotFitError,
+    fit_recording,
+    full_layout,
+    identifiability,
+    prepare_data,
+    reference_d,
+)
 from tenslab.calibration.record import DriverMeasurer, load_recording, record
 from tenslab.calibration.schedule import build_schedule, safe_box
 from tenslab.calibration.synthetic import SolverMeasurer, bench_samples, hidden_parameters

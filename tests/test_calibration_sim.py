@@ -6,9 +6,9 @@ before the first command."""
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from conftest import note
 
 from tenslab import sim
-from conftest import note
 from tenslab.calibration.files import driver_conversions, load_calibration
 from tenslab.cli import main
 from tenslab.robots import load_robot

@@ -4,9 +4,9 @@ import json
 
 import pytest
 from click.testing import CliRunner
+from conftest import paper_path
 
 from tenslab.cli import main
-from conftest import paper_path
 
 
 def run(*args):

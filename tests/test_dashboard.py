@@ -51,6 +51,7 @@ def test_recording_holds_tensions_actuators_colours_and_table3(tmp_path):
     per-stage Table 3 (markdown table and error bars) equal to the journal's comparison."""
     import numpy as np
     from runner_helpers import experiment_text, recording_scalars, recording_values, sim_url, write_experiment
+
     from tenslab.experiments.loader import load_experiment
     from tenslab.runner import session
     from tenslab.runner.dashboard import edge_groups

@@ -7,12 +7,11 @@ import sys
 
 import numpy as np
 import pytest
+from _drivers_support import fresh_sims, sim_url  # noqa: F401 (fixture)
 from click.testing import CliRunner
 
 import tenslab.sim
 from tenslab.cli import main
-
-from _drivers_support import fresh_sims, sim_url  # noqa: F401 (fixture)
 
 pytestmark = pytest.mark.usefixtures("fresh_sims")
 

@@ -4,14 +4,13 @@ socket:// and a pty. Faults are injected on the simulated wire, never by mocking
 import time
 
 import pytest
+from _drivers_support import fresh_sims, sim_url  # noqa: F401 (fixture)
 
 import tenslab.sim
 from tenslab.drivers import FirmwareError, Link, LinkDown, LinkTimeout, protocol
 from tenslab.drivers.codec import encode
 from tenslab.errors import TenslabError
 from tenslab.sim.server import PtyBridge, SimServer
-
-from _drivers_support import fresh_sims, sim_url  # noqa: F401 (fixture)
 
 pytestmark = pytest.mark.usefixtures("fresh_sims")
 

@@ -5,14 +5,25 @@ import time
 
 import numpy as np
 import pytest
+from _drivers_support import fresh_sims, sim_url  # noqa: F401 (fixture)
 
 import tenslab.sim
-from tenslab.drivers import (ChannelInfo, DriverError, FirmwareError, GuardTripped, LengthOutOfRange,
-                             LinearActuatorEdge, LinearCalibration, Link, RobotDriver, SpoolCalibration, SpoolMotorEdge,
-                             connect, protocol)
+from tenslab.drivers import (
+    ChannelInfo,
+    DriverError,
+    FirmwareError,
+    GuardTripped,
+    LengthOutOfRange,
+    LinearActuatorEdge,
+    LinearCalibration,
+    Link,
+    RobotDriver,
+    SpoolCalibration,
+    SpoolMotorEdge,
+    connect,
+    protocol,
+)
 from tenslab.errors import TenslabError
-
-from _drivers_support import fresh_sims, sim_url  # noqa: F401 (fixture)
 
 pytestmark = pytest.mark.usefixtures("fresh_sims")
 
@@ -279,7 +290,7 @@ def test_measure_from_another_thread_while_commanding():
         assert not errors and len(readings) == 10
 
 
-def test_range_ends_within_half_a_firmware_unit_are_accepted(fresh_sims):
+def test_range_ends_within_half_a_firmware_unit_are_accepted(fresh_sims):  # noqa: F811 (the fixture)
     """A spool's last encoder count is 15.9997 cm: the paper's 16 cm strings must still go
     (to that count), and a length a whole unit beyond it must not."""
     from tenslab.drivers import connect

@@ -7,13 +7,12 @@ import collections
 
 import numpy as np
 import pytest
+from _drivers_support import fresh_sims, sim_url  # noqa: F401 (fixture)
 
 import tenslab.sim
 from tenslab.drivers import FirmwareError, LengthOutOfRange, LinkError, connect
 from tenslab.robots import load_robot
 from tenslab.sim.server import SimServer
-
-from _drivers_support import fresh_sims, sim_url  # noqa: F401 (fixture)
 
 pytestmark = pytest.mark.usefixtures("fresh_sims")
 

@@ -15,8 +15,8 @@ import pytest
 from click.testing import CliRunner
 from runner_helpers import experiment_text, write_experiment
 
-from tenslab.cli import main
 from tenslab import portowner as owner
+from tenslab.cli import main
 from tenslab.robots import load_robot
 from tenslab.sim import SimConfig, SimRobot
 from tenslab.sim.server import PtyBridge, SimServer

@@ -5,6 +5,7 @@ real pyserial (in-process sim:// and `sim serve` over TCP)."""
 import time
 
 import pytest
+from _drivers_support import fresh_sims, sim_url  # noqa: F401 (fixture)
 from click.testing import CliRunner
 
 import tenslab.sim
@@ -13,8 +14,6 @@ from tenslab.drivers import DriverError, connect
 from tenslab.robots import load_robot
 from tenslab.sim import SimConfig, SimRobot
 from tenslab.sim.server import SimServer
-
-from _drivers_support import fresh_sims, sim_url  # noqa: F401 (fixture)
 
 pytestmark = pytest.mark.usefixtures("fresh_sims")
 FAULTS = {"corrupt": 0.01, "drop": 0.01}

@@ -5,11 +5,11 @@ import sys
 
 import numpy as np
 import pytest
+from test_calibration_files import fake_fit
 
 import tenslab
 from tenslab.calibration.files import in_robot_document, save_calibration
 from tenslab.relax import SolverOptions, SolverOptionsError, relax
-from test_calibration_files import fake_fit
 
 
 def test_presets_and_overrides():

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import paper_csv
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -9,7 +10,6 @@ from tenslab.policies import load_policy
 from tenslab.relax import relax, stable_time_step
 from tenslab.relax.literal import relax_literal
 from tenslab.relax.reference import relax_reference
-from conftest import paper_csv
 
 
 def test_table2_policy_reproduces_table3_simulated_lengths():

@@ -5,9 +5,9 @@ import textwrap
 
 import numpy as np
 import pytest
+from conftest import TEST_DATA
 
 from tenslab.robots import RobotFileError, load_robot, load_robot_file
-from conftest import TEST_DATA
 
 
 def topology(name):

@@ -5,7 +5,8 @@ import csv
 import numpy as np
 import pytest
 from conftest import paper_path
-from runner_helpers import report_rows as _report_rows, experiment_text, write_experiment
+from runner_helpers import experiment_text, write_experiment
+from runner_helpers import report_rows as _report_rows
 
 from tenslab.experiments.loader import load_experiment
 from tenslab.policies import load_policy
@@ -135,6 +136,7 @@ def test_error_percent_and_summary_are_the_papers():
 def test_ground_scene_recording_holds_the_base_the_gcom_and_the_heuristic(tmp_path):
     """The paper's hand measurements, no robot: the ground scene logs what form-finding does not."""
     from runner_helpers import recording_entities, recording_scalars, recording_values
+
     from tenslab.runner import session
     text = experiment_text("none", source="manual").replace(
         'source = "manual"', 'source = "manual"\nfile = "table3"\n\n[scene]\nmodel = "ground"')
@@ -164,6 +166,7 @@ def test_ground_scene_recording_holds_the_base_the_gcom_and_the_heuristic(tmp_pa
 def test_a_mocap_run_compares_the_captured_lengths_and_draws_the_capture(tmp_path):
     """Node positions captured (here: the predicted shape, moved and with 2 mm of noise) -> lengths, errors."""
     from runner_helpers import recording_values
+
     from tenslab.runner import session
     exp0 = load_experiment("table3")
     policy = load_policy("table2-mgmc-co")

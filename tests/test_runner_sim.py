@@ -18,8 +18,10 @@ import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
-from runner_helpers import report_rows as _report_rows, experiment_text, recording_entities, recording_scalars, sim_url, write_experiment
+from runner_helpers import experiment_text, recording_entities, recording_scalars, sim_url, write_experiment
+from runner_helpers import report_rows as _report_rows
 
+import tenslab.sim as sim_mod
 from tenslab.cli import main
 from tenslab.experiments.loader import load_experiment
 from tenslab.policies import load_policy
@@ -28,8 +30,6 @@ from tenslab.runner import session
 from tenslab.runner.progress import Progress
 from tenslab.runner.robot import DriverRobot
 from tenslab.runner.store import RunFolder
-import tenslab.sim as sim_mod
-
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN_FILES = ("manifest.json", "journal.jsonl", "samples.parquet", "report.md", "recording.rrd", "experiment.toml")

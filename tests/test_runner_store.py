@@ -6,8 +6,16 @@ import os
 import numpy as np
 import pytest
 
-from tenslab.runner.store import (INTERRUPTED, JOURNAL, MANIFEST, RUNNING, RunFolder, RunFolderError, list_runs,
-                                  samples_frame)
+from tenslab.runner.store import (
+    INTERRUPTED,
+    JOURNAL,
+    MANIFEST,
+    RUNNING,
+    RunFolder,
+    RunFolderError,
+    list_runs,
+    samples_frame,
+)
 
 EDGES = ["1-5", "1-6", "2-7"]
 

@@ -1,12 +1,12 @@
 """The simulated robot on the MuJoCo plant (`sim://six-rod?physics=mujoco`), through real pyserial."""
 
 import numpy as np
+from _drivers_support import fresh_sims, sim_url  # noqa: F401 - fixture
 
 from tenslab.drivers import connect
 from tenslab.relax import relax
 from tenslab.relax.scene import Scene, place_on
 from tenslab.sim import hidden_parameters
-from _drivers_support import fresh_sims, sim_url  # noqa: F401 - fixture
 
 
 def test_the_robot_on_the_plant_stands_under_its_weight(six, fresh_sims):  # noqa: F811

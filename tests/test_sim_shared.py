@@ -7,6 +7,7 @@ import time
 import numpy as np
 import pytest
 import serial
+from _drivers_support import fresh_sims, sim_url  # noqa: F401 (fixture)
 from click.testing import CliRunner
 
 from tenslab.cli import main
@@ -15,8 +16,6 @@ from tenslab.drivers.codec import Decoder, encode
 from tenslab.robots import load_robot
 from tenslab.sim import SimConfig, SimRobot
 from tenslab.sim.server import SimServer
-
-from _drivers_support import fresh_sims, sim_url  # noqa: F401 (fixture)
 
 pytestmark = pytest.mark.usefixtures("fresh_sims")
 

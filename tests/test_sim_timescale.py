@@ -5,12 +5,11 @@ import time
 
 import numpy as np
 import pytest
+from _drivers_support import fresh_sims, sim_url  # noqa: F401 (fixture)
 
 import tenslab.sim
 from tenslab.drivers import Link, connect
 from tenslab.errors import TenslabError
-
-from _drivers_support import fresh_sims, sim_url  # noqa: F401 (fixture)
 
 pytestmark = pytest.mark.usefixtures("fresh_sims")
 

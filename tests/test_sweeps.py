@@ -22,7 +22,7 @@ from click.testing import CliRunner
 from tenslab.cli import main
 from tenslab.errors import TenslabError
 from tenslab.sweeps import load_sweep, read_rows, run_sweep
-from tenslab.sweeps.run import FAILED, DONE, execute, jobs
+from tenslab.sweeps.run import DONE, FAILED, execute, jobs
 from tenslab.sweeps.tasks import Task
 
 TINY = """

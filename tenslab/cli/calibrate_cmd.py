@@ -7,8 +7,7 @@ from pathlib import Path
 import click
 
 from ..errors import TenslabError
-from . import common
-from . import main
+from . import common, main
 
 OUT_HELP = "Calibration file to write (TOML; written atomically, only if the fit succeeds)."
 # The fit differentiates equilibria exactly: it wants them precise (docs/calibration.md).
@@ -316,8 +315,8 @@ def bench(csv_path, out_path, plot_path, l0_cm, spring_id, spring_column, robot_
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), help="CSV of the poses (one row per pose, d in m).")
 def schedule(robot_name, seed, n_random, margin_cm, out_path):
     """Print (or write) the calibration schedule: every pose, in order."""
-    from ..fileio import write_atomic
     from ..calibration.schedule import build_schedule
+    from ..fileio import write_atomic
 
     robot = common.load_robot_arg(robot_name)
     sched = build_schedule(robot, margin=margin_cm / 100.0, n_random=n_random, seed=seed)

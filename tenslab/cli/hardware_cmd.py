@@ -7,13 +7,11 @@ A port is anything pyserial opens: a device (/dev/ttyACM0, COM3), socket://127.0
 from __future__ import annotations
 
 import math
-import os
 
 import click
 
 from ..errors import TenslabError
-from . import common
-from . import main
+from . import common, main
 
 PORT_HELP = "The robot's port: a device (/dev/ttyACM0), socket://127.0.0.1:7777 or sim://six-rod."
 

@@ -7,8 +7,7 @@ from pathlib import Path
 
 import click
 
-from . import common
-from . import main
+from . import common, main
 
 POLICY_ARG = click.argument("policy_file", metavar="POLICY")
 
@@ -221,7 +220,8 @@ def roll(policy_file, base, friction, ramp_s, settle_s, recover_s, rod_contact, 
     import sys
 
     from ..physics import PlantOptions
-    from ..physics.rolling import check_roll_inputs, roll as simulate
+    from ..physics.rolling import check_roll_inputs
+    from ..physics.rolling import roll as simulate
     from ..policies.replay import replay
 
     check_roll_inputs(friction, ramp_s, settle_s)

@@ -8,8 +8,7 @@ from pathlib import Path
 import click
 
 from ..errors import TenslabError
-from . import common
-from . import main
+from . import common, main
 
 
 @main.command()

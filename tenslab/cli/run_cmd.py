@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import click
 
-from . import common
-from . import main
+from . import common, main
 
 DEFAULT_EXPERIMENT = "table3"
 RUNS_DIR_HELP = "Folder of run folders (default: ./runs, or $TENSLAB_RUNS)."

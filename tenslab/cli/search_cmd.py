@@ -9,8 +9,7 @@ from pathlib import Path
 import click
 
 from ..errors import TenslabError
-from . import common
-from . import main
+from . import common, main
 
 
 @main.group()
@@ -134,7 +133,8 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
     """
     import sys
 
-    from ..policies.mgmc import mgmc as run, plot_stats, write_stats_csv
+    from ..policies.mgmc import mgmc as run
+    from ..policies.mgmc import plot_stats, write_stats_csv
 
     robot, where = _setup(robot_name, step, base, axis, numbering, neutral_cm)
     if not delta_cm > 0:

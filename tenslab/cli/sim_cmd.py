@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import click
 
-from . import common
-from . import main
+from . import common, main
 
 
 @main.group()

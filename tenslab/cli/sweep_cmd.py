@@ -4,14 +4,12 @@ from __future__ import annotations
 
 import logging
 import os
-import sys
 from pathlib import Path
 
 import click
 
 from ..errors import TenslabError
-from . import common
-from . import main
+from . import common, main
 
 
 class _SweepGroup(click.Group):

@@ -10,9 +10,8 @@ Layers: `codec` (bytes <-> frames, pure), `link` (requests, retries, heartbeat, 
 """
 
 from .codec import BadFrame, Frame, FrameError
-from .edges import (ChannelInfo, LinearActuatorEdge, LinearCalibration, SpoolCalibration, SpoolMotorEdge)
-from .errors import (DriverError, FirmwareError, GuardTripped, LengthOutOfRange, LinkDown, LinkError,
-                     LinkTimeout)
+from .edges import ChannelInfo, LinearActuatorEdge, LinearCalibration, SpoolCalibration, SpoolMotorEdge
+from .errors import DriverError, FirmwareError, GuardTripped, LengthOutOfRange, LinkDown, LinkError, LinkTimeout
 from .link import Link, LinkStats, Reply
 from .ports import list_ports, open_port, register_sim_handlers
 from .robot import Handshake, Measurement, RobotDriver, Status, connect

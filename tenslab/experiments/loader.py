@@ -126,6 +126,7 @@ def load_experiment(name_or_path: str | Path, *, port: str | None = None,
 def _run_name(head: dict, source: str, override: str | None) -> str:
     """The name of the experiment's runs: --name, experiment.name, or the file's name made safe."""
     import re
+
     from ..runner.store import RunFolderError, check_run_name
     if override is not None:
         try:

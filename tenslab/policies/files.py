@@ -122,7 +122,7 @@ def policy_from_dict(data: dict, source: str, robot: Robot | None = None) -> Pol
     step = head.get("step")
     if step is not None and step not in robot.steps:
         fail("policy.step", f"{step!r} is not a step type of {robot.name} ({', '.join(robot.steps)})")
-    for key, poly, kind in (("base", base, 0), ("landing", landing, 1)):
+    for key, poly, _kind in (("base", base, 0), ("landing", landing, 1)):
         if poly is None:
             continue
         found = robot.polygon_type(poly)

@@ -26,11 +26,14 @@ roll over an open triangle's missing edge (which is an OO step).
 from __future__ import annotations
 
 import dataclasses
+
 import numpy as np
 from numba import njit
 
 from ..errors import TenslabError
-from .polygons import a_kind as _a, beyond, find_polygon, labels as _labels, polygon_sides
+from .polygons import a_kind as _a
+from .polygons import beyond, find_polygon, polygon_sides
+from .polygons import labels as _labels
 
 
 @dataclasses.dataclass(frozen=True)

@@ -15,8 +15,8 @@ delta 1 cm, 20 mirror pairs, from the 12 cm neutral.
 from __future__ import annotations
 
 import csv
-import io
 import dataclasses
+import io
 import time
 from pathlib import Path
 

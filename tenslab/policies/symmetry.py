@@ -19,7 +19,8 @@ import numpy as np
 
 from ..errors import TenslabError
 from .files import Policy
-from .polygons import a_kind as _a, find_polygon, labels
+from .polygons import a_kind as _a
+from .polygons import find_polygon, labels
 
 
 @functools.lru_cache(maxsize=None)

@@ -131,6 +131,7 @@ def hessian(fun, q, h=1e-6):
 def _with_ground(robot, fun, q, scene):
     """Spring energy + m g z (with gravity) subject to z >= 0 (with ground), by SLSQP."""
     from scipy.optimize import minimize as _minimize
+
     from .scene import GRAVITY
 
     weight = robot.node_mass * GRAVITY / np.mean(fun.k_given) if scene.gravity else 0.0  # k was scaled

@@ -72,7 +72,7 @@ def _half_tables(robot):
     kept = np.array(sorted(kept))
     index = {int(n): i for i, n in enumerate(kept)}
     rods = []
-    for r, (a, b) in enumerate(robot.rods):
+    for a, b in robot.rods:
         if a in index and b in index:
             rods.append((index[a], index[b], 0))
         elif a in index and mirror[a] == b:

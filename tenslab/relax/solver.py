@@ -18,9 +18,9 @@ import numpy as np
 from ..errors import TenslabError
 from . import kernel
 from .kernel import CONVERGED, DIVERGED, MAX_ITER, NOT_FINITE
+from .options import DEFAULT_MAX_ITER, DEFAULT_TOL, SolverOptions  # noqa: F401 (re-exported: physics/statics.py)
 from .scene import FORM_FINDING, GRAVITY, Scene, check_mirror_symmetric, tables, unfold
 
-from .options import DEFAULT_MAX_ITER, DEFAULT_TOL, SolverOptions
 DT_SAFETY = 0.9  # fraction of the stability bound used by the automatic time step
 
 STATUS_NAMES = {CONVERGED: "converged", MAX_ITER: "max_iter", DIVERGED: "diverged", NOT_FINITE: "not_finite"}

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import RobotFileError
 from ..errors import InvalidValue, TenslabError
+from .errors import RobotFileError
 
 DEFAULT_ROD_RADIUS = 0.01  # m: tenslab's choice (the paper gives no rod radius), see docs/robot-format.md
 EDGE_KINDS = {"linear-actuator": 2, "spool": 1}  # kind -> springs in series, as the paper builds them

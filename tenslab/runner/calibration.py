@@ -23,7 +23,7 @@ import numpy as np
 
 from ..errors import TenslabError
 from .records import Kind
-from .store import COMPLETED, FAILED, INTERRUPTED, MANIFEST, RUNNING, RunFolder, RunFolderError, per_edge
+from .store import COMPLETED, FAILED, INTERRUPTED, MANIFEST, RUNNING, RunFolder, RunFolderError, per_edge  # noqa: F401 (COMPLETED, FAILED, INTERRUPTED: cli/calibrate_cmd.py reads them as session.*)
 
 FORMAT = "tenslab-calibration-session"
 SCHEDULE, RECORDING = "schedule.csv", "recording.csv"
@@ -122,6 +122,7 @@ def record_poses(folder: CalibrationFolder, schedule, measurer, repeats: int, on
 def recording(folder: CalibrationFolder, robot, schedule, meta: dict):
     """The session's readings as a calibration Recording, poses in schedule order."""
     import hashlib
+
     from ..calibration.record import Recording
     done = poses_done(folder)
     missing = [b for b in range(len(schedule)) if b not in done]

@@ -120,7 +120,7 @@ def of_kind(records: Iterable[dict], *kinds: Kind) -> Iterator[dict]:
 def last_of(records: Iterable[dict], kind: Kind) -> dict | None:
     """The last record of `kind` (None: there is none)."""
     found = None
-    for found in of_kind(records, kind):
-        pass
+    for record in of_kind(records, kind):
+        found = record
     return found
 

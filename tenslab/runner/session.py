@@ -26,14 +26,28 @@ from pathlib import Path
 from .. import __version__
 from ..errors import TenslabError
 from ..experiments.loader import Experiment, experiment_from_text
+from ..fileio import read_text, write_atomic
+from ..relax.options import SolverOptions
 from .executor import Executor, MemoryJournal, RunStopped, Terminated
 from .plan import plan
 from .predict import Predictor
 from .records import Kind, last_of
-from ..fileio import read_text, write_atomic
-from ..relax.options import SolverOptions
-from .store import (COMPLETED, DERIVED, EXPERIMENT, FAILED, INTERRUPTED, RECORDING, REPORT, RUNNING, SAMPLES,
-                    RunFolder, RunFolderError, RunWriteError, disk_message, trace)
+from .store import (
+    COMPLETED,
+    DERIVED,
+    EXPERIMENT,
+    FAILED,
+    INTERRUPTED,
+    RECORDING,
+    REPORT,
+    RUNNING,
+    SAMPLES,
+    RunFolder,
+    RunFolderError,
+    RunWriteError,
+    disk_message,
+    trace,
+)
 
 
 @dataclasses.dataclass

@@ -18,11 +18,11 @@ import re
 import numpy as np
 
 from .. import __version__
-from ..errors import TenslabError
 from ..drivers import protocol
 from ..drivers.codec import BadFrame, Decoder, encode
 from ..drivers.edges import NOMINAL_COUNTS_PER_REV, NOMINAL_SPOOL_RADIUS_M, ChannelInfo, edge_for
 from ..drivers.protocol import Err
+from ..errors import TenslabError
 from .config import SimConfig
 from .motion import Motion
 from .twin import Twin, hidden_parameters

@@ -21,8 +21,14 @@ import zlib
 
 import numpy as np
 
-from ..drivers.edges import (NOMINAL_CURRENT_OFFSET_MA, NOMINAL_NEWTON_PER_MA, NOMINAL_SPOOL_RADIUS_M,
-                             ChannelInfo, LinearCalibration, SpoolCalibration)
+from ..drivers.edges import (
+    NOMINAL_CURRENT_OFFSET_MA,
+    NOMINAL_NEWTON_PER_MA,
+    NOMINAL_SPOOL_RADIUS_M,
+    ChannelInfo,
+    LinearCalibration,
+    SpoolCalibration,
+)
 from ..relax import relax
 
 K_REL = 0.05

@@ -5,7 +5,7 @@
     >>> run_sweep(sweep, "out/stiffness")          # in this process; client=Client(...) for Dask
 """
 
-from .spec import Sweep, SweepFileError, load_sweep, shipped_sweeps
 from .run import read_rows, run_sweep
+from .spec import Sweep, SweepFileError, load_sweep, shipped_sweeps
 
 __all__ = ["Sweep", "SweepFileError", "load_sweep", "read_rows", "run_sweep", "shipped_sweeps"]

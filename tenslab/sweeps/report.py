@@ -55,7 +55,7 @@ def summarize(out: Path) -> dict:
     best = best_per_design(rows)
     tops = []
     for search, group in best.groupby("search", sort=True):
-        for column, what, factor, unit, who, resolution in CRITERIA:
+        for column, what, _factor, _unit, who, resolution in CRITERIA:
             pool = group if who == "all" else group[group["heuristic_m"] <= 0.0]
             if not len(pool):
                 continue

@@ -176,6 +176,7 @@ def _local(todo, accuracy):
 
 def _distributed(client, todo, accuracy, summary):
     from distributed import as_completed
+
     from .worker import WarmKernel
     client.register_plugin(WarmKernel())
     summary.workers = len(client.scheduler_info(n_workers=-1)["workers"])

@@ -24,6 +24,7 @@ class WarmKernel(WorkerPlugin):
 def warm_kernel() -> float:
     """Relax the six-rod once, serial and batched, so both kernels are loaded (or compiled). Seconds."""
     import numpy as np
+
     from ..relax import relax
     from ..robots import load_robot
     t0 = time.perf_counter()
