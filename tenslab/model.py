@@ -21,15 +21,20 @@ from __future__ import annotations
 import dataclasses
 import functools
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .relax.options import SolverOptions
 
+if TYPE_CHECKING:
+    from .calibration.files import Calibration
+    from .robots.model import Robot
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Model:
-    robot: object  # tenslab.robots.Robot, nominal: as its file describes it (policies name it)
-    calibration: object = None  # tenslab.calibration.files.Calibration or None
+    robot: Robot  # nominal: as its file describes it (policies name it)
+    calibration: Calibration | None = None
     scene: str = "form-finding"
     options: SolverOptions = SolverOptions()
     numbering: str | None = None  # labels in what the model prints and reads (None: the robot's own)
@@ -49,7 +54,7 @@ class Model:
         if scene not in SCENES:
             raise InvalidValue(f"unknown scene {scene!r} (choose from {', '.join(SCENES)})")
         model = cls(robot, calibration, scene, options or SolverOptions(), numbering)
-        model.physical  # a calibration that does not fit the robot fails here, not mid-run
+        model.physical  # noqa: B018 (a property with a check:) a calibration that does not fit the robot fails here, not mid-run
         return model
 
     def replace(self, **changes) -> "Model":

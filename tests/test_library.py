@@ -5,11 +5,11 @@ import sys
 
 import numpy as np
 import pytest
+from test_calibration_files import fake_fit
 
 import tenslab
 from tenslab.calibration.files import in_robot_document, save_calibration
 from tenslab.relax import SolverOptions, SolverOptionsError, relax
-from test_calibration_files import fake_fit
 
 
 def test_presets_and_overrides():
@@ -18,6 +18,15 @@ def test_presets_and_overrides():
     assert SolverOptions.resolve(None) == SolverOptions()  # balanced, recorded as not named
     assert SolverOptions.resolve("precise", max_iter=5).max_iter == 5
     assert SolverOptions.from_manifest(SolverOptions.preset("fast").manifest()) == SolverOptions.preset("fast")
+
+
+def test_a_fast_search_is_reported_at_balanced():
+    # the one rule `tenslab search` and the sweeps' tasks both follow (SolverOptions.for_report)
+    assert SolverOptions.preset("fast").for_report() == SolverOptions(1e-6, 20_000, "balanced")
+    assert SolverOptions.resolve("fast", max_iter=7).for_report() == SolverOptions(1e-6, 7, "balanced")
+    given = SolverOptions.resolve("fast", tol=1e-4)  # a tol of its own is reported as given
+    assert given.for_report() == given
+    assert SolverOptions.preset("precise").for_report() == SolverOptions.preset("precise")
 
 
 @pytest.mark.parametrize("kwargs, option", [({"accuracy": "sloppy"}, "accuracy"), ({"tol": 0.0}, "tol"),
@@ -88,3 +97,19 @@ def test_error_hierarchy():
     assert issubclass(DriverError, tenslab.TenslabError) and issubclass(RunStopped, tenslab.TenslabError)
     with pytest.raises(ValueError):  # a bad edge name: a TenslabError that is also a ValueError
         tenslab.load_robot("six-rod").parse_edge("1-3")
+
+
+def test_the_runners_duck_types_follow_their_protocols():
+    from tenslab.calibration.record import DriverMeasurer, Measurer
+    from tenslab.calibration.synthetic import SolverMeasurer
+    from tenslab.runner import protocols
+    from tenslab.runner.dashboard import Dashboard
+    from tenslab.runner.executor import MemoryJournal
+    from tenslab.runner.progress import Progress
+    from tenslab.runner.robot import DriverRobot
+    from tenslab.runner.store import RunFolder
+    assert issubclass(MemoryJournal, protocols.Journal) and issubclass(RunFolder, protocols.Journal)
+    assert issubclass(Progress, protocols.Sink) and issubclass(Dashboard, protocols.Sink)
+    assert issubclass(DriverRobot, protocols.Robot)
+    assert not issubclass(Progress, protocols.Robot)  # the check can fail
+    assert issubclass(DriverMeasurer, Measurer) and issubclass(SolverMeasurer, Measurer)

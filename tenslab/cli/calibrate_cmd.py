@@ -7,8 +7,7 @@ from pathlib import Path
 import click
 
 from ..errors import TenslabError
-from . import common
-from . import main
+from . import common, main
 
 OUT_HELP = "Calibration file to write (TOML; written atomically, only if the fit succeeds)."
 # The fit differentiates equilibria exactly: it wants them precise (docs/calibration.md).
@@ -102,13 +101,14 @@ def _session(folder, robot, schedule, settings, gains, options, resumed, driver=
     from ..calibration.record import DriverMeasurer
     from ..runner import calibration as session
     from ..runner.executor import Terminated
-    from ..runner.session import _on_sigterm
+    from ..runner.records import Kind
+    from ..runner.session import on_sigterm
 
     port, total = settings["port"], len(schedule)
     done = len(session.poses_done(folder))
     status, reason = session.FAILED, "the session did not start"
     moved = False  # a robot this attempt never moved (refused: another robot, a latch) is left as it is
-    restore = _on_sigterm()
+    restore = on_sigterm()
     try:
         folder.open_journal()
         folder.start_attempt(port=port, resumed=resumed, done=done)
@@ -118,7 +118,7 @@ def _session(folder, robot, schedule, settings, gains, options, resumed, driver=
             if driver is None:
                 driver, hand = _open_driver(port, robot)
                 session.check_robot(folder, robot, hand)
-            folder.append("session_start", port=port, resumed=resumed, done=done, firmware=driver.handshake.as_dict())
+            folder.append(Kind.SESSION_START, port=port, resumed=resumed, done=done, firmware=driver.handshake.as_dict())
             if resumed:
                 session.prepare(folder, driver, port)
             measurer = DriverMeasurer(driver, ramp_speed=settings["ramp_speed_m_per_s"], settle_s=settings["settle_s"])
@@ -142,10 +142,10 @@ def _session(folder, robot, schedule, settings, gains, options, resumed, driver=
         status, reason = session.FAILED, f"the port {port} failed: {exc}"
     finally:
         stopped = _stop(driver) if status != session.COMPLETED and driver is not None and moved else None
-        if status != session.COMPLETED and folder._journal is not None:
-            folder.append("stopped", reason=reason, safe_state=stopped or "no robot connected")
-        if folder._journal is not None:
-            folder.append("session_end", status=status, reason=reason)
+        if status != session.COMPLETED and folder.journal_open:
+            folder.append(Kind.STOPPED, reason=reason, safe_state=stopped or "no robot connected")
+        if folder.journal_open:
+            folder.append(Kind.SESSION_END, status=status, reason=reason)
         folder.finish(status, reason, poses_done=_n_done(folder))
         folder.release()
         restore()
@@ -196,8 +196,9 @@ def _check_conversions(folder, conversions):
 
 def _fit_session(folder, robot, schedule, settings, gains, options):
     """The journal's readings -> recording.csv in the folder and OUT.data.csv beside OUT, then the fit."""
-    from ..runner import calibration as session
     from ..fileio import write_atomic
+    from ..runner import calibration as session
+    from ..runner.records import Kind
     rec = session.recording(folder, robot, schedule, session.handshake_meta(folder))
     out = Path(settings["out"])
     data_path = out.with_suffix(".data.csv")
@@ -205,7 +206,7 @@ def _fit_session(folder, robot, schedule, settings, gains, options):
     write_atomic(folder.path / session.RECORDING, rec.to_csv_text())
     _fit_and_write(rec, _prior(robot, settings.get("bench")), out, data_path, as_json=False, gains=gains,
                    options=options)
-    folder.append("fit", out=str(out), data_file=str(data_path), data_sha256=rec.sha256)
+    folder.append(Kind.FIT, out=str(out), data_file=str(data_path), data_sha256=rec.sha256)
     folder.write_manifest(out=str(out.resolve()))  # where a later --resume or a person finds it
 
 
@@ -314,8 +315,8 @@ def bench(csv_path, out_path, plot_path, l0_cm, spring_id, spring_column, robot_
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), help="CSV of the poses (one row per pose, d in m).")
 def schedule(robot_name, seed, n_random, margin_cm, out_path):
     """Print (or write) the calibration schedule: every pose, in order."""
-    from ..fileio import write_atomic
     from ..calibration.schedule import build_schedule
+    from ..fileio import write_atomic
 
     robot = common.load_robot_arg(robot_name)
     sched = build_schedule(robot, margin=margin_cm / 100.0, n_random=n_random, seed=seed)

@@ -9,8 +9,7 @@ from pathlib import Path
 import click
 
 from ..errors import TenslabError
-from . import common
-from . import main
+from . import common, main
 
 
 @main.group()
@@ -58,11 +57,7 @@ def _setup(robot_name, step, base, axis, numbering, neutral_cm):
 
 def _report(result, numbering, options, extra) -> dict:
     from ..policies.replay import replay
-    from ..relax.options import SolverOptions
-    # A fast search's answer is still reported (and comparable with `policy show`) at balanced or better.
-    if options == SolverOptions.resolve("fast", max_iter=options.max_iter):  # fast, and no --tol
-        options = SolverOptions.resolve("balanced", max_iter=options.max_iter)
-    rep = replay(result.policy, options)
+    rep = replay(result.policy, options.for_report())
     return {**common.replay_json(rep, numbering), **extra}, rep
 
 
@@ -139,7 +134,8 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
     """
     import sys
 
-    from ..policies.mgmc import mgmc as run, plot_stats, write_stats_csv
+    from ..policies.mgmc import mgmc as run
+    from ..policies.mgmc import plot_stats, write_stats_csv
 
     robot, where = _setup(robot_name, step, base, axis, numbering, neutral_cm)
     if not delta_cm > 0:

@@ -21,9 +21,9 @@ import numpy as np
 from ..errors import TenslabError
 from . import kernel
 from .kernel import CONVERGED, DIVERGED, MAX_ITER, NOT_FINITE
+from .options import DEFAULT_MAX_ITER, DEFAULT_TOL, SolverOptions  # noqa: F401 (re-exported: physics/statics.py)
 from .scene import FORM_FINDING, GRAVITY, Scene, check_mirror_symmetric, tables, unfold
 
-from .options import DEFAULT_MAX_ITER, DEFAULT_TOL, SolverOptions
 DT_SAFETY = 0.9  # fraction of the stability bound used by the automatic time step
 
 STATUS_NAMES = {CONVERGED: "converged", MAX_ITER: "max_iter", DIVERGED: "diverged", NOT_FINITE: "not_finite"}
@@ -194,6 +194,11 @@ class RelaxResult:
     @functools.cached_property
     def n_slack(self) -> int:
         return int(self._batch.n_slack[self._i])
+
+    @property
+    def seconds(self) -> float:
+        """Wall time of the whole batch this sample was solved in, s."""
+        return self._batch.seconds
 
     @property
     def unique(self) -> bool:

@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import TenslabError
-from .store import COMPLETED, FAILED, INTERRUPTED, MANIFEST, RUNNING, RunFolder, RunFolderError, per_edge
+from .records import Kind
+from .store import COMPLETED, FAILED, INTERRUPTED, MANIFEST, RUNNING, RunFolder, RunFolderError, per_edge  # noqa: F401 (COMPLETED, FAILED, INTERRUPTED: cli/calibrate_cmd.py reads them as session.*)
 
 FORMAT = "tenslab-calibration-session"
 SCHEDULE, RECORDING = "schedule.csv", "recording.csv"
@@ -71,7 +72,7 @@ def poses_done(folder: CalibrationFolder) -> dict[int, dict]:
     """pose index -> its journal record (the first, should a pose ever be read twice)."""
     done = {}
     for r in folder.records():
-        if r["kind"] == "pose":
+        if r["kind"] == Kind.POSE:
             done.setdefault(r["pose"], r)
     return done
 
@@ -94,12 +95,12 @@ def prepare(folder: CalibrationFolder, driver, port: str) -> None:
         return
     others = [latch for latch in latches if latch not in CLEARABLE]
     if others:
-        folder.append("latch", latches=list(latches), action="refused: left for a person to clear")
+        folder.append(Kind.LATCH, latches=list(latches), action="refused: left for a person to clear")
         raise TenslabError(f"the robot on {port} has {', '.join(others)} latched (an emergency stop or a fault "
                            f"someone or something set); nothing was moved. Clear it on purpose, e.g. "
                            f"`tenslab estop --port {port} --clear`, then resume")
     driver.clear()
-    folder.append("latch", latches=list(latches), action="cleared",
+    folder.append(Kind.LATCH, latches=list(latches), action="cleared",
                   text="the firmware's watchdog tripped when the previous attempt's host went silent")
 
 
@@ -111,7 +112,7 @@ def record_poses(folder: CalibrationFolder, schedule, measurer, repeats: int, on
         started = time.monotonic()
         readings = measurer.measure(schedule.d[b][None], repeats)
         tensions = None if readings.tensions is None else readings.tensions[0]
-        folder.append("pose", pose=b, set=schedule.sets[b], label=schedule.labels[b], d_m=schedule.d[b],
+        folder.append(Kind.POSE, pose=b, set=schedule.sets[b], label=schedule.labels[b], d_m=schedule.d[b],
                       lengths_m=readings.lengths[0], tensions_N=tensions, seconds=time.monotonic() - started)
         folder.write_manifest(poses_done=len(done) + n + 1)
         if on_pose is not None:
@@ -121,6 +122,7 @@ def record_poses(folder: CalibrationFolder, schedule, measurer, repeats: int, on
 def recording(folder: CalibrationFolder, robot, schedule, meta: dict):
     """The session's readings as a calibration Recording, poses in schedule order."""
     import hashlib
+
     from ..calibration.record import Recording
     done = poses_done(folder)
     missing = [b for b in range(len(schedule)) if b not in done]
