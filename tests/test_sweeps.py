@@ -317,3 +317,51 @@ def test_random_samples_lie_in_their_ranges(tmp_path):
                         '[sampling]\nmethod = "random"\nsamples = 20\nseed = 2')
     k = np.array([d["spring.k_N_per_m"] for d in load_sweep(spec(tmp_path, text)).designs])
     assert len(k) == 20 and k.min() >= 300.0 and k.max() < 3000.0 and len(set(k)) == 20
+
+
+ROLL = """
+[sweep]
+name = "roll"
+robot = "six-rod"
+accuracy = "fast"
+[parameters]
+"robot.rod_mass_kg" = { values = [0.3, 0.6] }
+"payload_kg" = { values = [0.0, 1.0] }
+[[tasks]]
+kind = "roll"
+step = "CO"
+ramp_s = 1.0
+settle_s = 1.0
+"""
+
+
+def test_roll_task_sweeps_mass_and_payload_on_the_plant(tmp_path):
+    """A roll task steps greedy's policy on the MuJoCo plant with the design's rod mass and payload:
+    the plant's centre of mass must come from the design (checked on the plant itself) and the
+    step must leave the start base, as greedy's quasi-static prediction says (PAPER.md Table 2)."""
+    from tenslab.physics import Plant, PlantOptions
+    sweep = load_sweep(spec(tmp_path, ROLL))
+    assert [t.label for t in sweep.tasks] == ["roll-CO-ramps1-settles1"]
+    heavy = sweep.design_robot(2)  # rod mass 0.6 kg, payload 0
+    assert heavy.rod_mass == pytest.approx(0.6) and heavy.total_mass == pytest.approx(0.6 * len(heavy.rods))
+    plant = Plant(heavy, heavy.d_neutral, PlantOptions(payload_kg=1.0))
+    assert plant.model.body_mass.sum() == pytest.approx(0.6 * 6 + 1.0)
+    job = next(j for j in jobs(sweep) if j.design == 3)  # 0.6 kg rods and a 1 kg payload
+    row = execute(job, sweep.accuracy)
+    assert row["status"] == DONE, row["error"]
+    assert row["payload_kg"] == 1.0 and row["robot.rod_mass_kg"] == 0.6
+    assert row["roll_rolls"] >= 1 and row["roll_sequence"].startswith("C")
+    assert 0.05 < row["roll_distance_m"] < 1.0  # a step of a ~0.3 m robot travels some cm, not metres
+    assert row["roll_max_tension_N"] > 0 and row["roll_sim_seconds"] >= 2.0
+
+
+def test_mass_is_a_parameter_only_with_a_roll_task(tmp_path):
+    no_roll = TINY.replace('"spring.k_N_per_m"', '"payload_kg"')
+    with pytest.raises(TenslabError, match="only a dynamic roll task uses it"):
+        load_sweep(spec(tmp_path, no_roll))
+    bad = ROLL.replace("ramp_s = 1.0", "ramp_s = 0.0")
+    with pytest.raises(TenslabError, match=r"tasks\[0\].*--ramp-s must be > 0 s"):
+        load_sweep(spec(tmp_path, bad))
+    negative = ROLL.replace("[0.0, 1.0]", "[0.0, -1.0]")
+    with pytest.raises(TenslabError, match="payload_kg = -1.0: must be >= 0 kg"):
+        load_sweep(spec(tmp_path, negative))

@@ -38,11 +38,16 @@ class Landing:
 
     def step_name(self, robot) -> str:
         """e.g. "COC": the letters the robot's step types give the polygon kinds visited."""
-        letters = {}
-        for name, (base, landing) in robot.steps.items():
-            letters.setdefault(base, name[0])
-            letters.setdefault(landing, name[-1])
-        return "".join(letters.get(kind, kind[:1].upper()) for kind in self.kinds)
+        return step_letters(robot, self.kinds)
+
+
+def step_letters(robot, kinds) -> str:
+    """Polygon kinds -> the letters the robot's step types give them ("closed", "open" -> "CO")."""
+    letters = {}
+    for name, (base, landing) in robot.steps.items():
+        letters.setdefault(base, name[0])
+        letters.setdefault(landing, name[-1])
+    return "".join(letters.get(kind, kind[:1].upper()) for kind in kinds)
 
 
 def sides_of(poly) -> Candidates:

@@ -26,6 +26,7 @@ from pathlib import Path
 
 from ..errors import TenslabError
 from ..fileio import write_atomic
+from . import params as P
 from . import tasks as T
 
 RESULTS = "results"
@@ -56,7 +57,7 @@ def execute(job: Job, accuracy: str, numba_threads: int | None = None) -> dict:
     t0 = time.perf_counter()
     row = _head(job)
     try:
-        row.update(T.run(job.robot, job.task, accuracy), status=DONE, error="")
+        row.update(T.run(job.robot, job.task, accuracy, payload_kg=P.payload_of(job.params)), status=DONE, error="")
     except Exception as exc:  # any failure of one design must not stop the sweep: recorded, rerun on resume
         row.update(status=FAILED, error=f"{type(exc).__name__}: {exc}")
     row.update(seconds=time.perf_counter() - t0, worker=_worker_name())

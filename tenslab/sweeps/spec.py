@@ -94,7 +94,9 @@ def build_sweep(data: dict, path: Path) -> Sweep:
     method = sampling.get("method", "grid")
     if method not in METHODS:
         fail("sampling.method", f"{method!r} is not one of {', '.join(METHODS)}")
-    ranges = _parameters(_table(data, "parameters", fail), robot, method, fail)
+    tasks = _tasks(data.get("tasks"), robot, fail)
+    dynamic = any(t.kind == "roll" for t in tasks)  # mass and payload are parameters of roll tasks only
+    ranges = _parameters(_table(data, "parameters", fail), robot, method, fail, dynamic)
     if method == "grid":
         for key in ("samples", "seed"):
             if key in sampling:
@@ -107,7 +109,6 @@ def build_sweep(data: dict, path: Path) -> Sweep:
             fail("sampling.samples", f"must be at least 1, got {n}")
         designs = _sample(ranges, method, n, seed)
 
-    tasks = _tasks(data.get("tasks"), robot, fail)
     for i, design in enumerate(designs):
         try:
             P.apply(robot, design)
@@ -179,14 +180,14 @@ class _Range:
         return self.lo + u * (self.hi - self.lo)
 
 
-def _parameters(table: dict, robot, method: str, fail) -> dict[str, _Range]:
+def _parameters(table: dict, robot, method: str, fail, dynamic: bool) -> dict[str, _Range]:
     if not table:
-        fail("parameters", f"needs at least one parameter to vary ({P.allowed_text()})")
+        fail("parameters", f"needs at least one parameter to vary ({P.allowed_text(dynamic)})")
     out = {}
     for key, value in table.items():
         where = f'parameters."{key}"'
         try:
-            P.check_key(robot, key)
+            P.check_key(robot, key, dynamic)
         except TenslabError as exc:
             fail(where, str(exc))
         if not isinstance(value, dict):

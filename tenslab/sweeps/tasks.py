@@ -7,9 +7,10 @@ predicted landing. A row holds those results, the searches' counts and the solve
 convergence; nothing here knows of Dask or files (run.py does).
 
 Adding a kind is one function `_KIND(robot, task, options) -> (policy, search columns)` and
-one entry in SEARCHES. The dynamic roll on the MuJoCo plant (when it exists) is one function
-more, `_roll_columns(policy) -> columns`, called in `run` after `_replay_columns` for tasks
-that ask for it (`roll = true`); rod mass and payload then become sweepable (params.py).
+one entry in SEARCHES. A `roll` task is a greedy search whose policy is then also stepped on
+the MuJoCo plant under gravity (tenslab.physics.rolling, as `tenslab policy roll`):
+`_roll_columns` adds where it really comes to rest, how far it went and the largest tension;
+its rod mass and payload are the design's (params.py lets a sweep with a roll task vary them).
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ from ..errors import TenslabError
 
 GREEDY_KEYS = ("kind", "step", "max_evaluations", "mirror_pairs", "accuracy")
 MGMC_KEYS = ("kind", "step", "generations", "samples", "delta_m", "seeds", "mirror_pairs", "accuracy")
+ROLL_SETTINGS = ("friction", "ramp_s", "settle_s")  # tenslab policy roll's --friction, --ramp-s, --settle-s
+ROLL_KEYS = GREEDY_KEYS + ROLL_SETTINGS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,7 +44,8 @@ class Task:
         if self.kind == "mgmc":
             text = f"mgmc-{self.step}-{o['generations']}x{o['samples']}-delta{o['delta_m'] * 100:g}cm-seed{self.seed}"
         else:
-            text = f"greedy-{self.step}" + (f"-max{o['max_evaluations']}" if "max_evaluations" in o else "")
+            text = f"{self.kind}-{self.step}" + (f"-max{o['max_evaluations']}" if "max_evaluations" in o else "")
+            text += "".join(f"-{key.replace('_', '')}{o[key]:g}" for key in ROLL_SETTINGS if key in o)
         pairs = o.get("mirror_pairs")
         text += "" if pairs is None else "-pairs" if pairs else "-edges"
         return text + ("" if self.accuracy is None else f"-{self.accuracy}")
@@ -55,7 +59,7 @@ def parse_task(item: dict, robot) -> list[Task]:
     kind = item.get("kind")
     if kind not in SEARCHES:
         raise TenslabError(f"kind: {kind!r} is not one of {', '.join(SEARCHES)}")
-    allowed = GREEDY_KEYS if kind == "greedy" else MGMC_KEYS
+    allowed = {"greedy": GREEDY_KEYS, "mgmc": MGMC_KEYS, "roll": ROLL_KEYS}[kind]
     for key in item:
         if key not in allowed:
             raise TenslabError(f"{key}: unknown key for a {kind} task (allowed: {', '.join(allowed)})")
@@ -69,10 +73,16 @@ def parse_task(item: dict, robot) -> list[Task]:
         raise TenslabError(f"accuracy: {accuracy!r} is not one of {', '.join(PRESETS)}")
     if "mirror_pairs" in item:
         settings["mirror_pairs"] = _typed(item, "mirror_pairs", bool)
-    if kind == "greedy":
+    if kind in ("greedy", "roll"):
         if "max_evaluations" in item:
             settings["max_evaluations"] = _positive_int(item, "max_evaluations")
-        return [Task("greedy", step, tuple(sorted(settings.items())), accuracy=accuracy)]
+        for key in ROLL_SETTINGS:
+            if key in item:
+                settings[key] = _typed(item, key, float)
+        if kind == "roll":
+            from ..physics.rolling import check_roll_inputs
+            check_roll_inputs(settings.get("friction", 0.8), settings.get("ramp_s", 1.0), settings.get("settle_s", 0.0))
+        return [Task(kind, step, tuple(sorted(settings.items())), accuracy=accuracy)]
     settings["generations"] = _positive_int(item, "generations")
     settings["samples"] = _positive_int(item, "samples")
     settings["delta_m"] = _typed(item, "delta_m", float)
@@ -105,14 +115,17 @@ def _positive_int(item, key) -> int:
 
 
 # -- running --------------------------------------------------------------------------------------
-def run(robot, task: Task, accuracy: str) -> dict:
-    """Run one task on one design's robot (at the task's accuracy, else `accuracy`): the row's columns, SI."""
+def run(robot, task: Task, accuracy: str, payload_kg: float = 0.0) -> dict:
+    """Run one task on one design's robot (at the task's accuracy, else `accuracy`): the row's columns, SI.
+    payload_kg: the design's payload at the centre (a roll task's plant carries it)."""
     from ..relax.options import SolverOptions
     accuracy = task.accuracy or accuracy
     t0 = time.perf_counter()
     policy, columns = SEARCHES[task.kind](robot, task, SolverOptions.preset(accuracy))
     # As `tenslab search` reports: a fast search's answer is scored at balanced or better.
     columns.update(_replay_columns(policy, SolverOptions.preset("balanced" if accuracy == "fast" else accuracy)))
+    if task.kind == "roll":
+        columns.update(_roll_columns(policy, task, payload_kg))
     columns["task_seconds"] = time.perf_counter() - t0
     return columns
 
@@ -135,7 +148,7 @@ def _mgmc(robot, task, options):
                       "search_value_m": float(r.stats["best_so_far_m"][-1])}
 
 
-SEARCHES = {"greedy": _greedy, "mgmc": _mgmc}
+SEARCHES = {"greedy": _greedy, "mgmc": _mgmc, "roll": _greedy}  # a roll task steps greedy's policy
 KINDS = tuple(SEARCHES)
 
 
@@ -151,3 +164,19 @@ def _replay_columns(policy, options) -> dict:
             "replay_converged": bool(result.converged), "replay_residual_N": float(result.residual),
             "replay_iterations": int(result.iterations), "problems": "; ".join(rep.problems()),
             "d_m": json.dumps([round(float(v), 12) for v in np.asarray(policy.d)])}
+
+
+def _roll_columns(policy, task, payload_kg: float) -> dict:
+    """The found policy's step on the MuJoCo plant (as `tenslab policy roll`), with the design's
+    rod mass (the robot's) and payload; bases as step names like `step_sequence`'s."""
+    from ..physics import PlantOptions
+    from ..physics.rolling import DEFAULT_FRICTION, DEFAULT_RAMP_S, DEFAULT_SETTLE_S, roll
+    r = roll(policy, friction=task.option("friction", DEFAULT_FRICTION), ramp_s=task.option("ramp_s", DEFAULT_RAMP_S),
+             settle_s=task.option("settle_s", DEFAULT_SETTLE_S), options=PlantOptions(payload_kg=payload_kg))
+    from ..policies.stepping import step_letters
+    robot = policy.robot
+    return {"roll_rolls": r.rolls, "roll_bases": json.dumps([[robot.label(n) for n in b] for b in r.bases]),
+            "roll_sequence": step_letters(robot, [robot.polygon_type(b) or "?" for b in r.bases]),
+            "roll_at_rest": r.at_rest,
+            "roll_rest_base": "" if r.rest_base is None else json.dumps([robot.label(n) for n in r.rest_base]),
+            "roll_distance_m": r.distance_m, "roll_max_tension_N": r.max_tension_N, "roll_sim_seconds": r.sim_seconds}
