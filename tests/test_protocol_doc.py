@@ -43,7 +43,7 @@ def _doc_reply_to(request: bytes) -> bytes:
 
 @pytest.mark.parametrize("request_line", [b"$1 HELLO*7DF0", b"$2 CHAN 0*0F36", b"$6 SET 3 250000*ABEC",
                                           b"$7 SET 3 350000*952D", b"$15 HOLD*EE39", b"$11 PING*925D",
-                                          b"$14 TELEM 100*074E"])
+                                          b"$14 TELEM 100*074E", b"$17 IMU*CAB4"])
 def test_six_rod_firmware_answers_as_the_doc_says(request_line):
     # the boot's RESET latch is acknowledged first, as a host does when it starts a session
     assert _reply("six-rod", b"$5 CLEAR*88EF", request_line)[1] == _doc_reply_to(request_line)

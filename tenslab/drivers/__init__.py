@@ -15,9 +15,9 @@ from .errors import (DriverError, FirmwareError, GuardTripped, LengthOutOfRange,
                      LinkTimeout)
 from .link import Link, LinkStats, Reply
 from .ports import list_ports, open_port, register_sim_handlers
-from .robot import Handshake, Measurement, RobotDriver, Status, connect
+from .robot import Handshake, Imu, Measurement, RobotDriver, Status, connect
 
 __all__ = ["BadFrame", "ChannelInfo", "DriverError", "FirmwareError", "Frame", "FrameError", "GuardTripped",
            "Handshake", "LengthOutOfRange", "LinearActuatorEdge", "LinearCalibration", "Link", "LinkDown",
-           "LinkError", "LinkStats", "LinkTimeout", "Measurement", "Reply", "RobotDriver", "SpoolCalibration",
+           "Imu", "LinkError", "LinkStats", "LinkTimeout", "Measurement", "Reply", "RobotDriver", "SpoolCalibration",
            "SpoolMotorEdge", "Status", "connect", "list_ports", "open_port", "register_sim_handlers"]

@@ -44,7 +44,7 @@ LATCHES = {"ESTOP": Err.ESTOP, "WDOG": Err.WDOG, "FAULT": Err.FAULT, "RESET": Er
 # Verbs a host may send again after a timeout: repeating them leaves the robot as one copy
 # would (SET/SETALL are absolute, reads have no effect). CLEAR is the exception: a retry
 # could clear an emergency stop raised between the two copies.
-IDEMPOTENT = frozenset({"HELLO", "CHAN", "SET", "SETALL", "HOLD", "POS", "LEN", "CUR", "STAT",
+IDEMPOTENT = frozenset({"HELLO", "CHAN", "SET", "SETALL", "HOLD", "POS", "LEN", "CUR", "IMU", "STAT",
                         "PING", "ESTOP", "TELEM", "BYE"})
 REQUESTS = IDEMPOTENT | {"CLEAR"}
 MOTION = frozenset({"SET", "SETALL"})  # refused while a latch is set
@@ -52,7 +52,13 @@ MOTION = frozenset({"SET", "SETALL"})  # refused while a latch is set
 # What a connection other than the motion owner may send on a line shared by several hosts
 # (`tenslab sim serve` over TCP): reads, the emergency stop, and leaving. Anything else is
 # refused with BUSY; its frames never feed the owner's watchdog.
-OBSERVER = frozenset({"HELLO", "CHAN", "POS", "LEN", "CUR", "STAT", "PING", "ESTOP", "BYE"})
+OBSERVER = frozenset({"HELLO", "CHAN", "POS", "LEN", "CUR", "IMU", "STAT", "PING", "ESTOP", "BYE"})
+
+# IMU replies are integers (docs/protocol.md "IMU"): a unit quaternion's components in
+# millionths, the accelerometer's specific force in mm/s^2. A firmware with an IMU says
+# imu=1 in HELLO; a host never asks one that does not.
+QUATERNION_SCALE = 1_000_000
+ACCELERATION_UNIT = 1e-3  # m/s^2 per wire unit
 
 BAD_FRAME_REPLIES_PER_S = 50  # BADFRAME reports are rate limited: junk in never floods the host
 

@@ -41,6 +41,7 @@ class Handshake:
     watchdog_action: str
     max_frame: int
     channels: tuple[ChannelInfo, ...]
+    imu: bool = False  # HELLO says imu=1 (a firmware of before the IMU says nothing: none)
 
     @property
     def n_channels(self) -> int:
@@ -87,6 +88,21 @@ class Measurement:
     currents_mA: np.ndarray  # [E]
     tensions: np.ndarray  # [E] from motor current (spool edges), N
     status: Status
+    imu: "Imu | None" = None  # None: the firmware has no IMU (HELLO without imu=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class Imu:
+    """One IMU reading (docs/protocol.md "IMU"), SI units."""
+
+    firmware_ms: int
+    quaternion: np.ndarray  # [4] w, x, y, z: body frame -> world (z up), unit
+    specific_force: np.ndarray  # [3] accelerometer, body frame, m/s^2 (at rest: 9.81 m/s^2 upwards)
+
+    @property
+    def gravity_direction(self) -> np.ndarray:
+        """[3] unit vector of gravity (down) in the body frame, from the accelerometer at rest."""
+        return -self.specific_force / np.linalg.norm(self.specific_force)
 
 
 def read_handshake(link: Link) -> Handshake:
@@ -100,7 +116,8 @@ def read_handshake(link: Link) -> Handshake:
     channels = tuple(ChannelInfo.from_fields(link.request("CHAN", i, retries=retries).fields) for i in range(n))
     try:
         return Handshake(int(hello["proto"]), hello["robot"], hello["fw"], hello["sn"], int(hello["boot"]),
-                         int(hello["wd"]) / 1000.0, hello["wdmode"], int(hello["maxlen"]), channels)
+                         int(hello["wd"]) / 1000.0, hello["wdmode"], int(hello["maxlen"]), channels,
+                         hello.get("imu") == "1")
     except (KeyError, ValueError) as exc:  # (only the parsing: no request in here)
         raise DriverError(f"malformed HELLO reply {hello}: {exc}") from None
 
@@ -268,15 +285,29 @@ class RobotDriver:
     def status(self) -> Status:
         return read_status(self.link, len(self.edges))
 
+    def imu(self) -> Imu | None:
+        """The IMU's reading; None if the firmware has none (HELLO without imu=1: never asked)."""
+        if not self.handshake.imu:
+            return None
+        reply = self.link.request("IMU")
+        try:
+            values = [int(v) for v in reply.values]
+            if len(values) != 7:
+                raise ValueError(f"{len(values)} values, not 7")
+            return Imu(int(reply.fields["t"]), np.array(values[:4]) / protocol.QUATERNION_SCALE,
+                       np.array(values[4:]) * protocol.ACCELERATION_UNIT)
+        except (KeyError, ValueError) as exc:
+            raise DriverError(f"malformed IMU reply {reply.frame}: {exc}") from None
+
     def measure(self) -> Measurement:
-        """Positions, edge lengths, motor currents and tensions, and the status, in one call."""
+        """Positions, edge lengths, motor currents and tensions, the IMU (if fitted) and the status, in one call."""
         started = time.time()
         (t_pos, units), (t_len, lengths_um), (t_cur, currents) = (self._reading(v) for v in ("POS", "LEN", "CUR"))
         return Measurement(
             time=started, firmware_ms={"POS": t_pos, "LEN": t_len, "CUR": t_cur}, units=units,
             d=np.array([e.to_metres(u) for e, u in zip(self.edges, units)]), edge_lengths=lengths_um * 1e-6,
             currents_mA=currents, tensions=np.array([e.tension(c) for e, c in zip(self.edges, currents)]),
-            status=self.status())
+            status=self.status(), imu=self.imu())
 
     def close(self) -> None:
         self.link.close()

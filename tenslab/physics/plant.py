@@ -117,6 +117,19 @@ class Plant:
         return self.data.subtree_com[0].copy()
 
     @property
+    def acceleration(self) -> np.ndarray:
+        """[3] the centre of mass's acceleration at the last step, m/s^2 (world): the bodies' own,
+        mass-weighted (a free joint's first three accelerations are its body origin's, in the
+        world frame, and a rod's origin is its centre of mass)."""
+        mass = self.model.body_mass[self._free_bodies]
+        linear = self.data.qacc[self.model.jnt_dofadr[self.model.body_jntadr[self._free_bodies]][:, None] + np.arange(3)]
+        return mass @ linear / mass.sum()
+
+    @functools.cached_property
+    def _free_bodies(self) -> np.ndarray:
+        return np.flatnonzero(self.model.body_jntnum > 0)
+
+    @property
     def heights(self) -> np.ndarray:
         """[N] each node's clearance over the floor (its rod's surface, so 0 when touching), m."""
         return self.positions[:, 2] - self.robot.rod_radius

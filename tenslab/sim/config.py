@@ -35,6 +35,7 @@ class SimConfig:
     timescale: float = 1.0  # the firmware's clock runs this many times the wall clock (motion, watchdog)
     name: str = ""
     physics: str = "relax"  # the twin: relax (tenslab's solver) | mujoco (the MuJoCo plant, standing on the floor)
+    imu: bool = True  # an IMU is fitted (imu=0: a firmware without one, as before the IMU: HELLO says nothing, IMU is UNKNOWN)
 
     def __post_init__(self):
         for field in dataclasses.fields(self):

@@ -104,8 +104,11 @@ class Firmware:
         self.motion = Motion([edge.to_units(robot.d_neutral[i]) for i, edge in enumerate(nominal)],
                              [ch.speed for ch in self.channels], t)
         # the shape at power-on: relaxing now also compiles the solver before any host is
-        # waiting (a first compile takes seconds, in which the watchdog would see silence)
+        # waiting (a first compile takes seconds, in which the watchdog would see silence);
+        # so does the first IMU reading (it loads scipy's rotations, a second on a busy machine)
         self.twin.equilibrium(self.true_d(t))
+        if config.imu:
+            self.twin.imu(self.true_d(t))
         self._lo = np.array([ch.lo for ch in self.channels])
         self._hi = np.array([ch.hi for ch in self.channels])
         self.motion_log = collections.deque(maxlen=10_000)  # (t, targets) of every accepted SET / SETALL
@@ -113,9 +116,11 @@ class Firmware:
         self.latches: set[str] = set()
         self.faults = np.zeros(robot.n_edges, bool)  # channels whose stall latched FAULT
         self._handlers = {"HELLO": self._hello, "CHAN": self._chan, "SET": self._set, "SETALL": self._setall,
-                          "HOLD": self._hold, "POS": self._pos, "LEN": self._len, "CUR": self._cur,
+                          "HOLD": self._hold, "POS": self._pos, "LEN": self._len, "CUR": self._cur, "IMU": self._imu,
                           "STAT": self._stat, "PING": self._ping, "ESTOP": self._estop, "CLEAR": self._clear,
                           "TELEM": self._telem, "BYE": self._bye}
+        if not config.imu:  # a firmware without an IMU does not know the verb
+            del self._handlers["IMU"]
         self.session = Session()  # the motion owner's (the only one on a serial line)
         self._bad_tokens, self._bad_at, self._suppressed = float(protocol.BAD_FRAME_REPLIES_PER_S), t, 0
         self._power_on(t)
@@ -274,7 +279,7 @@ class Firmware:
         return [f"proto={protocol.PROTOCOL_VERSION}", f"robot={self.robot.name}", f"ch={len(self.channels)}",
                 f"fw={FIRMWARE}", f"sn={self.serial}", f"boot={self.boot}",
                 f"wd={round(self.config.watchdog * 1000)}", f"wdmode={self.config.watchdog_action}",
-                f"maxlen={protocol.MAX_FRAME}", *self._timescale_field()]
+                f"maxlen={protocol.MAX_FRAME}", *(["imu=1"] if self.config.imu else []), *self._timescale_field()]
 
     def _timescale_field(self) -> list[str]:
         """``ts=`` (simulated robots only, and only when not 1): how many times the wall clock
@@ -340,6 +345,13 @@ class Firmware:
         _count(args, 0)
         currents = self.twin.motor_currents(self.true_d(t), self.motion.driven(t), self.motion.jammed(t))
         return [f"t={self.ms(t)}", *(str(int(round(c))) for c in currents)]
+
+    def _imu(self, args, t):
+        _count(args, 0)
+        reading = self.twin.imu(self.true_d(t))
+        quaternion = np.round(reading.quaternion * protocol.QUATERNION_SCALE).astype(int)
+        force = np.round(reading.specific_force / protocol.ACCELERATION_UNIT).astype(int)
+        return [f"t={self.ms(t)}", *map(str, quaternion), *map(str, force)]
 
     def _stat(self, args, t):
         _count(args, 0)

@@ -35,8 +35,7 @@ class PlantTwin(Twin):
         super().__init__(robot, hidden, rng, start=start, **noise)
         true = self.true_robot
         neutral = plant_neutral(true, true.d_neutral, start)
-        base = next(iter(robot.polygons.values()))[0]
-        rotation, origin = ground_frame(neutral, base)
+        rotation, origin = ground_frame(neutral, self.standing_base)
         standing = (neutral - origin) @ rotation + [0.0, 0.0, true.rod_radius + 1e-4]
         options = PlantOptions(friction=FRICTION, drag=STATICS_DRAG_PER_KG * true.rod_mass)
         self.plant = Plant(true, true.d_neutral, options, standing)
@@ -55,6 +54,12 @@ class PlantTwin(Twin):
             self._d = d_true.copy()
             self._result = plant_batch(self.plant, self._settled, FORCE_TOL, time.perf_counter() - t0)[0]
         return self._result
+
+    def imu(self, d_true: np.ndarray):
+        """The IMU read from the plant (sim/imu.py): its nodes' rotation and its centre of mass's acceleration."""
+        from .imu import imu_reading
+        self.equilibrium(d_true)
+        return imu_reading(self.robot, self.plant.positions, self.plant.acceleration)
 
     @property
     def base(self) -> tuple[int, ...] | None:

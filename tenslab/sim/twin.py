@@ -107,6 +107,16 @@ class Twin:
             self._d, self._result = d_true.copy(), result
         return self._result
 
+    @property
+    def standing_base(self) -> tuple[int, ...]:
+        """The polygon the robot stands on: its first (the plant twin starts on it too)."""
+        return next(iter(self.robot.polygons.values()))[0]
+
+    def imu(self, d_true: np.ndarray):
+        """The IMU's static reading (sim/imu.py): the relaxed shape standing on its base, at rest."""
+        from .imu import standing_reading
+        return standing_reading(self.robot, self.equilibrium(d_true).positions, self.standing_base)
+
     def sensed_lengths(self, d_true: np.ndarray) -> np.ndarray:
         """Node-to-node edge lengths as the edge-length sensors read them, m."""
         lengths = self.equilibrium(d_true).lengths
