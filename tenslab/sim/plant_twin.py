@@ -35,7 +35,8 @@ class PlantTwin(Twin):
         super().__init__(robot, hidden, rng, start=start, **noise)
         true = self.true_robot
         neutral = plant_neutral(true, true.d_neutral, start)
-        rotation, origin = ground_frame(neutral, self.standing_base)
+        base = next(iter(robot.polygons.values()))[0]
+        rotation, origin = ground_frame(neutral, base)
         standing = (neutral - origin) @ rotation + [0.0, 0.0, true.rod_radius + 1e-4]
         options = PlantOptions(friction=FRICTION, drag=STATICS_DRAG_PER_KG * true.rod_mass)
         self.plant = Plant(true, true.d_neutral, options, standing)
