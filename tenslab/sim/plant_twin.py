@@ -56,6 +56,12 @@ class PlantTwin(Twin):
             self._result = plant_batch(self.plant, self._settled, FORCE_TOL, time.perf_counter() - t0)[0]
         return self._result
 
+    def imu(self, d_true: np.ndarray):
+        """The IMU read from the plant (sim/imu.py): its nodes' rotation and its centre of mass's acceleration."""
+        from .imu import imu_reading
+        self.equilibrium(d_true)
+        return imu_reading(self.robot, self.plant.positions, self.plant.acceleration)
+
     @property
     def base(self) -> tuple[int, ...] | None:
         """Node indices of the polygon the robot stands on (from the plant's contacts)."""
