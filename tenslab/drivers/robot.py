@@ -62,17 +62,25 @@ class Status:
     boot: int
     bad_frames: int  # frames the firmware rejected since boot
     estops: int | None = None  # ESTOP requests the firmware ever accepted (None: it does not say)
+    ground: tuple[int, ...] | None = None  # nodes touching the floor, robot file order (None: no contact sensors)
 
     @classmethod
     def from_fields(cls, fields: dict, n: int) -> "Status":
         try:
             latch = fields["latch"]
             estops = int(fields["estops"]) if "estops" in fields else None
+            ground = _bits(int(fields["gnd"], 16)) if "gnd" in fields else None
             return cls(int(fields["t"]), fields["st"], () if latch == protocol.NO_VALUE else tuple(latch.split(",")),
                        np.array(protocol.hex_to_mask(fields["mv"], n)), np.array(protocol.hex_to_mask(fields["flt"], n)),
-                       int(fields["boot"]), int(fields["bad"]), estops)
+                       int(fields["boot"]), int(fields["bad"]), estops, ground)
         except (KeyError, ValueError) as exc:
             raise DriverError(f"malformed STAT reply {fields}: {exc}") from None
+
+
+def _bits(value: int) -> tuple[int, ...]:
+    if value < 0:
+        raise ValueError(f"negative mask {value}")
+    return tuple(i for i in range(value.bit_length()) if value >> i & 1)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -298,7 +298,7 @@ class Executor:
                     commanded_m=self.commanded if self.robot else msg.d, actuator_m=reading.actuator,
                     predicted_m=predicted, measured_m=lengths, error_percent=error_percent(lengths, predicted),
                     tension_N=reading.tension, predicted_tension_N=self.prediction.tensions,
-                    positions_m=positions)
+                    positions_m=positions, ground_nodes=None if reading.ground is None else list(reading.ground))
 
 
 class _Retry(Exception):

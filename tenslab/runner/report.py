@@ -54,11 +54,33 @@ def build_report(manifest: dict, records: list[dict]) -> str:
         if any(res["comparison"] or res["settled"] for _, res in others):
             lines += ["", "| stage | " + " | ".join(_SUMMARY_HEAD) + " |", "|---|" + "---:|" * len(_SUMMARY_HEAD)]
             lines += [f"| {stage} | " + " | ".join(_summary_cells(res)) + " |" for stage, res in others]
+    lines += _stances(records)
     if all_errors:
         total = summary(np.concatenate(all_errors))
         lines += ["", "## Summary", "",
                   "Error % over every deformation measured: " + _figures(total)]
     return "\n".join(lines) + "\n"
+
+
+def stances(records: list[dict]) -> list[tuple[int, ...]]:
+    """The sets of nodes (3 or more) the robot stood on in turn, from the samples' ground
+    contacts (`ground_nodes`: the firmware's STAT gnd=); repeats in a row are one stance."""
+    out: list[tuple[int, ...]] = []
+    for r in records:
+        nodes = r.get("ground_nodes") if r["kind"] == "sample" else None
+        if nodes is not None and len(nodes) >= 3 and (not out or tuple(nodes) != out[-1]):
+            out.append(tuple(nodes))
+    return out
+
+
+def _stances(records: list[dict]) -> list[str]:
+    seen = stances(records)
+    if not seen:
+        return []
+    text = " -> ".join("(" + ",".join(str(n) for n in s) + ")" for s in seen)
+    return ["", "## Ground contact", "",
+            f"Nodes on the floor in turn (robot file numbering, from the robot's contact sensors): {text}; "
+            f"{len(seen) - 1} changes of stance."]
 
 
 _SUMMARY_HEAD = ("edges", "max error %", "mean error %", "rms error %", "settled")

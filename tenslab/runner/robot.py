@@ -20,6 +20,24 @@ class Reading:
     actuator: np.ndarray | None = None  # [E] actuator / string lengths, m
     tension: np.ndarray | None = None  # [E] N, if the firmware estimates it
     moving: bool | None = None  # the firmware's own "still moving" flag, if it has one
+    ground: tuple[int, ...] | None = None  # nodes touching the floor (robot file order), if it has contact sensors
+
+
+def sim_start_url(experiment) -> str:
+    """The experiment's port; a simulated robot on the MuJoCo plant (sim://...physics=mujoco)
+    without a `base=` is set down on the base of the run's first policy, as a person would set
+    the robot down to start the experiment (the plant's default is the robot's first polygon)."""
+    import urllib.parse
+    url = experiment.port
+    parts = urllib.parse.urlsplit(url)
+    query = dict(urllib.parse.parse_qsl(parts.query, keep_blank_values=True))
+    if parts.scheme.lower() != "sim" or query.get("physics") != "mujoco" or "base" in query or not experiment.units:
+        return url
+    first = experiment.units[0].parts[0]
+    if first.base is None:
+        return url
+    labels = ",".join(str(first.robot.label(n)) for n in first.base)
+    return urllib.parse.urlunsplit(parts._replace(query=parts.query + ("&" if parts.query else "") + f"base={labels}"))
 
 
 class DriverRobot:
@@ -92,7 +110,7 @@ class DriverRobot:
         if m.status.latches or m.status.faults.any():  # an e-stop, a watchdog trip or a stall
             raise DriverError(self.driver._latch_message(m.status))
         return Reading(lengths=m.edge_lengths, actuator=m.d, tension=m.tensions,
-                       moving=bool(m.status.moving.any()))
+                       moving=bool(m.status.moving.any()), ground=m.status.ground)
 
     def safe_state(self) -> str:
         """Emergency stop: the firmware halts every actuator and refuses motion until cleared.

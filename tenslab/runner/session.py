@@ -29,6 +29,7 @@ from ..experiments.loader import Experiment, experiment_from_text
 from .executor import Executor, MemoryJournal, RunStopped, Terminated
 from .plan import plan
 from .predict import Predictor
+from .robot import sim_start_url
 from ..fileio import read_text, write_atomic
 from ..relax.options import SolverOptions
 from .store import (COMPLETED, DERIVED, EXPERIMENT, FAILED, INTERRUPTED, RECORDING, REPORT, RUNNING, SAMPLES,
@@ -207,7 +208,7 @@ def _signals_wait():
 def _connect(experiment, factory, executor, run, resumed):
     """Open the robot's port; a failure stops the run before anything is commanded."""
     try:
-        robot = factory(experiment.port, experiment.robot)
+        robot = factory(sim_start_url(experiment), experiment.robot)
     except TenslabError as exc:
         raise RunStopped(FAILED, f"cannot reach the robot on {experiment.port}: {exc}") from exc
     except OSError as exc:

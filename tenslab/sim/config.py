@@ -35,6 +35,7 @@ class SimConfig:
     timescale: float = 1.0  # the firmware's clock runs this many times the wall clock (motion, watchdog)
     name: str = ""
     physics: str = "relax"  # the twin: relax (tenslab's solver) | mujoco (the MuJoCo plant, standing on the floor)
+    base: str = ""  # physics=mujoco: the polygon it is set down on, node labels "2,7,9" (default: the first polygon)
 
     def __post_init__(self):
         for field in dataclasses.fields(self):
@@ -54,6 +55,10 @@ class SimConfig:
             raise TenslabError(f"sim option watchdog_action={self.watchdog_action!r}: hold or release")
         if self.physics not in ("relax", "mujoco"):
             raise TenslabError(f"sim option physics={self.physics!r}: relax or mujoco")
+        if self.base and not all(part.strip().isdigit() for part in self.base.split(",")):
+            raise TenslabError(f"sim option base={self.base!r}: node labels separated by commas, e.g. 2,7,9")
+        if self.base and self.physics != "mujoco":
+            raise TenslabError(f"sim option base={self.base!r}: only with physics=mujoco (the relax twin floats)")
         if self.sensors not in ("all", "none"):
             raise TenslabError(f"sim option sensors={self.sensors!r}: all or none")
 

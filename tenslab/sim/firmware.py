@@ -89,11 +89,12 @@ class Firmware:
         self.hidden = hidden_parameters(robot, config.seed)
         self.rng = np.random.default_rng([config.seed, 7])
         start = robot.geometries.get("neutral_12cm") if robot.edge_kind == "spool" else None
-        twin = Twin
+        twin, where = Twin, {}
         if config.physics == "mujoco":  # the MuJoCo plant (tenslab.physics), imported only then
             from .plant_twin import PlantTwin as twin
+            where = {"base": [robot.node(int(n)) for n in config.base.split(",")] if config.base else None}
         self.twin = twin(robot, self.hidden, self.rng, length_noise_m=config.noise,
-                         current_noise_mA=config.current_noise, start=start)
+                         current_noise_mA=config.current_noise, start=start, **where)
         true = [self.hidden.calibration(ch) for ch in self.channels]
         nominal = [edge_for(ch, limits=(robot.d_min[e], robot.d_max[e])) for e, ch in enumerate(self.channels)]
         # true d = scale * units + zero (both calibrations are affine in the units)
@@ -105,6 +106,7 @@ class Firmware:
                              [ch.speed for ch in self.channels], t)
         # the shape at power-on: relaxing now also compiles the solver before any host is
         # waiting (a first compile takes seconds, in which the watchdog would see silence)
+        self.twin.advance(t, self.true_d)
         self.twin.equilibrium(self.true_d(t))
         self._lo = np.array([ch.lo for ch in self.channels])
         self._hi = np.array([ch.hi for ch in self.channels])
@@ -208,6 +210,7 @@ class Firmware:
     # -- timed behaviour ---------------------------------------------------------------
     def advance(self, t: float) -> list[bytes]:
         """Run the watchdog, stall detection and telemetry up to time t; their frames."""
+        self.twin.advance(t, self.true_d)  # the plant twin moves on its own (dynamics) up to now
         out = []
         while True:
             armed = math.isfinite(self.last_rx) and "WDOG" not in self.latches
@@ -346,7 +349,14 @@ class Firmware:
         latched = ",".join(latch for latch in protocol.LATCHES if latch in self.latches) or protocol.NO_VALUE
         return [f"t={self.ms(t)}", f"st={self._state(t)}", f"latch={latched}",
                 f"mv={protocol.mask_to_hex(self.motion.driven(t))}", f"flt={protocol.mask_to_hex(self.faults)}",
-                f"boot={self.boot}", f"bad={self.stats.bad_frames}", f"estops={self.stats.estops}"]
+                f"boot={self.boot}", f"bad={self.stats.bad_frames}", f"estops={self.stats.estops}",
+                *self._ground_field()]
+
+    def _ground_field(self) -> list[str]:
+        """``gnd=`` (the plant twin only): the nodes touching the floor, a hex mask (node i = bit i,
+        the robot file's node order): ground-contact sensors on the rod ends."""
+        ground = getattr(self.twin, "ground", None)
+        return [] if ground is None else [f"gnd={protocol.mask_to_hex(ground)}"]
 
     def _ping(self, args, t):
         _count(args, 0)

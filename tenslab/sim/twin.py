@@ -94,6 +94,9 @@ class Twin:
         self.relaxations = 0
         self.unconverged = 0
 
+    def advance(self, t: float, true_d) -> None:
+        """Nothing happens between readings: the relax twin is quasi-static (see PlantTwin)."""
+
     def equilibrium(self, d_true: np.ndarray):
         """The RelaxResult for true lengths d_true (cached while d_true does not change)."""
         d_true = np.asarray(d_true, float)
