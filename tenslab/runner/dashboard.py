@@ -31,6 +31,7 @@ import numpy as np
 
 from ..experiments.schema import GROUND_SCENES
 from ..relax.scene import ground_frame
+from .track import Track, rigid_frame
 from .shape import align, fit_to_lengths
 from .store import per_edge
 
@@ -133,6 +134,8 @@ class Dashboard:
         self._static()
         self.prediction: dict | None = None  # the prediction record of the stage in progress
         self.frame = None  # ground scene: (rotation, origin) of the predicted shape
+        self.track = Track()  # the robot on the floor, from the stance records (runner/track.py)
+        self.centres: list = []  # [x, y] of the robot's centre at each stance: its track
 
     def _static(self) -> None:
         rr = self.rr
@@ -164,6 +167,8 @@ class Dashboard:
             self._prediction(r)
         elif kind == "sample":
             self._sample(r)
+        elif kind == "stance":
+            self._stance(r)
         elif kind in ("stage", "settled", "fault", "link", "event", "stopped", "unit_start", "run_end", "comparison"):
             self._event(r)
         if kind == "unit_start":
@@ -179,11 +184,37 @@ class Dashboard:
         self.prediction = r
         x = np.asarray(r["positions_m"], dtype=float)
         self.frame = None
-        if self.scene in GROUND_SCENES and r.get("base"):
+        if self.track.world is not None:  # the robot's stance is known: drawn where it actually is
+            self.frame = rigid_frame(x, self.track.place(x))
+        elif self.scene in GROUND_SCENES and r.get("base"):
             self.frame = ground_frame(x, r["base"], r.get("axis"))
         self._shape("robot/predicted", x, per_edge(r["tensions_N"], len(self.edges)), ROD_COLOUR)
         if self.frame is not None:
             self._ground(x, r)
+
+    def _stance(self, r: dict) -> None:
+        """The robot on new nodes (a roll): the world frame follows it, its track grows."""
+        world = np.asarray(r["positions_m"], dtype=float)
+        self.track.world = world
+        self.track.stances.append(tuple(self.robot.node(n, self.numbering) for n in r["nodes"]))
+        self.centres.append([*r["centre_m"], 0.0])
+        if self.prediction is not None:
+            x = np.asarray(self.prediction["positions_m"], dtype=float)
+            self.frame = rigid_frame(x, world)
+            self._shape("robot/predicted", x, per_edge(self.prediction["tensions_N"], len(self.edges)), ROD_COLOUR)
+        rr = self.rr
+        self.rec.log("robot/track", rr.LineStrips3D([self.centres], radii=0.004, colors=(90, 90, 90)))
+        self.rec.log("robot/track/stances", rr.Points3D(self.centres, radii=0.01, colors=(90, 90, 90)))
+        self._floor(world)
+
+    def _floor(self, world) -> None:
+        """The floor: a grey square around the robot's track (rerun draws no ground of its own)."""
+        points = np.vstack([world[:, :2], np.asarray(self.centres)[:, :2]])
+        centre = (points.max(axis=0) + points.min(axis=0)) / 2
+        half = float(np.max(points.max(axis=0) - points.min(axis=0))) / 2 + 0.3
+        self.rec.log("robot/floor", self.rr.Boxes3D(centers=[[centre[0], centre[1], -0.001]],
+                                                    half_sizes=[[half, half, 0.001]], colors=(200, 200, 200, 120),
+                                                    fill_mode="solid"))
 
     def _sample(self, r: dict) -> None:
         rr, n = self.rr, len(self.edges)

@@ -25,6 +25,7 @@ from .plan import Msg
 from .predict import Predictor
 from .robot import Reading
 from .store import RunWriteError
+from .track import Track
 
 
 # Link counters that mean trouble (tenslab.drivers.LinkStats); a change is logged with the step it hit.
@@ -77,6 +78,7 @@ class Executor:
         self._ramp_s, self._commanded_at = 0.0, clock()
         self.position: dict = {}
         self._link: dict = {}  # the link's counters at the last look
+        self.track = Track()  # where the robot stands on the floor (from its ground contacts)
         self.attach(robot)
 
     def attach(self, robot) -> None:
@@ -291,6 +293,8 @@ class Executor:
             raise TenslabError(f"the robot reported {lengths.size} edge lengths, the model has {n} edges")
         if phase == "measure":
             self.measured = (lengths, source)
+        if self.track.update(reading.ground, self.prediction.positions):
+            self._stance(msg)
         self.record("sample", attempt=self.attempt, elapsed_s=self.clock() - self.t0,
                     unit=msg.unit.key, step=msg.unit.step, repeat=msg.unit.repeat, sub=msg.unit.sub,
                     part=msg.part, stage=msg.stage, phase=phase, poll=poll, policy=msg.policy.name, source=source,
@@ -299,6 +303,14 @@ class Executor:
                     predicted_m=predicted, measured_m=lengths, error_percent=error_percent(lengths, predicted),
                     tension_N=reading.tension, predicted_tension_N=self.prediction.tensions,
                     positions_m=positions, ground_nodes=None if reading.ground is None else list(reading.ground))
+
+
+    def _stance(self, msg: Msg) -> None:
+        """A new stance: the nodes now on the floor and where the robot is (runner/track.py)."""
+        robot, numbering = self.exp.robot, self.exp.numbering
+        self.record("stance", unit=msg.unit.key, stage=msg.stage, part=msg.part, poll=self.poll,
+                    nodes=[robot.label(n, numbering) for n in self.track.stances[-1]],
+                    centre_m=self.track.centre, travelled_m=self.track.travelled_m, positions_m=self.track.world)
 
 
 class _Retry(Exception):

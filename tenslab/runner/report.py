@@ -62,25 +62,16 @@ def build_report(manifest: dict, records: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def stances(records: list[dict]) -> list[tuple[int, ...]]:
-    """The sets of nodes (3 or more) the robot stood on in turn, from the samples' ground
-    contacts (`ground_nodes`: the firmware's STAT gnd=); repeats in a row are one stance."""
-    out: list[tuple[int, ...]] = []
-    for r in records:
-        nodes = r.get("ground_nodes") if r["kind"] == "sample" else None
-        if nodes is not None and len(nodes) >= 3 and (not out or tuple(nodes) != out[-1]):
-            out.append(tuple(nodes))
-    return out
-
-
 def _stances(records: list[dict]) -> list[str]:
-    seen = stances(records)
+    """The robot's stances in turn and the distance travelled (the executor's `stance` records)."""
+    seen = [r for r in records if r["kind"] == "stance"]
     if not seen:
         return []
-    text = " -> ".join("(" + ",".join(str(n) for n in s) + ")" for s in seen)
-    return ["", "## Ground contact", "",
-            f"Nodes on the floor in turn (robot file numbering, from the robot's contact sensors): {text}; "
-            f"{len(seen) - 1} changes of stance."]
+    text = " -> ".join("(" + ",".join(str(n) for n in r["nodes"]) + ")" for r in seen)
+    return ["", "## On the floor", "",
+            f"Stances in turn (nodes on the floor, from the robot's ground contacts): {text}; "
+            f"{len(seen) - 1} rolls, {seen[-1]['travelled_m'] * 100:.1f} cm travelled (centre of mass, "
+            "horizontal, followed over the shared nodes of each roll)."]
 
 
 _SUMMARY_HEAD = ("edges", "max error %", "mean error %", "rms error %", "settled")

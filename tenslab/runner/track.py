@@ -1,0 +1,92 @@
+"""Where the robot is on the floor: its stances in turn, from the ground contacts it reports.
+
+A rolling robot turns over an edge of its base onto the next polygon: the nodes the two
+stances share stay where they were on the floor. So the host follows the robot in the
+world frame from what it learns on the wire alone (the firmware's ground-contact mask,
+STAT `gnd=`, and the shape of the stage): each new stance places the shape on the nodes now
+down (tenslab.relax.scene.place_on) and turns and shifts it about z so the shared nodes keep
+their floor positions (Kabsch in the plane). The distance travelled is the horizontal
+distance of the shape's centre (the centre of mass: the rods weigh alike) from the first
+stance. Contacts between two polls are not seen: a stance held shorter than a poll is
+skipped, and a jump over it shares fewer nodes (one: kept fixed; none: the footprints'
+centres are matched).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..relax.scene import place_on
+
+
+class Track:
+    def __init__(self):
+        self.stances: list[tuple[int, ...]] = []  # node indices down, in turn (3 or more)
+        self.world: np.ndarray | None = None  # [N, 3] the shape at the present stance, world frame, m
+        self.start: np.ndarray | None = None  # [2] the centre at the first stance
+
+    def update(self, ground, positions) -> bool:
+        """A reading's nodes on the floor and the stage's shape [N, 3]; True if a new stance began."""
+        if ground is None or len(ground) < 3 or (self.stances and set(ground) == set(self.stances[-1])):
+            return False
+        placed = place_on(np.asarray(positions, dtype=float), _ordered(positions, ground))
+        if self.world is not None:
+            placed = _keep_shared(placed, self.world, set(ground) & set(self.stances[-1]), ground, self.stances[-1])
+        self.stances.append(tuple(int(n) for n in ground))
+        self.world = placed
+        if self.start is None:
+            self.start = self.centre
+        return True
+
+    def place(self, positions) -> np.ndarray | None:
+        """A shape of the present stage [N, 3] where the robot stands now (None: no stance yet)."""
+        if self.world is None:
+            return None
+        stance = self.stances[-1]
+        placed = place_on(np.asarray(positions, dtype=float), _ordered(positions, stance))
+        return _keep_shared(placed, self.world, set(stance), stance, stance)
+
+    @property
+    def centre(self) -> np.ndarray:
+        return self.world.mean(axis=0)[:2]
+
+    @property
+    def travelled_m(self) -> float:
+        return 0.0 if self.start is None else float(np.linalg.norm(self.centre - self.start))
+
+
+def _ordered(x, nodes) -> list[int]:
+    """The nodes in order around their centre (a polygon for place_on's normal)."""
+    x = np.asarray(x, dtype=float)[list(nodes)]
+    centre = x.mean(axis=0)
+    normal = np.cross(x[1] - x[0], x[2] - x[0])
+    u = x[0] - centre
+    v = np.cross(normal, u)
+    angles = np.arctan2((x - centre) @ v, (x - centre) @ u)
+    return [int(nodes[k]) for k in np.argsort(angles)]
+
+
+def rigid_frame(x, world) -> tuple[np.ndarray, np.ndarray]:
+    """(rotation, origin) with world = (x - origin) @ rotation (x and world the same rigid shape)."""
+    x, world = np.asarray(x, dtype=float), np.asarray(world, dtype=float)
+    cx, cw = x.mean(axis=0), world.mean(axis=0)
+    u, _, vt = np.linalg.svd((x - cx).T @ (world - cw))
+    rotation = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+    return rotation, cx - cw @ rotation.T
+
+
+def _keep_shared(placed, previous, shared, ground, before) -> np.ndarray:
+    """placed turned about z and shifted so the shared nodes keep their floor positions."""
+    shared = sorted(shared)
+    if len(shared) >= 2:
+        a, b = placed[shared, :2], previous[shared, :2]
+        ca, cb = a.mean(axis=0), b.mean(axis=0)
+        u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
+        r = u @ np.diag([1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+    else:
+        r = np.eye(2)
+        ca = placed[shared or list(ground), :2].mean(axis=0)
+        cb = previous[shared or list(before), :2].mean(axis=0)
+    out = placed.copy()
+    out[:, :2] = (placed[:, :2] - ca) @ r + cb
+    return out
