@@ -78,7 +78,8 @@ class Executor:
         self._ramp_s, self._commanded_at = 0.0, clock()
         self.position: dict = {}
         self._link: dict = {}  # the link's counters at the last look
-        self.track = Track()  # where the robot stands on the floor (from its ground contacts)
+        # where the robot stands on the floor (from its ground contacts)
+        self.track = Track([p for group in experiment.robot.polygons.values() for p in group])
         self.attach(robot)
 
     def attach(self, robot) -> None:

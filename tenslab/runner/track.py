@@ -8,8 +8,9 @@ down (tenslab.relax.scene.place_on) and turns and shifts it about z so the share
 their floor positions (Kabsch in the plane). The distance travelled is the horizontal
 distance of the shape's centre (the centre of mass: the rods weigh alike) from the first
 stance. Contacts between two polls are not seen: a stance held shorter than a poll is
-skipped, and a jump over it shares fewer nodes (one: kept fixed; none: the footprints'
-centres are matched).
+skipped; a jump over it shares fewer than two nodes, and the host then turns the shape over
+the robot's polygon that shares an edge with both stances (else, one node shared: kept fixed;
+none: the footprints' centres matched).
 """
 
 from __future__ import annotations
@@ -20,7 +21,9 @@ from ..relax.scene import place_on
 
 
 class Track:
-    def __init__(self):
+    def __init__(self, polygons=()):
+        """polygons: the robot's outer polygons (node-index tuples), to bridge a stance skipped between polls."""
+        self.polygons = [tuple(p) for p in polygons]
         self.stances: list[tuple[int, ...]] = []  # node indices down, in turn (3 or more)
         self.world: np.ndarray | None = None  # [N, 3] the shape at the present stance, world frame, m
         self.start: np.ndarray | None = None  # [2] the centre at the first stance
@@ -31,12 +34,27 @@ class Track:
             return False
         placed = place_on(np.asarray(positions, dtype=float), _ordered(positions, ground))
         if self.world is not None:
-            placed = _keep_shared(placed, self.world, set(ground) & set(self.stances[-1]), ground, self.stances[-1])
+            before, world = self.stances[-1], self.world
+            bridge = self._skipped(before, ground)
+            if bridge is not None:  # rolled over `bridge` between two polls: turn over it too
+                step = place_on(np.asarray(positions, dtype=float), _ordered(positions, bridge))
+                world = _keep_shared(step, world, set(bridge) & set(before), bridge, before)
+                before = bridge
+            placed = _keep_shared(placed, world, set(ground) & set(before), ground, before)
         self.stances.append(tuple(int(n) for n in ground))
         self.world = placed
         if self.start is None:
             self.start = self.centre
         return True
+
+    def _skipped(self, before, ground):
+        """A polygon sharing an edge with both stances when they share fewer than two nodes."""
+        if len(set(before) & set(ground)) >= 2:
+            return None
+        for p in self.polygons:
+            if len(set(p) & set(before)) >= 2 and len(set(p) & set(ground)) >= 2:
+                return p
+        return None
 
     def place(self, positions) -> np.ndarray | None:
         """A shape of the present stage [N, 3] where the robot stands now (None: no stance yet)."""
