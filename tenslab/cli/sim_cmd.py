@@ -27,7 +27,8 @@ def sim():
 @click.option("--lenient", is_flag=True, help="Accept frames without checksum (typing by hand).")
 @click.option("--physics", default="relax", show_default=True, metavar="relax|mujoco",
               help="The robot's physics: relax (tenslab's solver, free-floating) or mujoco (the MuJoCo plant, "
-                   "standing on the floor under its weight).")
+                   "standing on the floor under its weight, tipping and rolling as its actuators move; "
+                   "--option base=2,7,9 sets it down on that polygon).")
 @click.option("--option", "options", multiple=True, metavar="KEY=VALUE",
               help="Any sim option of a sim:// URL, SI units (e.g. noise=0.002, watchdog_action=release).")
 def serve(robot_name, tcp_port, pty, seed, speed, watchdog, corrupt, drop, lenient, physics, options):

@@ -11,6 +11,11 @@ stance. Contacts between two polls are not seen: a stance held shorter than a po
 skipped; a jump over it shares fewer than two nodes, and the host then turns the shape over
 the robot's polygon that shares an edge with both stances (else, one node shared: kept fixed;
 none: the footprints' centres matched).
+
+It is an estimate of rigid rolls: the feet also slide on the floor while the actuation
+deforms the base (on the plant, table2-mgmc-co's feet 2 and 9 slide 11-13 cm during its
+ramp), which the contacts cannot tell. Fed the plant's own frames of that roll it gives
+34.5 cm where the plant's centre of mass travels 25.8 cm (docs/rolling.md).
 """
 
 from __future__ import annotations
