@@ -35,7 +35,7 @@ FORCE_TOL = 1e-3  # N: rest at power-on (the sensors' noise is ~1 mm, i.e. ~0.6 
 BOOT_S = 5.0  # simulated seconds to come to rest at power-on (with heavy drag)
 SPEED_TOL = 1e-4  # m/s: rest at power-on (0.1 mm in a second, far below the sensors' noise)
 STEP_S = 0.01  # s: the actuation is updated this often while the plant catches up (policy roll's SAMPLE_S)
-CATCH_UP_S = 0.03  # simulated seconds one call steps at most (~30 ms of wall time on a loaded core)
+CATCH_UP_S = 0.02  # simulated seconds one call steps at most (~20 ms of wall time on a loaded core)
 
 class PlantTwin(Twin):
     def __init__(self, robot, hidden, rng, *, start=None, base=None, **noise):
