@@ -16,7 +16,10 @@ def test_the_co_step_rolls_the_robot_on_the_plant_and_the_host_follows_it(tmp_pa
     """table2-mgmc-co tips the six-rod off its base (2,7,9) (docs/rolling.md: on the plant it rolls
     on over (2,9,11) into (2,8,11)); the run's stances start on the policy's base, leave it, and
     the distance travelled is that of a roll or two of a robot ~30 cm across (5 to 60 cm)."""
-    exp = load_experiment(write_experiment(tmp_path, experiment_text(sim_url(physics="mujoco"), timeout=8.0)))
+    # watchdog 3 s: on a machine shared with the whole suite the host's heartbeat has been late by
+    # more than the default 1 s while the plant steps (the firmware then latches WDOG, a safe stop)
+    url = sim_url(physics="mujoco", watchdog=3)
+    exp = load_experiment(write_experiment(tmp_path, experiment_text(url, timeout=8.0)))
     assert "base=2,7,9" in sim_start_url(exp)  # set down on the policy's base, not the first polygon
     out = session.start(exp, runs_dir=tmp_path / "runs")
     assert out.status == "completed", out.reason

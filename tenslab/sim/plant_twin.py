@@ -11,8 +11,9 @@ the actuators' true lengths of that moment, so the robot tips and rolls on with 
 momentum between readings as a real one does. Each call steps at most CATCH_UP_S of
 simulated time (so the firmware never keeps its host waiting long): when the plant costs
 more than the clock gives (a loaded machine, a large timescale=) it lags behind, its readings
-are of a moment ago, and it catches up while the host polls; it always follows the true
-history of the actuators, never skipping part of a ramp.
+are of a moment ago, and it catches up while the host polls, following the actuators' true
+history; more than MAX_LAG_S behind, it skips ahead in that history (a reading long stale
+and steady would look settled to a host waiting for a move).
 Which nodes touch the floor is the sim's ground-contact reading (STAT `gnd=`).
 """
 
@@ -35,6 +36,7 @@ FORCE_TOL = 1e-3  # N: rest at power-on (the sensors' noise is ~1 mm, i.e. ~0.6 
 BOOT_S = 5.0  # simulated seconds to come to rest at power-on (with heavy drag)
 SPEED_TOL = 1e-4  # m/s: rest at power-on (0.1 mm in a second, far below the sensors' noise)
 STEP_S = 0.01  # s: the actuation is updated this often while the plant catches up (policy roll's SAMPLE_S)
+MAX_LAG_S = 0.3  # s: a plant further behind the firmware's clock skips ahead (a steady stale reading would look settled)
 CATCH_UP_S = 0.02  # simulated seconds one call steps at most (~20 ms of wall time on a loaded core)
 
 class PlantTwin(Twin):
@@ -71,6 +73,9 @@ class PlantTwin(Twin):
         # the actuators' history since the plant's present (piecewise linear between calls, as
         # Motion is between commands, which always arrive through a call)
         self._history.append((t, true_d(t)))
+        lag = t - self._clock - plant.time
+        if lag > MAX_LAG_S:  # never readings staler than this: skip ahead in the actuators' history
+            self._clock += lag - MAX_LAG_S
         end = min(t - self._clock, plant.time + CATCH_UP_S)
         while end - plant.time > 1e-9:
             plant.set_actuation(self._actuation(self._clock + plant.time))
