@@ -27,6 +27,7 @@ from .predict import Predictor
 from .records import Kind, check_fields, new_record
 from .robot import Reading
 from .store import RunWriteError
+from .track import Track
 
 if TYPE_CHECKING:
     from ..experiments.loader import Experiment
@@ -83,6 +84,8 @@ class Executor:
         self._ramp_s, self._commanded_at = 0.0, clock()
         self.position: dict = {}
         self._link: dict = {}  # the link's counters at the last look
+        # where the robot stands on the floor (from its ground contacts)
+        self.track = Track([p for group in experiment.robot.polygons.values() for p in group])
         self.attach(robot)
 
     def attach(self, robot: Robot | None) -> None:
@@ -298,6 +301,8 @@ class Executor:
             raise TenslabError(f"the robot reported {lengths.size} edge lengths, the model has {n} edges")
         if phase == "measure":
             self.measured = (lengths, source)
+        if self.track.update(reading.ground, self.prediction.positions):
+            self._stance(msg)
         self.record(Kind.SAMPLE, attempt=self.attempt, elapsed_s=self.clock() - self.t0,
                     unit=msg.unit.key, step=msg.unit.step, repeat=msg.unit.repeat, sub=msg.unit.sub,
                     part=msg.part, stage=msg.stage, phase=phase, poll=poll, policy=msg.policy.name, source=source,
@@ -305,7 +310,15 @@ class Executor:
                     commanded_m=self.commanded if self.robot else msg.d, actuator_m=reading.actuator,
                     predicted_m=predicted, measured_m=lengths, error_percent=error_percent(lengths, predicted),
                     tension_N=reading.tension, predicted_tension_N=self.prediction.tensions,
-                    positions_m=positions)
+                    positions_m=positions, ground_nodes=None if reading.ground is None else list(reading.ground))
+
+
+    def _stance(self, msg: Msg) -> None:
+        """A new stance: the nodes now on the floor and where the robot is (runner/track.py)."""
+        robot, numbering = self.exp.robot, self.exp.numbering
+        self.record(Kind.STANCE, unit=msg.unit.key, stage=msg.stage, part=msg.part, poll=self.poll,
+                    nodes=[robot.label(n, numbering) for n in self.track.stances[-1]],
+                    centre_m=self.track.centre, travelled_m=self.track.travelled_m, positions_m=self.track.world)
 
 
 class _Retry(Exception):

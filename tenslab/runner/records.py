@@ -33,6 +33,7 @@ class Kind(enum.StrEnum):
     STOPPED = "stopped"
     SINK_FAILED = "sink_failed"
     ROBOT_LATCH = "robot_latch"
+    STANCE = "stance"
     JOURNAL_REPAIRED = "journal_repaired"
     # a calibration session (runner/calibration.py, cli/calibrate_cmd.py)
     SESSION_START = "session_start"
@@ -62,6 +63,7 @@ REQUIRED: dict[Kind, tuple[str, ...]] = {
     Kind.LINK: _WHERE + ("poll", "action", "changes", "text"),
     Kind.STOPPED: ("reason", "safe_state"),
     Kind.SINK_FAILED: ("sink", "error", "text"),
+    Kind.STANCE: _WHERE + ("poll", "nodes", "centre_m", "travelled_m", "positions_m"),
     Kind.ROBOT_LATCH: ("estops",),  # and either latches/action/why, or event="own_estop" with serial
     Kind.JOURNAL_REPAIRED: ("bytes_dropped", "text"),
     Kind.SESSION_START: ("port", "resumed", "done", "firmware"),

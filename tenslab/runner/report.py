@@ -55,11 +55,24 @@ def build_report(manifest: dict, records: list[dict]) -> str:
         if any(res["comparison"] or res["settled"] for _, res in others):
             lines += ["", "| stage | " + " | ".join(_SUMMARY_HEAD) + " |", "|---|" + "---:|" * len(_SUMMARY_HEAD)]
             lines += [f"| {stage} | " + " | ".join(_summary_cells(res)) + " |" for stage, res in others]
+    lines += _stances(records)
     if all_errors:
         total = summary(np.concatenate(all_errors))
         lines += ["", "## Summary", "",
                   "Error % over every deformation measured: " + _figures(total)]
     return "\n".join(lines) + "\n"
+
+
+def _stances(records: list[dict]) -> list[str]:
+    """The robot's stances in turn and the distance travelled (the executor's `stance` records)."""
+    seen = [r for r in records if r["kind"] == Kind.STANCE]
+    if not seen:
+        return []
+    text = " -> ".join("(" + ",".join(str(n) for n in r["nodes"]) + ")" for r in seen)
+    return ["", "## On the floor", "",
+            f"Stances in turn (nodes on the floor, from the robot's ground contacts): {text}; "
+            f"{len(seen) - 1} rolls, {seen[-1]['travelled_m'] * 100:.1f} cm travelled (centre of mass, "
+            "horizontal, followed over the shared nodes of each roll)."]
 
 
 _SUMMARY_HEAD = ("edges", "max error %", "mean error %", "rms error %", "settled")

@@ -32,6 +32,7 @@ from .executor import Executor, MemoryJournal, RunStopped, Terminated
 from .plan import plan
 from .predict import Predictor
 from .records import Kind, last_of
+from .robot import sim_start_url
 from .store import (
     COMPLETED,
     DERIVED,
@@ -222,7 +223,7 @@ def _signals_wait():
 def _connect(experiment, factory, executor, run, resumed):
     """Open the robot's port; a failure stops the run before anything is commanded."""
     try:
-        robot = factory(experiment.port, experiment.robot)
+        robot = factory(sim_start_url(experiment), experiment.robot)
     except TenslabError as exc:
         raise RunStopped(FAILED, f"cannot reach the robot on {experiment.port}: {exc}") from exc
     except OSError as exc:
