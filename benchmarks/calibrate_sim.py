@@ -19,10 +19,11 @@ import tempfile
 import time
 from pathlib import Path
 
+from timing import median_time
+
 from tenslab.calibration.fit import fit_recording
 from tenslab.calibration.record import load_recording
 from tenslab.robots import load_robot
-from timing import median_time
 
 
 def main():

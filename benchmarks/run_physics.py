@@ -59,7 +59,7 @@ def main():
     args = parser.parse_args()
     tenslab = str(Path(sys.executable).with_name("tenslab"))
     print(f"cores: {os.cpu_count()}, repeats: {args.repeats} (median wall time of whole `tenslab run` processes)")
-    print(f"| scene | physics | wall s (median) | max error % | mean error % | paper max % |")
+    print("| scene | physics | wall s (median) | max error % | mean error % | paper max % |")
     print("|---|---|---|---|---|---|")
     walls = {}
     with tempfile.TemporaryDirectory() as tmp:

@@ -2,14 +2,14 @@
 the ground contacts it reads over real pyserial (STAT gnd=), the recording shows it on the floor."""
 
 import numpy as np
+from _drivers_support import fresh_sims  # noqa: F401 - fixture
+from runner_helpers import experiment_text, recording_entities, sim_url, write_experiment
 
 from tenslab.drivers import connect
 from tenslab.experiments.loader import load_experiment
 from tenslab.policies import load_policy
 from tenslab.runner import session
 from tenslab.runner.robot import sim_start_url
-from runner_helpers import experiment_text, recording_entities, sim_url, write_experiment
-from _drivers_support import fresh_sims  # noqa: F401 - fixture
 
 
 def test_the_co_step_rolls_the_robot_on_the_plant_and_the_host_follows_it(tmp_path):
@@ -45,6 +45,7 @@ def test_the_plant_reports_its_ground_contacts_and_stands_on_the_base_asked_for(
 
 def test_a_base_that_is_not_a_polygon_is_one_line(fresh_sims):  # noqa: F811
     import pytest
+
     from tenslab.errors import TenslabError
     with pytest.raises(TenslabError, match=r"base=1,2,3: not a polygon"):
         connect(sim_url(physics="mujoco", base="1,2,3"))

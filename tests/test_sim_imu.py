@@ -7,16 +7,14 @@ body frame (the robot file's initial geometry's frame) - independent of the IMU'
 
 import numpy as np
 import pytest
+from _drivers_support import fresh_sims, sim_url  # noqa: F401 (fixture)
 
-import tenslab.sim
 from tenslab.drivers import connect
 from tenslab.drivers.link import Link
 from tenslab.errors import TenslabError
 from tenslab.relax import relax
 from tenslab.robots import load_robot
 from tenslab.sim.twin import hidden_parameters
-
-from _drivers_support import fresh_sims, sim_url  # noqa: F401 (fixture)
 
 
 def outward_normal_in_body_frame(robot, positions, base):
@@ -36,7 +34,7 @@ def angle_deg(a, b):
 
 
 @pytest.mark.parametrize("physics", ["relax", "mujoco"])
-def test_imu_at_rest_reads_gravity_towards_the_base(fresh_sims, physics):
+def test_imu_at_rest_reads_gravity_towards_the_base(fresh_sims, physics):  # noqa: F811 (the fixture)
     six = load_robot("six-rod")
     with connect(sim_url(seed=1, physics=physics)) as driver:
         driver.clear()
@@ -57,7 +55,7 @@ def test_imu_at_rest_reads_gravity_towards_the_base(fresh_sims, physics):
     assert imu.firmware_ms >= m.firmware_ms["CUR"]  # read after the currents, in one measure()
 
 
-def test_a_firmware_without_imu_is_never_asked_and_says_unknown(fresh_sims):
+def test_a_firmware_without_imu_is_never_asked_and_says_unknown(fresh_sims):  # noqa: F811 (the fixture)
     url = sim_url(seed=1, imu=0)
     with connect(url) as driver:
         assert not driver.handshake.imu

@@ -32,9 +32,9 @@ import numpy as np
 from ..experiments.schema import GROUND_SCENES
 from ..relax.scene import ground_frame
 from .records import Kind
-from .track import Track, rigid_frame
 from .shape import align, fit_to_lengths
 from .store import per_edge
+from .track import Track, rigid_frame
 
 ROD_COLOUR = (90, 90, 100)
 MEASURED_ROD_COLOUR = (230, 140, 30)
