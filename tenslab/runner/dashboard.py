@@ -126,9 +126,16 @@ class Dashboard:
         self.unit: dict | None = None  # the unit_start record of the step in progress
         self.path = str(path)
         self.rec = rr.RecordingStream("tenslab", recording_id=recording_id)
+        self._memory = None  # the stream, when the disk had no room for a file sink
         bp = blueprint(scene, robot, numbering)
         self.spawned = spawn and _spawn_viewer(self.rec)
-        if self.spawned:  # the file and the viewer get the same stream
+        if not _room_for_a_recording(self.path):
+            # rerun 0.41's file sink blocks forever once a write fails with ENOSPC, which would
+            # hang the run instead of letting it stop the robot and say "disk full": keep the
+            # stream in memory and write the file whole at the end (an ENOSPC there is an OSError).
+            self._memory = self.rec.memory_recording()
+            self.rec.send_blueprint(bp)
+        elif self.spawned:  # the file and the viewer get the same stream
             self.rec.set_sinks(rr.FileSink(self.path), rr.GrpcSink(), default_blueprint=bp)
         else:
             self.rec.save(self.path, default_blueprint=bp)
@@ -312,6 +319,9 @@ class Dashboard:
         except RuntimeError as exc:  # the viewer went away; the file sink has what it got
             _warn(f"the rerun viewer could not be reached ({exc}); if {self.path} is incomplete, "
                   f"`tenslab report RUN --recording` rebuilds it from the journal")
+        if self._memory is not None:
+            from ..fileio import write_atomic
+            write_atomic(self.path, self._memory.drain_as_bytes())
         self.rec.disconnect()
 
 
@@ -347,6 +357,18 @@ def no_display(environ=None) -> str | None:
     if sys.platform.startswith(("darwin", "win")) or env.get("DISPLAY") or env.get("WAYLAND_DISPLAY"):
         return None
     return "no display (neither DISPLAY nor WAYLAND_DISPLAY is set: an ssh session or a headless machine?)"
+
+
+MIN_FREE_BYTES = 16 * 2**20  # a recording of a long run takes a few MiB
+
+
+def _room_for_a_recording(path: str) -> bool:
+    import os
+    import shutil
+    try:
+        return shutil.disk_usage(os.path.dirname(os.path.abspath(path))).free >= MIN_FREE_BYTES
+    except OSError:
+        return False
 
 
 def _warn(text: str) -> None:
