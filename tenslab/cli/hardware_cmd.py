@@ -78,7 +78,9 @@ def probe(url, timeout, retries, as_json):
     with Link.open(url, timeout=timeout, retries=retries, heartbeat=False, own=True) as link:
         hs = read_handshake(link)
         status = read_status(link, hs.n_channels)
-        units = [int(v) for v in link.request("POS").values]
+        # a probe only reads: its POS (a long reply, the likeliest to arrive damaged) gets the
+        # handshake's retries, so probe connects wherever a session's handshake does
+        units = [int(v) for v in link.request("POS", retries=link.handshake_retries).values]
     positions = [edge_for(ch).to_metres(u) for ch, u in zip(hs.channels, units)]  # nominal calibration
     if as_json:
         common.emit_json({"port": url, "handshake": hs.as_dict(), "positions_m": positions,
