@@ -33,13 +33,27 @@ def angle_deg(a, b):
     return np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1)))
 
 
+def _at_rest(driver, tol=2e-3, wait_s=10.0):
+    """A measurement once two readings in a row give |f| = g within tol: the plant twin runs
+    dynamically, and the robot set down on its base rocks a little before it rests."""
+    import time
+    deadline, previous = time.monotonic() + wait_s, False
+    while True:
+        m = driver.measure()
+        now = abs(np.linalg.norm(m.imu.specific_force) - 9.81) < tol
+        if (now and previous) or time.monotonic() > deadline:
+            return m
+        previous = now
+        time.sleep(0.1)
+
+
 @pytest.mark.parametrize("physics", ["relax", "mujoco"])
 def test_imu_at_rest_reads_gravity_towards_the_base(fresh_sims, physics):  # noqa: F811 (the fixture)
     six = load_robot("six-rod")
     with connect(sim_url(seed=1, physics=physics)) as driver:
         driver.clear()
         assert driver.handshake.imu
-        m = driver.measure()
+        m = _at_rest(driver)
     imu = m.imu
     assert np.linalg.norm(imu.quaternion) == pytest.approx(1.0, abs=3e-6)  # 4 components rounded to 1e-6
     assert np.linalg.norm(imu.specific_force) == pytest.approx(9.81, abs=2e-3)  # at rest: g (1 mm/s^2 steps)
