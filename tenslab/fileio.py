@@ -1,5 +1,5 @@
 """Writing files so that nothing is lost on failure: one atomic write for every part of tenslab;
-and one way to read a text file a person gave us, failing in one line that names it."""
+and one way to read a text (or TOML) file a person gave us, failing in one line that names it."""
 
 from __future__ import annotations
 
@@ -17,20 +17,44 @@ def _umask() -> int:
 FILE_MODE = 0o666 & ~_umask()  # what open() would give; mkstemp's own 0600 would hide files from the lab
 
 
-def read_text(path, error=None) -> str:
+def read_text(path, error=None, missing: str | None = None) -> str:
     """A UTF-8 text file; `error` (a TenslabError class) naming the path if it is a folder, not
-    UTF-8, or unreadable."""
+    UTF-8, or unreadable; `missing` is the loader's own wording for a file that does not exist
+    (e.g. "no such robot file"; default: the system's "cannot read" message)."""
     from .errors import TenslabError
     error = error or TenslabError
     path = Path(path)
     try:
-        return path.read_text(encoding="utf-8")
+        return path.read_bytes().decode("utf-8")  # no newline translation: text.encode() is the file
+    except FileNotFoundError as exc:
+        if missing is None:
+            raise error(f"{path}: cannot read: {exc.strerror or exc}") from None
+        raise error(f"{path}: {missing}") from None
     except IsADirectoryError:
         raise error(f"{path}: is a folder, not a file") from None
     except UnicodeDecodeError as exc:
         raise error(f"{path}: not UTF-8 text (byte {exc.start} is 0x{exc.object[exc.start]:02x})") from None
     except OSError as exc:
         raise error(f"{path}: cannot read: {exc.strerror or exc}") from None
+
+
+def parse_toml(text: str, source, error=None) -> dict:
+    """TOML text as a dict; `error` (a TenslabError class) naming `source` if it is not TOML."""
+    import tomllib
+
+    from .errors import TenslabError
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise (error or TenslabError)(f"{source}: not valid TOML: {exc}") from None
+
+
+def read_toml(path, error=None, missing: str | None = None) -> dict:
+    """A TOML file a person gave us (robot, policy, sweep, calibration ...) as a dict.
+
+    Fails as read_text does (a folder, not UTF-8, unreadable) or on bad TOML; `missing` is the
+    loader's own wording for a file that does not exist (e.g. "no such robot file")."""
+    return parse_toml(read_text(path, error, missing), path, error)
 
 
 def write_atomic(path, data: str | bytes) -> Path:

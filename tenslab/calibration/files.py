@@ -12,14 +12,13 @@ import dataclasses
 import datetime
 import hashlib
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
 
 from .. import __version__
 from ..errors import TenslabError
-from ..fileio import write_atomic
+from ..fileio import parse_toml, read_text, write_atomic
 
 FORMAT = "tenslab-calibration"
 FORMAT_VERSION = 1
@@ -228,13 +227,9 @@ class Calibration:
 def load_calibration(path) -> Calibration:
     """Read and check a calibration file; CalibrationFileError names the file and key."""
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-        doc = tomllib.loads(raw.decode())
-    except FileNotFoundError:
-        raise CalibrationFileError(f"{path}: no such calibration file") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise CalibrationFileError(f"{path}: not valid TOML: {exc}") from None
+    text = read_text(path, CalibrationFileError, missing="no such calibration file")
+    doc = parse_toml(text, path, CalibrationFileError)
+    raw = text.encode()  # the file's own bytes: it decoded as UTF-8, which round-trips exactly
     head = doc.get("calibration")
     if not isinstance(head, dict) or head.get("format") != FORMAT:
         raise CalibrationFileError(f"{path}: key 'calibration.format': not a tenslab calibration file "

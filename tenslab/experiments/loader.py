@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import tomllib
 from pathlib import Path
 
 from ..errors import TenslabError
@@ -144,10 +143,8 @@ def _run_name(head: dict, source: str, override: str | None) -> str:
 
 def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | None = None,
                          options: SolverOptions | None = None, name: str | None = None) -> Experiment:
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ExperimentFileError(f"{source}: not valid TOML: {exc}") from None
+    from ..fileio import parse_toml
+    data = parse_toml(text, source, ExperimentFileError)
     allowed = {*SECTIONS, "steps"}
     for table in data:
         if table not in allowed:

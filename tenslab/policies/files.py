@@ -18,13 +18,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import tomllib
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import TenslabError
-from ..fileio import read_text, write_atomic
+from ..fileio import read_toml, write_atomic
 from ..robots import Robot, load_robot
 
 DATA = Path(__file__).parent / "data"
@@ -79,11 +78,7 @@ def load_policy(name_or_path: str | Path, robot: Robot | None = None) -> Policy:
     if not path.exists():
         raise PolicyFileError(f"unknown policy {text!r}: not a shipped policy "
                               f"({', '.join(shipped_policies())}) and no such file")
-    source = read_text(path, PolicyFileError)
-    try:
-        data = tomllib.loads(source)
-    except tomllib.TOMLDecodeError as exc:
-        raise PolicyFileError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, PolicyFileError)
     return policy_from_dict(data, str(path), robot)
 
 

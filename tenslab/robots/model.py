@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -185,13 +184,8 @@ class Robot:
 
 def load_robot_file(path: str | Path) -> Robot:
     """Load and validate a robot definition; RobotFileError names the file and key."""
+    from ..fileio import read_toml
     path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise RobotFileError(f"{path}: no such robot file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise RobotFileError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, RobotFileError, missing="no such robot file")
     from .validate import build_robot  # local: validation is long and only needed here
     return build_robot(data, str(path))

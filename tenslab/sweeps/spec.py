@@ -12,13 +12,13 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
-import tomllib
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import TenslabError
+from ..fileio import read_toml
 from . import params as P
 from . import tasks as T
 
@@ -65,13 +65,8 @@ def load_sweep(name_or_path: str | Path) -> Sweep:
     """A shipped example by name (e.g. "stiffness") or a sweep file by path."""
     text = str(name_or_path)
     path = DATA / f"{text}.toml" if text in shipped_sweeps() else Path(text)
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise SweepFileError(f"{path}: no such sweep file (shipped examples: {', '.join(shipped_sweeps())})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepFileError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, SweepFileError,
+                     missing=f"no such sweep file (shipped examples: {', '.join(shipped_sweeps())})")
     return build_sweep(data, path)
 
 
