@@ -14,6 +14,8 @@ apart with no-op tasks. Absolute times on a shared machine are noisy: read the r
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
 import json
 import os
 import statistics
@@ -87,6 +89,36 @@ def start_scheduler(n_workers, tmp):
     return address, procs
 
 
+@contextlib.contextmanager
+def local_client(workers):
+    from distributed import Client, LocalCluster
+    with LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address=None,
+                      silence_logs=50) as cluster, Client(cluster) as client:
+        yield client
+
+
+@contextlib.contextmanager
+def scheduler_client(workers, tmp):
+    from distributed import Client
+    address, procs = start_scheduler(workers, tmp)
+    try:
+        with Client(address, timeout="30s") as client:
+            client.wait_for_workers(workers, timeout=120)
+            yield client
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+
+
+def clusters(tmp):
+    """(name, context manager giving a Client) for every Dask set-up measured."""
+    for workers in (1, 2):
+        yield f"LocalCluster, {workers} worker(s)", functools.partial(local_client, workers)
+    for workers in (1, 2):
+        yield f"dask scheduler + {workers} dask worker(s)", functools.partial(scheduler_client, workers, tmp)
+
+
 def first_relax_seconds(cache_dir: str | None) -> float:
     """A fresh process's kernel warm-up (tenslab.sweeps.worker.warm_kernel), seconds."""
     env = dict(os.environ)
@@ -106,7 +138,6 @@ def main():
 
     import numba
     import pandas as pd
-    from distributed import Client, LocalCluster
 
     from tenslab.sweeps import load_sweep
 
@@ -124,34 +155,15 @@ def main():
         numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
         timings[f"one process, {numba.config.NUMBA_NUM_THREADS} numba threads"], _ = timed_sweep(sweep, Path(tmp) / "onep", args.repeats)
 
-        for workers in (1, 2):
+        for name, connect in clusters(tmp):
             t0 = time.perf_counter()
-            with LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address=None,
-                              silence_logs=50) as cluster, Client(cluster) as client:
+            with connect() as client:
                 from tenslab.sweeps.worker import WarmKernel
                 client.register_plugin(WarmKernel())
                 startup = time.perf_counter() - t0
-                name = f"LocalCluster, {workers} worker(s)"
-                timings[name], rows[name] = timed_sweep(sweep, Path(tmp) / f"local{workers}", args.repeats, client)
+                timings[name], rows[name] = timed_sweep(sweep, Path(tmp) / name.replace(" ", "_"), args.repeats, client)
                 overheads[name] = dask_overhead(client)
             print(f"  ({name}: start-up + kernel warm-up {startup:.1f} s)")
-        for workers in (1, 2):
-            t0 = time.perf_counter()
-            address, procs = start_scheduler(workers, tmp)
-            try:
-                with Client(address, timeout="30s") as client:
-                    client.wait_for_workers(workers, timeout=120)
-                    from tenslab.sweeps.worker import WarmKernel
-                    client.register_plugin(WarmKernel())
-                    startup = time.perf_counter() - t0
-                    name = f"dask scheduler + {workers} dask worker(s)"
-                    timings[name], rows[name] = timed_sweep(sweep, Path(tmp) / f"remote{workers}", args.repeats, client)
-                    overheads[name] = dask_overhead(client)
-                print(f"  ({name}: start-up + kernel warm-up {startup:.1f} s)")
-            finally:
-                for p in procs:
-                    p.kill()
-                    p.wait()
 
         reference = rows["one"].drop(columns=TIMING)
         for frame in rows.values():
