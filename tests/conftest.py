@@ -60,3 +60,16 @@ def six():
 def twelve():
     from tenslab.robots import load_robot
     return load_robot("twelve-rod")
+
+
+@pytest.fixture(autouse=True)
+def _signal_handlers_restored(request):
+    """A test that leaves SIGINT or SIGTERM handled otherwise breaks every later Ctrl-C test
+    (`_thread.interrupt_main` does nothing under SIG_IGN), so the one that changed it fails."""
+    import signal
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    changed = {signal.Signals(s).name: signal.getsignal(s) for s, h in before.items() if signal.getsignal(s) is not h}
+    for s, h in before.items():
+        signal.signal(s, h)
+    assert not changed, f"{request.node.nodeid} left signal handlers changed: {changed}"

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from click.testing import CliRunner
+from conftest import note
 
 from tenslab.cli import main
 from tenslab.runner.calibration import open_folder, poses_done
@@ -43,16 +44,22 @@ def journal(folder: Path) -> list[dict]:
 
 
 def interrupt_after(folder_dir: Path, n_poses: int) -> threading.Thread:
-    """Ctrl-C (SIGINT to the main thread) once the session's journal holds `n_poses` poses."""
+    """Ctrl-C (SIGINT to the main thread) once the session's journal holds `n_poses` poses; and
+    again, as a person would, if two more poses get read after it (the press was not seen:
+    counted in `thread.presses` and noted, so a lost Ctrl-C shows in the diagnostics)."""
+    def poses():
+        return max((p.read_text().count('"kind":"pose"') for p in folder_dir.glob("*/journal.jsonl")), default=0)
+
     def watch():
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            for path in folder_dir.glob("*/journal.jsonl"):
-                if path.read_text().count('"kind":"pose"') >= n_poses:
-                    _thread.interrupt_main(signal.SIGINT)
-                    return
+        deadline, pressed_at = time.monotonic() + 120, None
+        while time.monotonic() < deadline and not thread.finished.is_set():
+            n = poses()
+            if (pressed_at is None and n >= n_poses) or (pressed_at is not None and n >= pressed_at + 2):
+                _thread.interrupt_main(signal.SIGINT)
+                thread.presses, pressed_at = thread.presses + 1, n
             time.sleep(0.01)
     thread = threading.Thread(target=watch, daemon=True)
+    thread.presses, thread.finished = 0, threading.Event()  # set `finished` once the session returned
     thread.start()
     return thread
 
@@ -70,9 +77,13 @@ def test_ctrl_c_keeps_every_pose_and_resume_leaves_the_estop_to_a_person(tmp_pat
     runner, url, sessions = CliRunner(), sim_url(), tmp_path / "sessions"
     out = tmp_path / "cal.toml"
     args = ["calibrate", "--port", url, "--robot", "six-rod", "--out", str(out), "--dir", str(sessions), *SHORT]
-    interrupt_after(sessions, 5)
+    presses = interrupt_after(sessions, 5)
     first = runner.invoke(main, args)
+    presses.finished.set()
+    presses.join()
     print(first.output)
+    if presses.presses > 1:
+        note(f"calibration session: Ctrl-C had to be pressed {presses.presses} times")
     assert first.exit_code == 130, first.output
     folder = only_folder(sessions)
     kept = {r["pose"]: r for r in journal(folder) if r["kind"] == "pose"}

@@ -31,7 +31,7 @@ def true_rest_at(robot, hidden, channels, d_ref):
 @pytest.mark.parametrize("robot_name", ["six-rod", "twelve-rod"])
 def test_calibrate_on_the_simulated_robot(tmp_path, robot_name):
     robot = load_robot(robot_name)
-    url = f"sim://{robot_name}?seed={SEED}&speed=1.0&watchdog=30&name=cal-{robot_name}"
+    url = f"sim://{robot_name}?seed={SEED}&speed=1.0&watchdog=30&timescale=20&name=cal-{robot_name}"
     out = tmp_path / "cal.toml"
     result = CliRunner().invoke(main, ["calibrate", "--port", url, "--robot", robot_name, "--out", str(out),
                                        "--ramp-speed", "100", "--settle", "0", "--dir", str(tmp_path / "sessions")])

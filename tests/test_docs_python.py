@@ -29,7 +29,7 @@ def test_the_worked_session_runs(tmp_path, monkeypatch):
     # the simulated robot went where it was told, within its 20 um sensor noise
     assert abs(ns["reading"].d[0] - 0.25) < 1e-3
     # the run completed and its folder reads back with pandas
-    assert ns["outcome"].status == "completed"
+    assert ns["outcome"].status == "completed", ns["outcome"].reason
     manifest = json.loads((ns["outcome"].run.path / "manifest.json").read_text())
     assert manifest["solver"] == {"accuracy": "balanced", "tol": 1e-6, "max_iter": 20_000}
     measured = ns["measured"]

@@ -192,10 +192,12 @@ def _execute(run: RunFolder, experiment, done, options, spawn, progress, robot_f
     except RunWriteError as exc:  # before the executor ran: the journal or manifest cannot be written
         status, reason = FAILED, str(exc)
     finally:
-        with finishing:
-            report, status, reason = _finish(run, status, reason, robot, board)
-            run.release()
-            restore()
+        try:
+            with finishing:
+                report, status, reason = _finish(run, status, reason, robot, board)
+                run.release()
+        finally:
+            restore()  # after `finishing` put back the handlers it deferred (ours): else SIGTERM stays ours
     return Outcome(run, status, reason, report)
 
 
