@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from ..errors import TenslabError
-from . import common, main
+from . import common
 
 OUT_HELP = "Calibration file to write (TOML; written atomically, only if the fit succeeds)."
 # The fit differentiates equilibria exactly: it wants them precise (docs/calibration.md).
@@ -16,7 +16,7 @@ GAINS = click.option("--gains/--no-gains", default=None,
                      help="Fit an actuator gain per edge (default: on spool robots, whose spool radius is uncertain).")
 
 
-@main.group(invoke_without_command=True)
+@click.group(invoke_without_command=True)
 @click.option("--port", metavar="URL", help="Robot (or simulated robot) serial URL: run the in-robot calibration.")
 @common.robot_option(required=False)
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), help=OUT_HELP)

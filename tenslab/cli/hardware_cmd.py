@@ -11,7 +11,7 @@ import math
 import click
 
 from ..errors import TenslabError
-from . import common, main
+from . import common
 
 PORT_HELP = "The robot's port: a device (/dev/ttyACM0), socket://127.0.0.1:7777 or sim://six-rod."
 
@@ -43,7 +43,7 @@ def port_option(f):
     return click.option("--port", "url", required=True, metavar="URL", help=PORT_HELP, callback=_port)(f)
 
 
-@main.command()
+@click.command()
 @common.json_option
 def ports(as_json):
     """List this machine's serial ports."""
@@ -61,7 +61,7 @@ def ports(as_json):
                "socket://127.0.0.1:7777 (tenslab sim serve --port 7777)")
 
 
-@main.command()
+@click.command()
 @port_option
 @common.json_option
 def probe(url, timeout, retries, as_json):
@@ -107,7 +107,7 @@ def _channels(mask) -> str:
     return ",".join(picked) if picked else "none"
 
 
-@main.command()
+@click.command()
 @port_option
 @common.robot_option(required=False)
 @common.numbering_option
@@ -170,7 +170,7 @@ def _number(x: float):
     return None if x != x else float(x)  # NaN (no sensor) -> null
 
 
-@main.command()
+@click.command()
 @port_option
 @click.option("--clear", is_flag=True, help="Clear the emergency stop (and every other latch) instead: "
                                             "a person's decision; refused while another process holds the port.")

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from . import common, main
+from . import common
 
 POLICY_ARG = click.argument("policy_file", metavar="POLICY")
 
@@ -22,7 +22,7 @@ POLICY_HELP = ("POLICY is a policy .toml file or a shipped policy: table1-co, ta
                "neutral-twelve-rod-16cm, neutral-twelve-rod-12cm.")
 
 
-@main.group()
+@click.group()
 def policy():
     """Show, check, predict, map by symmetry and chain policy files.
 

@@ -8,10 +8,10 @@ from pathlib import Path
 import click
 
 from ..errors import TenslabError
-from . import common, main
+from . import common
 
 
-@main.command()
+@click.command()
 @common.robot_option(required=False)
 @click.option("--policy", metavar="POLICY", help="A shipped policy name (e.g. table2-mgmc-co) or a policy .toml file.")
 @click.option("--lengths", multiple=True, metavar="EDGE=CM",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from . import common, main
+from . import common
 
 DEFAULT_EXPERIMENT = "table3"
 RUNS_DIR_HELP = "Folder of run folders (default: ./runs, or $TENSLAB_RUNS)."
@@ -18,7 +18,7 @@ def _runs_dir(value):
 runs_dir_option = click.option("--runs-dir", type=click.Path(file_okay=False), default=None, help=RUNS_DIR_HELP)
 
 
-@main.command("run")
+@click.command("run")
 @click.argument("experiment", required=False, metavar="[EXPERIMENT]")
 @click.option("--resume", "resume_spec", metavar="RUN",
               help="Finish an interrupted or failed run (a run folder or its id); with --port, on the robot's new "
@@ -91,7 +91,7 @@ def _conclude(outcome):
     raise SystemExit(130 if outcome.status == INTERRUPTED else 1)
 
 
-@main.command("runs")
+@click.command("runs")
 @runs_dir_option
 @common.json_option
 def runs(runs_dir, as_json):
@@ -131,7 +131,7 @@ def runs(runs_dir, as_json):
         click.echo(f"{r.path.name:40} {r.status:12} {steps:>7}  {note}")
 
 
-@main.command("report")
+@click.command("report")
 @click.argument("run_spec", metavar="RUN")
 @click.option("--recording", is_flag=True, help="Also rebuild recording.rrd from the journal.")
 @runs_dir_option

@@ -9,10 +9,10 @@ from pathlib import Path
 import click
 
 from ..errors import TenslabError
-from . import common, main
+from . import common
 
 
-@main.group()
+@click.group()
 def search():
     """Search a policy for a step: greedy (binary actuation) or MGMC (Monte Carlo).
 

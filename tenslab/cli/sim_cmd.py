@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import click
 
-from . import common, main
+from . import common
 
 
-@main.group()
+@click.group()
 def sim():
     """The simulated robot (the same firmware protocol as a real one)."""
 

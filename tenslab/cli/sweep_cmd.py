@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from ..errors import TenslabError
-from . import common, main
+from . import common
 
 
 class _SweepGroup(click.Group):
@@ -21,7 +21,7 @@ class _SweepGroup(click.Group):
         return super().parse_args(ctx, args)
 
 
-@main.group(cls=_SweepGroup)
+@click.group(cls=_SweepGroup)
 def sweep():
     """Design sweeps: many robot designs x many searches, run on a Dask cluster.
 
