@@ -171,6 +171,28 @@ def test_parallel_and_serial_batches_are_cached_apart():
     assert kernel.relax_many._cache._cache_file._index_name != kernel.relax_serial._cache._cache_file._index_name
 
 
+def test_inputs_of_every_layout_run_one_build_of_the_kernel(six, twelve):
+    """relax hands the kernel writable C-contiguous arrays whatever the caller passes: numba
+    compiles (and caches) another build for each other array type. A per-edge k_eff broadcast
+    to [1, E] used to reach it as a read-only view: a second compile, seconds on a fresh install."""
+    from tenslab.relax import Scene, kernel
+    d = np.asarray(six.d_neutral).copy()
+    d.flags.writeable = False
+    x0 = np.asarray(six.initial_positions).copy()
+    x0.flags.writeable = False
+    wide = np.repeat(np.random.default_rng(3).uniform(six.d_min, six.d_max, (3, six.n_edges)), 2, axis=1)[:, ::2]
+    calls = [lambda: relax(six, d), lambda: relax(six, d, x0), lambda: relax(six, wide),
+             lambda: relax(six, np.asfortranarray(wide), k_eff=np.asarray(six.k_eff) * 1.1),
+             lambda: relax(six, d, k_eff=2.0 * six.k_eff, l0_sum=six.l0_sum + 0.01, rod_length=six.rod_length),
+             lambda: relax(six, d, dt=1e-4, max_iter=50),
+             lambda: relax(twelve, twelve.d_neutral, scene=Scene(mirror_half=True))]
+    for call in calls:
+        assert call().status.shape[0] >= 1
+    builds = {tuple(map(str, sig)) for sig in kernel.relax_serial.signatures}
+    assert len(builds) == 1, builds
+    assert all("readonly" not in t and ", A)" not in t for t in next(iter(builds)))
+
+
 @pytest.mark.parametrize("name, half", [("six-rod", False), ("twelve-rod", False), ("twelve-rod", True)])
 def test_lane_batch_equals_one_sample_at_a_time(name, half, request):
     """The lane-parallel batch (kernel.relax_lanes, used from PARALLEL_FROM samples on) runs

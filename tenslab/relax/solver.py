@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import sys
 import time
+import typing
 
 import numba
 import numpy as np
@@ -224,57 +226,76 @@ def relax(robot, d, x0=None, *, options: SolverOptions | None = None, tol: float
     scene: what is modelled besides the springs and rods (scene.py; default free-floating).
     options: tol and max_iter as a SolverOptions (default balanced); tol=, max_iter= override it.
     """
-    options = (options or SolverOptions()).replace(**{k: v for k, v in (("tol", tol), ("max_iter", max_iter))
-                                                     if v is not None})
-    tol, max_iter = options.tol, options.max_iter
+    # A warm single solve is a kernel call of some 50 us: the Python around it only reads what
+    # _Own prepared once per robot, and checks only what the caller gave (issue 13 item 2).
+    tol, max_iter = _tol_and_budget(options, tol, max_iter)
     d = np.asarray(d, dtype=np.float64)
     if d.ndim == 1:
         d = d[None, :]
     n_batch, n_edges = d.shape
     if n_edges != robot.n_edges:
         raise TenslabError(f"relax: actuation has {n_edges} entries per sample, robot {robot.name!r} has {robot.n_edges} edges")
-    own_k, own_bound, own_rods = _own_springs(robot)
-    k = _per_sample(own_k if k_eff is None else k_eff, d.shape)
-    rest = np.ascontiguousarray(d + (robot.l0_sum if l0_sum is None else l0_sum))
-    rods_len = own_rods.copy() if rod_length is None else _per_sample(rod_length, (len(robot.rods),))
-    start = robot.initial_positions if x0 is None else np.asarray(x0, dtype=np.float64)
-    x = np.empty((n_batch, robot.n_nodes, 3))
-    x[:] = start
-    # what comes from the robot was checked once (_own_springs); only the caller's is checked here
+    own = _own(robot)
+    # ndarray.repeat: one call where broadcast_to + copy take several (each costs a microsecond)
+    k = own.k[None].repeat(n_batch, axis=0) if k_eff is None else _per_sample(k_eff, d.shape)
+    rest = np.add(d, own.l0_sum if l0_sum is None else l0_sum, order="C")
+    rods_len = own.rod_length.copy() if rod_length is None else _per_sample(rod_length, (len(robot.rods),))
+    if x0 is None:
+        start = own.initial
+        x = start[None].repeat(n_batch, axis=0)
+    else:
+        start = np.asarray(x0, dtype=np.float64)
+        x = np.empty((n_batch, own.n_nodes, 3))
+        x[:] = start
+    # what comes from the robot was checked once (_own); only the caller's is checked here
     _check_inputs(d, None if k_eff is None else k, rest, None if rod_length is None else rods_len,
                   x0 is None or np.isfinite(start).all())
-    bound = np.full(n_batch, own_bound) if k_eff is None else stable_time_step(robot, k)
-    step = DT_SAFETY * bound if dt is None else _per_sample(dt, (n_batch,)).copy()
-    if not (np.isfinite(step).all() and (step > 0).all()):
-        raise TenslabError(f"relax: time step dt must be positive and finite, got {dt!r}")
-    blowup = 100.0 * float(np.max(rods_len))
+    bound = own.bound.repeat(n_batch) if k_eff is None else stable_time_step(robot, k)
+    if dt is None:
+        step = own.step.repeat(n_batch) if k_eff is None else DT_SAFETY * bound
+    else:
+        step = _per_sample(dt, (n_batch,)).copy()
+        if not (np.isfinite(step).all() and (step > 0).all()):
+            raise TenslabError(f"relax: time step dt must be positive and finite, got {dt!r}")
+    blowup = own.blowup if rod_length is None else 100.0 * float(np.max(rods_len))
 
     rods_t, edges_t, source, kept = tables(robot, scene)
     if scene.mirror_half:
         check_mirror_symmetric(robot, d, x)
-    xs = np.ascontiguousarray(x[:, kept]) if scene.mirror_half else x
-    ks = np.ascontiguousarray(k[:, source]) if scene.mirror_half else k
-    rests = np.ascontiguousarray(rest[:, source]) if scene.mirror_half else rest
-    load = np.array([0.0, 0.0, -robot.node_mass * GRAVITY if scene.gravity else 0.0])
+        # C-contiguous, as the kernel was compiled for (a fancy index along axis 1 is not)
+        xs, ks, rests = (np.ascontiguousarray(a[:, i]) for a, i in ((x, kept), (k, source), (rest, source)))
+    else:
+        xs, ks, rests = x, k, rest
 
     status = np.empty(n_batch, np.int64)
     iterations = np.empty(n_batch, np.int64)
     resets = np.empty(n_batch, np.int64)
     residual = np.empty(n_batch, np.float64)
     t0 = time.perf_counter()
-    _run_kernel(xs, rods_t, edges_t, ks, rests, rods_len, robot.node_mass, step, float(tol), int(max_iter), blowup,
-                load, scene.ground, status, iterations, resets, residual)
+    _run_kernel(xs, rods_t, edges_t, ks, rests, rods_len, own.node_mass, step, tol, max_iter, blowup,
+                own.gravity_load if scene.gravity else own.no_load, scene.ground, status, iterations, resets, residual)
     seconds = time.perf_counter() - t0
     if scene.mirror_half:
         x = unfold(robot, xs)
 
-    bad = status >= DIVERGED
-    if bad.any():
+    if np.maximum.reduce(status) >= DIVERGED:
+        bad = status >= DIVERGED
         x[bad] = np.broadcast_to(start, x.shape)[bad]  # never hand out a blown-up shape
     return RelaxBatch(robot=robot, d=d, positions=x, k_eff=k, rest=rest, rod_lengths=rods_len,
                       status=status, iterations=iterations, resets=resets, residual=residual,
-                      dt=step, dt_bound=bound, tol=float(tol), max_iter=int(max_iter), seconds=seconds,
-                      scene=scene)
+                      dt=step, dt_bound=bound, tol=tol, max_iter=max_iter, seconds=seconds, scene=scene)
+
+
+_BALANCED = SolverOptions()
+
+
+def _tol_and_budget(options, tol, max_iter) -> tuple[float, int]:
+    """(tol, max_iter) of `options` (default balanced) with the explicit ones taking precedence,
+    checked by SolverOptions; no new SolverOptions when nothing overrides the one given."""
+    options = options or _BALANCED
+    if tol is not None or max_iter is not None:
+        options = options.replace(**{k: v for k, v in (("tol", tol), ("max_iter", max_iter)) if v is not None})
+    return float(options.tol), int(options.max_iter)
 
 
 def _run_kernel(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground, *out):
@@ -304,10 +325,10 @@ def _announce_compile(dispatcher, args) -> None:
     progress bars: output captured for a program (a test's CliRunner mixes stderr into
     stdout) stays what the command prints.
     """
-    if dispatcher in _CHECKED or not sys.stderr.isatty():
+    if dispatcher in _CHECKED:
         return
     _CHECKED.add(dispatcher)
-    if dispatcher.signatures:
+    if dispatcher.signatures or not sys.stderr.isatty():
         return
     try:
         sig = tuple(dispatcher.typeof_pyval(a) for a in args)
@@ -320,26 +341,48 @@ def _announce_compile(dispatcher, args) -> None:
               "once per install, this takes a few seconds", file=sys.stderr, flush=True)
 
 
+class _Own(typing.NamedTuple):
+    """What relax() reads from a robot on every call, prepared and checked once per robot object."""
+
+    k: np.ndarray  # [E] k_eff, C-contiguous float64
+    bound: np.ndarray  # [1] stability bound of the robot's own springs, s
+    step: np.ndarray  # [1] the default time step, DT_SAFETY x bound
+    rod_length: np.ndarray  # [R]
+    blowup: float  # m: a node this far from the start's centroid has run away (100 rod lengths)
+    l0_sum: np.ndarray  # [E]
+    initial: np.ndarray  # [N, 3] the default start
+    n_nodes: int
+    node_mass: float
+    no_load: np.ndarray  # [3] the constant force on every node without gravity (zero) ...
+    gravity_load: np.ndarray  # [3] ... and with it
+
+
 @functools.lru_cache(maxsize=64)
-def _own_springs(robot):
-    """The robot's own k_eff [E], its stability bound and rod lengths [R], checked once per robot
-    object (robots are frozen and hash by identity; the cache keeps the robot alive)."""
+def _own(robot) -> _Own:
+    """The robot's own springs, rods and start for relax(), checked once per robot object
+    (robots are frozen and hash by identity; the cache keeps the robot alive)."""
     k = _per_sample(robot.k_eff, (robot.n_edges,))
     rods_len = _per_sample(robot.rod_length, (len(robot.rods),))
     _check_inputs(np.zeros(1), k, np.zeros(1), rods_len, True)
-    return k, float(stable_time_step(robot, k)), rods_len
+    bound = np.array([stable_time_step(robot, k)])
+    return _Own(k, bound, DT_SAFETY * bound, rods_len, 100.0 * float(np.max(rods_len)), robot.l0_sum,
+                np.asarray(robot.initial_positions, dtype=np.float64), robot.n_nodes, robot.node_mass,
+                np.zeros(3), np.array([0.0, 0.0, -robot.node_mass * GRAVITY]))
 
 
 def _check_inputs(d, k, rest, rods_len, x0_ok):
     """Refuse input no physics can relax, naming it (instead of returning NaN shapes).
 
-    k or rods_len None: already checked (the robot's own, `_own_springs`).
+    k or rods_len None: already checked (the robot's own, `_own`).
     """
-    if not np.isfinite(d).all():
+    # rest = d + l0 is finite only if d is; a finite sum means every term is (the common path's
+    # one call; an overflowing sum of finite terms takes the element-wise check)
+    rest_ok = math.isfinite(np.add.reduce(rest, axis=None)) or bool(np.isfinite(rest).all())
+    if not (rest_ok or np.isfinite(d).all()):
         raise TenslabError("relax: actuation d contains NaN or infinite values")
     if k is not None and not (np.isfinite(k).all() and (k > 0).all()):
         raise TenslabError("relax: spring stiffness k_eff must be positive and finite")
-    if not np.isfinite(rest).all():
+    if not rest_ok:
         raise TenslabError("relax: spring rest lengths l0 must be finite")
     if rods_len is not None and not (np.isfinite(rods_len).all() and (rods_len > 0).all()):
         raise TenslabError("relax: rod lengths must be positive and finite")
@@ -356,4 +399,8 @@ def _per_sample(value, shape) -> np.ndarray:
     value = np.asarray(value, dtype=np.float64)
     if value.shape == shape and value.flags.c_contiguous and value.flags.writeable:
         return value
-    return np.ascontiguousarray(np.broadcast_to(value, shape))
+    # a copy: ascontiguousarray would hand back a read-only broadcast view as it is when its
+    # layout is already C ([E] to [1, E]), and that compiled a second, read-only kernel
+    out = np.empty(shape)
+    out[:] = value
+    return out
