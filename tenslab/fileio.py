@@ -4,7 +4,6 @@ and one way to read a text file a person gave us, failing in one line that names
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 
@@ -40,6 +39,8 @@ def write_atomic(path, data: str | bytes) -> Path:
     raw = data.encode() if isinstance(data, str) else data
     if not isinstance(raw, bytes):
         raise TypeError(f"write_atomic writes str or bytes, not {type(data).__name__}")
+    import tempfile  # here: reading commands (`tenslab relax`) need not import it
+
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         os.fchmod(fd, FILE_MODE)

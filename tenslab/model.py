@@ -44,13 +44,13 @@ class Model:
              numbering: str | None = None) -> "Model":
         """A model from a robot (a Robot, shipped name or .toml path) and a calibration (a
         Calibration or a calibration file path); errors name the file and key."""
-        from .calibration.files import Calibration, load_calibration
         from .errors import InvalidValue
         from .experiments.schema import SCENES
         from .robots import Robot, load_robot
         robot = robot if isinstance(robot, Robot) else load_robot(robot)
-        if calibration is not None and not isinstance(calibration, Calibration):
-            calibration = load_calibration(calibration)
+        if calibration is not None:  # (calibration.files, hashlib and all, only when there is one)
+            from .calibration.files import Calibration, load_calibration
+            calibration = calibration if isinstance(calibration, Calibration) else load_calibration(calibration)
         if scene not in SCENES:
             raise InvalidValue(f"unknown scene {scene!r} (choose from {', '.join(SCENES)})")
         model = cls(robot, calibration, scene, options or SolverOptions(), numbering)
