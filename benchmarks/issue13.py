@@ -9,7 +9,8 @@
    plain numpy DR solve (tenslab.relax.literal, PAPER.md's scheme; musclepy, the issue's
    anchor, is not a dependency);
 3. the CLI: `tenslab --help` and `tenslab relax --policy table2-mgmc-co --json` as whole
-   processes vs `python -c "import numpy"`;
+   processes vs `python -c "import numpy"` (medians, bests and CPU times), beside numba's floor:
+   `import numba`, and `import numba` plus loading one trivial function from numba's cache;
 4. `tenslab search mgmc` six-rod CO 30 x 500 per relaxation (the full run minus a 1 x 500
    run, which loads the same kernels) vs the same search inside Python, and vs the numpy DR;
 5. peak resident memory of `tenslab run` (Table 3 on the simulated six-rod), the MGMC run
@@ -59,15 +60,17 @@ def kernel_call(robot, d, fn, tol=1e-6):
     """A callable running kernel function `fn` on the batch as `relax` would (form-finding)."""
     n = len(d)
     rods, edges, _, _ = tables(robot, solver.FORM_FINDING)
-    k = np.ascontiguousarray(np.broadcast_to(robot.k_eff, d.shape))
+    # copies (writable, C): ascontiguousarray returns a one-sample broadcast view as it is, read-only,
+    # and numba would compile a build of its own for it
+    k = np.broadcast_to(robot.k_eff, d.shape).copy()
     rest = np.ascontiguousarray(d + robot.l0_sum)
-    rod_length = np.ascontiguousarray(np.broadcast_to(robot.rod_length, (len(robot.rods),)), float)
+    rod_length = np.broadcast_to(np.asarray(robot.rod_length, float), (len(robot.rods),)).copy()
     dt = solver.DT_SAFETY * solver.stable_time_step(robot, k)
     args = (rods, edges, k, rest, rod_length, robot.node_mass, dt, tol, solver.DEFAULT_MAX_ITER,
             100 * rod_length.max(), np.zeros(3))
 
     def run():
-        x = np.ascontiguousarray(np.broadcast_to(robot.initial_positions, (n, robot.n_nodes, 3)))
+        x = np.broadcast_to(robot.initial_positions, (n, robot.n_nodes, 3)).copy()
         out = (np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n))
         if fn is kernel.relax_lanes:
             fn(x, *args, *out, kernel.chunk_lanes(n, numba.get_num_threads()))
@@ -114,25 +117,51 @@ def single_figures(repeats):
     t = interleaved({"relax": lambda: relax(robot, d)}, n)["relax"]
     kernel_seconds = float(np.median([relax(robot, d).seconds for _ in range(n)]))
     numpy_dr = interleaved({"dr": lambda: relax_literal(robot, d, tol=1e-6, project_rods=True)}, 3)["dr"]
+    cpu_relax, cpu_kernel = cpu_per_call(lambda: relax(robot, d), n), cpu_per_call(kernel_call(robot, d[None],
+                                                                                       kernel.relax_serial), n)
     print("\n2. one warm six-rod solve (Table 2 policy, tol 1e-6 N)")
     print(f"   relax(): {t * 1e6:.1f} us (the kernel call inside it {kernel_seconds * 1e6:.1f} us, the Python around "
           f"it {(t - kernel_seconds) * 1e6:.1f} us); numpy DR: {numpy_dr * 1e3:.2f} ms; ratio {numpy_dr / t:,.0f}x")
+    print(f"   CPU time per call (thread_time, what a loaded machine inflates least): relax() {cpu_relax * 1e6:.1f} us, "
+          f"the kernel alone {cpu_kernel * 1e6:.1f} us, so the Python around it {(cpu_relax - cpu_kernel) * 1e6:.1f} us")
     return numpy_dr
 
 
+def cpu_per_call(fn, n) -> float:
+    """Mean CPU seconds of this thread per call of `fn` over n calls (after one warm-up)."""
+    fn()
+    t0 = time.thread_time()
+    for _ in range(n):
+        fn()
+    return (time.thread_time() - t0) / n
+
+
+# The children run as an installed tenslab does: with bytecode caching (a session that sets
+# PYTHONDONTWRITEBYTECODE would have every child compile tenslab's modules from source).
+CHILD_ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+
+
 def run_process(cmd, cwd=None, timeout=900):
-    """(wall seconds, peak RSS in MB) of one process.
+    """(wall seconds, peak RSS in MB) of one process."""
+    seconds, mb, _ = run_process_cpu(cmd, cwd, timeout)
+    return seconds, mb
+
+
+def run_process_cpu(cmd, cwd=None, timeout=900):
+    """(wall seconds, peak RSS in MB, CPU seconds user + system) of one process.
 
     The peak comes from GNU time run as the process's parent: a child forked from this
     (numba-loaded) Python would report this process's peak as its own (Linux carries the
-    parent's high-water mark across fork and exec).
+    parent's high-water mark across fork and exec). The CPU time is the figure a loaded
+    machine inflates least (waiting for a core is not counted).
     """
-    with tempfile.NamedTemporaryFile("r") as peak:
+    with tempfile.NamedTemporaryFile("r") as out:
         t0 = time.perf_counter()
-        subprocess.run(["/usr/bin/time", "-f", "%M", "-o", peak.name, *map(str, cmd)], cwd=cwd, check=True,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=timeout)
+        subprocess.run(["/usr/bin/time", "-f", "%M %U %S", "-o", out.name, *map(str, cmd)], cwd=cwd, check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=timeout, env=CHILD_ENV)
         seconds = time.perf_counter() - t0
-        return seconds, int(peak.read().split()[-1]) / 1024.0
+        peak_kb, user, system = out.read().split()[-3:]
+        return seconds, int(peak_kb) / 1024.0, float(user) + float(system)
 
 
 def median_process(cmd, repeats, cwd=None):
@@ -140,16 +169,44 @@ def median_process(cmd, repeats, cwd=None):
     return float(np.median([r[0] for r in runs])), max(r[1] for r in runs)
 
 
+def process_table(cmds: dict, repeats: int) -> dict:
+    """{name: (median wall, best wall, best CPU)} of each command, the commands taking turns."""
+    runs = {name: [] for name in cmds}
+    for _ in range(repeats):
+        for name, cmd in cmds.items():
+            runs[name].append(run_process_cpu(cmd))
+    return {name: (float(np.median([r[0] for r in rs])), min(r[0] for r in rs), min(r[2] for r in rs))
+            for name, rs in runs.items()}
+
+
 def cli_figures(repeats):
-    run_process(TENSLAB + ["relax", "--policy", "table2-mgmc-co", "--json"])  # fills the numba cache if empty
-    numpy_s, _ = median_process([PY, "-c", "import numpy"], repeats)
-    pass_s, _ = median_process([PY, "-c", "pass"], repeats)
-    help_s, _ = median_process(TENSLAB + ["--help"], repeats)
-    relax_s, relax_mb = median_process(TENSLAB + ["relax", "--policy", "table2-mgmc-co", "--json"], repeats)
-    print("\n3. the CLI, whole processes (numba cache warm)")
-    print(f"   tenslab --help: {help_s * 1e3:.0f} ms (python -c pass: {pass_s * 1e3:.0f} ms; goal < 150 ms)")
-    print(f"   tenslab relax --policy table2-mgmc-co --json: {relax_s * 1e3:.0f} ms, python -c 'import numpy': "
-          f"{numpy_s * 1e3:.0f} ms, ratio {relax_s / numpy_s:.1f}x (goal <= 4x); peak RSS {relax_mb:.0f} MB")
+    relax_cmd = TENSLAB + ["relax", "--policy", "table2-mgmc-co", "--json"]
+    run_process(relax_cmd)  # fills the numba cache if empty
+    with tempfile.TemporaryDirectory() as tmp:
+        # numba's floor: its import, and its import plus loading one trivial function from its
+        # disk cache (which first installs every lowering registry, scipy.linalg among them)
+        Path(tmp, "one_cached.py").write_text("from numba import njit\n\n\n@njit(cache=True)\n"
+                                              "def add(a, b):\n    return a + b\n")
+        cached_fn = [PY, "-c", f"import sys; sys.path.insert(0, {tmp!r}); import one_cached; one_cached.add(1.0, 2.0)"]
+        run_process(cached_fn)  # compiles it once
+        t = process_table({"pass": [PY, "-c", "pass"], "numpy": [PY, "-c", "import numpy"],
+                           "help": TENSLAB + ["--help"], "numba": [PY, "-c", "import numba"],
+                           "numba+1": cached_fn, "relax": relax_cmd}, repeats)
+    _, relax_mb = run_process(relax_cmd)
+    numpy_med, numpy_best, numpy_cpu = t["numpy"]
+    print(f"\n3. the CLI, whole processes (numba cache warm; {repeats} runs each, taking turns): "
+          "wall median / wall best / CPU best, and each against python -c 'import numpy'")
+    labels = {"pass": "python -c pass", "numpy": "python -c 'import numpy'", "help": "tenslab --help (goal < 150 ms)",
+              "numba": "python -c 'import numba' (floor)", "numba+1": "import numba + 1 cached function (floor)",
+              "relax": "tenslab relax --policy table2-mgmc-co --json (goal <= 4x)"}
+    for name, label in labels.items():
+        med, best, cpu = t[name]
+        print(f"   {label:<58} {med * 1e3:6.0f} / {best * 1e3:6.0f} / {cpu * 1e3:6.0f} ms   "
+              f"{med / numpy_med:4.1f}x / {best / numpy_best:4.1f}x / {cpu / numpy_cpu:4.1f}x")
+    floor, relax_cpu = t["numba+1"][2], t["relax"][2]
+    print(f"   relax beyond numba's floor: {(relax_cpu - floor) * 1e3:.0f} ms of {relax_cpu * 1e3:.0f} ms (CPU bests); "
+          f"peak RSS {relax_mb:.0f} MB; PYTHONDONTWRITEBYTECODE in this session: "
+          f"{'set (children run without it)' if 'PYTHONDONTWRITEBYTECODE' in os.environ else 'not set'}")
 
 
 def mgmc_figures(numpy_dr, repeats):
