@@ -188,6 +188,7 @@ def test_inputs_of_every_layout_run_one_build_of_the_kernel(six, twelve):
              lambda: relax(twelve, twelve.d_neutral, scene=Scene(mirror_half=True))]
     for call in calls:
         assert call().status.shape[0] >= 1
+    assert relax(six, np.empty((0, six.n_edges))).lengths.shape == (0, six.n_edges)  # an empty batch too
     builds = {tuple(map(str, sig)) for sig in kernel.relax_serial.signatures}
     assert len(builds) == 1, builds
     assert all("readonly" not in t and ", A)" not in t for t in next(iter(builds)))

@@ -226,8 +226,8 @@ def relax(robot, d, x0=None, *, options: SolverOptions | None = None, tol: float
     scene: what is modelled besides the springs and rods (scene.py; default free-floating).
     options: tol and max_iter as a SolverOptions (default balanced); tol=, max_iter= override it.
     """
-    # A warm single solve is a kernel call of some 50 us: the Python around it only reads what
-    # _Own prepared once per robot, and checks only what the caller gave (issue 13 item 2).
+    # A warm single solve is one kernel call of tens of microseconds: the Python around it only
+    # reads what _Own prepared once per robot, and checks only what the caller gave (issue 13).
     tol, max_iter = _tol_and_budget(options, tol, max_iter)
     d = np.asarray(d, dtype=np.float64)
     if d.ndim == 1:
@@ -278,7 +278,7 @@ def relax(robot, d, x0=None, *, options: SolverOptions | None = None, tol: float
     if scene.mirror_half:
         x = unfold(robot, xs)
 
-    if np.maximum.reduce(status) >= DIVERGED:
+    if n_batch and np.maximum.reduce(status) >= DIVERGED:
         bad = status >= DIVERGED
         x[bad] = np.broadcast_to(start, x.shape)[bad]  # never hand out a blown-up shape
     return RelaxBatch(robot=robot, d=d, positions=x, k_eff=k, rest=rest, rod_lengths=rods_len,
