@@ -84,7 +84,8 @@ def test_relax_process_imports_only_what_it_needs():
     assert "tenslab.cli.relax_cmd" in modules and "tenslab.relax.kernel" in modules
     assert {f"tenslab.cli.{m}" for m in COMMAND_MODULES} & modules == {"tenslab.cli.relax_cmd"}
     unwanted = {"pandas", "pyarrow", "rerun", "scipy.optimize", "matplotlib", "mujoco", "dask", "serial",
-                "tenslab.runner", "tenslab.drivers", "tenslab.physics", "tenslab.sweeps"}
+                "tenslab.runner", "tenslab.drivers", "tenslab.physics", "tenslab.sweeps",
+                "tenslab.calibration.files"}  # (no --calibration given)
     assert not unwanted & modules
     # numba's disk cache is read for the one kernel a single solve calls: not the lane or
     # parallel kernels of a batch
