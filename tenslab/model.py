@@ -29,6 +29,7 @@ from .relax.options import SolverOptions
 
 if TYPE_CHECKING:
     from .calibration.files import Calibration
+    from .physics.rolling import RollSettings
     from .robots.model import Robot
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -38,12 +39,14 @@ class Model:
     scene: str = "form-finding"
     options: SolverOptions = SolverOptions()
     numbering: str | None = None  # labels in what the model prints and reads (None: the robot's own)
+    roll: RollSettings | None = None  # the dynamic scene's simulated step (None: tenslab policy roll's defaults)
 
     @classmethod
     def load(cls, robot, *, calibration=None, scene: str = "form-finding", options: SolverOptions | None = None,
-             numbering: str | None = None) -> "Model":
+             numbering: str | None = None, roll: RollSettings | None = None) -> "Model":
         """A model from a robot (a Robot, shipped name or .toml path) and a calibration (a
-        Calibration or a calibration file path); errors name the file and key."""
+        Calibration or a calibration file path); errors name the file and key. roll: how the
+        "dynamic" scene simulates a step (tenslab.physics.rolling.RollSettings)."""
         from .calibration.files import Calibration, load_calibration
         from .errors import InvalidValue
         from .experiments.schema import SCENES
@@ -53,7 +56,7 @@ class Model:
             calibration = load_calibration(calibration)
         if scene not in SCENES:
             raise InvalidValue(f"unknown scene {scene!r} (choose from {', '.join(SCENES)})")
-        model = cls(robot, calibration, scene, options or SolverOptions(), numbering)
+        model = cls(robot, calibration, scene, options or SolverOptions(), numbering, roll)
         model.physical  # noqa: B018 (a property with a check:) a calibration that does not fit the robot fails here, not mid-run
         return model
 
@@ -142,7 +145,7 @@ class Model:
     def predictor(self):
         """The runner's Predictor for this model's scene (predicted stages, with landing)."""
         from .runner.predict import Predictor
-        return Predictor(self.physical, self.scene, self.numbering, self.true_actuation_map, self.options)
+        return Predictor(self.physical, self.scene, self.numbering, self.true_actuation_map, self.options, self.roll)
 
     def predict(self, stage: str, policy, d):
         """What the robot is predicted to look like at a stage of a run for commanded d."""

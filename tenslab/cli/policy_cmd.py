@@ -219,9 +219,7 @@ def roll(policy_file, base, friction, ramp_s, settle_s, recover_s, rod_contact, 
     import contextlib
     import sys
 
-    from ..physics import PlantOptions
-    from ..physics.rolling import check_roll_inputs
-    from ..physics.rolling import roll as simulate
+    from ..physics.rolling import RollSettings, check_roll_inputs
     from ..policies.replay import replay
 
     check_roll_inputs(friction, ramp_s, settle_s)
@@ -241,17 +239,12 @@ def roll(policy_file, base, friction, ramp_s, settle_s, recover_s, rod_contact, 
             step = int(seconds * 100) - done[0]
             done[0] += step
             bar.update(step)
-        result = simulate(pol, start, friction, ramp_s, settle_s, PlantOptions(rod_contact=rod_contact),
-                          progress=update if show else None, recover_s=recover_s)
+        settings = RollSettings(friction, ramp_s, settle_s, recover_s, rod_contact)
+        result = settings.roll(pol, start, progress=update if show else None)
     nodes = lambda p: common.nodes_json(robot, p, num)  # noqa: E731
     out = {"robot": robot.name, "policy": pol.name, "numbering": num, "friction": friction, "ramp_s": ramp_s,
            "settle_s": settle_s, "recover_s": recover_s, "rod_contact": rod_contact,
-           "start_base": nodes(result.start_base), "bases": [nodes(b) for b in result.bases],
-           "base_kinds": [robot.polygon_type(b) for b in result.bases],
-           "rest_base": nodes(result.rest_base), "at_rest": result.at_rest, "rolls": result.rolls,
-           "final_contact": nodes(result.final_contact),
-           "distance_m": result.distance_m, "sim_seconds": result.sim_seconds, "wall_seconds": result.wall_seconds,
-           "max_tension_N": result.max_tension_N, "expected_landing": nodes(pol.landing),
+           **result.summary(robot, nodes), "expected_landing": nodes(pol.landing),
            "quasi_static_landing": [nodes(p) for p in quasi.polygons]}
     if as_json:
         common.emit_json(out)

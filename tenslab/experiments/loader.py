@@ -17,7 +17,7 @@ from ..model import Model
 from ..relax.options import SolverOptions
 from . import DATA
 from .measurements import Measurements, load_measurements, load_reference
-from .schema import SECTIONS, STEP_KEYS, STEP_KINDS, ExperimentFileError, check_table
+from .schema import DYNAMIC_KEYS, SECTIONS, STEP_KEYS, STEP_KINDS, ExperimentFileError, check_table
 
 NO_PORT = "none"
 
@@ -155,7 +155,7 @@ def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | 
     sec = {table: check_table(data.get(table), keys, table, source) for table, keys in SECTIONS.items()}
     head = sec["experiment"]
     run_name = _run_name(head, source, name)
-    model = _model(head, sec["scene"]["model"], options, base_dir, source)
+    model = _model(head, sec["scene"]["model"], options, base_dir, source, _roll_settings(sec["scene"], source))
     nominal, robot = model.robot, model.physical
     numbering = head["numbering"]
     if numbering is not None:
@@ -184,7 +184,19 @@ def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | 
         scene=sec["scene"]["model"], fault_retries=sec["faults"]["retries"], units=units)
 
 
-def _model(head, scene, options, base_dir, source) -> Model:
+def _roll_settings(scene: dict, source: str):
+    """The dynamic scene's RollSettings from its [scene] keys (None: not the dynamic scene)."""
+    given = {key: scene[key] for key in DYNAMIC_KEYS if scene[key] is not None}
+    if scene["model"] != "dynamic":
+        for key in given:
+            raise ExperimentFileError(f"{source}: key 'scene.{key}': only scene.model = \"dynamic\" takes it "
+                                      f"(the scene is {scene['model']!r})")
+        return None
+    from ..physics.rolling import RollSettings
+    return RollSettings(**given)
+
+
+def _model(head, scene, options, base_dir, source, roll=None) -> Model:
     """The experiment's robot and calibration as one Model. The policies' lengths are
     commanded as written, through the drivers' nominal conversions (so a policy at the end of
     the range stays runnable); the model predicts with the physical springs at the
@@ -197,7 +209,7 @@ def _model(head, scene, options, base_dir, source) -> Model:
         raise ExperimentFileError(f"{source}: key 'experiment.robot': {exc}") from None
     calibration = None if head["calibration"] is None else base_dir / head["calibration"]
     try:
-        return Model.load(robot, calibration=calibration, scene=scene, options=options)
+        return Model.load(robot, calibration=calibration, scene=scene, options=options, roll=roll)
     except TenslabError as exc:
         raise ExperimentFileError(f"{source}: key 'experiment.calibration': {exc}") from None
 

@@ -14,8 +14,9 @@ from ..errors import TenslabError
 
 REQUIRED = object()
 SOURCES = ("firmware", "mocap", "manual")
-SCENES = ("form-finding", "ground", "standing")
-GROUND_SCENES = ("ground", "standing")  # scenes with a ground: base polygon, GCoM, heuristic, landing
+SCENES = ("form-finding", "ground", "standing", "dynamic")
+GROUND_SCENES = ("ground", "standing", "dynamic")  # scenes with a ground: base polygon, GCoM, heuristic, landing
+DYNAMIC_KEYS = ("friction", "ramp_s", "settle_s", "recover_s")  # [scene] keys of the dynamic scene only
 ON_TIMEOUT = ("continue", "abort")
 PRIMITIVES = ("forward", "left", "right")
 # The stages of a step (PAPER.md "Steps"); the measured ones are those the robot holds still in.
@@ -75,7 +76,16 @@ SECTIONS: dict[str, tuple[Key, ...]] = {
         Key("model", "str", "form-finding", "form-finding: the shape alone; ground: also the base polygon, "
                                             "the GCoM, the heuristic and the predicted landing; standing: as "
                                             "ground, with the shape standing on its base under its own weight "
-                                            "(gravity and ground contact in the solver)", choices=SCENES),
+                                            "(gravity and ground contact in the solver); dynamic: as ground, "
+                                            "and the landing of every deformation simulated on the MuJoCo "
+                                            "plant (tenslab policy roll)", choices=SCENES),
+        # the dynamic scene's roll (tenslab.physics.rolling.RollSettings; None: policy roll's defaults)
+        Key("friction", "float", None, "dynamic: the floor's friction coefficient (default 0.8)", minimum=0.0),
+        Key("ramp_s", "float", None, "dynamic: seconds over which the simulated actuation goes from the neutral "
+                                     "to the policy (default 5)", positive=True),
+        Key("settle_s", "float", None, "dynamic: seconds simulated after the ramp (default 4)", minimum=0.0),
+        Key("recover_s", "float", None, "dynamic: a recovery stage in the simulation: back to the neutral over "
+                                        "this many seconds as soon as it tips (default: none)", positive=True),
     ),
     "faults": (
         Key("retries", "int", 3, "consecutive failed sensor readings tolerated (each logged) before the run "

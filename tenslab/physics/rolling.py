@@ -32,6 +32,26 @@ STAND_S = 0.05  # s a stance must last to count as a base stood on (shorter: cha
 REST_HOLD_S = 1.0  # s on the same base at the end: at rest (an elastic sway may go on, ~1 cm/s)
 
 
+@dataclasses.dataclass(frozen=True)
+class RollSettings:
+    """How a step is simulated: `tenslab policy roll`'s options, an experiment's `[scene]` keys
+    with `scene.model = "dynamic"` (docs/experiment-format.md)."""
+
+    friction: float = DEFAULT_FRICTION
+    ramp_s: float = DEFAULT_RAMP_S
+    settle_s: float = DEFAULT_SETTLE_S
+    recover_s: float | None = None
+    rod_contact: bool = True
+
+    def roll(self, policy, base=None, progress=None) -> "Roll":
+        """`policy` simulated from `base` (default: the policy's) with these settings."""
+        return roll(policy, base, self.friction, self.ramp_s, self.settle_s, PlantOptions(rod_contact=self.rod_contact),
+                    progress=progress, recover_s=self.recover_s)
+
+    def record(self) -> dict:
+        return dataclasses.asdict(self)
+
+
 @dataclasses.dataclass
 class Roll:
     """A simulated step. Polygons are node-index tuples; SI units."""
@@ -51,6 +71,16 @@ class Roll:
     @property
     def rolls(self) -> int:
         return len(self.bases) - 1
+
+    def summary(self, robot, label) -> dict:
+        """What a person reads of the roll (`policy roll --json`, an experiment's dynamic
+        landing): polygons as `label(nodes)` gives them (e.g. in a numbering), SI units."""
+        return {"start_base": label(self.start_base), "bases": [label(b) for b in self.bases],
+                "base_kinds": [robot.polygon_type(b) for b in self.bases],
+                "rest_base": None if self.rest_base is None else label(self.rest_base), "at_rest": self.at_rest,
+                "rolls": self.rolls, "final_contact": label(self.final_contact), "distance_m": self.distance_m,
+                "sim_seconds": self.sim_seconds, "wall_seconds": self.wall_seconds,
+                "max_tension_N": self.max_tension_N}
 
 
 def check_roll_inputs(friction: float, ramp_s: float, settle_s: float) -> None:

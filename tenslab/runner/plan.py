@@ -9,7 +9,9 @@ dry run); the plan itself never touches a port, a file or the terminal.
 A step goes through the paper's stages (PAPER.md "Steps"): at rest, deformation, rotation,
 strike, recovery. Rotation and strike are predicted events of the ground scene (the
 quasi-static landing sequence); nothing is commanded in them. A chain (e.g. CO then OC)
-deforms once per policy, each into the next, then recovers once.
+deforms once per policy, each into the next, then recovers once. In the dynamic scene the
+rotations and strikes are those of the step simulated on the plant (the quasi-static landing
+is kept in the prediction and shown beside it in the report).
 """
 
 from __future__ import annotations
@@ -88,6 +90,9 @@ def _tipping(unit, part, policy, prediction):
     """The rotation and strike the ground scene predicts after a deformation (events only)."""
     if prediction is None or prediction.landing is None:
         return
+    if prediction.dynamic is not None:
+        yield from _rolling(unit, part, policy, prediction.dynamic)
+        return
     landing = prediction.landing
     for n, axis in enumerate(landing["axes"]):
         yield Msg(MsgKind.EVENT, unit, "rotation", part, policy,
@@ -99,3 +104,23 @@ def _tipping(unit, part, policy, prediction):
     if not landing["axes"]:
         yield Msg(MsgKind.EVENT, unit, "rotation", part, policy, text="does not tip: the GCoM stays inside the base",
                   data={"margin_m": landing["margins"][0]})
+
+
+def _rolling(unit, part, policy, roll):
+    """The rotations and strikes of the step simulated on the plant (Prediction.dynamic)."""
+    data = {"model": "dynamic"}
+    for n, axis in enumerate(roll["axes"]):
+        over = f"edge {axis}" if len(axis) == 2 else f"nodes {axis}"  # one node: it went over a vertex
+        yield Msg(MsgKind.EVENT, unit, "rotation", part, policy, text=f"on the plant: rolls over {over}",
+                  data=data | {"axis": axis})
+        yield Msg(MsgKind.EVENT, unit, "strike", part, policy,
+                  text=f"on the plant: lands on the {roll['base_kinds'][n + 1]} {roll['bases'][n + 1]}",
+                  data=data | {"polygon": roll["bases"][n + 1], "kind": roll["base_kinds"][n + 1]})
+    if not roll["axes"]:
+        yield Msg(MsgKind.EVENT, unit, "rotation", part, policy, text="on the plant: does not tip", data=data)
+    if roll["at_rest"]:
+        text = f"on the plant: comes to rest on {roll['rest_base']}"
+    else:
+        text = f"on the plant: not at rest after {roll['settle_s']:g} s (on the floor: {roll['final_contact']})"
+    yield Msg(MsgKind.EVENT, unit, "strike", part, policy, text=text,
+              data=data | {"rest_base": roll["rest_base"], "at_rest": roll["at_rest"]})

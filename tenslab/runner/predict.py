@@ -5,7 +5,10 @@ requires"): form-finding relaxes the shape alone (PAPER.md eqs 3-14); the ground
 also scores the heuristic on the policy's base polygon and predicts the quasi-static
 landing sequence (tenslab.policies); the standing scene predicts the shape standing on
 that base under its own weight (gravity and ground contact, tenslab.relax.scene), its
-heuristic on the base, and keeps the quasi-static landing of the free shape. Every prediction relaxes from the policy's start
+heuristic on the base, and keeps the quasi-static landing of the free shape; the dynamic
+scene predicts as the ground scene and also simulates each deformation's step on the MuJoCo
+plant from the policy's base (tenslab.physics.rolling, what `tenslab policy roll` does):
+bases touched, rest base, rolls, distance, largest tension. Every prediction relaxes from the policy's start
 geometry, so a resumed run predicts exactly what the first attempt did, and the predicted
 lengths are those `tenslab relax --policy ...` prints.
 """
@@ -32,6 +35,7 @@ class Prediction:
     base: tuple | None = None  # node indices of the base polygon (ground scene)
     axis: tuple | None = None
     landing: dict | None = None  # labels: polygons, kinds, axes, margins, at_rest, message
+    dynamic: dict | None = None  # dynamic scene, deformation: the step on the plant (Roll.summary, labels) + settings
 
     def record(self) -> dict:
         """The prediction as a journal record's fields (JSON, SI)."""
@@ -39,18 +43,20 @@ class Prediction:
                 "lengths_m": self.lengths.tolist(), "tensions_N": self.tensions.tolist(),
                 "converged": self.converged, "message": self.message, "heuristic_m": self.heuristic,
                 "base": list(self.base) if self.base else None, "axis": list(self.axis) if self.axis else None,
-                "landing": self.landing}
+                "landing": self.landing, **({"dynamic": self.dynamic} if self.dynamic is not None else {})}
 
 
 class Predictor:
     """Predicts stages for one robot and scene with fixed solver settings."""
 
     def __init__(self, robot, scene: str = "form-finding", numbering: str | None = None, true_actuation=None,
-                 options: SolverOptions | None = None):
+                 options: SolverOptions | None = None, roll=None):
         """true_actuation: commanded d -> the actuators' true lengths (a calibration's zero
         offsets and gains, `Experiment.true_actuation`); default: the commanded lengths.
-        options: the relaxations' SolverOptions (default balanced)."""
+        options: the relaxations' SolverOptions (default balanced). roll: the dynamic scene's
+        RollSettings (default: tenslab policy roll's)."""
         self.robot, self.scene, self.numbering, self.options = robot, scene, numbering, options
+        self.roll = roll
         self.true_actuation = true_actuation or (lambda d: d)
 
     def predict(self, stage: str, policy, d) -> Prediction:
@@ -59,6 +65,8 @@ class Predictor:
             return self._on_ground(stage, policy, d)
         if self.scene == "standing":
             return self._standing(stage, policy, d)
+        if self.scene == "dynamic":
+            return self._dynamic(stage, policy, d)
         from ..relax import relax
         result = relax(self.robot, self.true_actuation(d), policy.start_positions, options=self.options)[0]
         return self._prediction(stage, d, result)
@@ -92,6 +100,20 @@ class Predictor:
         heuristic = float(evaluate(result.positions[None], cand, np.array([result.converged])).value[0])
         return self._prediction(stage, d, result, heuristic=heuristic, base=free.base, axis=free.axis,
                                 landing=free.landing)
+
+    def _dynamic(self, stage, policy, d) -> Prediction:
+        """The ground prediction; a deformation's step also simulated on the plant (the rest and
+        recovery stages stand on the neutral: nothing to roll)."""
+        prediction = self._on_ground(stage, policy, d)
+        if stage != "deformation":
+            return prediction
+        from ..physics.rolling import RollSettings
+        settings = self.roll or RollSettings()
+        simulated = dataclasses.replace(policy, d=self.true_actuation(d), robot=self.robot)
+        result = settings.roll(simulated, policy.base or prediction.base)
+        prediction.dynamic = {**settings.record(), **result.summary(self.robot, self._labels),
+                              "axes": [self._labels(sorted(set(a) & set(b))) for a, b in zip(result.bases, result.bases[1:])]}
+        return prediction
 
     def _labels(self, nodes) -> list[int]:
         return [self.robot.label(int(v), self.numbering) for v in nodes]

@@ -50,6 +50,7 @@ def build_report(manifest: dict, records: list[dict]) -> str:
                 all_errors.append(per_edge(comparison["error_percent"], len(edges)))
             tipping = [f"- {e['stage']}: {e['text']}" for e in events if e["unit"] == key and e["part"] == part]
             lines += [""] + tipping if tipping else []
+            lines += landings(res["prediction"])
             lines.append("")
         others = [(stage, res) for (unit, stage, _), res in results.items() if unit == key and stage != DEFORMATION]
         if any(res["comparison"] or res["settled"] for _, res in others):
@@ -73,6 +74,26 @@ def _stances(records: list[dict]) -> list[str]:
             f"Stances in turn (nodes on the floor, from the robot's ground contacts): {text}; "
             f"{len(seen) - 1} rolls, {seen[-1]['travelled_m'] * 100:.1f} cm travelled (centre of mass, "
             "horizontal, followed over the shared nodes of each roll)."]
+
+
+def landings(p: dict) -> list[str]:
+    """The dynamic scene's landing (the step on the plant) beside the quasi-static one."""
+    roll, quasi = p.get("dynamic"), p.get("landing")
+    if not roll or not quasi:
+        return []
+    polygons = lambda seq: " -> ".join("(" + ",".join(str(n) for n in b) + ")" for b in seq)  # noqa: E731
+    rest = quasi["polygons"][-1] if quasi["at_rest"] else None
+    rows = [("quasi-static (rigid tipping)", polygons(quasi["polygons"]), rest, len(quasi["axes"]), "-", "-"),
+            (f"dynamic (plant: friction {roll['friction']:g}, ramp {roll['ramp_s']:g} s, settle {roll['settle_s']:g} s"
+             + (f", recovery {roll['recover_s']:g} s" if roll.get("recover_s") else "") + ")",
+             polygons(roll["bases"]), roll["rest_base"] if roll["at_rest"] else None, roll["rolls"],
+             f"{roll['distance_m'] * 100:.1f}", f"{roll['max_tension_N']:.1f}")]
+    out = ["", "| landing | bases in turn | rests on | rolls | distance cm | largest tension N |",
+           "|---|---|---|---:|---:|---:|"]
+    for model, seq, rest_base, rolls, distance, tension in rows:
+        rest_text = polygons([rest_base]) if rest_base is not None else "not at rest"
+        out.append(f"| {model} | {seq} | {rest_text} | {rolls} | {distance} | {tension} |")
+    return out
 
 
 _SUMMARY_HEAD = ("edges", "max error %", "mean error %", "rms error %", "settled")
