@@ -51,3 +51,55 @@ def test_a_base_that_is_not_a_polygon_is_one_line(fresh_sims):  # noqa: F811
         connect(sim_url(physics="mujoco", base="1,2,3"))
     with pytest.raises(TenslabError, match=r"only with physics=mujoco"):
         connect(sim_url(base="2,9,11"))
+
+
+def test_a_robot_on_another_base_than_the_policys_stops_the_run_naming_both(tmp_path):
+    """Set down on the open triangle (2,9,11) where table2-mgmc-co starts from the closed (2,7,9):
+    the host reads the contacts over real pyserial and stops before commanding the deformation."""
+    url = sim_url(physics="mujoco", watchdog=3, base="2,9,11")
+    exp = load_experiment(write_experiment(tmp_path, experiment_text(url, timeout=3.0)))
+    assert exp.on_wrong_base == "stop"  # the default
+    out = session.start(exp, runs_dir=tmp_path / "runs")
+    assert out.status == "failed"
+    assert out.reason.startswith("step 1.1.1 (table2-mgmc-co), part 1 (table2-mgmc-co): the robot stands on the "
+                                 "open_triangle [2, 9, 11], the policy's base is the closed_triangle [2, 7, 9]")
+    assert "faults.on_wrong_base" in out.reason and "set it on [2, 7, 9] and resume" in out.reason
+    records = out.run.records()
+    wrong = [r for r in records if r["kind"] == "wrong_base"]
+    assert len(wrong) == 1 and wrong[0]["action"] == "stop" and wrong[0]["stage"] == "deformation"
+    assert (wrong[0]["expected"], wrong[0]["actual"]) == ([2, 7, 9], [2, 9, 11])
+    # nothing of the deformation was commanded; the robot was stopped
+    assert not [r for r in records if r["kind"] == "command" and r["stage"] == "deformation"]
+    assert [r for r in records if r["kind"] == "stopped"][-1]["safe_state"].startswith("emergency stop latched")
+    assert "**Not on the policy's base**" in out.report and "(the run stopped)" in out.report
+
+
+def test_on_wrong_base_continue_goes_on_as_planned_and_says_so(tmp_path):
+    url = sim_url(physics="mujoco", watchdog=3, base="2,9,11")
+    text = experiment_text(url, timeout=1.0).replace("retries = 3", "retries = 3\non_wrong_base = \"continue\"")
+    out = session.start(load_experiment(write_experiment(tmp_path, text)), runs_dir=tmp_path / "runs")
+    assert out.status == "completed", out.reason
+    wrong = [r for r in out.run.records() if r["kind"] == "wrong_base"]
+    assert [(r["expected"], r["actual"], r["action"]) for r in wrong] == [([2, 7, 9], [2, 9, 11], "continue")]
+    assert "(went on as planned)" in out.report
+    assert [r for r in out.run.records() if r["kind"] == "command" and r["stage"] == "deformation"]
+
+
+def test_a_co_step_that_rolls_past_the_oc_policys_base_stops_the_chain(tmp_path):
+    """One forward COC step (table2-mgmc-co, then table1-oc mapped onto (2,9,11), where the CO step
+    lands quasi-statically): on the plant the CO step rolls on past (2,9,11) (docs/rolling.md), so
+    the OC policy would act on the wrong base."""
+    url = sim_url(physics="mujoco", watchdog=3)
+    steps = 'primitive = "forward"\npolicies = ["table2-mgmc-co", "table1-oc"]\ncount = 1'
+    text = experiment_text(url, steps, timeout=6.0)
+    out = session.start(load_experiment(write_experiment(tmp_path, text)), runs_dir=tmp_path / "runs")
+    records = out.run.records()
+    stances = [sorted(r["nodes"]) for r in records if r["kind"] == "stance"]
+    wrong = [r for r in records if r["kind"] == "wrong_base"]
+    print(f"stances {stances}; {[(r['expected'], r['actual']) for r in wrong]}")
+    assert out.status == "failed" and len(wrong) == 1
+    assert wrong[0]["part"] == 2 and wrong[0]["policy"] == "table1-oc-on-2-9-11"
+    assert wrong[0]["expected"] == [2, 9, 11] and wrong[0]["expected_kind"] == "open_triangle"
+    assert stances[0] == [2, 7, 9] and sorted(wrong[0]["actual"]) == stances[-1] != [2, 9, 11]
+    assert "part 2 (table1-oc-on-2-9-11)" in out.reason and "set it on [2, 7, 9] and resume" in out.reason
+    assert not [r for r in records if r["kind"] == "command" and r["part"] == 2]

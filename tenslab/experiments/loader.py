@@ -67,6 +67,7 @@ class Experiment:
     scene: str
     fault_retries: int
     units: tuple[Unit, ...]
+    on_wrong_base: str = "stop"  # faults.on_wrong_base
 
     @property
     def robot(self):
@@ -181,7 +182,8 @@ def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | 
         port=None if port_url == NO_PORT else port_url,
         settle=Settle(**sec["settle"]), measure_source=measure["source"], measurements=measurements,
         reference=reference,
-        scene=sec["scene"]["model"], fault_retries=sec["faults"]["retries"], units=units)
+        scene=sec["scene"]["model"], fault_retries=sec["faults"]["retries"], units=units,
+        on_wrong_base=sec["faults"]["on_wrong_base"])
 
 
 def _roll_settings(scene: dict, source: str):

@@ -18,6 +18,7 @@ SCENES = ("form-finding", "ground", "standing", "dynamic")
 GROUND_SCENES = ("ground", "standing", "dynamic")  # scenes with a ground: base polygon, GCoM, heuristic, landing
 DYNAMIC_KEYS = ("friction", "ramp_s", "settle_s", "recover_s")  # [scene] keys of the dynamic scene only
 ON_TIMEOUT = ("continue", "abort")
+ON_WRONG_BASE = ("stop", "continue")
 PRIMITIVES = ("forward", "left", "right")
 # The stages of a step (PAPER.md "Steps"); the measured ones are those the robot holds still in.
 STAGES = ("rest", "deformation", "rotation", "strike", "recovery")
@@ -90,6 +91,10 @@ SECTIONS: dict[str, tuple[Key, ...]] = {
     "faults": (
         Key("retries", "int", 3, "consecutive failed sensor readings tolerated (each logged) before the run "
                                  "stops safely", minimum=0),
+        Key("on_wrong_base", "str", "stop", "what the run does when the robot's ground contacts show it on "
+                                            "another base than the next policy's (it rolled on past, or "
+                                            "fell short): stop safely, naming both, or go on as planned",
+            choices=ON_WRONG_BASE),
     ),
 }
 

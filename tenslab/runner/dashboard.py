@@ -178,7 +178,7 @@ class Dashboard:
         elif kind == Kind.STANCE:
             self._stance(r)
         elif kind in (Kind.STAGE, Kind.SETTLED, Kind.FAULT, Kind.LINK, Kind.EVENT, Kind.STOPPED, Kind.UNIT_START, Kind.RUN_END,
-                      Kind.COMPARISON):
+                      Kind.COMPARISON, Kind.WRONG_BASE):
             self._event(r)
         if kind == Kind.UNIT_START:
             self.unit = r
@@ -412,6 +412,8 @@ def event_text(r: dict) -> tuple[str, str]:
         return f"run {r['status']}" + (f": {r['reason']}" if r.get("reason") else ""), "INFO"
     if kind == Kind.EVENT:
         return f"{where}: {r['text']}", "INFO"
+    if kind == Kind.WRONG_BASE:
+        return f"{where}: not on the policy's base: {r['text']} -> {r['action']}", "WARN"
     return f"{where} ({r.get('policy', '')})", "DEBUG"
 
 

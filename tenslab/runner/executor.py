@@ -168,11 +168,36 @@ class Executor:
         self.position.update(stage=msg.stage, part=msg.part)
         self.journal.write_manifest(position=self.position)
         self.record(Kind.STAGE, unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name)
+        if msg.stage == "deformation":
+            self._check_base(msg)
         self.prediction = self.predictor.predict(msg.stage, msg.policy, msg.d)
         self.measured, self.settled = None, None
         self.record(Kind.PREDICTION, unit=msg.unit.key, part=msg.part, policy=msg.policy.name,
                     **self.prediction.record())
         return self.prediction
+
+    def _check_base(self, msg: Msg) -> None:
+        """Before a deformation: is the robot on the policy's base? On the plant a step may roll
+        on past the landing the plan expects (docs/rolling.md); the ground contacts tell
+        (runner/track.py). A robot without contact sensors is not checked."""
+        expected = msg.policy.base
+        if expected is None or self.track.stands_on(expected) is not False:
+            return
+        robot, numbering = self.exp.robot, self.exp.numbering
+        actual = self.track.base
+        kinds = [robot.polygon_type(p) or "face" for p in (expected, actual)]
+        names = [[robot.label(n, numbering) for n in p] for p in (expected, actual)]
+        action = self.exp.on_wrong_base
+        text = (f"step {msg.unit.key} ({msg.unit.name}), part {msg.part} ({msg.policy.name}): the robot stands on the "
+                f"{kinds[1]} {names[1]}, the policy's base is the {kinds[0]} {names[0]}")
+        self.record(Kind.WRONG_BASE, unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name,
+                    expected=names[0], expected_kind=kinds[0], actual=names[1], actual_kind=kinds[1], action=action,
+                    text=text)
+        if action == "stop":
+            start = msg.unit.parts[0].base
+            again = f"; to go on, set it on {[robot.label(n, numbering) for n in start]} and resume" if start else ""
+            raise RunStopped("failed", f"{text}: stopped before commanding it (faults.on_wrong_base = \"stop\")"
+                                       + again)
 
     def _command(self, msg: Msg):
         if self.robot is None:

@@ -45,7 +45,8 @@ class Progress:
         elif kind == Kind.SAMPLE and r["phase"] == "settle":
             waited = time.monotonic() - (self._settle_start or self.t0)
             self._status(f"settling: {waited:4.1f} s, poll {r['poll']}")
-        elif kind in (Kind.SETTLED, Kind.FAULT, Kind.LINK, Kind.COMPARISON, Kind.EVENT, Kind.STOPPED):
+        elif kind in (Kind.SETTLED, Kind.FAULT, Kind.LINK, Kind.COMPARISON, Kind.EVENT, Kind.STOPPED,
+                      Kind.WRONG_BASE):
             text, _level = event_text(r)
             self._write("    " + text.split(": ", 1)[-1] if kind != Kind.STOPPED else text)
         elif kind == Kind.RUN_END:

@@ -34,6 +34,7 @@ class Kind(enum.StrEnum):
     SINK_FAILED = "sink_failed"
     ROBOT_LATCH = "robot_latch"
     STANCE = "stance"
+    WRONG_BASE = "wrong_base"
     JOURNAL_REPAIRED = "journal_repaired"
     # a calibration session (runner/calibration.py, cli/calibrate_cmd.py)
     SESSION_START = "session_start"
@@ -64,6 +65,7 @@ REQUIRED: dict[Kind, tuple[str, ...]] = {
     Kind.STOPPED: ("reason", "safe_state"),
     Kind.SINK_FAILED: ("sink", "error", "text"),
     Kind.STANCE: _WHERE + ("poll", "nodes", "centre_m", "travelled_m", "positions_m"),
+    Kind.WRONG_BASE: _WHERE + ("policy", "expected", "expected_kind", "actual", "actual_kind", "action", "text"),
     Kind.ROBOT_LATCH: ("estops",),  # and either latches/action/why, or event="own_estop" with serial
     Kind.JOURNAL_REPAIRED: ("bytes_dropped", "text"),
     Kind.SESSION_START: ("port", "resumed", "done", "firmware"),

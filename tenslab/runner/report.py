@@ -52,6 +52,10 @@ def build_report(manifest: dict, records: list[dict]) -> str:
             lines += [""] + tipping if tipping else []
             lines += landings(res["prediction"])
             lines.append("")
+        for r in of_kind(records, Kind.WRONG_BASE):
+            if r["unit"] == key:
+                lines += ["", f"**Not on the policy's base**: {r['text']} "
+                              f"({'the run stopped' if r['action'] == 'stop' else 'went on as planned'})."]
         others = [(stage, res) for (unit, stage, _), res in results.items() if unit == key and stage != DEFORMATION]
         if any(res["comparison"] or res["settled"] for _, res in others):
             lines += ["", "| stage | " + " | ".join(_SUMMARY_HEAD) + " |", "|---|" + "---:|" * len(_SUMMARY_HEAD)]

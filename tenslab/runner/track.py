@@ -69,6 +69,23 @@ class Track:
         placed = place_on(np.asarray(positions, dtype=float), _ordered(positions, stance))
         return _keep_shared(placed, self.world, set(stance), stance, stance)
 
+    def stands_on(self, polygon) -> bool | None:
+        """Does the present stance stand on `polygon` (all its nodes down, or 3 of a rectangle's
+        4: a deformed rectangle may stand on three)? None: no stance yet (no contact sensors)."""
+        if not self.stances:
+            return None
+        return len(set(polygon) & set(self.stances[-1])) >= min(len(polygon), 3)
+
+    @property
+    def base(self) -> tuple[int, ...] | None:
+        """The robot's polygon the present stance stands on (the one with most nodes down; the
+        smaller if several), else the nodes down themselves; None: no stance yet."""
+        if not self.stances:
+            return None
+        down = set(self.stances[-1])
+        fits = [p for p in self.polygons if self.stands_on(p)]
+        return max(fits, key=lambda p: (len(set(p) & down), -len(p))) if fits else self.stances[-1]
+
     @property
     def centre(self) -> np.ndarray:
         return self.world.mean(axis=0)[:2]
