@@ -330,3 +330,30 @@ def test_a_settle_timeout_measures_anyway_or_stops(tmp_path, on_timeout):
     else:
         assert out.status == "failed" and "did not settle within 0.3 s" in out.reason and len(settled) == 1
         assert out.run.manifest["position"]["stage"] == "rest"
+
+
+@pytest.mark.parametrize("imu", [1, 0])
+def test_samples_carry_the_imu_reading_when_the_firmware_has_one(tmp_path, imu):
+    """samples.parquet's IMU columns (docs/run-folder.md), read over real pyserial: a firmware with an
+    IMU (the relax twin at rest: its static reading) gives a unit quaternion and a specific force
+    that, turned into the world frame by that quaternion, is g straight up; without one: NaN."""
+    from scipy.spatial.transform import Rotation
+    exp = load_experiment(write_experiment(tmp_path, experiment_text(sim_url(imu=imu))))
+    out = session.start(exp, runs_dir=tmp_path / "runs")
+    assert out.status == "completed", out.reason
+    frame = pd.read_parquet(out.run.path / "samples.parquet")
+    quaternion = frame[["imu_qw", "imu_qx", "imu_qy", "imu_qz"]].to_numpy()
+    force = frame[["imu_fx_m_per_s2", "imu_fy_m_per_s2", "imu_fz_m_per_s2"]].to_numpy()
+    if not imu:
+        assert np.isnan(quaternion).all() and np.isnan(force).all()
+        return
+    assert np.isfinite(quaternion).all() and np.isfinite(force).all()
+    np.testing.assert_allclose(np.linalg.norm(quaternion, axis=1), 1.0, atol=5e-6)  # millionths on the wire
+    world = Rotation.from_quat(np.array(quaternion[:, [1, 2, 3, 0]])).apply(np.array(force))  # scipy: scalar last
+    np.testing.assert_allclose(world, np.tile([0.0, 0.0, 9.81], (len(world), 1)), atol=0.01)
+    # one reading per sample: every edge's row of a sample carries the journal's values
+    samples = [r for r in out.run.records() if r["kind"] == "sample"]
+    first = frame[frame.seq == samples[0]["seq"]]
+    assert len(first) == exp.robot.n_edges
+    np.testing.assert_array_equal(first[["imu_qw", "imu_qx", "imu_qy", "imu_qz"]].to_numpy(),
+                                  np.tile(samples[0]["imu_quaternion"], (exp.robot.n_edges, 1)))

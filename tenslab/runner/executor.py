@@ -335,7 +335,8 @@ class Executor:
                     commanded_m=self.commanded if self.robot else msg.d, actuator_m=reading.actuator,
                     predicted_m=predicted, measured_m=lengths, error_percent=error_percent(lengths, predicted),
                     tension_N=reading.tension, predicted_tension_N=self.prediction.tensions,
-                    positions_m=positions, ground_nodes=None if reading.ground is None else list(reading.ground))
+                    positions_m=positions, ground_nodes=None if reading.ground is None else list(reading.ground),
+                    **_imu_fields(reading.imu))
 
 
     def _stance(self, msg: Msg) -> None:
@@ -344,6 +345,13 @@ class Executor:
         self.record(Kind.STANCE, unit=msg.unit.key, stage=msg.stage, part=msg.part, poll=self.poll,
                     nodes=[robot.label(n, numbering) for n in self.track.stances[-1]],
                     centre_m=self.track.centre, travelled_m=self.track.travelled_m, positions_m=self.track.world)
+
+
+def _imu_fields(imu) -> dict:
+    """A sample's IMU fields (docs/run-folder.md): none without an IMU (the columns read NaN)."""
+    if imu is None:
+        return {}
+    return {"imu_quaternion": imu.quaternion, "imu_specific_force_m_per_s2": imu.specific_force}
 
 
 class _Retry(Exception):

@@ -8,10 +8,14 @@ robot model's edge order.
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .records import Kind
+
+if TYPE_CHECKING:
+    from ..drivers.robot import Imu
 
 
 @dataclasses.dataclass
@@ -23,6 +27,7 @@ class Reading:
     tension: np.ndarray | None = None  # [E] N, if the firmware estimates it
     moving: bool | None = None  # the firmware's own "still moving" flag, if it has one
     ground: tuple[int, ...] | None = None  # nodes touching the floor (robot file order), if it has contact sensors
+    imu: Imu | None = None  # orientation and specific force, if the firmware has an IMU (HELLO imu=1)
 
 
 def sim_start_url(experiment) -> str:
@@ -112,7 +117,7 @@ class DriverRobot:
         if m.status.latches or m.status.faults.any():  # an e-stop, a watchdog trip or a stall
             raise DriverError(self.driver.latch_message(m.status))
         return Reading(lengths=m.edge_lengths, actuator=m.d, tension=m.tensions,
-                       moving=bool(m.status.moving.any()), ground=m.status.ground)
+                       moving=bool(m.status.moving.any()), ground=m.status.ground, imu=m.imu)
 
     def safe_state(self) -> str:
         """Emergency stop: the firmware halts every actuator and refuses motion until cleared.

@@ -42,6 +42,9 @@ DAMAGED = "damaged"  # listed by list_runs: a folder that cannot be read as a ru
 DERIVED = (SAMPLES, REPORT, RECORDING)  # rebuilt from the journal; written before the manifest says how the run ended
 PER_EDGE = ("commanded_m", "actuator_m", "predicted_m", "measured_m", "error_percent", "tension_N",
             "predicted_tension_N")
+# a sample's IMU reading (docs/protocol.md "IMU"): journal field -> its columns (NaN without an IMU)
+IMU_COLUMNS = {"imu_quaternion": ("imu_qw", "imu_qx", "imu_qy", "imu_qz"),
+               "imu_specific_force_m_per_s2": ("imu_fx_m_per_s2", "imu_fy_m_per_s2", "imu_fz_m_per_s2")}
 SAMPLE_FIELDS = ("seq", "attempt", "t", "elapsed_s", "unit", "step", "repeat", "sub", "part", "stage", "phase",
                  "poll", "policy", "source", "settled")
 TRACE = "TENSLAB_TRACE"  # set to 1: every durable journal append is echoed to stderr (tests, debugging)
@@ -346,6 +349,10 @@ def samples_frame(records: list[dict], edges: list[str]):
     for name in PER_EDGE:
         columns[name] = (np.concatenate([per_edge(s.get(name), n) for s in samples]) if m
                          else np.zeros(0))
+    for field, names in IMU_COLUMNS.items():  # one reading a sample: the same on every edge's row
+        values = np.array([per_edge(s.get(field), len(names)) for s in samples]).reshape(m, len(names))
+        for k, name in enumerate(names):
+            columns[name] = np.repeat(values[:, k], n)
     frame = pd.DataFrame(columns)
     types = {"seq": "int64", "attempt": "int64", "t": "float64", "elapsed_s": "float64", "step": "int64",
              "repeat": "int64", "sub": "int64", "part": "int64", "poll": "int64", "settled": "boolean"}
