@@ -67,3 +67,17 @@ def test_estop_typed_without_checksum_works():
     assert "ESTOP" in firmware.latches
     out = firmware.feed(b"$2 PING\r", 1.0)  # any other command needs its checksum
     assert out == [encode(0, "ER", 1, "BADFRAME", "no-checksum")]
+
+
+def test_the_stance_history_example_reads_as_the_doc_says():
+    """STAT gndh=: the doc's roll (2,7,9) -> (2,9,11) -> (2,8,11) is what the host's decoder reads."""
+    from tenslab.drivers.protocol import split_fields
+    from tenslab.drivers.robot import Status
+    six = load_robot("six-rod")
+    (line,) = [f for f in doc_frames() if b"gndh=" in f]
+    _values, fields = split_fields(decode(line).args)
+    status = Status.from_fields(fields, six.n_edges)
+    count, stances = status.stances
+    assert count == 3 and [[six.label(n) for n in s] for s in stances] == [[2, 7, 9], [2, 9, 11], [2, 8, 11]]
+    assert [six.label(n) for n in status.ground] == [2, 8, 11]
+    assert Status.from_fields(fields | {"gndh": "0:-"}, six.n_edges).stances == (0, ())

@@ -34,6 +34,17 @@ def test_the_co_step_rolls_the_robot_on_the_plant_and_the_host_follows_it(tmp_pa
     assert "## On the floor" in out.report and "rolls" in out.report
     entities = recording_entities(out.run.path / "recording.rrd")
     assert {"/robot/floor", "/robot/track"} <= set(entities)
+    # every stance the firmware counted (STAT gndh=: held 50 ms, as policy roll counts them) reached
+    # the host in order, also those shorter than its 50 ms polls (the ~70 ms on (2,9,11))
+    import tenslab.sim
+    twin = tenslab.sim.attach(sim_start_url(exp)).firmware.twin
+    counted = [sorted(exp.robot.label(int(n)) for n in np.flatnonzero(mask)) for mask in twin.stances]
+    seen = iter(sorted(r["nodes"]) for r in stances)
+    print(f"firmware counted {twin.stance_count}: last {counted}")
+    assert twin.stance_count == len(counted) >= 2  # all of them still listed (8 kept)
+    assert all(any(c == s for s in seen) for c in counted), (counted, [r["nodes"] for r in stances])
+    assert counted[0] == [2, 7, 9]
+    tenslab.sim.discard(sim_start_url(exp))
 
 
 def test_the_plant_reports_its_ground_contacts_and_stands_on_the_base_asked_for(fresh_sims):  # noqa: F811
@@ -103,3 +114,18 @@ def test_a_co_step_that_rolls_past_the_oc_policys_base_stops_the_chain(tmp_path)
     assert stances[0] == [2, 7, 9] and sorted(wrong[0]["actual"]) == stances[-1] != [2, 9, 11]
     assert "part 2 (table1-oc-on-2-9-11)" in out.reason and "set it on [2, 7, 9] and resume" in out.reason
     assert not [r for r in records if r["kind"] == "command" and r["part"] == 2]
+
+
+def test_the_host_takes_the_stances_counted_since_its_last_reading():
+    """runner/robot.py's reading of STAT gndh= (n, the last stances): only those after the count it
+    last saw; none at the first reading (earlier ones are from before the run) or after a reset."""
+    from tenslab.runner.robot import DriverRobot
+    robot = DriverRobot(driver=None)
+    a, b, c = (1, 6, 8), (1, 8, 10), (1, 7, 10)
+    assert robot._new_stances((1, (a,))) == ()  # the first reading
+    assert robot._new_stances((1, (a,))) == ()  # nothing new (a retried or repeated STAT)
+    assert robot._new_stances((3, (a, b, c))) == (b, c)
+    assert robot._new_stances((12, (a, b, c))) == (a, b, c)  # 9 new, 3 still listed: the most it can have
+    assert robot._new_stances((2, (b, c))) == ()  # a firmware reset: the count starts again
+    assert robot._new_stances((3, (b, c, a))) == (a,)
+    assert robot._new_stances(None) == ()  # a firmware without a stance history

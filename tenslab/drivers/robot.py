@@ -64,6 +64,9 @@ class Status:
     bad_frames: int  # frames the firmware rejected since boot
     estops: int | None = None  # ESTOP requests the firmware ever accepted (None: it does not say)
     ground: tuple[int, ...] | None = None  # nodes touching the floor, robot file order (None: no contact sensors)
+    # (n, stances): the last stances the firmware counted, oldest first, as node tuples, the newest
+    # being number n since boot (STAT gndh=; None: the firmware keeps no stance history)
+    stances: tuple[int, tuple[tuple[int, ...], ...]] | None = None
 
     @classmethod
     def from_fields(cls, fields: dict, n: int) -> "Status":
@@ -71,11 +74,21 @@ class Status:
             latch = fields["latch"]
             estops = int(fields["estops"]) if "estops" in fields else None
             ground = _bits(int(fields["gnd"], 16)) if "gnd" in fields else None
+            stances = _stances(fields["gndh"]) if "gndh" in fields else None
             return cls(int(fields["t"]), fields["st"], () if latch == protocol.NO_VALUE else tuple(latch.split(",")),
                        np.array(protocol.hex_to_mask(fields["mv"], n)), np.array(protocol.hex_to_mask(fields["flt"], n)),
-                       int(fields["boot"]), int(fields["bad"]), estops, ground)
+                       int(fields["boot"]), int(fields["bad"]), estops, ground, stances)
         except (KeyError, ValueError) as exc:
             raise DriverError(f"malformed STAT reply {fields}: {exc}") from None
+
+
+def _stances(text: str) -> tuple[int, tuple[tuple[int, ...], ...]]:
+    """STAT ``gndh=n:m1,m2,...`` (``n:-``: none yet) -> (n, node tuples oldest first)."""
+    count, sep, masks = text.partition(":")
+    if not sep or int(count) < 0:
+        raise ValueError(f"gndh={text!r} is not n:mask,mask,...")
+    stances = () if masks == protocol.NO_VALUE else tuple(_bits(int(m, 16)) for m in masks.split(","))
+    return int(count), stances
 
 
 def _bits(value: int) -> tuple[int, ...]:

@@ -326,8 +326,9 @@ class Executor:
             raise TenslabError(f"the robot reported {lengths.size} edge lengths, the model has {n} edges")
         if phase == "measure":
             self.measured = (lengths, source)
-        if self.track.update(reading.ground, self.prediction.positions):
-            self._stance(msg)
+        for ground in (*reading.stances, reading.ground):  # stances since the last poll, then the present
+            if self.track.update(ground, self.prediction.positions):
+                self._stance(msg)
         self.record(Kind.SAMPLE, attempt=self.attempt, elapsed_s=self.clock() - self.t0,
                     unit=msg.unit.key, step=msg.unit.step, repeat=msg.unit.repeat, sub=msg.unit.sub,
                     part=msg.part, stage=msg.stage, phase=phase, poll=poll, policy=msg.policy.name, source=source,

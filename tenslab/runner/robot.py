@@ -28,6 +28,7 @@ class Reading:
     moving: bool | None = None  # the firmware's own "still moving" flag, if it has one
     ground: tuple[int, ...] | None = None  # nodes touching the floor (robot file order), if it has contact sensors
     imu: Imu | None = None  # orientation and specific force, if the firmware has an IMU (HELLO imu=1)
+    stances: tuple[tuple[int, ...], ...] = ()  # stances the firmware counted since the last reading, oldest first
 
 
 def sim_start_url(experiment) -> str:
@@ -53,6 +54,7 @@ class DriverRobot:
     def __init__(self, driver):
         self.driver = driver
         self._record = None  # the run's journal (Executor.record), once prepare() gave it
+        self._stances_seen = None  # the firmware's stance count at the last reading (STAT gndh=)
 
     @classmethod
     def open(cls, url: str, robot) -> "DriverRobot":
@@ -117,7 +119,19 @@ class DriverRobot:
         if m.status.latches or m.status.faults.any():  # an e-stop, a watchdog trip or a stall
             raise DriverError(self.driver.latch_message(m.status))
         return Reading(lengths=m.edge_lengths, actuator=m.d, tension=m.tensions,
-                       moving=bool(m.status.moving.any()), ground=m.status.ground, imu=m.imu)
+                       moving=bool(m.status.moving.any()), ground=m.status.ground, imu=m.imu,
+                       stances=self._new_stances(m.status.stances))
+
+    def _new_stances(self, history) -> tuple[tuple[int, ...], ...]:
+        """The stances counted since the last reading (STAT gndh=): none at the first reading, or
+        after a firmware reset (its count starts again); the most the firmware still lists."""
+        if history is None:
+            return ()
+        count, stances = history
+        seen, self._stances_seen = self._stances_seen, count
+        if seen is None or count < seen:
+            return ()
+        return stances[len(stances) - min(count - seen, len(stances)):]
 
     def safe_state(self) -> str:
         """Emergency stop: the firmware halts every actuator and refuses motion until cleared.

@@ -7,8 +7,10 @@ STAT `gnd=`, and the shape of the stage): each new stance places the shape on th
 down (tenslab.relax.scene.place_on) and turns and shifts it about z so the shared nodes keep
 their floor positions (Kabsch in the plane). The distance travelled is the horizontal
 distance of the shape's centre (the centre of mass: the rods weigh alike) from the first
-stance. Contacts between two polls are not seen: a stance held shorter than a poll is
-skipped; a jump over it shares fewer than two nodes, and the host then turns the shape over
+stance. A stance held shorter than a poll is not in the present contacts; the firmware's
+stance history (STAT `gndh=`, the stances it counted since the last reading) gives it, fed
+in before the present contacts. Where a firmware has none, the stance is skipped; a jump
+over it shares fewer than two nodes, and the host then turns the shape over
 the robot's polygon that shares an edge with both stances (else, one node shared: kept fixed;
 none: the footprints' centres matched).
 

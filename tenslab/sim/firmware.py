@@ -366,9 +366,13 @@ class Firmware:
 
     def _ground_field(self) -> list[str]:
         """``gnd=`` (the plant twin only): the nodes touching the floor, a hex mask (node i = bit i,
-        the robot file's node order): ground-contact sensors on the rod ends."""
+        the robot file's node order): ground-contact sensors on the rod ends. ``gndh=n:m1,m2,..``:
+        the last stances counted (oldest first), the newest being number n since power-on."""
         ground = getattr(self.twin, "ground", None)
-        return [] if ground is None else [f"gnd={protocol.mask_to_hex(ground)}"]
+        if ground is None:
+            return []
+        history = ",".join(protocol.mask_to_hex(m) for m in self.twin.stances) or protocol.NO_VALUE
+        return [f"gnd={protocol.mask_to_hex(ground)}", f"gndh={self.twin.stance_count}:{history}"]
 
     def _ping(self, args, t):
         _count(args, 0)

@@ -14,7 +14,10 @@ more than the clock gives (a loaded machine, a large timescale=) it lags behind,
 are of a moment ago, and it catches up while the host polls, following the actuators' true
 history; more than MAX_LAG_S behind, it skips ahead in that history (a reading long stale
 and steady would look settled to a host waiting for a move).
-Which nodes touch the floor is the sim's ground-contact reading (STAT `gnd=`).
+Which nodes touch the floor is the sim's ground-contact reading (STAT `gnd=`). Between two
+readings the twin also keeps the stances it stood in (three or more nodes down, held STAND_S
+as `policy roll` counts them: STAT `gndh=`), so a host polling every 50 ms still sees a
+stance of 70 ms: rolling over a polygon, the six-rod stands on it about that long.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ import numpy as np
 from ..errors import TenslabError
 from ..physics import Plant, PlantOptions
 from ..physics.plant import TOUCH_M
-from ..physics.rolling import plant_neutral
+from ..physics.rolling import STAND_S, plant_neutral
 from ..physics.statics import STATICS_DRAG_PER_KG, plant_batch
 from ..relax.scene import ground_frame
 from .twin import Twin
@@ -38,6 +41,7 @@ SPEED_TOL = 1e-4  # m/s: rest at power-on (0.1 mm in a second, far below the sen
 STEP_S = 0.01  # s: the actuation is updated this often while the plant catches up (policy roll's SAMPLE_S)
 MAX_LAG_S = 0.3  # s: a plant further behind the firmware's clock skips ahead (a steady stale reading would look settled)
 CATCH_UP_S = 0.02  # simulated seconds one call steps at most (~20 ms of wall time on a loaded core)
+STANCES_KEPT = 8  # stances STAT gndh= lists (a host polling every 50 ms reads one or two between polls)
 
 class PlantTwin(Twin):
     def __init__(self, robot, hidden, rng, *, start=None, base=None, **noise):
@@ -58,6 +62,9 @@ class PlantTwin(Twin):
         self._clock = None  # firmware time at which the plant's time was 0 (set at the first call after booting)
         self._read_at = None  # plant time of the cached reading
         self._history: collections.deque = collections.deque()  # (firmware t, true lengths) not yet simulated
+        self.stances: collections.deque = collections.deque(maxlen=STANCES_KEPT)  # [N] bool masks, oldest first
+        self.stance_count = 0  # stances counted since power-on (the newest in `stances` is this one)
+        self._down, self._down_since = None, 0.0  # the nodes down now (3 or more), since when (plant time)
 
     def advance(self, t: float, true_d) -> None:
         """Step the plant to firmware time t; true_d(t) gives the actuators' true lengths then."""
@@ -67,6 +74,7 @@ class PlantTwin(Twin):
             plant.settle(BOOT_S, force_tol=FORCE_TOL, speed_tol=SPEED_TOL)
             plant.model.dof_damping[:] = 0.0
             self._booted = True
+            self._note_stance()
             return
         if self._clock is None:  # the first call after power-on: setting it down took no robot time
             self._clock = t - plant.time
@@ -80,8 +88,22 @@ class PlantTwin(Twin):
         while end - plant.time > 1e-9:
             plant.set_actuation(self._actuation(self._clock + plant.time))
             plant.step(min(STEP_S, end - plant.time))
+            self._note_stance()
         while len(self._history) > 1 and self._history[1][0] <= self._clock + plant.time:
             self._history.popleft()
+
+    def _note_stance(self) -> None:
+        """Count the nodes down as a stance once they have stayed down STAND_S (shorter: chatter)."""
+        down = self.ground
+        if down.sum() < 3:
+            self._down = None
+            return
+        if self._down is None or not np.array_equal(down, self._down):
+            self._down, self._down_since = down, self.plant.time
+        counted = self.stances and np.array_equal(self.stances[-1], down)
+        if not counted and self.plant.time - self._down_since >= STAND_S - 1e-9:
+            self.stances.append(down)
+            self.stance_count += 1
 
     def _actuation(self, t: float) -> np.ndarray:
         """True lengths at firmware time t, interpolated in the recorded history."""
