@@ -129,3 +129,27 @@ def test_the_host_takes_the_stances_counted_since_its_last_reading():
     assert robot._new_stances((2, (b, c))) == ()  # a firmware reset: the count starts again
     assert robot._new_stances((3, (b, c, a))) == (a,)
     assert robot._new_stances(None) == ()  # a firmware without a stance history
+
+
+def test_on_wrong_base_skip_goes_on_from_where_the_robot_rolled_to(tmp_path):
+    """Two forward COC steps, faults.on_wrong_base = "skip": the first CO policy rolls on past
+    (2,9,11) onto (2,8,11), where the second step's CO policy starts; the first step's OC policy
+    is skipped (never commanded) and the run goes on with the second step from there."""
+    url = sim_url(physics="mujoco", watchdog=3)
+    steps = 'primitive = "forward"\npolicies = ["table2-mgmc-co", "table1-oc"]\ncount = 2'
+    text = experiment_text(url, steps, timeout=6.0).replace("retries = 3", 'retries = 3\non_wrong_base = "skip"')
+    exp = load_experiment(write_experiment(tmp_path, text))
+    assert [p.name for p in exp.units[1].parts][0] == "table2-mgmc-co-on-2-8-11"
+    out = session.start(exp, runs_dir=tmp_path / "runs")
+    records = out.run.records()
+    wrong = [r for r in records if r["kind"] == "wrong_base"]
+    print(f"{out.status}: {[(r['unit'], r['part'], r['expected'], r['actual'], r['action']) for r in wrong]}")
+    first = wrong[0]
+    assert (first["unit"], first["part"], first["expected"], first["action"]) == ("1.1.1", 2, [2, 9, 11], "skip")
+    assert sorted(first["actual"]) == [2, 8, 11]
+    assert "step 1.1.2 (table2-mgmc-co-on-2-8-11) starts there: skipped" in first["text"]
+    commands = {(r["unit"], r["stage"], r["part"]) for r in records if r["kind"] == "command"}
+    assert ("1.1.1", "deformation", 2) not in commands  # the OC policy on the wrong base: never commanded
+    assert {("1.1.1", "recovery", 0), ("1.1.2", "deformation", 1)} <= commands  # the next step from (2,8,11)
+    assert not [r for r in wrong if (r["unit"], r["part"]) == ("1.1.2", 1)]
+    assert "(not commanded)" in out.report

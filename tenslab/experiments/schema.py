@@ -18,7 +18,7 @@ SCENES = ("form-finding", "ground", "standing", "dynamic")
 GROUND_SCENES = ("ground", "standing", "dynamic")  # scenes with a ground: base polygon, GCoM, heuristic, landing
 DYNAMIC_KEYS = ("friction", "ramp_s", "settle_s", "recover_s")  # [scene] keys of the dynamic scene only
 ON_TIMEOUT = ("continue", "abort")
-ON_WRONG_BASE = ("stop", "continue")
+ON_WRONG_BASE = ("stop", "skip", "continue")
 PRIMITIVES = ("forward", "left", "right")
 # The stages of a step (PAPER.md "Steps"); the measured ones are those the robot holds still in.
 STAGES = ("rest", "deformation", "rotation", "strike", "recovery")
@@ -93,7 +93,9 @@ SECTIONS: dict[str, tuple[Key, ...]] = {
                                  "stops safely", minimum=0),
         Key("on_wrong_base", "str", "stop", "what the run does when the robot's ground contacts show it on "
                                             "another base than the next policy's (it rolled on past, or "
-                                            "fell short): stop safely, naming both, or go on as planned",
+                                            "fell short): stop safely, naming both; skip the policies up to the "
+                                            "one whose base it stands on (later in the step, or the next step's "
+                                            "first), else stop; or go on as planned",
             choices=ON_WRONG_BASE),
     ),
 }

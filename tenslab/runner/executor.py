@@ -22,7 +22,7 @@ import numpy as np
 
 from ..errors import TenslabError
 from .compare import error_percent, summary
-from .plan import Msg, MsgKind
+from .plan import SKIPPED, Msg, MsgKind
 from .predict import Predictor
 from .records import Kind, check_fields, new_record
 from .robot import Reading
@@ -168,21 +168,23 @@ class Executor:
         self.position.update(stage=msg.stage, part=msg.part)
         self.journal.write_manifest(position=self.position)
         self.record(Kind.STAGE, unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name)
-        if msg.stage == "deformation":
-            self._check_base(msg)
+        if msg.stage == "deformation" and self._check_base(msg) == "skip":
+            return SKIPPED
         self.prediction = self.predictor.predict(msg.stage, msg.policy, msg.d)
         self.measured, self.settled = None, None
         self.record(Kind.PREDICTION, unit=msg.unit.key, part=msg.part, policy=msg.policy.name,
                     **self.prediction.record())
         return self.prediction
 
-    def _check_base(self, msg: Msg) -> None:
+    def _check_base(self, msg: Msg) -> str | None:
         """Before a deformation: is the robot on the policy's base? On the plant a step may roll
         on past the landing the plan expects (docs/rolling.md); the ground contacts tell
-        (runner/track.py). A robot without contact sensors is not checked."""
+        (runner/track.py). A robot without contact sensors is not checked. Returns "skip" when
+        this policy is to be skipped (faults.on_wrong_base = "skip": the robot already stands
+        where a later policy of the step, or the next step, starts)."""
         expected = msg.policy.base
         if expected is None or self.track.stands_on(expected) is not False:
-            return
+            return None
         robot, numbering = self.exp.robot, self.exp.numbering
         actual = self.track.base
         kinds = [robot.polygon_type(p) or "face" for p in (expected, actual)]
@@ -190,14 +192,28 @@ class Executor:
         action = self.exp.on_wrong_base
         text = (f"step {msg.unit.key} ({msg.unit.name}), part {msg.part} ({msg.policy.name}): the robot stands on the "
                 f"{kinds[1]} {names[1]}, the policy's base is the {kinds[0]} {names[0]}")
+        ahead = self._ahead(msg) if action == "skip" else None
+        if action == "skip":
+            action = "skip" if ahead else "stop"
+            text += f"; {ahead} starts there: skipped" if ahead else "; no later policy starts there"
         self.record(Kind.WRONG_BASE, unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name,
                     expected=names[0], expected_kind=kinds[0], actual=names[1], actual_kind=kinds[1], action=action,
                     text=text)
         if action == "stop":
             start = msg.unit.parts[0].base
             again = f"; to go on, set it on {[robot.label(n, numbering) for n in start]} and resume" if start else ""
-            raise RunStopped("failed", f"{text}: stopped before commanding it (faults.on_wrong_base = \"stop\")"
-                                       + again)
+            raise RunStopped("failed", f"{text}: stopped before commanding it (faults.on_wrong_base = "
+                                       f"\"{self.exp.on_wrong_base}\")" + again)
+        return action if action == "skip" else None
+
+    def _ahead(self, msg: Msg) -> str | None:
+        """The later policy of this step, or the next step's first, whose base the robot stands on."""
+        units = self.exp.units
+        later = [(f"part {n} ({p.name})", p) for n, p in enumerate(msg.unit.parts[msg.part:], start=msg.part + 1)]
+        if msg.unit.index < len(units):
+            nxt = units[msg.unit.index]  # index is 1-based: the next unit
+            later.append((f"step {nxt.key} ({nxt.parts[0].name})", nxt.parts[0]))
+        return next((name for name, p in later if p.base is not None and self.track.stands_on(p.base)), None)
 
     def _command(self, msg: Msg):
         if self.robot is None:

@@ -29,6 +29,9 @@ if TYPE_CHECKING:
     from ..policies.files import Policy
 
 
+SKIPPED = "skipped"  # the executor's answer to a deformation's PREDICT it skips (faults.on_wrong_base = "skip")
+
+
 class MsgKind(enum.StrEnum):
     """What a message asks the executor to do (each has one handler in runner/executor.py)."""
     BEGIN = "begin"
@@ -77,8 +80,11 @@ def plan(experiment: Experiment, done: frozenset[str] = frozenset()) -> Iterator
 
 
 def _hold(unit, stage, policy, d, part=0):
-    """Predict, command, settle, measure and compare one actuation; returns the prediction."""
+    """Predict, command, settle, measure and compare one actuation; returns the prediction
+    (None: the executor skips this policy, the robot already being past it)."""
     prediction = yield Msg(MsgKind.PREDICT, unit, stage, part, policy, d)
+    if prediction is SKIPPED:
+        return None
     yield Msg(MsgKind.COMMAND, unit, stage, part, policy, d, ramp_speed=unit.ramp_speed)
     yield Msg(MsgKind.SETTLE, unit, stage, part, policy, d)
     yield Msg(MsgKind.MEASURE, unit, stage, part, policy, d)

@@ -54,8 +54,8 @@ def build_report(manifest: dict, records: list[dict]) -> str:
             lines.append("")
         for r in of_kind(records, Kind.WRONG_BASE):
             if r["unit"] == key:
-                lines += ["", f"**Not on the policy's base**: {r['text']} "
-                              f"({'the run stopped' if r['action'] == 'stop' else 'went on as planned'})."]
+                done = {"stop": "the run stopped", "skip": "not commanded"}.get(r["action"], "went on as planned")
+                lines += ["", f"**Not on the policy's base**: {r['text']} ({done})."]
         others = [(stage, res) for (unit, stage, _), res in results.items() if unit == key and stage != DEFORMATION]
         if any(res["comparison"] or res["settled"] for _, res in others):
             lines += ["", "| stage | " + " | ".join(_SUMMARY_HEAD) + " |", "|---|" + "---:|" * len(_SUMMARY_HEAD)]
