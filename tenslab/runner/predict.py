@@ -111,8 +111,9 @@ class Predictor:
         settings = self.roll or RollSettings()
         simulated = dataclasses.replace(policy, d=self.true_actuation(d), robot=self.robot)
         result = settings.roll(simulated, policy.base or prediction.base)
-        prediction.dynamic = {**settings.record(), **result.summary(self.robot, self._labels),
-                              "axes": [self._labels(sorted(set(a) & set(b))) for a, b in zip(result.bases, result.bases[1:])]}
+        # the nodes each roll went over: those two bases in turn share
+        axes = [self._labels(sorted(set(a) & set(b))) for a, b in zip(result.bases, result.bases[1:])]
+        prediction.dynamic = {**settings.record(), **result.summary(self.robot, self._labels), "axes": axes}
         return prediction
 
     def _labels(self, nodes) -> list[int]:
