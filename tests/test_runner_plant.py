@@ -134,7 +134,8 @@ def test_the_host_takes_the_stances_counted_since_its_last_reading():
 def test_on_wrong_base_skip_goes_on_from_where_the_robot_rolled_to(tmp_path):
     """Two forward COC steps, faults.on_wrong_base = "skip": the first CO policy rolls on past
     (2,9,11) onto (2,8,11), where the second step's CO policy starts; the first step's OC policy
-    is skipped (never commanded) and the run goes on with the second step from there."""
+    is skipped (never commanded) and the run goes on with the second step from there. The second
+    CO policy rolls on past (2,4,8) onto (4,8,12), where its OC policy lands: skipped too."""
     url = sim_url(physics="mujoco", watchdog=3)
     steps = 'primitive = "forward"\npolicies = ["table2-mgmc-co", "table1-oc"]\ncount = 2'
     text = experiment_text(url, steps, timeout=6.0).replace("retries = 3", 'retries = 3\non_wrong_base = "skip"')
@@ -153,3 +154,9 @@ def test_on_wrong_base_skip_goes_on_from_where_the_robot_rolled_to(tmp_path):
     assert {("1.1.1", "recovery", 0), ("1.1.2", "deformation", 1)} <= commands  # the next step from (2,8,11)
     assert not [r for r in wrong if (r["unit"], r["part"]) == ("1.1.2", 1)]
     assert "(not commanded)" in out.report
+    # the second CO policy rolls on in turn: where its step's OC policy would land (the step's goal),
+    # so that one is skipped too and the run completes; anywhere else it would stop
+    last = wrong[-1]
+    assert (last["unit"], last["part"], last["action"]) == ("1.1.2", 2, "skip"), last
+    assert last["text"].endswith("it is where this policy lands: skipped")
+    assert out.status == "completed", out.reason

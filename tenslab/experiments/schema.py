@@ -93,9 +93,10 @@ SECTIONS: dict[str, tuple[Key, ...]] = {
                                  "stops safely", minimum=0),
         Key("on_wrong_base", "str", "stop", "what the run does when the robot's ground contacts show it on "
                                             "another base than the next policy's (it rolled on past, or "
-                                            "fell short): stop safely, naming both; skip the policies up to the "
-                                            "one whose base it stands on (later in the step, or the next step's "
-                                            "first), else stop; or go on as planned",
+                                            "fell short): stop safely, naming both; skip the policy where the "
+                                            "robot stands on a later policy's base (of the step, or the next "
+                                            "step's first) or where the policy lands, else stop; or go on as "
+                                            "planned",
             choices=ON_WRONG_BASE),
     ),
 }

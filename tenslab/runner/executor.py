@@ -181,7 +181,7 @@ class Executor:
         on past the landing the plan expects (docs/rolling.md); the ground contacts tell
         (runner/track.py). A robot without contact sensors is not checked. Returns "skip" when
         this policy is to be skipped (faults.on_wrong_base = "skip": the robot already stands
-        where a later policy of the step, or the next step, starts)."""
+        where a later policy of the step, or the next step, starts, or where this one lands)."""
         expected = msg.policy.base
         if expected is None or self.track.stands_on(expected) is not False:
             return None
@@ -195,7 +195,7 @@ class Executor:
         ahead = self._ahead(msg) if action == "skip" else None
         if action == "skip":
             action = "skip" if ahead else "stop"
-            text += f"; {ahead} starts there: skipped" if ahead else "; no later policy starts there"
+            text += f"; {ahead}: skipped" if ahead else "; no later policy starts there"
         self.record(Kind.WRONG_BASE, unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name,
                     expected=names[0], expected_kind=kinds[0], actual=names[1], actual_kind=kinds[1], action=action,
                     text=text)
@@ -207,13 +207,16 @@ class Executor:
         return action if action == "skip" else None
 
     def _ahead(self, msg: Msg) -> str | None:
-        """The later policy of this step, or the next step's first, whose base the robot stands on."""
+        """Why the robot is past this policy, if it is: it stands where the policy lands, or on the
+        base of a later policy of this step or of the next step's first (None: neither)."""
         units = self.exp.units
-        later = [(f"part {n} ({p.name})", p) for n, p in enumerate(msg.unit.parts[msg.part:], start=msg.part + 1)]
+        later = [(f"part {n} ({p.name}) starts there", p.base)
+                 for n, p in enumerate(msg.unit.parts[msg.part:], start=msg.part + 1)]
         if msg.unit.index < len(units):
-            nxt = units[msg.unit.index]  # index is 1-based: the next unit
-            later.append((f"step {nxt.key} ({nxt.parts[0].name})", nxt.parts[0]))
-        return next((name for name, p in later if p.base is not None and self.track.stands_on(p.base)), None)
+            nxt = units[msg.unit.index].parts[0]  # index is 1-based: the next unit
+            later.append((f"step {units[msg.unit.index].key} ({nxt.name}) starts there", nxt.base))
+        later.append(("it is where this policy lands", msg.policy.landing))
+        return next((why for why, base in later if base is not None and self.track.stands_on(base)), None)
 
     def _command(self, msg: Msg):
         if self.robot is None:
