@@ -22,7 +22,7 @@ import numpy as np
 
 from ..errors import TenslabError
 from .compare import error_percent, summary
-from .plan import Msg, MsgKind
+from .plan import SKIPPED, Msg, MsgKind
 from .predict import Predictor
 from .records import Kind, check_fields, new_record
 from .robot import Reading
@@ -168,11 +168,55 @@ class Executor:
         self.position.update(stage=msg.stage, part=msg.part)
         self.journal.write_manifest(position=self.position)
         self.record(Kind.STAGE, unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name)
+        if msg.stage == "deformation" and self._check_base(msg) == "skip":
+            return SKIPPED
         self.prediction = self.predictor.predict(msg.stage, msg.policy, msg.d)
         self.measured, self.settled = None, None
         self.record(Kind.PREDICTION, unit=msg.unit.key, part=msg.part, policy=msg.policy.name,
                     **self.prediction.record())
         return self.prediction
+
+    def _check_base(self, msg: Msg) -> str | None:
+        """Before a deformation: is the robot on the policy's base? On the plant a step may roll
+        on past the landing the plan expects (docs/rolling.md); the ground contacts tell
+        (runner/track.py). A robot without contact sensors is not checked. Returns "skip" when
+        this policy is to be skipped (faults.on_wrong_base = "skip": the robot already stands
+        where a later policy of the step, or the next step, starts, or where this one lands)."""
+        expected = msg.policy.base
+        if expected is None or self.track.stands_on(expected) is not False:
+            return None
+        robot, numbering = self.exp.robot, self.exp.numbering
+        actual = self.track.base
+        kinds = [robot.polygon_type(p) or "face" for p in (expected, actual)]
+        names = [[robot.label(n, numbering) for n in p] for p in (expected, actual)]
+        action = self.exp.on_wrong_base
+        text = (f"step {msg.unit.key} ({msg.unit.name}), part {msg.part} ({msg.policy.name}): the robot stands on the "
+                f"{kinds[1]} {names[1]}, the policy's base is the {kinds[0]} {names[0]}")
+        ahead = self._ahead(msg) if action == "skip" else None
+        if action == "skip":
+            action = "skip" if ahead else "stop"
+            text += f"; {ahead}: skipped" if ahead else "; no later policy starts there"
+        self.record(Kind.WRONG_BASE, unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name,
+                    expected=names[0], expected_kind=kinds[0], actual=names[1], actual_kind=kinds[1], action=action,
+                    text=text)
+        if action == "stop":
+            start = msg.unit.parts[0].base
+            again = f"; to go on, set it on {[robot.label(n, numbering) for n in start]} and resume" if start else ""
+            raise RunStopped("failed", f"{text}: stopped before commanding it (faults.on_wrong_base = "
+                                       f"\"{self.exp.on_wrong_base}\")" + again)
+        return action if action == "skip" else None
+
+    def _ahead(self, msg: Msg) -> str | None:
+        """Why the robot is past this policy, if it is: it stands where the policy lands, or on the
+        base of a later policy of this step or of the next step's first (None: neither)."""
+        units = self.exp.units
+        later = [(f"part {n} ({p.name}) starts there", p.base)
+                 for n, p in enumerate(msg.unit.parts[msg.part:], start=msg.part + 1)]
+        if msg.unit.index < len(units):
+            nxt = units[msg.unit.index].parts[0]  # index is 1-based: the next unit
+            later.append((f"step {units[msg.unit.index].key} ({nxt.name}) starts there", nxt.base))
+        later.append(("it is where this policy lands", msg.policy.landing))
+        return next((why for why, base in later if base is not None and self.track.stands_on(base)), None)
 
     def _command(self, msg: Msg):
         if self.robot is None:
@@ -301,8 +345,9 @@ class Executor:
             raise TenslabError(f"the robot reported {lengths.size} edge lengths, the model has {n} edges")
         if phase == "measure":
             self.measured = (lengths, source)
-        if self.track.update(reading.ground, self.prediction.positions):
-            self._stance(msg)
+        for ground in (*reading.stances, reading.ground):  # stances since the last poll, then the present
+            if self.track.update(ground, self.prediction.positions):
+                self._stance(msg)
         self.record(Kind.SAMPLE, attempt=self.attempt, elapsed_s=self.clock() - self.t0,
                     unit=msg.unit.key, step=msg.unit.step, repeat=msg.unit.repeat, sub=msg.unit.sub,
                     part=msg.part, stage=msg.stage, phase=phase, poll=poll, policy=msg.policy.name, source=source,
@@ -310,7 +355,8 @@ class Executor:
                     commanded_m=self.commanded if self.robot else msg.d, actuator_m=reading.actuator,
                     predicted_m=predicted, measured_m=lengths, error_percent=error_percent(lengths, predicted),
                     tension_N=reading.tension, predicted_tension_N=self.prediction.tensions,
-                    positions_m=positions, ground_nodes=None if reading.ground is None else list(reading.ground))
+                    positions_m=positions, ground_nodes=None if reading.ground is None else list(reading.ground),
+                    **_imu_fields(reading.imu))
 
 
     def _stance(self, msg: Msg) -> None:
@@ -319,6 +365,13 @@ class Executor:
         self.record(Kind.STANCE, unit=msg.unit.key, stage=msg.stage, part=msg.part, poll=self.poll,
                     nodes=[robot.label(n, numbering) for n in self.track.stances[-1]],
                     centre_m=self.track.centre, travelled_m=self.track.travelled_m, positions_m=self.track.world)
+
+
+def _imu_fields(imu) -> dict:
+    """A sample's IMU fields (docs/run-folder.md): none without an IMU (the columns read NaN)."""
+    if imu is None:
+        return {}
+    return {"imu_quaternion": imu.quaternion, "imu_specific_force_m_per_s2": imu.specific_force}
 
 
 class _Retry(Exception):

@@ -7,8 +7,10 @@ STAT `gnd=`, and the shape of the stage): each new stance places the shape on th
 down (tenslab.relax.scene.place_on) and turns and shifts it about z so the shared nodes keep
 their floor positions (Kabsch in the plane). The distance travelled is the horizontal
 distance of the shape's centre (the centre of mass: the rods weigh alike) from the first
-stance. Contacts between two polls are not seen: a stance held shorter than a poll is
-skipped; a jump over it shares fewer than two nodes, and the host then turns the shape over
+stance. A stance held shorter than a poll is not in the present contacts; the firmware's
+stance history (STAT `gndh=`, the stances it counted since the last reading) gives it, fed
+in before the present contacts. Where a firmware has none, the stance is skipped; a jump
+over it shares fewer than two nodes, and the host then turns the shape over
 the robot's polygon that shares an edge with both stances (else, one node shared: kept fixed;
 none: the footprints' centres matched).
 
@@ -68,6 +70,23 @@ class Track:
         stance = self.stances[-1]
         placed = place_on(np.asarray(positions, dtype=float), _ordered(positions, stance))
         return _keep_shared(placed, self.world, set(stance), stance, stance)
+
+    def stands_on(self, polygon) -> bool | None:
+        """Does the present stance stand on `polygon` (all its nodes down, or 3 of a rectangle's
+        4: a deformed rectangle may stand on three)? None: no stance yet (no contact sensors)."""
+        if not self.stances:
+            return None
+        return len(set(polygon) & set(self.stances[-1])) >= min(len(polygon), 3)
+
+    @property
+    def base(self) -> tuple[int, ...] | None:
+        """The robot's polygon the present stance stands on (the one with most nodes down; the
+        smaller if several), else the nodes down themselves; None: no stance yet."""
+        if not self.stances:
+            return None
+        down = set(self.stances[-1])
+        fits = [p for p in self.polygons if self.stands_on(p)]
+        return max(fits, key=lambda p: (len(set(p) & down), -len(p))) if fits else self.stances[-1]
 
     @property
     def centre(self) -> np.ndarray:
