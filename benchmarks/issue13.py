@@ -5,9 +5,10 @@
 1. batch of 500, tol 1e-6 N, per sample: tenslab's `relax` vs the lane-SIMD anchor
    (benchmarks/lane_anchor.py), both robots, with a check that both give the same shapes;
    and the switch point between the per-sample and the lane kernel, by batch size;
-2. one warm six-rod solve (Table 2 policy): `relax` (and the kernel call inside it) vs one
-   plain numpy DR solve (tenslab.relax.literal, PAPER.md's scheme; musclepy, the issue's
-   anchor, is not a dependency);
+2. one warm six-rod solve (Table 2 policy): `relax` (and the kernel call inside it) vs both
+   anchors: the issue's, one musclepy 1.1.0 solve (benchmarks/musclepy_anchor.py; musclepy is
+   not a tenslab dependency: `pip install musclepy==1.1.0` to measure it), and one plain numpy
+   DR solve (tenslab.relax.literal, PAPER.md's scheme), always;
 3. the CLI: `tenslab --help` and `tenslab relax --policy table2-mgmc-co --json` as whole
    processes vs `python -c "import numpy"` (medians, bests and CPU times), beside numba's floor:
    `import numba`, and `import numba` plus loading one trivial function from numba's cache;
@@ -33,6 +34,7 @@ import numba
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
+import musclepy_anchor  # noqa: E402
 from lane_anchor import anchor_relax  # noqa: E402
 
 from tenslab.relax import kernel, relax, solver  # noqa: E402
@@ -108,7 +110,7 @@ def batch_figures(repeats, rng):
     print(f"   relax() uses relax_serial below {kernel.PARALLEL_FROM} samples, relax_lanes from there on")
 
 
-def single_figures(repeats):
+def single_figures(repeats, with_musclepy=True):
     from tenslab.policies import load_policy
     from tenslab.relax.literal import relax_literal
     policy = load_policy("table2-mgmc-co")
@@ -124,6 +126,18 @@ def single_figures(repeats):
           f"it {(t - kernel_seconds) * 1e6:.1f} us); numpy DR: {numpy_dr * 1e3:.2f} ms; ratio {numpy_dr / t:,.0f}x")
     print(f"   CPU time per call (thread_time, what a loaded machine inflates least): relax() {cpu_relax * 1e6:.1f} us, "
           f"the kernel alone {cpu_kernel * 1e6:.1f} us, so the Python around it {(cpu_relax - cpu_kernel) * 1e6:.1f} us")
+    if not with_musclepy:  # section 4 alone needs only the numpy DR
+        return numpy_dr
+    if not musclepy_anchor.available():
+        print("   musclepy (the issue's anchor) is not installed: pip install musclepy==1.1.0, then run this again")
+        return numpy_dr
+    # pure Python, nothing to warm up but its imports (done by available()); seconds per solve each
+    reference = relax(robot, d, tol=1e-9)[0]
+    runs = [musclepy_anchor.compare(robot, d, reference=reference) for _ in range(repeats)]
+    muscle = float(np.median([r["seconds"] for r in runs]))
+    print(f"   musclepy {musclepy_anchor.version()} (the issue's anchor, benchmarks/musclepy_anchor.py), one solve: "
+          f"{muscle * 1e3:.0f} ms (median of {repeats}); ratio {muscle / t:,.0f}x (goal >= 20,000x)")
+    print(f"   musclepy's model: {musclepy_anchor.describe(runs[0], robot)}")
     return numpy_dr
 
 
@@ -275,7 +289,7 @@ def main():
     if 1 in sections:
         batch_figures(args.repeats, rng)
     if 2 in sections or 4 in sections:
-        numpy_dr = single_figures(args.repeats)
+        numpy_dr = single_figures(args.repeats, with_musclepy=2 in sections)
     if 3 in sections:
         cli_figures(args.repeats)
     if 4 in sections:
