@@ -1,7 +1,7 @@
 """Issue 13's anchor for one solve: the six-rod under the Table 2 policy, relaxed by musclepy 1.1.0.
 
     pip install musclepy==1.1.0          # a benchmark anchor only, not a tenslab dependency
-    python benchmarks/musclepy_anchor.py [--repeats 3] [--rod-ratio 1000] [--sweep]
+    python benchmarks/musclepy_anchor.py [--repeats 3] [--rod-ratio 2000] [--sweep]
 
 The structure is the one tenslab relaxes (tenslab.relax.solver): the robot's initial geometry
 as the start, every node free (no supports, no loads, as tenslab's free-floating form-finding),
@@ -15,6 +15,10 @@ EA / R0 = rod_ratio x k_eff. A rod carrying C newtons then shortens by C R0 / EA
 lengths differ from tenslab's by about that: the difference falls as 1 / EA (`--sweep` shows
 it), which says both model the same structure in the limit. A stiffer rod costs musclepy more
 time steps (its fictitious masses follow the stiffness, eq 19 of Bel Hadj Ali et al. 2011).
+Measured on the Table 2 policy (largest rod force 112 N): ratio 1000 gives 1.3e-4 m in 755
+steps, 2000 (the default, EA = 7.8e5 N) 6.3e-5 m in 1093 steps, 4000 3.1e-5 m in 1618 steps;
+ratio 10000 had not converged after 290 s, so the default is the stiffest rod that agrees to
+better than 1e-4 m at a few seconds a solve.
 
 musclepy's equilibrium test is |residual| <= atol on every degree of freedom (loads are zero,
 so its rtol plays no part); tenslab's is |residual| < tol on every node's force vector.
@@ -27,7 +31,7 @@ import time
 
 import numpy as np
 
-ROD_RATIO = 1000.0  # rod axial stiffness EA / R0 as a multiple of the edges' k_eff (the default)
+ROD_RATIO = 2000.0  # rod axial stiffness EA / R0 as a multiple of the edges' k_eff (the default)
 ATOL = 1e-6  # N, musclepy's residual tolerance per degree of freedom, as tenslab's tol 1e-6 N
 MAX_STEPS = 200_000
 
@@ -113,7 +117,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3, help="Solves timed (the median is reported).")
     parser.add_argument("--rod-ratio", type=float, default=ROD_RATIO, help="Rod EA / R0 over k_eff.")
-    parser.add_argument("--sweep", action="store_true", help="Also the agreement at rod ratios 10, 100 (one solve each).")
+    parser.add_argument("--sweep", action="store_true", help="Also the agreement at rod ratios 10, 100, 1000 (one solve each).")
     args = parser.parse_args()
     if not available():
         raise SystemExit("musclepy is not installed: pip install musclepy==1.1.0")
@@ -124,7 +128,7 @@ def main():
     reference = relax(robot, d, tol=1e-9)[0]
     print(f"musclepy {version()}, six-rod, Table 2 policy (table2-mgmc-co), atol {ATOL:g} N per degree of freedom")
     if args.sweep:
-        for ratio in (10.0, 100.0):
+        for ratio in (10.0, 100.0, 1000.0):
             out = compare(robot, d, ratio, reference)
             print(f"   rod ratio {ratio:g}: {out['seconds'] * 1e3:.0f} ms; {describe(out, robot)}")
     runs = [compare(robot, d, args.rod_ratio, reference) for _ in range(args.repeats)]
