@@ -78,7 +78,13 @@ def test_ctrl_c_keeps_every_pose_and_resume_leaves_the_estop_to_a_person(tmp_pat
     out = tmp_path / "cal.toml"
     args = ["calibrate", "--port", url, "--robot", "six-rod", "--out", str(out), "--dir", str(sessions), *SHORT]
     presses = interrupt_after(sessions, 5)
-    first = runner.invoke(main, args)
+    # SIGINT ignored, as a background job of a shell without job control inherits it (and as a
+    # pytest-xdist worker has it): calibrate still hears Ctrl-C while the robot moves
+    ignored = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        first = runner.invoke(main, args)
+    finally:
+        signal.signal(signal.SIGINT, ignored)
     presses.finished.set()
     presses.join()
     print(first.output)

@@ -157,7 +157,7 @@ def test_the_main_job_and_the_run_commands(tmp_path):
 def test_the_readme_starts_with_the_main_job():
     lines = [ln.strip() for ln in (ROOT / "README.md").read_text().splitlines() if ln.startswith("    python3 -m venv")]
     assert lines[0].endswith("&& .venv/bin/tenslab run")
-    assert lines[1].endswith("python -m pytest -q")
+    assert lines[1].endswith("python -m pytest -q -n auto")  # one pytest-xdist worker per core
 
 
 def _serve(speed=0.2):
@@ -168,10 +168,13 @@ def _serve(speed=0.2):
     return sim, SimServer(sim).start()
 
 
-def _child(exp_path, runs):
+def _child(exp_path, runs, sigint_ignored=False):
+    """`tenslab run` in a child; `sigint_ignored`: started as a shell without job control starts
+    a background job, with SIGINT ignored (inherited through exec)."""
     env = {**os.environ, "TENSLAB_TRACE": "1"}
+    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if sigint_ignored else None
     return subprocess.Popen([sys.executable, "-m", "tenslab.cli", "run", str(exp_path), "--runs-dir", str(runs), "-q"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env, preexec_fn=ignore)
 
 
 def _ctrl_c(child, patience=5) -> int:
@@ -242,7 +245,8 @@ def test_ctrl_c_puts_the_robot_in_its_safe_state_and_the_run_resumes(tmp_path):
         # three units: after the 10th sample the child has more left than a loaded machine's
         # scheduling lag (with one unit it sometimes finished before the signal reached it)
         text = experiment_text(server.url, 'policy = "table2-mgmc-co"\nrepeat = 3')
-        child = _child(write_experiment(tmp_path, text), runs)
+        # started with SIGINT ignored, as `tenslab run ... &` from a script is: a stop is still heard
+        child = _child(write_experiment(tmp_path, text), runs, sigint_ignored=True)
         _until(child, 10)
         presses = _ctrl_c(child)
         assert child.wait(timeout=30) == 130

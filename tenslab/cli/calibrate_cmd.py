@@ -102,13 +102,13 @@ def _session(folder, robot, schedule, settings, gains, options, resumed, driver=
     from ..runner import calibration as session
     from ..runner.executor import Terminated
     from ..runner.records import Kind
-    from ..runner.session import on_sigterm
+    from ..runner.session import on_stop_signals
 
     port, total = settings["port"], len(schedule)
     done = len(session.poses_done(folder))
     status, reason = session.FAILED, "the session did not start"
     moved = False  # a robot this attempt never moved (refused: another robot, a latch) is left as it is
-    restore = on_sigterm()
+    restore = on_stop_signals()
     try:
         folder.open_journal()
         folder.start_attempt(port=port, resumed=resumed, done=done)

@@ -148,7 +148,7 @@ def _execute(run: RunFolder, experiment, done, options, spawn, progress, robot_f
     board = None
     robot = None
     status, reason = FAILED, "the run did not start"
-    restore = on_sigterm()
+    restore = on_stop_signals()
     finishing = contextlib.ExitStack()
     try:
         run.open_journal()
@@ -370,15 +370,26 @@ def _last_stop(run: RunFolder) -> str | None:
     return stop["reason"] if stop else None
 
 
-def on_sigterm():
-    """SIGTERM raises Terminated (a KeyboardInterrupt) in the main thread; returns the undo."""
+def on_stop_signals():
+    """While a robot may move, Ctrl-C (SIGINT) raises KeyboardInterrupt and SIGTERM raises
+    Terminated (a KeyboardInterrupt) in the main thread; returns the undo.
+
+    SIGINT is set even where this process inherited it ignored (a job started in the
+    background by a shell without job control, a nohup'd script, a pytest-xdist worker's
+    child): Python then installs no handler of its own, and `kill -INT` would go unheard
+    while the robot moves. A person's stop is never ignored."""
     if os.name != "posix":
         return lambda: None
     try:
-        previous = signal.signal(signal.SIGTERM, _raise_terminated)
+        previous = {signal.SIGTERM: signal.signal(signal.SIGTERM, _raise_terminated),
+                    signal.SIGINT: signal.signal(signal.SIGINT, signal.default_int_handler)}
     except ValueError:  # not the main thread
         return lambda: None
-    return lambda: signal.signal(signal.SIGTERM, previous)
+
+    def undo():
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+    return undo
 
 
 def _raise_terminated(signum, frame):
