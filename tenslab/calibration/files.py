@@ -127,6 +127,7 @@ def in_robot_document(fit, meta: dict | None = None) -> dict:
                          + (" and spool tension readings" if fit.tension_data else "")
                          + ", through the relaxation solver; standard errors from the exact Jacobian, "
                            "scaled by sqrt(chi2/dof) when above 1",
+               "scene": fit.stance.name,  # free-floating, or standing on the floor (each pose on its base)
                "n_poses_fit": fit.n_poses["fit"], "n_poses_holdout": fit.n_poses["holdout"],
                "n_readings_per_pose": fit.n_readings, "length_sigma_m": fit.data_fit.length_sigma,
                "length_sigma_source": fit.data_fit.sigma_source, "chi2_per_dof": ident.chi2_per_dof,

@@ -22,6 +22,13 @@ predicted minus measured mean lengths (tensions) over the fit poses, in standard
 Predictions are one batched relax call (warm-started from the previous equilibria, tight
 force tolerance); the Jacobian with respect to c and u is exact, by implicit
 differentiation of the equilibria (`sensitivity.py`); g, a and b enter in closed form.
+
+The forward model holds the robot as it was measured (`Stance`): free-floating (PAPER.md's
+form-finding, eqs 3-14: a robot hung up, or a model without a floor) or `standing`: on the
+floor under its weight (gravity on the rods' masses, a frictionless ground; relax/scene.py),
+each pose on the polygon the robot's ground contacts reported for it. A robot on the floor
+sags under its own weight by more than the deviations the fit looks for (docs/calibration.md:
+~10 mm of edge length on the six-rod), so a free-floating fit of it finds nothing.
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ from scipy import optimize
 from ..errors import TenslabError
 from ..relax import relax
 from ..relax.options import CALIBRATION_PRESET, SolverOptions
+from ..relax.scene import FORM_FINDING, GRAVITY, Scene, place_on
 from .sensitivity import sensitivities
 
 if TYPE_CHECKING:
@@ -57,6 +65,84 @@ DEFAULT_TENSION_SIGMA = 0.5  # N per reading, likewise
 NULL_RTOL = 1e-4
 ROBUST_SCALE = 3.0  # soft-L1 loss: residuals beyond ~3 standard errors count less
 MAX_ROUNDS = 4
+SCENES = ("free", "standing")  # the fit's forward model: free-floating, or standing on the floor
+AUTO_SCENE = "auto"  # standing when the recording has ground contacts, else free
+ON_FLOOR_M = 1e-9  # a relaxed node this close to the ground (the solver puts them at z = 0) is held by it
+
+
+@dataclasses.dataclass(frozen=True)
+class Stance:
+    """How the forward model holds the robot in each pose: free-floating (`free`) or `standing`
+    on the floor under its weight, pose b on polygon `bases[b]` (node indices)."""
+
+    name: str = "free"
+    bases: tuple[tuple[int, ...], ...] | None = None
+
+    @property
+    def standing(self) -> bool:
+        return self.name == "standing"
+
+    @property
+    def scene(self) -> Scene:
+        return Scene(gravity=True, ground=True) if self.standing else FORM_FINDING
+
+    def subset(self, pick: np.ndarray) -> "Stance":
+        if self.bases is None:
+            return self
+        return Stance(self.name, tuple(b for b, keep in zip(self.bases, pick) if keep))
+
+    def load(self, robot):
+        """The force on every node (its share of the rods' weight), or None."""
+        return np.array([0.0, 0.0, -robot.node_mass * GRAVITY]) if self.standing else None
+
+    def contact(self, positions):
+        """[B, N] bool: the nodes the floor holds, or None (free-floating)."""
+        return np.asarray(positions)[..., 2] <= ON_FLOOR_M if self.standing else None
+
+    def relax(self, robot, d, x0=None, options=None, **springs):
+        """Every pose relaxed as it is held; a standing pose starts from its free shape set on its base."""
+        if self.standing and x0 is None:
+            free = relax(robot, d, options=options, **springs)
+            x0 = np.stack([place_on(x, base) for x, base in zip(free.positions, self.bases)])
+        return relax(robot, d, x0, options=options, scene=self.scene, **springs)
+
+
+def polygon_touching(robot, touching) -> tuple[int, ...] | None:
+    """The robot's polygon with the most of the `touching` nodes, at least three (the smallest
+    such polygon if several: a warped rectangle may stand on three of its four), else None."""
+    best, hits = None, 2
+    for poly in (p for group in robot.polygons.values() for p in group):
+        n = len(set(poly) & set(touching))
+        if n > hits or (n == hits and best is not None and n >= 3 and len(poly) < len(best)):
+            best, hits = poly, n
+    return best
+
+
+def choose_stance(rec, scene: str | None) -> Stance:
+    """The fit's stance from `scene` (free, standing, or auto/None: standing when the recording
+    says which nodes touched the floor in each pose); TenslabError for what cannot be."""
+    scene = AUTO_SCENE if scene is None else scene
+    if scene not in (AUTO_SCENE, *SCENES):
+        raise InRobotFitError(f"scene {scene!r} is not one of {AUTO_SCENE}, {', '.join(SCENES)}")
+    ground = getattr(rec, "ground", None)
+    if scene == AUTO_SCENE:
+        scene = "standing" if ground is not None else "free"
+    if scene == "free":
+        return Stance("free")
+    if ground is None:
+        raise InRobotFitError("scene standing needs the nodes touching the floor in each pose (the recording's "
+                              "'ground' column, from the robot's ground contacts, STAT gnd=); this recording has "
+                              "none: fit it with scene free")
+    bases = []
+    for b, touching in enumerate(ground):
+        base = polygon_touching(rec.robot, touching or ())
+        if base is None:
+            nodes = ", ".join(str(rec.robot.label(n)) for n in touching or ()) or "none"
+            raise InRobotFitError(f"pose {b} ({rec.labels[b]}): the nodes touching the floor ({nodes}) are not "
+                                  f"three of one polygon of {rec.robot.name!r}: the robot was not standing; "
+                                  "re-record the pose, or fit with scene free")
+        bases.append(tuple(int(n) for n in base))
+    return Stance("standing", tuple(bases))
 
 
 class InRobotFitError(TenslabError):
@@ -154,9 +240,9 @@ def full_layout(n_edge: int, gains: bool, tension_edges: np.ndarray, gauge: str 
 class EdgeModel:
     """Relaxes the fit poses for a raw parameter vector, warm-starting from the last equilibria."""
 
-    def __init__(self, robot, d, k_prior, d_ref, options: SolverOptions | None = None):
+    def __init__(self, robot, d, k_prior, d_ref, options: SolverOptions | None = None, stance: Stance = Stance()):
         self.robot, self.d, self.k_prior, self.d_ref = robot, np.asarray(d, float), np.asarray(k_prior, float), d_ref
-        self.options, self.x = options or SOLVER, None
+        self.options, self.x, self.stance = options or SOLVER, None, stance
 
     def rest(self, p: dict) -> np.ndarray:
         """The solver's l0_sum per pose: slack length minus d."""
@@ -164,8 +250,8 @@ class EdgeModel:
 
     def solve(self, raw):
         p = split(raw, self.robot.n_edges)
-        batch = relax(self.robot, self.d, self.x, options=self.options, k_eff=self.k_prior * np.exp(p["logk"]),
-                      l0_sum=self.rest(p))
+        batch = self.stance.relax(self.robot, self.d, self.x, options=self.options,
+                                  k_eff=self.k_prior * np.exp(p["logk"]), l0_sum=self.rest(p))
         _require_converged(batch, "fit poses")
         self.x = batch.positions
         return batch
@@ -185,7 +271,9 @@ class EdgeModel:
         p = split(raw, n_edge)
         base = self.solve(raw)
         k = self.k_prior * np.exp(p["logk"])
-        dl_rest, dl_logk, dt_rest, dt_logk = sensitivities(self.robot, base.positions, k, self.d + self.rest(p))
+        dl_rest, dl_logk, dt_rest, dt_logk = sensitivities(self.robot, base.positions, k, self.d + self.rest(p),
+                                                           self.stance.load(self.robot),
+                                                           self.stance.contact(base.positions))
         lever = (self.d - self.d_ref)[:, None, :]  # gain g_e moves pose b's rest of edge e by d_be - d_ref_e
         scale = np.exp(p["tgain"])[None, :, None]  # tension readings: exp(a) * T + b
         d_len = np.concatenate([dl_rest, dl_logk, dl_rest * lever, np.zeros_like(dl_rest), np.zeros_like(dl_rest)], -1)
@@ -409,6 +497,7 @@ class InRobotFit:
     seconds: float
     nfev: int
     rounds: int
+    stance: Stance = Stance()  # how the forward model held the robot (free, or standing on each pose's base)
 
     @property
     def rest(self) -> np.ndarray:
@@ -436,8 +525,9 @@ class InRobotFit:
         return np.asarray(d) + self.rest + self.params["gain"] * (np.asarray(d) - self.d_ref)
 
 
-def rms_error(robot, d, measured, k_eff, rest, options: SolverOptions | None = None) -> float:
-    batch = relax(robot, d, options=options or SOLVER, k_eff=k_eff, l0_sum=np.broadcast_to(rest, d.shape))
+def rms_error(robot, d, measured, k_eff, rest, options: SolverOptions | None = None,
+              stance: Stance = Stance()) -> float:
+    batch = stance.relax(robot, d, options=options or SOLVER, k_eff=k_eff, l0_sum=np.broadcast_to(rest, d.shape))
     _require_converged(batch, "evaluation poses")
     return float(np.sqrt(np.nanmean((batch.lengths - measured) ** 2)))  # over the edges with length sensors
 
@@ -454,18 +544,21 @@ def choose_gauge(tension_edges: np.ndarray, prior: Prior, fit_tension_conversion
 
 
 def fit_recording(rec, prior: Prior | None = None, *, gains: bool | None = None,
-                  fit_tension_conversion: bool = True, options: SolverOptions | None = None) -> InRobotFit:
+                  fit_tension_conversion: bool = True, options: SolverOptions | None = None,
+                  scene: str | None = None) -> InRobotFit:
     """Fit every identifiable edge parameter of a recording (see module docstring).
 
     gains: fit an actuator gain per edge (default: on spool robots, whose spool radius is
     uncertain; lead screws of linear actuators are not). fit_tension_conversion: fit each
     spool edge's tension reading (gain and offset of the current-to-tension conversion).
     options: SolverOptions of every relaxation (default SOLVER, the precise preset: the exact
-    Jacobian assumes precise equilibria).
+    Jacobian assumes precise equilibria). scene: the forward model's stance (`choose_stance`:
+    free, standing, or auto: standing when the recording has the poses' ground contacts).
     """
     t0 = time.perf_counter()
     robot = rec.robot
     check_recording(rec)
+    stance = choose_stance(rec, scene)
     prior = nominal_prior(robot) if prior is None else prior
     gains = robot.edge_kind == "spool" if gains is None else gains
     data = prepare_data(rec, "fit")
@@ -473,7 +566,7 @@ def fit_recording(rec, prior: Prior | None = None, *, gains: bool | None = None,
     tension_edges = data.tension_edges if fit_tension_conversion else np.zeros(n_edge, bool)
     gauge, scale_from = choose_gauge(data.tension_edges, prior, fit_tension_conversion)
     d_ref = reference_d(robot)
-    model = EdgeModel(robot, data.d, prior.k_eff, d_ref, options)
+    model = EdgeModel(robot, data.d, prior.k_eff, d_ref, options, stance.subset(rec.select("fit")))
     raw_prior = prior_vector(prior)
     _refuse_all_slack(model.solve(raw_prior), robot)
 
@@ -497,8 +590,8 @@ def fit_recording(rec, prior: Prior | None = None, *, gains: bool | None = None,
         nfev += 0 if result is None else result.nfev
         ident = identifiability(robot, model, data, raw, full)
     params = split(raw, n_edge)
-    rms = _rms_table(rec, prior, params, d_ref, options)
-    return InRobotFit(robot=robot, prior=prior, params={b: v.copy() for b, v in params.items()}, d_ref=d_ref,
+    rms = _rms_table(rec, prior, params, d_ref, options, stance)
+    return InRobotFit(robot=robot, prior=prior, stance=stance, params={b: v.copy() for b, v in params.items()}, d_ref=d_ref,
                       ident=ident, data_fit=data, rms=rms,
                       not_identified=_not_identified(robot, prior, ident, full, scale_from),
                       scale_from=scale_from, n_poses={s: int(rec.select(s).sum()) for s in ("fit", "holdout")},
@@ -513,7 +606,7 @@ def _refuse_all_slack(batch, robot):
                               f"(e.g. the neutral of {robot.name})")
 
 
-def _rms_table(rec, prior, params, d_ref, options) -> dict:
+def _rms_table(rec, prior, params, d_ref, options, stance) -> dict:
     robot = rec.robot
     nominal = nominal_prior(robot)
     out = {}
@@ -521,11 +614,11 @@ def _rms_table(rec, prior, params, d_ref, options) -> dict:
         pick = rec.select(which)
         if not pick.any() or not np.isfinite(rec.lengths).any():
             continue
-        d, measured = rec.d[pick], rec.mean_lengths[pick]
-        out[which] = {"nominal": rms_error(robot, d, measured, nominal.k_eff, nominal.l0_sum, options),
-                      "prior": rms_error(robot, d, measured, prior.k_eff, prior.l0_sum, options),
+        d, measured, held = rec.d[pick], rec.mean_lengths[pick], stance.subset(pick)
+        out[which] = {"nominal": rms_error(robot, d, measured, nominal.k_eff, nominal.l0_sum, options, held),
+                      "prior": rms_error(robot, d, measured, prior.k_eff, prior.l0_sum, options, held),
                       "calibrated": rms_error(robot, d, measured, prior.k_eff * np.exp(params["logk"]),
-                                              params["rest"] + params["gain"] * (d - d_ref), options)}
+                                              params["rest"] + params["gain"] * (d - d_ref), options, held)}
     return out
 
 

@@ -32,6 +32,7 @@ SETS = ("fit", "holdout")
 class Readings:
     lengths: np.ndarray  # [B, R, E] measured node-to-node edge lengths, m
     tensions: np.ndarray | None = None  # [B, R, E] N (from motor current; NaN where none)
+    ground: list | None = None  # [B] per pose the nodes touching the floor (a tuple), None: no contact sensors
 
 
 @runtime_checkable
@@ -55,15 +56,17 @@ class DriverMeasurer:
 
     def measure(self, d, repeats: int = 1) -> Readings:
         d = np.atleast_2d(np.asarray(d, float))
-        lengths, tensions = [], []
+        lengths, tensions, ground = [], [], []
         for row in d:
             self.driver.command(row, ramp_speed=self.ramp_speed)
             self.sleep(self.settle_s / self._timescale())  # let the structure stop swinging before reading
             reads = [self.driver.measure() for _ in range(repeats)]
             lengths.append([_field(r, "edge_lengths", "lengths") for r in reads])
             tensions.append([self._tensions(r, len(row)) for r in reads])
+            ground.append(_contacts(reads))
         tensions = np.array(tensions, float)
-        return Readings(np.array(lengths, float), None if np.isnan(tensions).all() else tensions)
+        return Readings(np.array(lengths, float), None if np.isnan(tensions).all() else tensions,
+                        None if any(g is None for g in ground) else ground)
 
     def _timescale(self) -> float:
         """How much faster than the wall clock the robot's clock runs (a simulated robot's
@@ -91,6 +94,15 @@ class DriverMeasurer:
         return [dataclasses.asdict(e.calibration) for e in edges]
 
 
+def _contacts(reads) -> tuple[int, ...] | None:
+    """The nodes touching the floor in most of a pose's readings (STAT gnd=), None without contact sensors."""
+    seen = [getattr(getattr(r, "status", None), "ground", None) for r in reads]
+    if any(g is None for g in seen):
+        return None
+    sets = [tuple(sorted(int(n) for n in g)) for g in seen]
+    return max(set(sets), key=sets.count)
+
+
 def _field(reading, *names):
     for name in names:
         value = reading.get(name) if isinstance(reading, dict) else getattr(reading, name, None)
@@ -111,6 +123,7 @@ class Recording:
     labels: np.ndarray  # [B] what each pose is ("neutral", "edge 1-5", "random 3", "policy ...")
     meta: dict = dataclasses.field(default_factory=dict)  # robot id, firmware serial, date, ...
     sha256: str = ""  # of the recording's CSV text
+    ground: list | None = None  # [B] the nodes touching the floor in each pose (tuples), None: not sensed
 
     @property
     def mean_lengths(self) -> np.ndarray:
@@ -133,6 +146,8 @@ class Recording:
             "length_m": self.lengths.ravel()})
         if self.tensions is not None:
             frame["tension_N"] = self.tensions.ravel()
+        if self.ground is not None:
+            frame["ground"] = np.repeat([ground_text(robot, g) for g in self.ground], n_read * n_edge)
         head = "".join(f"# {k} = {v}\n" for k, v in {"robot": robot.name, "numbering": robot.numbering,
                                                      **self.meta}.items())
         out = io.StringIO()
@@ -147,12 +162,17 @@ class Recording:
         return self.sha256
 
 
+def ground_text(robot, nodes) -> str:
+    """The recording's `ground` cell: node labels in the robot's numbering ("1 5 9"), "none" if no node touches."""
+    return " ".join(str(robot.label(int(n))) for n in nodes) or "none"
+
+
 def record(robot, schedule, measurer: Measurer, repeats: int = 5, meta: dict | None = None) -> Recording:
     """Run `schedule` on `measurer` (fit poses and held-out poses alike)."""
     readings = measurer.measure(schedule.d, repeats)
     rec = Recording(robot=robot, d=np.array(schedule.d, float), lengths=readings.lengths,
                     tensions=readings.tensions, sets=np.array(schedule.sets), labels=np.array(schedule.labels),
-                    meta=dict(meta or {}))
+                    meta=dict(meta or {}), ground=getattr(readings, "ground", None))
     rec.sha256 = hashlib.sha256(rec.to_csv_text().encode()).hexdigest()
     return rec
 
@@ -198,7 +218,24 @@ def load_recording(path, robot) -> Recording:
     if unknown:
         raise DataFileError(f"{path}: column 'set': {unknown[0]!r} is not one of {', '.join(SETS)}")
     labels = text_column(path, frame, "label", required=False)
-    return _assemble(path, robot, pose, reading, edge, sets, labels, cols, meta)
+    ground = _ground_column(path, frame, robot, numbering)
+    return _assemble(path, robot, pose, reading, edge, sets, labels, cols, meta, ground)
+
+
+def _ground_column(path, frame, robot, numbering):
+    """The optional `ground` column as a node-index tuple per data row, or None."""
+    texts = text_column(path, frame, "ground", required=False)
+    if texts is None:
+        return None
+    parsed = {}
+    for row, text in enumerate(texts):
+        if text not in parsed:
+            try:
+                parsed[text] = () if text == "none" else tuple(robot.node(int(v), numbering) for v in text.split())
+            except Exception as exc:  # noqa: BLE001 (a label that is no number, or no node of the robot)
+                raise DataFileError(f"{path}: column 'ground', data row {row + 1}: {text!r} is not node labels "
+                                    f"of {robot.name!r} separated by spaces (or 'none'): {exc}") from None
+    return [parsed[t] for t in texts]
 
 
 def _int_column(path, frame, name):
@@ -209,7 +246,7 @@ def _int_column(path, frame, name):
     return values.to_numpy(dtype=int)
 
 
-def _assemble(path, robot, pose, reading, edge, sets, labels, cols, meta) -> Recording:
+def _assemble(path, robot, pose, reading, edge, sets, labels, cols, meta, ground=None) -> Recording:
     poses, pose_idx = np.unique(pose, return_inverse=True)
     reads, read_idx = np.unique(reading, return_inverse=True)
     shape = (len(poses), len(reads), robot.n_edges)
@@ -236,7 +273,12 @@ def _assemble(path, robot, pose, reading, edge, sets, labels, cols, meta) -> Rec
     pose_sets[pose_idx] = sets
     if any(len(set(sets[pose_idx == b])) > 1 for b in range(len(poses))):
         raise DataFileError(f"{path}: a pose is listed in more than one set")
-    return Recording(robot=robot, d=d_all[:, 0, :], lengths=lengths, tensions=tensions,
+    pose_ground = None
+    if ground is not None:
+        pose_ground = [ground[i] for i in first]
+        if any(ground[i] != pose_ground[pose_idx[i]] for i in range(len(ground))):
+            raise DataFileError(f"{path}: column 'ground': the nodes touching the floor differ between rows of a pose")
+    return Recording(robot=robot, d=d_all[:, 0, :], lengths=lengths, tensions=tensions, ground=pose_ground,
                      sets=pose_sets.astype(str),
                      labels=(labels[first] if labels is not None else np.array([f"pose {p}" for p in poses])),
                      meta=meta, sha256=hashlib.sha256(path.read_bytes()).hexdigest())

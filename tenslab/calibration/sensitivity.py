@@ -12,6 +12,14 @@ K is the cables' tangent stiffness (axial k n n^T plus geometric T/L (I - n n^T)
 edge). The matrix is singular only along rigid motions, which change no length: the
 minimum-norm solution (pseudo-inverse) is taken. One factorisation per pose serves every
 parameter, so this replaces the finite-difference relax of (parameters x poses) samples.
+
+Standing on the floor (the `standing` scene: gravity and a frictionless ground), the nodes
+touching it are held there by one more constraint each, c_i(x) = z_i = 0 with multiplier
+mu_i (the floor's push): stationarity is grad U - f_load + G^T lambda + C^T mu = 0. While the
+contact set does not change the equilibrium is still a smooth function of theta, and the
+same system holds with C's rows beside G's; gravity and the floor are linear in x, so they
+add no curvature, only the multipliers change (the rods now carry part of the weight).
+What is left singular are the motions the floor allows: sliding and turning about z.
 """
 
 from __future__ import annotations
@@ -32,11 +40,12 @@ def _scatter_pairs(matrix, first, second, blocks):
         np.add.at(matrix, (slice(None), a, b), sign * blocks)
 
 
-def sensitivities(robot, positions, k_eff, rest):
+def sensitivities(robot, positions, k_eff, rest, load=None, contact=None):
     """d lengths and d tensions with respect to each edge's rest length and ln k.
 
     positions [B, N, 3] equilibria; k_eff, rest [B, E] the springs they were relaxed with (rest:
-    the slack length, d + l0_sum).
+    the slack length, d + l0_sum). load [3]: the force on every node (gravity), contact [B, N]
+    bool: the nodes held on the floor (both None: free-floating).
     Returns (dL_drest, dL_dlogk, dT_drest, dT_dlogk), each [B, E_measured, E_parameter].
     """
     x = np.asarray(positions, float)
@@ -57,22 +66,32 @@ def sensitivities(robot, positions, k_eff, rest):
     grad = np.zeros((n_pose, n_node, 3))
     np.add.at(grad, (slice(None), j), tension[..., None] * n)
     np.add.at(grad, (slice(None), i), -tension[..., None] * n)
+    if load is not None:
+        grad = grad - np.asarray(load, float)  # the load's potential is -f_load . x
     ra, rb = robot.rods[:, 0], robot.rods[:, 1]
     e = x[:, rb] - x[:, ra]
     rod_len = np.linalg.norm(e, axis=-1)
     e = e / rod_len[..., None]
-    lam = -0.5 * (np.sum(grad[:, rb] * e, -1) - np.sum(grad[:, ra] * e, -1))  # least squares of the stationarity
-    _scatter_pairs(hess, ra, rb, _outer_blocks(e, lam / rod_len, np.zeros_like(lam)))
 
+    # constraint gradients: the rods (-e at a, +e at b), then the floor at each touching node
     size = 3 * n_node
-    kkt = np.zeros((n_pose, size + n_rod, size + n_rod))
-    kkt[:, :size, :size] = hess.transpose(0, 1, 3, 2, 4).reshape(n_pose, size, size)
     rows = np.arange(n_rod)
-    g = np.zeros((n_pose, n_rod, n_node, 3))
+    g = np.zeros((n_pose, n_rod + n_node, n_node, 3))
     g[:, rows, rb] = e
     g[:, rows, ra] = -e
-    kkt[:, size:, :size] = g.reshape(n_pose, n_rod, size)
-    kkt[:, :size, size:] = np.swapaxes(kkt[:, size:, :size], 1, 2)
+    if contact is not None:
+        g[:, n_rod + np.arange(n_node), np.arange(n_node), 2] = np.asarray(contact, float)
+    g = g.reshape(n_pose, n_rod + n_node, size)
+    # multipliers: least squares of the stationarity grad + G^T (lambda, mu) = 0
+    multipliers = -(np.linalg.pinv(np.swapaxes(g, 1, 2)) @ grad.reshape(n_pose, size, 1))[..., 0]
+    lam = multipliers[:, :n_rod]
+    _scatter_pairs(hess, ra, rb, _outer_blocks(e, lam / rod_len, np.zeros_like(lam)))
+
+    n_con = n_rod + n_node
+    kkt = np.zeros((n_pose, size + n_con, size + n_con))
+    kkt[:, :size, :size] = hess.transpose(0, 1, 3, 2, 4).reshape(n_pose, size, size)
+    kkt[:, size:, :size] = g
+    kkt[:, :size, size:] = np.swapaxes(g, 1, 2)
 
     # right-hand sides -d(grad U)/d theta: rest r_e lowers T_e by k_e, ln k_e raises it by T_e
     rhs = np.zeros((n_pose, n_node, 3, 2 * n_edge))
@@ -81,7 +100,7 @@ def sensitivities(robot, positions, k_eff, rest):
         force = d_tension[..., None] * n  # d(grad U at node j)/d theta = dT n, at node i the opposite
         rhs[:, j, :, offset + cols] -= force.transpose(1, 0, 2)
         rhs[:, i, :, offset + cols] += force.transpose(1, 0, 2)
-    rhs = np.concatenate([rhs.reshape(n_pose, size, 2 * n_edge), np.zeros((n_pose, n_rod, 2 * n_edge))], axis=1)
+    rhs = np.concatenate([rhs.reshape(n_pose, size, 2 * n_edge), np.zeros((n_pose, n_con, 2 * n_edge))], axis=1)
     dx = (np.linalg.pinv(kkt, rcond=1e-10, hermitian=True) @ rhs)[:, :size].reshape(n_pose, n_node, 3, 2 * n_edge)
 
     d_len = np.einsum("bec,becp->bep", n, dx[:, j] - dx[:, i])

@@ -12,6 +12,10 @@ from . import common, main
 OUT_HELP = "Calibration file to write (TOML; written atomically, only if the fit succeeds)."
 # The fit differentiates equilibria exactly: it wants them precise (docs/calibration.md).
 ACCURACY = common.accuracy_options_with("precise")
+SCENE = click.option("--scene", default="auto", show_default=True, metavar="auto|free|standing",
+                     help="The fit's model of the robot: free-floating (hung up: PAPER.md's form-finding) or "
+                          "standing on the floor under its weight, each pose on the base its ground contacts "
+                          "(STAT gnd=) reported. auto: standing when the robot reports ground contacts, else free.")
 GAINS = click.option("--gains/--no-gains", default=None,
                      help="Fit an actuator gain per edge (default: on spool robots, whose spool radius is uncertain).")
 
@@ -37,10 +41,11 @@ GAINS = click.option("--gains/--no-gains", default=None,
 @click.option("--ramp-speed", type=float, default=1.0, show_default=True, help="Actuator ramp speed, cm/s.")
 @click.option("--settle", type=float, default=1.0, show_default=True, help="Wait after each move, s.")
 @GAINS
+@SCENE
 @ACCURACY
 @click.pass_context
 def calibrate(ctx, port, robot_name, out_path, resume_spec, cal_dir, bench_path, repeats, seed, n_random, n_holdout,
-              ramp_speed, settle, gains, options):
+              ramp_speed, settle, gains, scene, options):
     """Calibrate springs and actuators (docs/calibration.md).
 
     \b
@@ -55,6 +60,7 @@ def calibrate(ctx, port, robot_name, out_path, resume_spec, cal_dir, bench_path,
     if ctx.invoked_subcommand is not None:
         return
     from ..runner import calibration as session
+    check_scene(scene)
 
     directory = session.default_dir() if cal_dir is None else Path(cal_dir)
     if resume_spec:
@@ -70,6 +76,7 @@ def calibrate(ctx, port, robot_name, out_path, resume_spec, cal_dir, bench_path,
         settings = {**m["settings"], "out": out_path or m["out"], "bench": bench_path or m.get("bench"),
                     "port": port or m["port"]}
         gains = settings.get("gains") if gains is None else gains
+        settings["scene"] = scene if ctx.get_parameter_source("scene").name != "DEFAULT" else settings.get("scene", scene)
         _session(folder, robot, session.load_schedule(folder, robot), settings, gains, options, resumed=True)
         return
     if not port:
@@ -82,7 +89,8 @@ def calibrate(ctx, port, robot_name, out_path, resume_spec, cal_dir, bench_path,
     robot = common.load_robot_arg(robot_name)
     _prior(robot, bench_path)  # a bad bench file is refused before the robot moves
     schedule = build_schedule(robot, seed=seed, n_random=n_random, n_holdout_random=n_holdout)
-    settings = {"repeats": repeats, "ramp_speed_m_per_s": ramp_speed / 100.0, "settle_s": settle, "gains": gains}
+    settings = {"repeats": repeats, "ramp_speed_m_per_s": ramp_speed / 100.0, "settle_s": settle, "gains": gains,
+                "scene": scene}
     driver, hand = _open_driver(port, robot)
     try:
         folder = session.create(robot, schedule, {"port": port, "out": str(Path(out_path).resolve()),
@@ -204,9 +212,11 @@ def _fit_session(folder, robot, schedule, settings, gains, options):
     data_path = out.with_suffix(".data.csv")
     rec.save(data_path)  # the raw readings first: a failed fit can be redone from them
     write_atomic(folder.path / session.RECORDING, rec.to_csv_text())
-    _fit_and_write(rec, _prior(robot, settings.get("bench")), out, data_path, as_json=False, gains=gains,
-                   options=options)
-    folder.append(Kind.FIT, out=str(out), data_file=str(data_path), data_sha256=rec.sha256)
+    result = _fit_and_write(rec, _prior(robot, settings.get("bench")), out, data_path, as_json=False, gains=gains,
+                            options=options, scene=settings.get("scene"))
+    folder.append(Kind.FIT, out=str(out), data_file=str(data_path), data_sha256=rec.sha256,
+                  scene=result.stance.name)
+    folder.write_manifest(scene=result.stance.name)  # the scene the fit used (auto resolved)
     folder.write_manifest(out=str(out.resolve()))  # where a later --resume or a person finds it
 
 
@@ -337,40 +347,52 @@ def schedule(robot_name, seed, n_random, margin_cm, out_path):
 @click.option("--bench", "bench_path", type=click.Path(exists=True, dir_okay=False),
               help="Bench calibration fixing the stiffness scale and separating zero offsets from l0.")
 @GAINS
+@SCENE
 @ACCURACY
 @common.json_option
-def fit(data_path, robot_name, out_path, bench_path, gains, options, as_json):
+def fit(data_path, robot_name, out_path, bench_path, gains, scene, options, as_json):
     """Fit a recorded in-robot schedule (docs/calibration.md): rest lengths, relative stiffness,
     what the data cannot identify, and the error before and after."""
     from ..calibration.record import load_recording
 
+    check_scene(scene)
     robot = common.load_robot_arg(robot_name)
     rec = load_recording(data_path, robot)
     _fit_and_write(rec, _prior(robot, bench_path), out_path, data_path, as_json, gains,
-                   options)
+                   options, scene)
 
 
-def _fit_and_write(rec, prior, out_path, data_path, as_json, gains=None, options=None):
+def check_scene(scene):
+    """--scene: one of auto, free, standing (before any robot moves or file is read)."""
+    from ..calibration.fit import AUTO_SCENE, SCENES
+    if scene not in (AUTO_SCENE, *SCENES):
+        raise TenslabError(f"--scene {scene!r} is not one of {AUTO_SCENE}, {', '.join(SCENES)}")
+
+
+def _fit_and_write(rec, prior, out_path, data_path, as_json, gains=None, options=None, scene=None):
     from ..calibration.files import in_robot_document, save_calibration
     from ..calibration.fit import fit_recording
 
-    result = fit_recording(rec, prior, gains=gains, options=options)
+    result = fit_recording(rec, prior, gains=gains, options=options, scene=scene)
     doc = in_robot_document(result, {**rec.meta, "data_file": str(data_path), "data_sha256": rec.sha256})
     if out_path:
         save_calibration(doc, out_path)
     if as_json:
         common.emit_json({"out": out_path, **doc})
-        return
+        return result
     _print_fit(result, doc)
     if out_path:
         click.echo(f"wrote calibration {out_path}")
+    return result
 
 
 def _print_fit(result, doc):
     robot = result.robot
     click.echo(f"{robot.name}: {result.n_poses['fit']} fit poses, {result.n_poses['holdout']} held out, "
                f"{result.n_readings} readings each; length noise {result.data_fit.length_sigma * 1e3:.2f} mm "
-               f"({result.data_fit.sigma_source}); chi2/dof {result.ident.chi2_per_dof:.2f}")
+               f"({result.data_fit.sigma_source}); chi2/dof {result.ident.chi2_per_dof:.2f}"
+               + ("; standing on the floor (each pose on the base its ground contacts reported)"
+                  if result.stance.standing else ""))
     gains = bool(result.ident.identified["gain"].any())
     click.echo(f"{'edge':>7s} {'rest mm':>9s} {'± mm':>6s} {'offset mm':>9s} {'k_eff N/m':>10s} {'± N/m':>7s} "
                f"{'k':>8s}" + ("   gain %   ± %" if gains else ""))

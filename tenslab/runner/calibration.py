@@ -112,8 +112,10 @@ def record_poses(folder: CalibrationFolder, schedule, measurer, repeats: int, on
         started = time.monotonic()
         readings = measurer.measure(schedule.d[b][None], repeats)
         tensions = None if readings.tensions is None else readings.tensions[0]
+        ground = {} if readings.ground is None else {"ground": list(readings.ground[0])}  # nodes on the floor
         folder.append(Kind.POSE, pose=b, set=schedule.sets[b], label=schedule.labels[b], d_m=schedule.d[b],
-                      lengths_m=readings.lengths[0], tensions_N=tensions, seconds=time.monotonic() - started)
+                      lengths_m=readings.lengths[0], tensions_N=tensions, seconds=time.monotonic() - started,
+                      **ground)
         folder.write_manifest(poses_done=len(done) + n + 1)
         if on_pose is not None:
             on_pose(b, len(done) + n + 1, time.monotonic() - started)
@@ -134,8 +136,10 @@ def recording(folder: CalibrationFolder, robot, schedule, meta: dict):
     has_tension = any(r.get("tensions_N") is not None for r in rows)
     tensions = (np.array([[per_edge(read, n) for read in (r.get("tensions_N") or [None] * len(r["lengths_m"]))]
                           for r in rows]) if has_tension else None)
+    # the nodes touching the floor in each pose (robot file order), when the robot has ground contacts
+    ground = [tuple(r["ground"]) for r in rows] if all("ground" in r for r in rows) else None
     rec = Recording(robot=robot, d=np.array(schedule.d, float), lengths=lengths, tensions=tensions,
-                    sets=np.array(schedule.sets), labels=np.array(schedule.labels), meta=dict(meta))
+                    sets=np.array(schedule.sets), labels=np.array(schedule.labels), meta=dict(meta), ground=ground)
     rec.sha256 = hashlib.sha256(rec.to_csv_text().encode()).hexdigest()
     return rec
 
