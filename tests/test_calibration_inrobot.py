@@ -14,6 +14,8 @@ from tenslab.calibration.files import bench_document, bench_prior, load_calibrat
 from tenslab.calibration.fit import (
     EdgeModel,
     InRobotFitError,
+    Stance,
+    choose_stance,
     fit_recording,
     full_layout,
     identifiability,
@@ -23,6 +25,7 @@ from tenslab.calibration.fit import (
 from tenslab.calibration.record import DriverMeasurer, load_recording, record
 from tenslab.calibration.schedule import build_schedule, safe_box
 from tenslab.calibration.synthetic import SolverMeasurer, bench_samples, hidden_parameters
+from tenslab.calibration.tables import DataFileError
 from tenslab.cli import main
 from tenslab.relax import relax
 from tenslab.robots import load_robot
@@ -361,3 +364,58 @@ def test_partial_gaps_are_refused(six):
     rec.lengths[3, 1, 4] = np.nan
     with pytest.raises(InRobotFitError, match=r"edge 2-7: length is NaN .* without a length sensor"):
         fit_recording(rec)
+
+
+@pytest.fixture(scope="module")
+def standing_six():
+    """The six-rod standing on its first polygon under its weight, hidden parameters seed 1."""
+    robot = load_robot("six-rod")
+    truth = hidden_parameters(robot, 1)
+    base = robot.polygons[next(iter(robot.polygons))][0]
+    measurer = SolverMeasurer(robot, truth, seed=1, base=base)
+    rec = record(robot, build_schedule(robot, n_random=12, n_holdout_random=4), measurer, repeats=REPEATS)
+    return robot, truth, base, rec
+
+
+def test_a_robot_on_the_floor_needs_the_standing_scene(standing_six):
+    """Readings of a robot standing under its weight, with its ground contacts: the fit picks the
+    standing scene by itself and recovers the rest lengths; held free-floating it cannot (the sag
+    under its weight is larger than what it looks for)."""
+    robot, truth, base, rec = standing_six
+    assert rec.ground == [base] * len(rec.d)  # the contacts the measurer reported
+    standing, free = fit_recording(rec), fit_recording(rec, scene="free")
+    assert standing.stance.name == "standing" and free.stance.name == "free"
+    err = {fit.stance.name: np.abs(fit.rest - truth.rest_at(fit.d_ref)).max() * 1e3 for fit in (standing, free)}
+    row = standing.rms["holdout"]
+    note(f"six-rod standing (solver): standing fit rest error max {err['standing']:.2f} mm, chi2/dof "
+         f"{standing.ident.chi2_per_dof:.2f}, held-out {row['nominal'] * 1e3:.2f} -> {row['calibrated'] * 1e3:.2f} mm; "
+         f"free fit rest error max {err['free']:.2f} mm, chi2/dof {free.ident.chi2_per_dof:.2f}")
+    assert err["standing"] < 1.0 and standing.ident.chi2_per_dof < 1.5
+    assert row["nominal"] / row["calibrated"] > 3.0
+    assert err["free"] > 3.0 and free.ident.chi2_per_dof > 3.0
+
+
+def test_ground_contacts_round_trip_and_choose_the_scene(tmp_path, standing_six, six):
+    robot, truth, base, rec = standing_six
+    path = tmp_path / "rec.csv"
+    rec.save(path)
+    text = path.read_text()
+    labels = " ".join(str(robot.label(n)) for n in sorted(base))
+    assert f",{labels}\n" in text  # the ground column: labels in the robot's numbering
+    back = load_recording(path, robot)
+    assert back.ground == rec.ground and back.sha256 == rec.sha256
+    assert choose_stance(back, None) == Stance("standing", (tuple(sorted(base)),) * len(rec.d))
+    free_rec = six[3]  # a recording without contacts: free unless told otherwise
+    assert free_rec.ground is None and choose_stance(free_rec, "auto").name == "free"
+    with pytest.raises(InRobotFitError, match="scene standing needs the nodes touching the floor"):
+        choose_stance(free_rec, "standing")
+    with pytest.raises(InRobotFitError, match="'bogus' is not one of auto, free, standing"):
+        choose_stance(back, "bogus")
+    two = dataclasses.replace(back, ground=[base[:2]] + back.ground[1:])
+    with pytest.raises(InRobotFitError, match=r"pose 0 \(neutral\): the nodes touching the floor .* not three"):
+        choose_stance(two, None)
+    path.write_text(text.replace(f",{labels}\n", ",1 99\n", 1))
+    with pytest.raises(DataFileError, match="column 'ground', data row 1: '1 99'"):
+        load_recording(path, robot)
+    result = CliRunner().invoke(main, ["calibrate", "fit", str(path), "--robot", "six-rod", "--scene", "bogus"])
+    assert result.exit_code == 1 and result.output == "Error: --scene 'bogus' is not one of auto, free, standing\n"

@@ -3,10 +3,13 @@ of the solver itself (an independent computation: relaxations, no linear algebra
 
 import numpy as np
 import pytest
+from conftest import note
 
+from tenslab.calibration.fit import Stance
 from tenslab.calibration.schedule import build_schedule
 from tenslab.calibration.sensitivity import sensitivities
 from tenslab.relax import relax
+from tenslab.relax.options import SolverOptions
 from tenslab.robots import load_robot
 
 TOL = 1e-11
@@ -41,3 +44,42 @@ def test_sensitivities_match_central_differences(robot_name):
     print(f"\n{robot_name}: largest relative difference analytic vs central differences: "
           + ", ".join(f"{k} {v:.1e}" for k, v in worst.items()))
 
+
+
+def test_standing_sensitivities_match_central_differences():
+    """Standing on the floor under its weight (the fit's `standing` scene): the implicit
+    derivative with the touching nodes held on the floor against central differences of the
+    standing solve, every rest and ln k parameter in one batched relax call; and how wrong
+    the free-floating derivative would be on the same shapes."""
+    robot = load_robot("six-rod")
+    rng = np.random.default_rng(3)
+    d = build_schedule(robot, n_random=3).d[[0, 2, -4]]  # neutral, one edge pulled, random
+    n_edge, h = robot.n_edges, 1e-6
+    k = robot.k_eff * (1 + rng.uniform(-0.05, 0.05, n_edge))
+    l0 = robot.l0_sum + rng.uniform(-0.003, 0.003, n_edge)
+    stance = Stance("standing", (next(iter(robot.polygons.values()))[0],) * len(d))
+    options = SolverOptions(tol=TOL, max_iter=500_000)
+    base = stance.relax(robot, d, options=options, k_eff=k, l0_sum=l0)
+    contact = stance.contact(base.positions)
+    assert base.converged.all() and (contact.sum(axis=1) == 3).all()
+    analytic = np.concatenate(sensitivities(robot, base.positions, k, d + l0, stance.load(robot), contact)[:2], -1)
+    free = np.concatenate(sensitivities(robot, base.positions, k, d + l0)[:2], -1)
+    # samples [parameter, sign, pose]: rest parameters first, then ln k
+    rest = np.tile(l0, (2 * n_edge, 2, len(d), 1))
+    stiff = np.tile(k, (2 * n_edge, 2, len(d), 1))
+    for p in range(n_edge):
+        rest[p, :, :, p] += np.array([h, -h])[:, None]
+        stiff[n_edge + p, :, :, p] *= np.exp(np.array([h, -h]))[:, None]
+    many = relax(robot, np.tile(d, (4 * n_edge, 1)), np.tile(base.positions, (4 * n_edge, 1, 1)), options=options,
+                 scene=stance.scene, k_eff=stiff.reshape(-1, n_edge), l0_sum=rest.reshape(-1, n_edge))
+    assert many.converged.all()
+    lengths = many.lengths.reshape(2 * n_edge, 2, len(d), n_edge)
+    central = ((lengths[:, 0] - lengths[:, 1]) / (2 * h)).transpose(1, 2, 0)  # [pose, edge, parameter]
+    scale = np.abs(central).max()
+    err_rest = np.abs(central - analytic)[..., :n_edge].max() / scale
+    err_logk = np.abs(central - analytic)[..., n_edge:].max() / scale
+    err_free = np.abs(central - free).max() / scale
+    note(f"standing six-rod: largest relative difference analytic vs central differences: rest {err_rest:.1e}, "
+         f"ln k {err_logk:.1e}; the free-floating derivative on the same shapes: {err_free:.1e}")
+    assert err_rest < 1e-5 and err_logk < 1e-5
+    assert err_free > 1e-2  # the floor matters: without it the derivative is wrong by percents

@@ -60,3 +60,37 @@ def test_calibrate_on_the_simulated_robot(tmp_path, robot_name):
         radius = np.array([c["radius_m"] / t.radius_m - 1 for c, t in zip(conversions, true)])
         note(f"  spool radius error max {np.abs(radius).max():.2%}")
         assert np.abs(radius).max() < 0.015
+
+
+def test_calibrate_on_the_plant_standing(tmp_path):
+    """The MuJoCo plant (issue 12 item 6): the hidden springs inside the plant's tendons, the
+    robot standing on the floor under its weight (friction 0.8, rod contact), time 20x. The
+    fit sees the ground contacts (STAT gnd=), so it models each pose standing on its base
+    and recovers the rest lengths; a short schedule keeps the test short."""
+    robot = load_robot("six-rod")
+    url = f"sim://six-rod?seed={SEED}&physics=mujoco&timescale=20&watchdog=30&name=cal-plant"
+    out = tmp_path / "cal.toml"
+    result = CliRunner().invoke(main, ["calibrate", "--port", url, "--robot", "six-rod", "--out", str(out),
+                                       "--random", "6", "--holdout-random", "3", "--repeats", "4",
+                                       "--ramp-speed", "4", "--dir", str(tmp_path / "sessions")])
+    print(result.output)
+    assert result.exit_code == 0, result.output
+    cal = load_calibration(out)
+    fit = cal.doc["fit"]
+    assert fit["scene"] == "standing"  # chosen because the robot reports its ground contacts
+    (session,) = (tmp_path / "sessions").iterdir()
+    assert '"scene": "standing"' in (session / "manifest.json").read_text()
+    header = next(line for line in (tmp_path / "cal.data.csv").read_text().splitlines() if not line.startswith("#"))
+    assert header.endswith(",ground")  # each pose's contacts, kept in the recording for a re-fit
+    hidden = sim.hidden_parameters(robot, SEED)
+    channels = sim.channel_table(robot, sim.SimConfig(seed=SEED))
+    entries = [cal.doc["edges"][n] for n in robot.edge_names()]
+    d_ref = np.array([e["d_ref_m"] for e in entries])
+    err = (np.array([e["rest_m"] for e in entries]) - true_rest_at(robot, hidden, channels, d_ref)) * 1e3
+    ratio = fit["rms_holdout_nominal_m"] / fit["rms_holdout_calibrated_m"]
+    note(f"six-rod on the plant, standing: chi2/dof {fit['chi2_per_dof']:.2f}, rest error max {np.abs(err).max():.2f} "
+         f"(rms {np.sqrt(np.mean(err ** 2)):.2f}) mm; held-out rms {fit['rms_holdout_nominal_m'] * 1e3:.2f} -> "
+         f"{fit['rms_holdout_calibrated_m'] * 1e3:.2f} mm ({ratio:.1f}x)")
+    # as the relax twin's test above: rest lengths within 2 mm (measured 1.1 mm; 0.6 mm with 12 random
+    # poses, docs/calibration.md), the held-out error cut more than 2x, and a model that fits (chi2/dof ~1)
+    assert np.abs(err).max() < 2.0 and ratio > 2.0 and fit["chi2_per_dof"] < 2.0

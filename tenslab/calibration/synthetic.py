@@ -81,11 +81,14 @@ class SolverMeasurer:
 
     Lengths get Gaussian noise of `length_noise` m per reading; with `tensions`, spool edges
     also report tension as read through the nominal current conversion (`tension_noise` N).
+    With `base` (a polygon, node indices) the robot stands on it on the floor under its weight
+    (the solver's standing scene) and reports the nodes touching the floor, as ground contacts do.
     """
 
     def __init__(self, robot, truth: HiddenParameters, *, seed: int = 0, length_noise: float = 1e-3,
-                 tensions: bool = False, tension_noise: float = 0.2, options=None):
+                 tensions: bool = False, tension_noise: float = 0.2, options=None, base=None):
         """options: SolverOptions of the true robot's relaxations (default the calibration's, precise)."""
+        self.base = None if base is None else tuple(base)
         from ..relax.options import CALIBRATION_PRESET, SolverOptions
         self.robot, self.truth = robot, truth
         self.options = options or SolverOptions.preset(CALIBRATION_PRESET)
@@ -95,10 +98,12 @@ class SolverMeasurer:
 
     def exact(self, d):
         """The noise-free relaxed batch of the true robot for commanded d [B, E]."""
-        from ..relax import relax
+        from .fit import Stance
         truth = self.truth
-        batch = relax(self.robot, truth.true_d(np.atleast_2d(d)), options=self.options, k_eff=truth.k_eff,
-                      l0_sum=truth.spring_l0.sum(axis=1))
+        d = np.atleast_2d(d)
+        stance = Stance() if self.base is None else Stance("standing", (self.base,) * len(d))
+        batch = stance.relax(self.robot, truth.true_d(d), options=self.options, k_eff=truth.k_eff,
+                             l0_sum=truth.spring_l0.sum(axis=1))
         if not batch.converged.all():
             raise RuntimeError(f"true robot did not relax: {batch[int(np.argmin(batch.converged))].message}")
         return batch
@@ -112,4 +117,8 @@ class SolverMeasurer:
         if self.tensions:
             reading = self.truth.tension_gain * batch.tensions + self.truth.tension_offset
             tensions = reading[:, None, :] + self.rng.normal(0.0, self.tension_noise, shape)
-        return Readings(lengths=lengths, tensions=tensions)
+        ground = None
+        if self.base is not None:  # the nodes the floor holds: what ground-contact sensors report
+            from .fit import ON_FLOOR_M
+            ground = [tuple(int(n) for n in np.flatnonzero(z <= ON_FLOOR_M)) for z in batch.positions[..., 2]]
+        return Readings(lengths=lengths, tensions=tensions, ground=ground)
