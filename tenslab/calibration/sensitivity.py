@@ -76,18 +76,21 @@ def sensitivities(robot, positions, k_eff, rest, load=None, contact=None):
     # constraint gradients: the rods (-e at a, +e at b), then the floor at each touching node
     size = 3 * n_node
     rows = np.arange(n_rod)
-    g = np.zeros((n_pose, n_rod + n_node, n_node, 3))
+    n_con = n_rod + (0 if contact is None else n_node)  # a floor row per node, zero where it does not touch
+    g = np.zeros((n_pose, n_con, n_node, 3))
     g[:, rows, rb] = e
     g[:, rows, ra] = -e
     if contact is not None:
         g[:, n_rod + np.arange(n_node), np.arange(n_node), 2] = np.asarray(contact, float)
-    g = g.reshape(n_pose, n_rod + n_node, size)
-    # multipliers: least squares of the stationarity grad + G^T (lambda, mu) = 0
-    multipliers = -(np.linalg.pinv(np.swapaxes(g, 1, 2)) @ grad.reshape(n_pose, size, 1))[..., 0]
-    lam = multipliers[:, :n_rod]
+    g = g.reshape(n_pose, n_con, size)
+    # multipliers: least squares of the stationarity grad + G^T (lambda, mu) = 0; free-floating,
+    # each rod's block is its own (every node on one rod): the projection along the rod
+    if contact is None:
+        lam = -0.5 * (np.sum(grad[:, rb] * e, -1) - np.sum(grad[:, ra] * e, -1))
+    else:
+        lam = -(np.linalg.pinv(np.swapaxes(g, 1, 2)) @ grad.reshape(n_pose, size, 1))[:, :n_rod, 0]
     _scatter_pairs(hess, ra, rb, _outer_blocks(e, lam / rod_len, np.zeros_like(lam)))
 
-    n_con = n_rod + n_node
     kkt = np.zeros((n_pose, size + n_con, size + n_con))
     kkt[:, :size, :size] = hess.transpose(0, 1, 3, 2, 4).reshape(n_pose, size, size)
     kkt[:, size:, :size] = g
