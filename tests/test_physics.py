@@ -1,5 +1,7 @@
 """The MuJoCo plant against the solver: the same statics from an independent engine."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -119,3 +121,45 @@ def test_a_plant_that_blows_up_is_an_error_not_a_shape(six):
     RK4 is explicit in the rods' drag (a rod's spin about its own axis has tiny inertia)."""
     with pytest.raises(TenslabError, match="became unstable by t = .* s \\(RK4 at 0.0005 s"):
         rest_shape(six, six.d_min, options=statics_options(six, integrator="RK4", timestep=0.5e-3))
+
+
+@pytest.mark.parametrize("after_boot", ["rocking", "damped"])
+def test_friction_and_the_frictionless_standing_solve(six, after_boot):
+    """The calibration's standing fit assumes a frictionless floor; the plant twin's has
+    friction 0.8. Calibration poses are ramped in one after another (4 cm/s) with the robot
+    standing on its base, held 3 s, as the plant twin does: set down with drag, then only the
+    tendons' damping ("rocking"): it rocks after each move and its feet slide to where the
+    floor only pushes up, so its edge lengths stay within 0.3 mm of the frictionless standing
+    solve (the sensors' noise is 1 mm). With the drag left on ("damped": moved
+    quasi-statically) the feet stick and hold the base's spread: millimetres off. The
+    free-floating solve is a centimetre off either way."""
+    from tenslab.calibration.schedule import build_schedule
+    from tenslab.physics.rolling import plant_neutral
+    robot = six
+    sched = build_schedule(robot, n_random=2, n_holdout_random=0, holdout_policies=())
+    poses = sched.d[[0, 1, -1]]  # neutral, an edge pulled, a random pose
+    base = robot.polygons[next(iter(robot.polygons))][0]
+    start = place_on(plant_neutral(robot, robot.d_neutral, None), base) + [0.0, 0.0, robot.rod_radius + 1e-4]
+    options = statics_options(robot, gravity=True, floor=True, rod_contact=True)
+    plant = Plant(robot, robot.d_neutral, dataclasses.replace(options, friction=0.8), start)
+    assert plant.settle(10.0, force_tol=1e-3, speed_tol=1e-4)  # as the plant twin at power-on
+    if after_boot == "rocking":
+        plant.model.dof_damping[:] = 0.0
+    worst, worst_free, previous = 0.0, 0.0, robot.d_neutral
+    for d in poses:
+        steps = max(1, int(np.abs(d - previous).max() / 0.04 / 0.01))
+        for share in np.arange(1, steps + 1) / steps:
+            plant.set_actuation(previous + share * (d - previous))
+            plant.step(0.01)
+        plant.step(3.0)
+        previous = d
+        x = plant.positions - [0.0, 0.0, robot.rod_radius]
+        standing = relax(robot, d, x, scene=Scene(gravity=True, ground=True), tol=1e-9, max_iter=500_000)[0]
+        free = relax(robot, d, x, tol=1e-9, max_iter=500_000)[0]
+        assert standing.converged and free.converged
+        worst = max(worst, float(np.abs(standing.lengths - plant.lengths).max()))
+        worst_free = max(worst_free, float(np.abs(free.lengths - plant.lengths).max()))
+    print(f"friction 0.8, {after_boot}: largest |plant - frictionless standing solve| edge length "
+          f"{worst * 1e3:.3f} mm (free-floating solve: {worst_free * 1e3:.1f} mm) over {len(poses)} poses")
+    assert worst_free > 5e-3
+    assert worst < 3e-4 if after_boot == "rocking" else worst > 1e-3
