@@ -79,9 +79,10 @@ def standing(robot, runs):
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--standing-only", action="store_true", help="Only the standing scene's part.")
     args = parser.parse_args()
     print(f"cores: {os.cpu_count()}, median of {args.runs} runs")
-    for name in ("six-rod", "twelve-rod"):
+    for name in () if args.standing_only else ("six-rod", "twelve-rod"):
         robot = load_robot(name)
         sched = build_schedule(robot)
         d = sched.d[np.array(sched.sets) == "fit"]

@@ -411,9 +411,14 @@ def test_ground_contacts_round_trip_and_choose_the_scene(tmp_path, standing_six,
         choose_stance(free_rec, "standing")
     with pytest.raises(InRobotFitError, match="'bogus' is not one of auto, free, standing"):
         choose_stance(back, "bogus")
+    # a pose on a side (two nodes on the floor) stands on no polygon: the standing fit leaves it out
     two = dataclasses.replace(back, ground=[base[:2]] + back.ground[1:])
-    with pytest.raises(InRobotFitError, match=r"pose 0 \(neutral\): the nodes touching the floor .* not three"):
-        choose_stance(two, None)
+    assert choose_stance(two, None).bases[0] is None
+    fit = fit_recording(two)
+    labels2 = ", ".join(str(robot.label(n)) for n in base[:2])
+    assert fit.left_out == [f"pose 0 (neutral, fit): touching the floor with nodes {labels2}, not three of one "
+                            "polygon (on a side or rocking): left out of the standing fit"]
+    assert fit.n_poses["fit"] == int(rec.select("fit").sum()) - 1
     path.write_text(text.replace(f",{labels}\n", ",1 99\n", 1))
     with pytest.raises(DataFileError, match="column 'ground', data row 1: '1 99'"):
         load_recording(path, robot)

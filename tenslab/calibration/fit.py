@@ -28,7 +28,8 @@ form-finding, eqs 3-14: a robot hung up, or a model without a floor) or `standin
 floor under its weight (gravity on the rods' masses, a frictionless ground; relax/scene.py),
 each pose on the polygon the robot's ground contacts reported for it. A robot on the floor
 sags under its own weight by more than the deviations the fit looks for (docs/calibration.md:
-~10 mm of edge length on the six-rod), so a free-floating fit of it finds nothing.
+~10 mm of edge length on the six-rod): a free-floating fit of it bends the springs to
+mimic the sag and returns rest lengths wrong by up to 12 mm.
 """
 
 from __future__ import annotations
@@ -120,7 +121,9 @@ def polygon_touching(robot, touching) -> tuple[int, ...] | None:
 
 def choose_stance(rec, scene: str | None) -> Stance:
     """The fit's stance from `scene` (free, standing, or auto/None: standing when the recording
-    says which nodes touched the floor in each pose); TenslabError for what cannot be."""
+    says which nodes touched the floor in each pose); TenslabError for what cannot be. A
+    standing pose whose touching nodes are not three of one polygon (the robot on a side,
+    rocking) gets the base None: `fit_recording` leaves it out."""
     scene = AUTO_SCENE if scene is None else scene
     if scene not in (AUTO_SCENE, *SCENES):
         raise InRobotFitError(f"scene {scene!r} is not one of {AUTO_SCENE}, {', '.join(SCENES)}")
@@ -133,16 +136,22 @@ def choose_stance(rec, scene: str | None) -> Stance:
         raise InRobotFitError("scene standing needs the nodes touching the floor in each pose (the recording's "
                               "'ground' column, from the robot's ground contacts, STAT gnd=); this recording has "
                               "none: fit it with scene free")
-    bases = []
-    for b, touching in enumerate(ground):
-        base = polygon_touching(rec.robot, touching or ())
-        if base is None:
-            nodes = ", ".join(str(rec.robot.label(n)) for n in touching or ()) or "none"
-            raise InRobotFitError(f"pose {b} ({rec.labels[b]}): the nodes touching the floor ({nodes}) are not "
-                                  f"three of one polygon of {rec.robot.name!r}: the robot was not standing; "
-                                  "re-record the pose, or fit with scene free")
-        bases.append(tuple(int(n) for n in base))
-    return Stance("standing", tuple(bases))
+    bases = [polygon_touching(rec.robot, touching or ()) for touching in ground]
+    return Stance("standing", tuple(None if b is None else tuple(int(n) for n in b) for b in bases))
+
+
+def standing_poses(rec, stance: Stance):
+    """(the recording without the poses that stood on no polygon, the stance of the rest, what was left out)."""
+    keep = np.array([b is not None for b in stance.bases]) if stance.standing else np.ones(len(rec.d), bool)
+    if keep.all():
+        return rec, stance, []
+    left_out = [f"pose {b} ({rec.labels[b]}, {rec.sets[b]}): touching the floor with nodes "
+                f"{', '.join(str(rec.robot.label(n)) for n in rec.ground[b]) or 'none'}, not three of one polygon "
+                "(on a side or rocking): left out of the standing fit" for b in np.flatnonzero(~keep)]
+    rest = dataclasses.replace(rec, d=rec.d[keep], lengths=rec.lengths[keep], sets=rec.sets[keep],
+                               labels=rec.labels[keep], ground=[g for g, k in zip(rec.ground, keep) if k],
+                               tensions=None if rec.tensions is None else rec.tensions[keep])
+    return rest, stance.subset(keep), left_out
 
 
 class InRobotFitError(TenslabError):
@@ -498,6 +507,7 @@ class InRobotFit:
     nfev: int
     rounds: int
     stance: Stance = Stance()  # how the forward model held the robot (free, or standing on each pose's base)
+    left_out: list = dataclasses.field(default_factory=list)  # poses not fitted, and why (standing on no polygon)
 
     @property
     def rest(self) -> np.ndarray:
@@ -557,8 +567,9 @@ def fit_recording(rec, prior: Prior | None = None, *, gains: bool | None = None,
     """
     t0 = time.perf_counter()
     robot = rec.robot
-    check_recording(rec)
     stance = choose_stance(rec, scene)
+    rec, stance, left_out = standing_poses(rec, stance)
+    check_recording(rec)
     prior = nominal_prior(robot) if prior is None else prior
     gains = robot.edge_kind == "spool" if gains is None else gains
     data = prepare_data(rec, "fit")
@@ -591,7 +602,8 @@ def fit_recording(rec, prior: Prior | None = None, *, gains: bool | None = None,
         ident = identifiability(robot, model, data, raw, full)
     params = split(raw, n_edge)
     rms = _rms_table(rec, prior, params, d_ref, options, stance)
-    return InRobotFit(robot=robot, prior=prior, stance=stance, params={b: v.copy() for b, v in params.items()}, d_ref=d_ref,
+    return InRobotFit(robot=robot, prior=prior, stance=stance, left_out=left_out,
+                      params={b: v.copy() for b, v in params.items()}, d_ref=d_ref,
                       ident=ident, data_fit=data, rms=rms,
                       not_identified=_not_identified(robot, prior, ident, full, scale_from),
                       scale_from=scale_from, n_poses={s: int(rec.select(s).sum()) for s in ("fit", "holdout")},

@@ -414,6 +414,8 @@ def _print_fit(result, doc):
         ratio = row["nominal"] / row["calibrated"] if row["calibrated"] > 0 else float("inf")
         click.echo(f"rms predicted - measured, {which} poses: nominal {row['nominal'] * 1e3:.2f} mm -> "
                    f"calibrated {row['calibrated'] * 1e3:.2f} mm ({ratio:.1f}x)")
+    for text in result.left_out:
+        click.echo(f"left out: {text}")
     click.echo(f"stiffness scale from: {result.scale_from}")
     if not result.not_identified:
         click.echo("not identified: nothing (the data pin every fitted parameter)")
