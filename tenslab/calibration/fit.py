@@ -417,8 +417,10 @@ def _solve(model, data, layout: Layout, raw0, loss="soft_l1"):
         return _stack_jac(data, d_len, d_ten) @ m
 
     scale = np.abs(m.T) @ np.repeat([UNITS[b] for b in BLOCKS], layout.n_edge)
+    # lsmr's trust-region step works in a 2-D subspace: scipy fails on a single free parameter
+    solver = "lsmr" if m.shape[1] > 1 else "exact"
     result = optimize.least_squares(fun, m.T @ raw0, jac=jac, loss=loss, f_scale=ROBUST_SCALE, x_scale=scale,
-                                    method="trf", tr_solver="lsmr", xtol=1e-8, ftol=1e-8, gtol=1e-8, max_nfev=100)
+                                    method="trf", tr_solver=solver, xtol=1e-8, ftol=1e-8, gtol=1e-8, max_nfev=100)
     return anchor + m @ result.x, result
 
 
