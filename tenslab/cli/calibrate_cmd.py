@@ -216,8 +216,8 @@ def _fit_session(folder, robot, schedule, settings, gains, options):
                             options=options, scene=settings.get("scene"))
     folder.append(Kind.FIT, out=str(out), data_file=str(data_path), data_sha256=rec.sha256,
                   scene=result.stance.name)
-    folder.write_manifest(scene=result.stance.name)  # the scene the fit used (auto resolved)
-    folder.write_manifest(out=str(out.resolve()))  # where a later --resume or a person finds it
+    # where a later --resume or a person finds it, and the scene the fit used (auto resolved)
+    folder.write_manifest(out=str(out.resolve()), scene=result.stance.name)
 
 
 class PoseProgress:
