@@ -42,6 +42,7 @@ import numpy as np
 from scipy import optimize
 
 from ..errors import TenslabError
+from ..policies.polygons import polygon_stood_on
 from ..relax import relax
 from ..relax.options import CALIBRATION_PRESET, SolverOptions
 from ..relax.scene import FORM_FINDING, GRAVITY, Scene, place_on
@@ -108,17 +109,6 @@ class Stance:
         return relax(robot, d, x0, options=options, scene=self.scene, **springs)
 
 
-def polygon_touching(robot, touching) -> tuple[int, ...] | None:
-    """The robot's polygon with the most of the `touching` nodes, at least three (the smallest
-    such polygon if several: a warped rectangle may stand on three of its four), else None."""
-    best, hits = None, 2
-    for poly in (p for group in robot.polygons.values() for p in group):
-        n = len(set(poly) & set(touching))
-        if n > hits or (n == hits and best is not None and n >= 3 and len(poly) < len(best)):
-            best, hits = poly, n
-    return best
-
-
 def choose_stance(rec, scene: str | None) -> Stance:
     """The fit's stance from `scene` (free, standing, or auto/None: standing when the recording
     says which nodes touched the floor in each pose); TenslabError for what cannot be. A
@@ -136,7 +126,8 @@ def choose_stance(rec, scene: str | None) -> Stance:
         raise InRobotFitError("scene standing needs the nodes touching the floor in each pose (the recording's "
                               "'ground' column, from the robot's ground contacts, STAT gnd=); this recording has "
                               "none: fit it with scene free")
-    bases = [polygon_touching(rec.robot, touching or ()) for touching in ground]
+    polygons = [p for group in rec.robot.polygons.values() for p in group]
+    bases = [polygon_stood_on(polygons, touching or ()) for touching in ground]
     return Stance("standing", tuple(None if b is None else tuple(int(n) for n in b) for b in bases))
 
 

@@ -40,6 +40,21 @@ def find_polygon(robot, nodes, numbering=None) -> tuple[int, ...]:
                        f"(polygon types: {', '.join(robot.polygons)})")
 
 
+def stands_on(polygon, down) -> bool:
+    """Does a robot with the nodes `down` on the floor stand on `polygon`: all its nodes down, or
+    three of a rectangle's four (a deformed rectangle may stand on three)?"""
+    return len(set(polygon) & set(down)) >= min(len(polygon), 3)
+
+
+def polygon_stood_on(polygons, down) -> tuple[int, ...] | None:
+    """The polygon (of `polygons`, node-index tuples) a robot with the nodes `down` on the floor
+    stands on: the one with the most of them down, the smaller if several; None if it stands on
+    none (on a side, rocking, in the air)."""
+    down = set(down)
+    fits = [tuple(p) for p in polygons if stands_on(p, down)]
+    return max(fits, key=lambda p: (len(set(p) & down), -len(p))) if fits else None
+
+
 def labels(robot, nodes, numbering=None) -> list[int]:
     """Node indices -> labels in `numbering` (default: the robot's own)."""
     return [robot.label(int(v), numbering) for v in nodes]

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..policies.polygons import polygon_stood_on, stands_on
 from ..relax.scene import place_on
 
 
@@ -76,7 +77,7 @@ class Track:
         4: a deformed rectangle may stand on three)? None: no stance yet (no contact sensors)."""
         if not self.stances:
             return None
-        return len(set(polygon) & set(self.stances[-1])) >= min(len(polygon), 3)
+        return stands_on(polygon, self.stances[-1])
 
     @property
     def base(self) -> tuple[int, ...] | None:
@@ -84,9 +85,7 @@ class Track:
         smaller if several), else the nodes down themselves; None: no stance yet."""
         if not self.stances:
             return None
-        down = set(self.stances[-1])
-        fits = [p for p in self.polygons if self.stands_on(p)]
-        return max(fits, key=lambda p: (len(set(p) & down), -len(p))) if fits else self.stances[-1]
+        return polygon_stood_on(self.polygons, self.stances[-1]) or self.stances[-1]
 
     @property
     def centre(self) -> np.ndarray:
