@@ -25,15 +25,13 @@ def read_text(path, error=None, missing: str | None = None) -> str:
     path = Path(path)
     try:
         return path.read_bytes().decode("utf-8")  # no newline translation: text.encode() is the file
-    except FileNotFoundError as exc:
-        if missing is None:
-            raise error(f"{path}: cannot read: {exc.strerror or exc}") from None
-        raise error(f"{path}: {missing}") from None
     except IsADirectoryError:
         raise error(f"{path}: is a folder, not a file") from None
     except UnicodeDecodeError as exc:
         raise error(f"{path}: not UTF-8 text (byte {exc.start} is 0x{exc.object[exc.start]:02x})") from None
     except OSError as exc:
+        if missing is not None and isinstance(exc, FileNotFoundError):
+            raise error(f"{path}: {missing}") from None
         raise error(f"{path}: cannot read: {exc.strerror or exc}") from None
 
 

@@ -109,14 +109,19 @@ class Stance:
         return relax(robot, d, x0, options=options, scene=self.scene, **springs)
 
 
+def check_scene(scene: str) -> str:
+    """`scene` if it is one the fit knows (auto, free, standing), else InRobotFitError."""
+    if scene not in (AUTO_SCENE, *SCENES):
+        raise InRobotFitError(f"scene {scene!r} is not one of {AUTO_SCENE}, {', '.join(SCENES)}")
+    return scene
+
+
 def choose_stance(rec, scene: str | None) -> Stance:
     """The fit's stance from `scene` (free, standing, or auto/None: standing when the recording
     says which nodes touched the floor in each pose); TenslabError for what cannot be. A
     standing pose whose touching nodes are not three of one polygon (the robot on a side,
     rocking) gets the base None: `fit_recording` leaves it out."""
-    scene = AUTO_SCENE if scene is None else scene
-    if scene not in (AUTO_SCENE, *SCENES):
-        raise InRobotFitError(f"scene {scene!r} is not one of {AUTO_SCENE}, {', '.join(SCENES)}")
+    scene = check_scene(AUTO_SCENE if scene is None else scene)
     ground = getattr(rec, "ground", None)
     if scene == AUTO_SCENE:
         scene = "standing" if ground is not None else "free"

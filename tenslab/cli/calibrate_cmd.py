@@ -364,9 +364,12 @@ def fit(data_path, robot_name, out_path, bench_path, gains, scene, options, as_j
 
 def check_scene(scene):
     """--scene: one of auto, free, standing (before any robot moves or file is read)."""
-    from ..calibration.fit import AUTO_SCENE, SCENES
-    if scene not in (AUTO_SCENE, *SCENES):
-        raise TenslabError(f"--scene {scene!r} is not one of {AUTO_SCENE}, {', '.join(SCENES)}")
+    from ..calibration.fit import InRobotFitError
+    from ..calibration.fit import check_scene as check
+    try:
+        check(scene)
+    except InRobotFitError as exc:  # the library names the option, the CLI its flag
+        raise TenslabError(f"--{exc}") from None
 
 
 def _fit_and_write(rec, prior, out_path, data_path, as_json, gains=None, options=None, scene=None):
