@@ -34,6 +34,7 @@ COMMANDS = {
     "search": ("search_cmd:search", "Search a policy for a step: greedy (binary actuation) or MGMC (Monte Carlo)."),
     "sim": ("sim_cmd:sim", "The simulated robot (the same firmware protocol as a real one)."),
     "sweep": ("sweep_cmd:sweep", "Design sweeps: many robot designs x many searches, run on a Dask cluster."),
+    "view": ("view_cmd:view", "Open a run's recording in rerun on the view asked for (--web: in a browser)."),
 }
 
 

@@ -75,7 +75,8 @@ def _edge_of(robot, a: int, b: int) -> int | None:
     return int(hits[0]) if len(hits) else None
 
 
-def blueprint(scene: str, robot=None, numbering=None, active_tab: int | str = 0):
+def tabs(scene: str, robot=None, numbering=None) -> list:
+    """The dashboard's tabs, in order (`tenslab view --tab` picks one by its name)."""
     import rerun as rr
     import rerun.blueprint as rrb
     tabs = []
@@ -104,11 +105,16 @@ def blueprint(scene: str, robot=None, numbering=None, active_tab: int | str = 0)
                              rrb.TextDocumentView(origin="table3/table", name="predicted vs measured per edge"),
                              name="Table 3 at a glance", row_shares=[1, 2]))
     tabs.append(rrb.TextDocumentView(origin="report", name="report"))
+    return tabs
+
+
+def blueprint(scene: str, robot=None, numbering=None, active_tab: int | str = 0):
+    import rerun.blueprint as rrb
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(rrb.Spatial3DView(origin="robot", name="robot: predicted (grey) and measured (orange)"),
                          rrb.TextLogView(origin="events", name="events"), row_shares=[3, 1]),
-            rrb.Tabs(*tabs, active_tab=active_tab),
+            rrb.Tabs(*tabs(scene, robot, numbering), active_tab=active_tab),
             column_shares=[1, 2]),
         # following: a live run shows its latest stage; a finished one opens at its end (every
         # stage's Table 3 a scrub back along the time line)
@@ -117,7 +123,8 @@ def blueprint(scene: str, robot=None, numbering=None, active_tab: int | str = 0)
 
 
 class Dashboard:
-    def __init__(self, path, robot, numbering, scene: str, recording_id: str, spawn: bool = False):
+    def __init__(self, path, robot, numbering, scene: str, recording_id: str, spawn: bool = False,
+                 active_tab: int = 0):
         import rerun as rr
         self.rr, self.robot, self.scene = rr, robot, scene
         self.edges = robot.edge_names(numbering)
@@ -127,7 +134,7 @@ class Dashboard:
         self.path = str(path)
         self.rec = rr.RecordingStream("tenslab", recording_id=recording_id)
         self._memory = None  # the stream, when the disk had no room for a file sink
-        bp = blueprint(scene, robot, numbering)
+        bp = blueprint(scene, robot, numbering, active_tab=active_tab)
         self.spawned = spawn and _spawn_viewer(self.rec)
         if not _room_for_a_recording(self.path):
             # rerun 0.41's file sink blocks forever once a write fails with ENOSPC, which would
@@ -325,23 +332,25 @@ class Dashboard:
         self.rec.disconnect()
 
 
-def _spawn_viewer(rec) -> bool:
-    """Start a rerun viewer; False (and a warning) where none can start, e.g. without a display."""
+def viewer_executable() -> str:
+    """The `rerun` viewer pip installs beside this Python, also when the venv is not on PATH."""
     import shutil
     import sys
     from pathlib import Path
+    beside = Path(sys.executable).with_name("rerun")
+    return str(beside) if beside.exists() else (shutil.which("rerun") or "rerun")
 
+
+def _spawn_viewer(rec) -> bool:
+    """Start a rerun viewer; False (and a warning) where none can start, e.g. without a display."""
     import rerun as rr
     missing = no_display()
     if missing:  # said at once: the viewer would try for ~22 s, logging rerun ERRORs, then fail
         _warn(f"cannot start a rerun viewer: {missing}; the recording is saved to the run folder only "
               f"(open it later with `rerun RUN/recording.rrd`)")
         return False
-    # the viewer pip installs beside this Python, also when the venv is not on PATH
-    beside = Path(sys.executable).with_name("rerun")
-    executable = str(beside) if beside.exists() else shutil.which("rerun")
     try:
-        rr.spawn(connect=False, hide_welcome_screen=True, executable_path=executable, recording=rec)
+        rr.spawn(connect=False, hide_welcome_screen=True, executable_path=viewer_executable(), recording=rec)
         return True
     except Exception as exc:  # noqa: BLE001 (no viewer is no reason to lose a run)
         _warn(f"cannot start a rerun viewer ({exc}); the recording is saved to the run folder only")
@@ -417,10 +426,11 @@ def event_text(r: dict) -> tuple[str, str]:
     return f"{where} ({r.get('policy', '')})", "DEBUG"
 
 
-def rebuild(run, robot, numbering, scene: str, report: str | None = None) -> None:
-    """Write the run folder's recording.rrd afresh from its journal."""
+def rebuild(run, robot, numbering, scene: str, report: str | None = None, *, path=None, active_tab: int = 0) -> None:
+    """Write the run folder's recording.rrd (or `path`) afresh from its journal, opening on `active_tab`."""
     from .store import RECORDING
-    board = Dashboard(run.path / RECORDING, robot, numbering, scene, recording_id=run.path.name)
+    board = Dashboard(path or run.path / RECORDING, robot, numbering, scene, recording_id=run.path.name,
+                      active_tab=active_tab)
     for r in run.records():
         board.handle(r)
     board.close(report)
