@@ -12,6 +12,12 @@ import enum
 from ..errors import InvalidValue
 
 PROTOCOL_VERSION = 1
+# Revision 2 of v1 (compatible; HELLO says rev=2, absent = 1): the conditional CLEAR
+# (`CLEAR <latches> <estops>`, refused with 12 STALE when a stop came since) and the reply cache.
+REVISION = 2
+CONDITIONAL_CLEAR_REVISION = 2
+MAX_COUNT = 4_294_967_295  # STAT estops is a 32-bit unsigned counter
+REPLY_CACHE = 4  # checked state-changing frames whose replies a firmware keeps (at least)
 MAX_FRAME = 512  # bytes from "$" to the end-of-line, inclusive; 48 channels of "-300000" fit
 MAX_CHANNELS = 48
 MAX_ID = 65535
@@ -36,18 +42,31 @@ class Err(enum.IntEnum):
     RESET = 9  # motion refused: the firmware (re)booted and the host has not acknowledged it
     INTERNAL = 10  # the firmware failed handling a valid request; it keeps serving
     BUSY = 11  # a shared line's second connection asked for what only the motion owner may do
+    STALE = 12  # a conditional CLEAR refused: the ESTOP count moved since the host read it (revision 2)
 
 
 # Latched conditions refuse motion until CLEAR; each has the error code it refuses with.
 LATCHES = {"ESTOP": Err.ESTOP, "WDOG": Err.WDOG, "FAULT": Err.FAULT, "RESET": Err.RESET}
 
 # Verbs a host may send again after a timeout: repeating them leaves the robot as one copy
-# would (SET/SETALL are absolute, reads have no effect). CLEAR is the exception: a retry
-# could clear an emergency stop raised between the two copies.
+# would (SET/SETALL are absolute, reads have no effect; a revision-2 firmware answers a
+# repeated ESTOP from its reply cache, so it is counted once). A bare CLEAR is the exception:
+# a retry could clear an emergency stop raised between the two copies; the conditional form
+# (with arguments) is safe to repeat, see `retryable`.
 IDEMPOTENT = frozenset({"HELLO", "CHAN", "SET", "SETALL", "HOLD", "POS", "LEN", "CUR", "IMU", "STAT",
                         "PING", "ESTOP", "TELEM", "BYE"})
 REQUESTS = IDEMPOTENT | {"CLEAR"}
 MOTION = frozenset({"SET", "SETALL"})  # refused while a latch is set
+# Verbs whose replies a revision-2 firmware caches by (id, body CRC): a repeated copy is
+# answered again and not carried out again (reads are simply answered again).
+CHANGES_STATE = frozenset({"SET", "SETALL", "HOLD", "ESTOP", "CLEAR", "TELEM", "BYE"})
+
+
+def retryable(verb: str, args=()) -> bool:
+    """May a host send this command again with the same id? Every verb but a bare CLEAR: the
+    conditional `CLEAR <latches> <estops>` names the stop count it saw, so a stop that came
+    between two copies makes the second one STALE instead of clearing it."""
+    return verb in IDEMPOTENT or (verb == "CLEAR" and bool(args))
 
 # What a connection other than the motion owner may send on a line shared by several hosts
 # (`tenslab sim serve` over TCP): reads, the emergency stop, and leaving. Anything else is

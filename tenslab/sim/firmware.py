@@ -19,7 +19,7 @@ import numpy as np
 
 from .. import __version__
 from ..drivers import protocol
-from ..drivers.codec import BadFrame, Decoder, encode
+from ..drivers.codec import BadFrame, Decoder, crc16, encode
 from ..drivers.edges import NOMINAL_COUNTS_PER_REV, NOMINAL_SPOOL_RADIUS_M, ChannelInfo, edge_for
 from ..drivers.protocol import Err
 from ..errors import TenslabError
@@ -39,12 +39,14 @@ class _Refused(Exception):
 
 class Session:
     """One host connection's end of the line: its own decoder (frames of two hosts never mix),
-    whether it owns motion, and the line a person is typing in lenient mode."""
+    whether it owns motion, the line a person is typing in lenient mode, and the reply cache
+    (revision 2: a retried command is answered again, not carried out twice)."""
 
     def __init__(self, *, observer: bool = False):
         self.decoder = Decoder(allow_unchecked=True)
         self.observer = observer
         self.typed = bytearray()
+        self.replies: collections.OrderedDict = collections.OrderedDict()  # (id, body CRC) -> reply bytes
 
 
 @dataclasses.dataclass
@@ -180,6 +182,33 @@ class Firmware:
             self.last_rx = t  # only the host that owns motion feeds the watchdog
         if item.id == protocol.UNSOLICITED_ID:
             return [encode(0, "ER", int(Err.SYNTAX), Err.SYNTAX.name, "id-0-is-the-firmware's")]
+        key = _cache_key(item)
+        if key in session.replies:
+            return [self._replay(item, t, session.replies[key])]
+        reply = self._answer(item, t, session)
+        if key is not None:
+            self._remember(session, key, item.verb, reply)
+        return [reply]
+
+    def _replay(self, item, t: float, reply: bytes) -> bytes:
+        """A repeated copy (same id, same body CRC) of a cached command: its reply again, nothing
+        carried out again, except that a repeated ESTOP still stops and latches (not counted)."""
+        if item.verb == "ESTOP":
+            self.latches.add("ESTOP")
+            self.motion.hold(t)
+        return reply
+
+    @staticmethod
+    def _remember(session: Session, key, verb: str, reply: bytes) -> None:
+        """Keep the reply of a state-changing command; a successful CLEAR starts the cache afresh
+        (then holds only itself), so no reply from before a clear is ever replayed after it."""
+        if verb == "CLEAR" and reply.split(b" ", 2)[1][:2] == b"OK":
+            session.replies.clear()
+        session.replies[key] = reply
+        while len(session.replies) > protocol.REPLY_CACHE:
+            session.replies.popitem(last=False)
+
+    def _answer(self, item, t: float, session: Session) -> bytes:
         handler = self._handlers.get(item.verb)
         try:
             if handler is None:
@@ -187,13 +216,13 @@ class Firmware:
             if session.observer and item.verb not in protocol.OBSERVER:
                 raise _Refused(Err.BUSY, "another-connection-owns-motion", "allowed:" + ",".join(sorted(protocol.OBSERVER)))
             if session.observer and item.verb == "BYE":
-                return [encode(item.id, "OK")]  # an observer leaving: the owner's watchdog stays armed
-            return [encode(item.id, "OK", *handler(list(item.args), t))]
+                return encode(item.id, "OK")  # an observer leaving: the owner's watchdog stays armed
+            return encode(item.id, "OK", *handler(list(item.args), t))
         except _Refused as refusal:
-            return [encode(item.id, "ER", int(refusal.code), refusal.code.name, *refusal.detail)]
+            return encode(item.id, "ER", int(refusal.code), refusal.code.name, *refusal.detail)
         except Exception as exc:  # noqa: BLE001 (a firmware bug answers INTERNAL; the robot keeps serving)
             self.stats.internal_errors += 1
-            return [encode(item.id, "ER", int(Err.INTERNAL), Err.INTERNAL.name, type(exc).__name__)]
+            return encode(item.id, "ER", int(Err.INTERNAL), Err.INTERNAL.name, type(exc).__name__)
 
     def _bad(self, reason: str, t: float) -> list[bytes]:
         """Report a rejected frame, at most BAD_FRAME_REPLIES_PER_S a second (a token bucket):
@@ -279,7 +308,8 @@ class Firmware:
     # -- commands (each returns the OK reply's arguments or raises _Refused) -------------
     def _hello(self, args, t):
         _count(args, 0)
-        return [f"proto={protocol.PROTOCOL_VERSION}", f"robot={self.robot.name}", f"ch={len(self.channels)}",
+        return [f"proto={protocol.PROTOCOL_VERSION}", f"rev={protocol.REVISION}", f"robot={self.robot.name}",
+                f"ch={len(self.channels)}",
                 f"fw={FIRMWARE}", f"sn={self.serial}", f"boot={self.boot}",
                 f"wd={round(self.config.watchdog * 1000)}", f"wdmode={self.config.watchdog_action}",
                 f"maxlen={protocol.MAX_FRAME}", *(["imu=1"] if self.config.imu else []), *self._timescale_field()]
@@ -356,10 +386,12 @@ class Firmware:
         force = np.round(reading.specific_force / protocol.ACCELERATION_UNIT).astype(int)
         return [f"t={self.ms(t)}", *map(str, quaternion), *map(str, force)]
 
+    def _latched(self) -> str:
+        return ",".join(latch for latch in protocol.LATCHES if latch in self.latches) or protocol.NO_VALUE
+
     def _stat(self, args, t):
         _count(args, 0)
-        latched = ",".join(latch for latch in protocol.LATCHES if latch in self.latches) or protocol.NO_VALUE
-        return [f"t={self.ms(t)}", f"st={self._state(t)}", f"latch={latched}",
+        return [f"t={self.ms(t)}", f"st={self._state(t)}", f"latch={self._latched()}",
                 f"mv={protocol.mask_to_hex(self.motion.driven(t))}", f"flt={protocol.mask_to_hex(self.faults)}",
                 f"boot={self.boot}", f"bad={self.stats.bad_frames}", f"estops={self.stats.estops}",
                 *self._ground_field()]
@@ -394,10 +426,21 @@ class Firmware:
         return []
 
     def _clear(self, args, t):
-        _count(args, 0)
-        self.latches.clear()
-        self.faults[:] = False
-        return []
+        """`CLEAR`: every latch (a person's decision). `CLEAR <latches> <estops>` (revision 2):
+        a compare-and-clear, atomic here, so a stop that came after the host read STAT (the
+        count moved) is never cleared by a host acting on what it read."""
+        if not args:
+            self.latches.clear()
+            self.faults[:] = False
+            return []
+        _count(args, 2)
+        names, seen = _latch_names(args[0]), _counter(args[1])
+        if seen != self.stats.estops:
+            raise _Refused(Err.STALE, f"estops={self.stats.estops}", f"latch={self._latched()}")
+        self.latches -= names
+        if "FAULT" in names:
+            self.faults[:] = False
+        return [f"latch={self._latched()}"]
 
     def _telem(self, args, t):
         _count(args, 1)
@@ -432,6 +475,27 @@ def _edited(typed: bytearray, data: bytes) -> bytes:
         out += typed
         typed.clear()
     return bytes(out)
+
+
+def _cache_key(item):
+    """(id, body CRC) of a checked state-changing frame, the reply cache's key; None for reads
+    and for frames typed without a checksum (a person's `$1 ESTOP` twice is two stops)."""
+    if not item.checked or item.verb not in protocol.CHANGES_STATE:
+        return None
+    return item.id, crc16(str(item).encode("ascii"))
+
+
+def _latch_names(text: str) -> set[str]:
+    names = text.split(",")
+    if not all(name in protocol.LATCHES for name in names):
+        raise _Refused(Err.SYNTAX, f"not-latches:{text[:32]}", "allowed:" + ",".join(protocol.LATCHES))
+    return set(names)
+
+
+def _counter(text: str) -> int:
+    if not (text.isascii() and text.isdigit() and len(text) <= 10 and int(text) <= protocol.MAX_COUNT):
+        raise _Refused(Err.SYNTAX, f"not-a-count:{text[:16]}", f"allowed:0..{protocol.MAX_COUNT}")
+    return int(text)
 
 
 def _count(args, n: int) -> None:
