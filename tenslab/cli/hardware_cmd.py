@@ -200,18 +200,31 @@ def estop(url, timeout, retries, clear):
     try:
         if holder is not None:
             answer = _estop_through(holder)
+            _latched_or_exit(answer.get("state", "?"), url)
             click.echo(f"emergency stop latched; state {answer.get('state', '?')} (sent by process "
                        f"{answer.get('pid')}, which holds the port: {holder.get('command', '?')}; "
                        f"tenslab estop --port {url} --clear to go on)")
             return
         state = _estop_directly(url, timeout, retries)
     except (TenslabError, OSError) as exc:
-        click.secho(f"NOT stopped: {exc}. Press the robot's hardware stop or cut its power now; "
-                    f"then check the port (tenslab probe --port {url}).", fg="red", bold=True, err=True)
-        raise SystemExit(1) from None
+        _not_stopped(f"NOT stopped: {exc}", url)
+    _latched_or_exit(state, url)
     note = ("; a sim:// robot lives inside the process that opened it and none has it open, so this "
             "stopped a new one in this command" if url.lower().startswith("sim://") else "")
     click.echo(f"emergency stop latched; state {state} (tenslab estop --port {url} --clear to go on){note}")
+
+
+def _latched_or_exit(state: str, url: str) -> None:
+    """"latched" is said only when the STAT read back after the stop shows ESTOP latched (st is
+    ESTOP whenever it is, docs/protocol.md): a reply alone proves nothing once it was cleared."""
+    if state != "ESTOP":
+        _not_stopped(f"NOT confirmed: the robot answered the stop but its status reads {state}, not ESTOP", url)
+
+
+def _not_stopped(text: str, url: str):
+    click.secho(f"{text}. Press the robot's hardware stop or cut its power now; "
+                f"then check the port (tenslab probe --port {url}).", fg="red", bold=True, err=True)
+    raise SystemExit(1)
 
 
 def _estop_through(holder: dict) -> dict:

@@ -44,5 +44,15 @@ class FirmwareError(DriverError):
         self.verb, self.code, self.name, self.detail = verb, code, name, detail
 
 
+class StaleClear(DriverError):
+    """A conditional CLEAR refused (12 STALE): an emergency stop arrived after the host read the
+    status it acted on; nothing was cleared and the stop stays latched."""
+
+
+class NoConditionalClear(DriverError):
+    """The firmware lacks the conditional CLEAR (protocol revision 2), so the host clears nothing
+    on its own: a person clears with `tenslab estop --port URL --clear`."""
+
+
 class GuardTripped(DriverError):
     """A host-side guard (stall, over-tension, settle time) stopped a motion; the robot was told to hold."""

@@ -154,7 +154,7 @@ class Link:
                 retries: int | None = None) -> Reply:
         """Send one command and return its reply; FirmwareError or LinkError otherwise.
         retries: extra attempts of an idempotent command (default: the link's)."""
-        idempotent = verb in protocol.IDEMPOTENT if idempotent is None else idempotent
+        idempotent = protocol.retryable(verb, args) if idempotent is None else idempotent
         timeout = self.timeout if timeout is None else timeout
         retries = self.retries if retries is None else retries
         with self._lock:

@@ -22,7 +22,7 @@ import numpy as np
 
 from . import protocol
 from .edges import ChannelInfo, SpoolMotorEdge, edge_for
-from .errors import DriverError, GuardTripped, LinkError, RobotMismatch
+from .errors import DriverError, FirmwareError, GuardTripped, LinkError, NoConditionalClear, RobotMismatch, StaleClear
 from .link import Link
 
 KIND_OF_ROBOT = {"linear-actuator": "lin", "spool": "spool"}
@@ -171,22 +171,23 @@ class RobotDriver:
                                name=self.robot.edge_name(e), **(extra if ch.kind == "spool" else {}))
                       for e, ch in enumerate(self.handshake.channels)]
         self.ramp_interval = ramp_interval
+        self.notice = ""  # why a latch was left for a person (a firmware without the conditional CLEAR)
         if clear_reset:
             self._acknowledge_boot()
 
-    def _acknowledge_boot(self, tries: int = 8) -> None:
-        """CLEAR a fresh boot (RESET the only latch). CLEAR is never retried blindly; when its
-        reply is lost, STAT tells whether it acted, and it is sent again only if RESET is still
-        the sole latch (so no emergency stop raised meanwhile is ever cleared)."""
-        retries = self.link.handshake_retries
-        for _ in range(tries):
-            if Status.from_fields(self.link.request("STAT", retries=retries).fields, len(self.edges)).latches != ("RESET",):
-                return
-            try:
-                self.clear()
-                return
-            except LinkError:
-                continue
+    def _acknowledge_boot(self) -> None:
+        """Acknowledge a fresh boot (RESET the only latch) with the conditional CLEAR of RESET at
+        the ESTOP count STAT showed: a stop that arrives in between makes it STALE (StaleClear:
+        the stop stays latched), never cleared. A firmware without the conditional form keeps
+        its RESET latch (`notice` says why; its first motion is refused with 9 RESET)."""
+        retries = self.link.handshake_retries  # STAT and the conditional CLEAR are safe to repeat
+        status = Status.from_fields(self.link.request("STAT", retries=retries).fields, len(self.edges))
+        if status.latches != ("RESET",):
+            return
+        if not self.conditional_clear:
+            self.notice = self.no_conditional_clear_text()
+            return
+        self.clear_latches(("RESET",), status.estops, retries=retries)
 
     def _check_robot(self) -> None:
         robot, hs = self.robot, self.handshake
@@ -258,7 +259,8 @@ class RobotDriver:
     def latch_message(self, status: Status) -> str:
         stalled = [self.edges[i].name for i in np.flatnonzero(status.faults)]
         text = f"firmware {status.state}: latched {', '.join(status.latches) or '-'}"
-        return text + (f"; stalled: {', '.join(stalled)}" if stalled else "") + " (clear() to go on)"
+        text += f"; stalled: {', '.join(stalled)}" if stalled else ""
+        return text + (f"; {self.notice}" if self.notice else " (clear() to go on)")
 
     def _guard(self) -> None:
         """The over-tension / stall guard of spool edges, from motor current; holds before raising."""
@@ -281,8 +283,43 @@ class RobotDriver:
         self.link.request("ESTOP")
 
     def clear(self) -> None:
-        """Clear every latch (ESTOP, WDOG, FAULT, RESET); never retried by the link."""
+        """Clear every latch (ESTOP, WDOG, FAULT, RESET); never retried by the link. A person's
+        decision (`tenslab estop --clear`): tenslab itself only ever uses `clear_latches`."""
         self.link.request("CLEAR")
+
+    @property
+    def conditional_clear(self) -> bool:
+        """The firmware has `CLEAR <latches> <estops>` (HELLO rev=2 or later)."""
+        try:
+            return int(self.link.hello.get("rev", 1)) >= protocol.CONDITIONAL_CLEAR_REVISION
+        except ValueError:
+            return False
+
+    def no_conditional_clear_text(self) -> str:
+        url = getattr(self.link, "url", None) or "URL"
+        return (f"firmware {self.handshake.firmware} ({self.handshake.serial}) lacks the conditional clear "
+                f"(protocol v1 revision {protocol.CONDITIONAL_CLEAR_REVISION}), so tenslab clears nothing on its "
+                f"own: a person clears with `tenslab estop --port {url} --clear`")
+
+    def clear_latches(self, latches, estops: int | None, *, retries: int | None = None) -> tuple[str, ...]:
+        """Clear `latches` only if the firmware's ESTOP count is still `estops` (what the caller
+        read in STAT): a compare-and-clear in the firmware, so a stop that came after that read
+        is never cleared. The latches still set. StaleClear when a stop came (it stays latched),
+        NoConditionalClear when the firmware lacks the form (nothing sent)."""
+        if not self.conditional_clear or estops is None:
+            raise NoConditionalClear(self.no_conditional_clear_text())
+        try:
+            reply = self.link.request("CLEAR", ",".join(latches), estops, retries=retries)
+        except FirmwareError as exc:
+            if exc.code != protocol.Err.STALE:
+                raise
+            url = getattr(self.link, "url", None) or "URL"
+            raise StaleClear(f"an emergency stop arrived while tenslab was clearing {','.join(latches)} (the "
+                             f"firmware's ESTOP count was {estops}; now {exc.detail}): nothing was cleared and "
+                             f"the stop stays latched; a person clears it with `tenslab estop --port {url} "
+                             f"--clear`") from None
+        latch = reply.fields.get("latch", protocol.NO_VALUE)
+        return () if latch == protocol.NO_VALUE else tuple(latch.split(","))
 
     # -- readings ----------------------------------------------------------------------
     def _reading(self, verb: str) -> tuple[int, np.ndarray]:

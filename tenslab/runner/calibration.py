@@ -89,8 +89,11 @@ def check_robot(folder: CalibrationFolder, robot, handshake: dict) -> None:
 
 def prepare(folder: CalibrationFolder, driver, port: str) -> None:
     """Before anything moves: a latch the watchdog set (a killed attempt) is cleared and journaled;
-    any other (an emergency stop a person pressed, a fault) refuses, saying how to clear it."""
-    latches = tuple(driver.status().latches)
+    any other (an emergency stop a person pressed, a fault) refuses, saying how to clear it. The
+    clear is conditional on the ESTOP count read here: a stop arriving in between stays latched."""
+    from ..drivers.errors import NoConditionalClear, StaleClear
+    status = driver.status()
+    latches = tuple(status.latches)
     if not latches:
         return
     others = [latch for latch in latches if latch not in CLEARABLE]
@@ -99,7 +102,11 @@ def prepare(folder: CalibrationFolder, driver, port: str) -> None:
         raise TenslabError(f"the robot on {port} has {', '.join(others)} latched (an emergency stop or a fault "
                            f"someone or something set); nothing was moved. Clear it on purpose, e.g. "
                            f"`tenslab estop --port {port} --clear`, then resume")
-    driver.clear()
+    try:
+        driver.clear_latches(latches, status.estops)
+    except (StaleClear, NoConditionalClear) as exc:
+        folder.append(Kind.LATCH, latches=list(latches), action=f"refused: {exc}")
+        raise TenslabError(f"the robot on {port}: {exc}; nothing was moved") from None
     folder.append(Kind.LATCH, latches=list(latches), action="cleared",
                   text="the firmware's watchdog tripped when the previous attempt's host went silent")
 

@@ -76,7 +76,8 @@ class DriverRobot:
         the one its own interrupted attempt latched (the firmware's ESTOP count, STAT
         ``estops``, is still the one that attempt journalled): a stop a person asked for is
         cleared only by a person. It clears WDOG, FAULT and RESET (the host's own loss, a
-        stall, a boot) and journals every latch it finds and what it did.
+        stall, a boot) and journals every latch it finds and what it did. The clear is the
+        conditional one, at the count read here: a stop arriving in between stays latched.
         """
         self._record = record
         status = self.driver.status()
@@ -93,9 +94,21 @@ class DriverRobot:
                 raise RunStopped(INTERRUPTED, f"the robot's emergency stop is latched and this run did not latch it "
                                               f"({why}); a resume never clears a person's stop. Clear it on purpose "
                                               f"with: tenslab estop --port {self._url} --clear, then resume again")
-        self.driver.clear()
-        self._journal(Kind.ROBOT_LATCH, latches=found, estops=status.estops, action="cleared",
-                      why="this run's own emergency stop" if "ESTOP" in found else "left by the interrupted attempt")
+        self._clear(found, status.estops,
+                    "this run's own emergency stop" if "ESTOP" in found else "left by the interrupted attempt")
+
+    def _clear(self, found: list, estops, why: str) -> None:
+        """The conditional CLEAR of what prepare found; a stop that came since (STALE), or a
+        firmware without the conditional form, refuses the resume and leaves every latch."""
+        from ..drivers.errors import NoConditionalClear, StaleClear
+        try:
+            self.driver.clear_latches(found, estops)
+        except (StaleClear, NoConditionalClear) as exc:
+            self._journal(Kind.ROBOT_LATCH, latches=found, estops=estops, action="refused", why=str(exc))
+            from .executor import RunStopped
+            from .store import INTERRUPTED
+            raise RunStopped(INTERRUPTED, f"resume refused, nothing moved: {exc}") from None
+        self._journal(Kind.ROBOT_LATCH, latches=found, estops=estops, action="cleared", why=why)
 
     @property
     def _url(self) -> str:
