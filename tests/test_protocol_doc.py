@@ -81,3 +81,12 @@ def test_the_stance_history_example_reads_as_the_doc_says():
     assert count == 3 and [[six.label(n) for n in s] for s in stances] == [[2, 7, 9], [2, 9, 11], [2, 8, 11]]
     assert [six.label(n) for n in status.ground] == [2, 8, 11]
     assert Status.from_fields(fields | {"gndh": "0:-"}, six.n_edges).stances == (0, ())
+
+
+def test_the_revision_2_examples_are_what_the_firmware_answers():
+    """The conditional CLEAR's example block, request by request, from a fresh boot (RESET, count 0)."""
+    frames = doc_frames()
+    start = frames.index(b"$30 CLEAR RESET 0*AE0A")
+    block = frames[start:start + 12]
+    requests, replies = block[0::2], block[1::2]
+    assert _reply("six-rod", *requests) == replies

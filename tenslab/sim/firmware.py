@@ -433,7 +433,8 @@ class Firmware:
             self.latches.clear()
             self.faults[:] = False
             return []
-        _count(args, 2)
+        if len(args) != 2:
+            raise _Refused(Err.SYNTAX, "expected-0-or-2-arguments", f"got-{len(args)}")
         names, seen = _latch_names(args[0]), _counter(args[1])
         if seen != self.stats.estops:
             raise _Refused(Err.STALE, f"estops={self.stats.estops}", f"latch={self._latched()}")
