@@ -55,6 +55,7 @@ class LinkStats:
     firmware_resets: int = 0  # boot number changed
     heartbeats: int = 0
     heartbeat_failures: int = 0
+    listener_errors: int = 0  # exceptions raised by link.listeners (caught: the reader goes on)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,7 +108,7 @@ class Link:
         self._lock = threading.RLock()  # one request at a time
         self._write_lock = threading.Lock()  # whole frames on the wire, also an emergency stop's
         self._id_lock = threading.Lock()
-        self._urgent: _Pending | None = None  # an emergency stop sent past the request in flight
+        self._urgent: dict[int, _Pending] = {}  # emergency stops sent past the request in flight, by id
         self._cond = threading.Condition()  # guards the fields below; signals replies and faults
         self._pending: _Pending | None = None
         self._port = None
@@ -193,33 +194,65 @@ class Link:
             self._next_id = self._next_id % protocol.MAX_ID + 1  # 1..MAX_ID; 0 is the firmware's own
             return self._next_id
 
-    def emergency_stop(self, timeout: float | None = None, attempts: int = 4) -> Reply:
+    def emergency_stop(self, timeout: float | None = None, attempts: int = 4, port_wait: float = 1.0) -> Reply:
         """ESTOP now, from any thread, without waiting for the request in flight (it may be a
         ramp step or a reading with retries): the frame goes out between two frames of the
-        other thread and its reply is matched by its own id. LinkError if it gets no reply."""
+        other thread and its reply is matched by its own id. Every attempt has the same id, so
+        a firmware's reply cache counts a retried stop once; several stops at once each wait
+        for their own reply. While the port is being reopened it waits up to `port_wait` s for
+        it (reopening it itself when no request is doing so). LinkError if it gets no reply."""
         timeout = self.timeout if timeout is None else timeout
-        for _ in range(attempts):
+        urgent = _Pending(self._new_id())
+        data = encode(urgent.id, "ESTOP")
+        try:
+            for _ in range(attempts):
+                port = self._port_for_estop(port_wait)
+                with self._cond:
+                    self._urgent[urgent.id] = urgent
+                try:
+                    with self._write_lock:
+                        port.write(data)
+                except PortError as exc:
+                    self._mark_down(port, exc)
+                    raise LinkDown(f"ESTOP: the port failed ({exc})") from None
+                deadline = time.monotonic() + timeout
+                with self._cond:
+                    while urgent.reply is None and not self._down and time.monotonic() < deadline:
+                        self._cond.wait(deadline - time.monotonic())
+                if urgent.reply is not None:
+                    if urgent.reply.verb == "ER":
+                        raise _firmware_error("ESTOP", urgent.reply)
+                    return Reply.of("ESTOP", urgent.reply)
+        finally:
             with self._cond:
-                if self._closed or self._down:
-                    raise LinkDown(f"ESTOP: the link is {'closed' if self._closed else 'down'} ({self._down_reason})")
-                port, urgent = self._port, _Pending(self._new_id())
-                self._urgent = urgent
-            try:
-                with self._write_lock:
-                    port.write(encode(urgent.id, "ESTOP"))
-            except PortError as exc:
-                self._mark_down(port, exc)
-                raise LinkDown(f"ESTOP: the port failed ({exc})") from None
-            deadline = time.monotonic() + timeout
-            with self._cond:
-                while urgent.reply is None and not self._down and time.monotonic() < deadline:
-                    self._cond.wait(deadline - time.monotonic())
-                self._urgent = None
-            if urgent.reply is not None:
-                if urgent.reply.verb == "ER":
-                    raise _firmware_error("ESTOP", urgent.reply)
-                return Reply.of("ESTOP", urgent.reply)
+                self._urgent.pop(urgent.id, None)
         raise LinkTimeout(f"ESTOP: no valid reply after {attempts} attempt(s) of {timeout:g} s")
+
+    def _port_for_estop(self, wait: float):
+        """The open port; while it is down, wait up to `wait` s for it to come back: a request in
+        flight reopens it, or this thread does when none holds the link. LinkDown after that."""
+        deadline = time.monotonic() + wait
+        while True:
+            with self._cond:
+                if self._closed:
+                    raise LinkDown("ESTOP: the link is closed")
+                if not self._down:
+                    return self._port
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise LinkDown(f"ESTOP: the link is down ({self._down_reason}) and did not come back in {wait:g} s")
+            if self._lock.acquire(blocking=False):  # nobody is reopening the port: do it here
+                try:
+                    if self._down and not self._closed:
+                        self._connect(deadline=deadline)
+                        self.stats.reconnects += 1
+                except LinkError:
+                    pass  # the loop reports it once the wait is over
+                finally:
+                    self._lock.release()
+            else:
+                with self._cond:
+                    self._cond.wait(min(left, 0.02))
 
     def _exchange(self, frame_id: int, data: bytes, timeout: float):
         """One attempt: a reply Frame, or "timeout" / "nak" / "down"."""
@@ -309,6 +342,7 @@ class Link:
             self._port, self._down, self._down_reason = port, False, None
             self._generation += 1
             generation = self._generation
+            self._cond.notify_all()  # an emergency stop may be waiting for the port
         port.timeout = self._read_timeout
         threading.Thread(target=self._read_loop, args=(port, generation), name="tenslab-link-reader",
                          daemon=True).start()
@@ -339,14 +373,14 @@ class Link:
                     return
             try:
                 data = self._read_available(port)
-            except Exception as exc:  # SerialException, OSError, or a port closed under us
-                self._mark_down(port, exc)
+                if data:
+                    garbage = decoder.garbage_bytes
+                    items = decoder.feed(data)
+                    self.stats.garbage_bytes += decoder.garbage_bytes - garbage
+                    self._dispatch(items)
+            except Exception as exc:  # SerialException, OSError, a port closed under us, or a bug here:
+                self._mark_down(port, exc)  # never a reader that died silently: down, and reopened
                 return
-            if data:
-                garbage = decoder.garbage_bytes
-                items = decoder.feed(data)
-                self.stats.garbage_bytes += decoder.garbage_bytes - garbage
-                self._dispatch(items)
 
     def _read_available(self, port) -> bytes:
         """Wait up to the read timeout for a byte, then take whatever else has arrived.
@@ -377,8 +411,8 @@ class Link:
                     if item.verb == "ER" and item.args[:1] == (str(int(protocol.Err.BADFRAME)),) and pending:
                         pending.nak = True  # the firmware rejected a frame: most likely ours
                     unsolicited.append(item)
-                elif self._urgent is not None and item.id == self._urgent.id and item.verb in ("OK", "ER"):
-                    self._urgent.reply = item
+                elif item.id in self._urgent and item.verb in ("OK", "ER"):
+                    self._urgent[item.id].reply = item
                 elif pending is not None and item.id == pending.id and item.verb in ("OK", "ER"):
                     pending.reply = item
                 else:
@@ -396,7 +430,10 @@ class Link:
             if frame.verb == "EV" and frame.args[:1] == ("BOOT",):
                 self._note_boot(protocol.split_fields(frame.args)[1].get("boot"))
         for listener in list(self.listeners):
-            listener(frame)
+            try:
+                listener(frame)
+            except Exception:  # noqa: BLE001 (someone else's callback must not stop the replies)
+                self.stats.listener_errors += 1
 
     def _note_boot(self, boot) -> None:
         if boot is None:
