@@ -25,10 +25,20 @@ def _run(tmp_path):
                             "[experiment]\n")
 
 
-def test_journal_records_are_on_disk_when_append_returns(tmp_path):
+def test_journal_records_are_on_disk_when_append_returns(tmp_path, monkeypatch):
     run = _run(tmp_path)
     run.open_journal()
+    synced, fsync = [], os.fsync
+
+    def recording_fsync(fd):  # the real fsync, noting which file and how long it was then
+        synced.append((os.fstat(fd).st_ino, os.fstat(fd).st_size))
+        fsync(fd)
+    monkeypatch.setattr(os, "fsync", recording_fsync)
     rec = run.append("sample", unit="1.1.1", measured_m=np.array([0.4, np.nan, 0.3]), settled=np.bool_(True))
+    monkeypatch.undo()
+    journal = os.stat(run.path / JOURNAL)
+    # made durable before append returned: the journal itself was fsync'd, with the whole record in it
+    assert (journal.st_ino, journal.st_size) in synced
     # read through another file handle, as another process would
     with open(run.path / JOURNAL) as f:
         lines = f.readlines()
