@@ -20,7 +20,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from click.testing import CliRunner
-from conftest import note
 
 from tenslab.cli import main
 from tenslab.runner.calibration import open_folder, poses_done
@@ -44,22 +43,23 @@ def journal(folder: Path) -> list[dict]:
 
 
 def interrupt_after(folder_dir: Path, n_poses: int) -> threading.Thread:
-    """Ctrl-C (SIGINT to the main thread) once the session's journal holds `n_poses` poses; and
-    again, as a person would, if two more poses get read after it (the press was not seen:
-    counted in `thread.presses` and noted, so a lost Ctrl-C shows in the diagnostics)."""
+    """Ctrl-C (SIGINT to the main thread) once, as a person presses stop once, when the session's
+    journal holds `n_poses` poses (poses are read only inside its signal-handled section);
+    `thread.pressed_at`: how many poses the journal held then."""
     def poses():
         return max((p.read_text().count('"kind":"pose"') for p in folder_dir.glob("*/journal.jsonl")), default=0)
 
     def watch():
-        deadline, pressed_at = time.monotonic() + 120, None
+        deadline = time.monotonic() + 120
         while time.monotonic() < deadline and not thread.finished.is_set():
             n = poses()
-            if (pressed_at is None and n >= n_poses) or (pressed_at is not None and n >= pressed_at + 2):
+            if n >= n_poses:
+                thread.pressed_at = n
                 _thread.interrupt_main(signal.SIGINT)
-                thread.presses, pressed_at = thread.presses + 1, n
+                return
             time.sleep(0.01)
     thread = threading.Thread(target=watch, daemon=True)
-    thread.presses, thread.finished = 0, threading.Event()  # set `finished` once the session returned
+    thread.pressed_at, thread.finished = None, threading.Event()  # set `finished` once the session returned
     thread.start()
     return thread
 
@@ -88,11 +88,11 @@ def test_ctrl_c_keeps_every_pose_and_resume_leaves_the_estop_to_a_person(tmp_pat
     presses.finished.set()
     presses.join()
     print(first.output)
-    if presses.presses > 1:
-        note(f"calibration session: Ctrl-C had to be pressed {presses.presses} times")
+    assert presses.pressed_at is not None, "the session ended before it could be interrupted"
     assert first.exit_code == 130, first.output
     folder = only_folder(sessions)
     kept = {r["pose"]: r for r in journal(folder) if r["kind"] == "pose"}
+    assert len(kept) <= presses.pressed_at + 1  # the one press was honoured within the pose being read
     assert len(kept) >= 5 and sorted(kept) == list(range(len(kept)))  # in order, none lost, none twice
     manifest = json.loads((folder / "manifest.json").read_text())
     assert manifest["status"] == "interrupted" and manifest["poses_done"] == len(kept)

@@ -18,7 +18,6 @@ import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
-from conftest import note
 from runner_helpers import experiment_text, recording_entities, recording_scalars, sim_url, write_experiment
 from runner_helpers import report_rows as _report_rows
 
@@ -177,18 +176,22 @@ def _child(exp_path, runs, sigint_ignored=False):
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env, preexec_fn=ignore)
 
 
-def _ctrl_c(child, patience=5) -> int:
-    """SIGINT the child, and again, as a person would, if it journals `patience` more samples
-    (the press was not seen); reads its stderr to the end. How many presses it took."""
+def _ctrl_c(child, journal: Path) -> int:
+    """SIGINT the child once, as a person presses stop once, and read its stderr to the end.
+    The journal's last seq on disk when it was pressed (the trace lines in the pipe lag behind
+    the child: counting them after the press counts samples taken before it)."""
+    records = journal.read_text().splitlines()
     child.send_signal(signal.SIGINT)
-    presses, since = 1, 0
-    for line in child.stderr:
-        if re.match(r"tenslab-trace: journal seq=\d+ kind=sample", line):
-            since += 1
-            if since >= patience and child.poll() is None:
-                child.send_signal(signal.SIGINT)
-                presses, since = presses + 1, 0
-    return presses
+    child.stderr.read()
+    return json.loads(records[-1])["seq"] if records else 0
+
+
+def _honoured_at_once(folder: Path, pressed_at: int) -> None:
+    """The run stopped for the one press: at most the sample being taken then came after it."""
+    after = [r for r in RunFolder.open(folder).records() if r["seq"] > pressed_at]
+    samples = [r for r in after if r["kind"] == "sample"]
+    assert len(samples) <= 1, f"{len(samples)} samples after the press: it was not honoured at once"
+    assert any(r["kind"] == "stopped" and "Ctrl-C" in r.get("reason", "") for r in after), after
 
 
 def _until(child, n_samples):
@@ -247,13 +250,12 @@ def test_ctrl_c_puts_the_robot_in_its_safe_state_and_the_run_resumes(tmp_path):
         text = experiment_text(server.url, 'policy = "table2-mgmc-co"\nrepeat = 3')
         # started with SIGINT ignored, as `tenslab run ... &` from a script is: a stop is still heard
         child = _child(write_experiment(tmp_path, text), runs, sigint_ignored=True)
-        _until(child, 10)
-        presses = _ctrl_c(child)
-        assert child.wait(timeout=30) == 130
-        if presses > 1:
-            note(f"runner: Ctrl-C had to be pressed {presses} times")
-        assert "ESTOP" in sim.firmware.latches  # the firmware's safe state
+        _until(child, 10)  # samples are taken only inside the run's signal-handled section
         (folder,) = runs.iterdir()
+        pressed_at = _ctrl_c(child, folder / "journal.jsonl")
+        assert child.wait(timeout=30) == 130  # one press: no second one to cover a missed first
+        _honoured_at_once(folder, pressed_at)
+        assert "ESTOP" in sim.firmware.latches  # the firmware's safe state
         manifest = json.loads((folder / "manifest.json").read_text())
         assert manifest["status"] == "interrupted" and "Ctrl-C" in manifest["reason"]
         stopped = [r for r in RunFolder.open(folder).records() if r["kind"] == "stopped"]
@@ -280,12 +282,10 @@ def test_link_faults_are_logged_with_their_step_and_the_run_completes(tmp_path):
     records = out.run.records()
     assert _polls_accounted_for(records)
     link = [r for r in records if r["kind"] == "link"]
-    if out.status == "completed":
-        assert link and all(r["unit"] == "1.1.1" and r["stage"] for r in link)
-        assert out.run.manifest["link"]["retries"] > 0
-        assert "link troubles recovered" in out.report
-    else:  # allowed: a safe stop with the reason
-        assert out.status == "failed" and out.reason and any(r["kind"] == "stopped" for r in records)
+    assert out.status == "completed", out.reason  # the faults a session survives: it must complete
+    assert link and all(r["unit"] == "1.1.1" and r["stage"] for r in link)
+    assert out.run.manifest["link"]["retries"] > 0
+    assert "link troubles recovered" in out.report
 
 
 def test_a_cable_pulled_for_good_stops_the_run_safely_and_it_resumes(tmp_path):
