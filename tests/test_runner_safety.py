@@ -181,24 +181,56 @@ def test_one_damaged_folder_is_listed_as_damaged_and_the_rest_are_listed(tmp_pat
         _one_line_error(CliRunner().invoke(main, ["run", "--resume", folder, "-q"]), why)
 
 
-# -- a file system the test can fill or make read-only (tmpfs; root only) ------------------------------
+# -- a file system the test can fill or make read-only (tmpfs) -----------------------------------------
+# Mounting needs root, so such a test runs again in a mount namespace of its own (with a user
+# namespace, where any user is root of its own mounts: `unshare --user --map-root-user`); its
+# mounts never outlive it. Without root, tmpfs's size cannot be changed there (the kernel
+# refuses the remount), so space is freed by moving the files to a bigger tmpfs at the same path.
+_IN_NAMESPACE = "TENSLAB_TEST_MOUNT_NAMESPACE"
+
+
+def _ran_in_own_mount_namespace(request) -> bool:
+    """Run this test again in a mount namespace of its own (True: it ran, and passed)."""
+    if os.environ.get(_IN_NAMESPACE):
+        return False
+    user = [] if os.geteuid() == 0 else ["--user", "--map-root-user"]
+    command = ["unshare", *user, "--mount", sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider",
+               request.node.nodeid]
+    done = subprocess.run(command, cwd=request.config.rootpath, env={**os.environ, _IN_NAMESPACE: "1"},
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and "1 passed" in done.stdout and "skipped" not in done.stdout, (  # not skipped
+        f"{' '.join(command)}:\n{done.stdout[-4000:]}\n{done.stderr[-2000:]}")
+    return True
+
+
+def _mount(*args) -> None:
+    subprocess.run(["mount", *args], check=True, capture_output=True)
+
+
 @contextlib.contextmanager
 def _tmpfs(path: Path, size: str):
     path.mkdir(parents=True, exist_ok=True)
-    if subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
-                      capture_output=True).returncode != 0:
-        pytest.skip("cannot mount a tmpfs here (needs root)")
-    try:
-        yield path
-    finally:
-        subprocess.run(["umount", "-l", str(path)], check=False)
+    _mount("-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path))
+    yield path
 
 
-def _remount(path: Path, options: str) -> None:
-    subprocess.run(["mount", "-o", f"remount,{options}", str(path)], check=True)
+def _read_only(path: Path) -> None:
+    _mount("--bind", str(path), str(path))  # a bind mount's read-only flag a user namespace may set
+    _mount("-o", "remount,bind,ro", str(path))
 
 
-def test_a_read_only_runs_folder_is_one_line_and_its_runs_are_listed(tmp_path):
+def _grow(path: Path, size: str) -> None:
+    """Space again: the files move to a bigger tmpfs mounted at the same path."""
+    keep = path.with_name(path.name + "-kept")
+    shutil.copytree(path, keep, symlinks=True)
+    subprocess.run(["umount", str(path)], check=True)
+    _mount("-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path))
+    shutil.copytree(keep, path, symlinks=True, dirs_exist_ok=True)
+
+
+def test_a_read_only_runs_folder_is_one_line_and_its_runs_are_listed(tmp_path, request):
+    if _ran_in_own_mount_namespace(request):
+        return
     source = _failed_run(tmp_path)
     with _tmpfs(tmp_path / "ro", "4m") as ro:
         shutil.copytree(source, ro / source.name)
@@ -206,7 +238,7 @@ def test_a_read_only_runs_folder_is_one_line_and_its_runs_are_listed(tmp_path):
         shutil.copytree(source, running)
         manifest = json.loads((running / "manifest.json").read_text())
         (running / "manifest.json").write_text(json.dumps(manifest | {"status": "running"}))
-        _remount(ro, "ro")
+        _read_only(ro)
         listed = CliRunner().invoke(main, ["runs", "--runs-dir", str(ro)])
         assert listed.exit_code == 0, listed.output
         assert f"{source.name} " in listed.output and " failed " in listed.output
@@ -219,7 +251,9 @@ def test_a_read_only_runs_folder_is_one_line_and_its_runs_are_listed(tmp_path):
 
 
 # -- item 7: a full disk -------------------------------------------------------------------------------
-def test_a_full_disk_during_a_run_stops_the_robot_says_so_and_the_run_resumes(tmp_path):
+def test_a_full_disk_during_a_run_stops_the_robot_says_so_and_the_run_resumes(tmp_path, request):
+    if _ran_in_own_mount_namespace(request):
+        return
     from tenslab.robots import load_robot
     from tenslab.sim import SimConfig, SimRobot
     from tenslab.sim.server import SimServer
@@ -243,7 +277,7 @@ def test_a_full_disk_during_a_run_stops_the_robot_says_so_and_the_run_resumes(tm
             assert listed.exit_code == 0 and "Traceback" not in listed.output, listed.output
             if journal[-1]["kind"] == "run_end":  # the finishing writes wait for space
                 assert " damaged " in listed.output and "disk full" in listed.output
-            _remount(small, "size=8m")  # space again: the run is resumed where it stopped
+            _grow(small, "8m")  # space again: the run is resumed where it stopped
             assert RunFolder.open(folder).status in ("failed", "interrupted")
             cleared = CliRunner().invoke(main, ["estop", "--port", server.url, "--clear"])  # a person clears it
             assert cleared.exit_code == 0, cleared.output
