@@ -1,8 +1,8 @@
 """Run folders when things go wrong (issue 10): kills during the finishing writes, Ctrl-C in
 them, damaged folders, a full disk, a read-only runs folder, resuming on a new port, run
 names, the default settle tolerance. Everything runs through the real serial stack (real
-pyserial on sim:// or a served simulated robot); disks are real file systems (tmpfs) where
-the test can mount one.
+pyserial on sim:// or a served simulated robot); disks are real file systems (tmpfs), mounted
+in a mount namespace of the test's own (a user namespace without root).
 """
 
 import contextlib
