@@ -175,6 +175,16 @@ def test_a_successful_clear_empties_the_cache(wire):
     assert wire.firmware.stats.motion_commands == 1
 
 
+@pytest.mark.parametrize("between", [b"$1 HELLO*7DF0\n", encode(13, "BYE")])
+def test_a_new_host_session_is_never_answered_from_the_last_ones_cache(wire, between):
+    wire(encode(1, "CLEAR", "RESET", 0))
+    set_frame = encode(12, "SET", 0, 250000)
+    wire(set_frame)
+    wire(between)  # one host's session ends / the next one's starts (a pty: one line, ids from 1 again)
+    assert wire(set_frame) == encode(12, "OK")
+    assert wire.firmware.stats.motion_commands == 2  # carried out: not a twin of the other session's
+
+
 def test_a_failed_conditional_clear_keeps_the_cache(wire):
     estop = encode(16, "ESTOP")
     wire(estop)

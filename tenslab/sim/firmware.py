@@ -186,7 +186,11 @@ class Firmware:
         if key in session.replies:
             return [self._replay(item, t, session.replies[key])]
         reply = self._answer(item, t, session)
-        if key is not None:
+        if item.verb in ("HELLO", "BYE"):
+            # a host's session starts or ends: ids start again with the next one, so a SET of
+            # the next session must never be taken for a twin of this one's (one serial line)
+            session.replies.clear()
+        elif key is not None:
             self._remember(session, key, item.verb, reply)
         return [reply]
 
