@@ -319,6 +319,20 @@ def test_on_a_revision_1_firmware_the_boot_stays_latched_and_the_driver_says_why
         assert "lacks the conditional clear" in driver.latch_message(driver.status())
 
 
+def test_on_a_revision_1_firmware_a_run_clears_nothing_and_says_who_clears(tmp_path):
+    sim = SimRobot(load_robot("six-rod"), SimConfig(speed=0.2))
+    firmware = install(sim, Revision1)
+    with SimServer(sim) as server:
+        exp = load_experiment(write_experiment(tmp_path, experiment_text(server.url)))
+        out = session.start(exp, runs_dir=tmp_path / "runs")
+        assert out.status == "failed" and "error 9 RESET" in out.reason  # the boot was left latched ...
+        assert "lacks the conditional clear" in out.reason and f"tenslab estop --port {server.url} --clear" in out.reason
+        assert firmware.stats.motion_commands == 0
+        resumed = session.resume(out.run.path)  # ... and a resume clears nothing either
+        assert resumed.status == "interrupted" and "lacks the conditional clear" in resumed.reason
+        assert "RESET" in firmware.latches and firmware.stats.motion_commands == 0
+
+
 def test_on_a_revision_1_firmware_a_calibration_resume_clears_nothing(tmp_path):
     url, firmware = sim_with(Revision1, watchdog=0.3)
     folder = _calibration_folder(url, tmp_path)

@@ -212,7 +212,12 @@ class RobotDriver:
 
     def set_all(self, d) -> None:
         """One SETALL of a whole vector (validated first); the actuators go at their own speed."""
-        self.link.request("SETALL", *self.units(d))
+        try:
+            self.link.request("SETALL", *self.units(d))
+        except FirmwareError as exc:
+            if exc.code == protocol.Err.RESET and self.notice:  # say why the boot was not acknowledged
+                raise FirmwareError(exc.verb, exc.code, exc.name, f"{exc.detail}; {self.notice}") from None
+            raise
 
     def command(self, d, ramp_speed: float = 0.01, *, wait: bool = True, timeout: float | None = None) -> None:
         """Move to actuation d (m) along a ramp of at most `ramp_speed` (m/s); see the module docstring."""
