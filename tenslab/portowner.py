@@ -17,23 +17,25 @@ otherwise read at once, or ``socket://`` (where the server would also take it di
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import hashlib
-import importlib.util
 import json
 import os
 import socket
+import stat
+import struct
 import sys
-import tempfile
 import threading
+import time
 import urllib.parse
-
-import serial
 
 from .errors import TenslabError
 
-_REQUEST_BYTES = 64
+_REQUEST_BYTES = 128
 SIM_HANDLERS = "tenslab.sim"  # the package holding pyserial's protocol_sim (tenslab.drivers.ports)
+ANSWER_WAIT_S = 0.5  # how long `tenslab estop` waits for the owner before it goes to the robot itself
+_PEERCRED = struct.Struct("3i")  # struct ucred: pid, uid, gid
 
 
 def check_url(url: str) -> None:
@@ -42,8 +44,11 @@ def check_url(url: str) -> None:
     if "://" not in url:
         return  # a device path (/dev/ttyACM0, COM3)
     scheme = urllib.parse.urlsplit(url).scheme.lower()
-    if scheme == "sim":
-        return  # ours (SIM_HANDLERS); looked up without importing the simulator
+    if scheme in ("sim", "socket", "loop", "rfc2217", "spy", "hwgrep", "alt", "cp2110"):
+        return  # ours (SIM_HANDLERS) and pyserial's own: no need to import pyserial to know them
+    import importlib.util
+
+    import serial  # (here: the estop path need not import pyserial before it asks the owner)
     for package in serial.protocol_handler_packages:
         if package == SIM_HANDLERS:
             continue
@@ -62,21 +67,45 @@ class PortInUse(TenslabError):
 
 
 def runtime_dir() -> str:
-    """A folder only this user can use, for lock files and control sockets."""
+    """A folder only this user can use, for lock files and control sockets: $XDG_RUNTIME_DIR/tenslab,
+    else tenslab-<uid> in the temp folder, which anyone could have made first, so it is checked
+    (ours, mode 0700, a real folder) and refused otherwise."""
     base = os.environ.get("XDG_RUNTIME_DIR")
-    path = os.path.join(base, "tenslab") if base and os.path.isdir(base) else os.path.join(
-        tempfile.gettempdir(), f"tenslab-{os.getuid()}")
-    os.makedirs(path, mode=0o700, exist_ok=True)
+    if not (base and os.path.isdir(base)):
+        base = os.environ.get("TMPDIR") or "/tmp"
+    path = os.path.join(base, "tenslab" if base == os.environ.get("XDG_RUNTIME_DIR") else f"tenslab-{os.getuid()}")
+    try:
+        os.mkdir(path, 0o700)
+    except FileExistsError:
+        pass
+    except OSError as exc:
+        raise TenslabError(f"cannot make the port lock folder {path}: {exc.strerror}") from None
+    _check_private(path)
     return path
 
 
+def _check_private(path: str) -> None:
+    info = os.lstat(path)
+    fix = "remove it, or set XDG_RUNTIME_DIR to a folder of yours with mode 0700"
+    if stat.S_ISLNK(info.st_mode) or not stat.S_ISDIR(info.st_mode):
+        raise TenslabError(f"port lock folder {path} is {'a symbolic link' if stat.S_ISLNK(info.st_mode) else 'not a folder'}: "
+                           f"not trusted; {fix}")
+    if info.st_uid != os.getuid():
+        raise TenslabError(f"port lock folder {path} belongs to user id {info.st_uid}, not you ({os.getuid()}): "
+                           f"not trusted; {fix}")
+    if info.st_mode & 0o077:
+        raise TenslabError(f"port lock folder {path} has mode {stat.S_IMODE(info.st_mode):04o} (others may use it): "
+                           f"not trusted; chmod 700 it, {fix}")
+
+
 def port_key(url: str) -> str:
-    """The port's name for its lock: one name for every spelling of the same port."""
+    """The port's name for its lock: one name for every spelling of the same port (a sim://
+    robot: its identity, tenslab.simstate; the other options do not make another robot)."""
     parts = urllib.parse.urlsplit(url)
     scheme = parts.scheme.lower()
     if scheme == "sim":
-        query = urllib.parse.urlencode(sorted(urllib.parse.parse_qsl(parts.query, keep_blank_values=True)))
-        return f"sim://{parts.netloc or parts.path}?{query}"
+        from .simstate import identity
+        return identity(url).url
     if scheme and "://" in url:
         host = parts.hostname or ""
         host = "127.0.0.1" if host == "localhost" else host
@@ -90,18 +119,39 @@ def _paths(url: str) -> tuple[str, str]:
     return os.path.join(folder, f"port-{digest}.lock"), os.path.join(folder, f"port-{digest}.sock")
 
 
+def _open_lock(path: str, flags: int):
+    """The lock file, never through a symbolic link (one planted there would have its target
+    written)."""
+    try:
+        fd = os.open(path, flags | os.O_NOFOLLOW | os.O_CLOEXEC, 0o600)
+    except OSError as exc:
+        if exc.errno == 40:  # ELOOP: the lock path is a symbolic link
+            raise TenslabError(f"port lock {path} is a symbolic link: not trusted; remove it") from None
+        raise
+    return os.fdopen(fd, "r+" if flags & os.O_RDWR else "r")
+
+
+def peer(sock: socket.socket) -> tuple[int, int]:
+    """(pid, uid) of the process at the other end of a Unix-domain socket (SO_PEERCRED)."""
+    pid, uid, _ = _PEERCRED.unpack(sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, _PEERCRED.size))
+    return pid, uid
+
+
 class PortOwner:
     """This process's hold on a port: the lock and the control socket's server thread.
 
-    `estop` is called (on the control thread) for an ESTOP request and returns a dict for
+    `estop` is called (on a control thread) for an ESTOP request and returns a dict for
     the answer. Several holders in one process share one `PortOwner` (`claim`/`release`).
+    `requests` keeps every ESTOP request taken (who, when sent, when received, how late),
+    for the run to journal.
     """
 
     def __init__(self, url: str, estop):
         self.url, self._estops = url, [estop]
+        self.requests: list[dict] = []
         self.lock_path, self.socket_path = _paths(url)
         try:
-            self._file = open(self.lock_path, "a+")
+            self._file = _open_lock(self.lock_path, os.O_RDWR | os.O_CREAT)
         except OSError as exc:
             raise TenslabError(f"cannot take the lock of port {url}: {self.lock_path}: {exc.strerror}") from None
         try:
@@ -120,7 +170,7 @@ class PortOwner:
         try:
             self._server.bind(self.socket_path)
             os.chmod(self.socket_path, 0o600)
-            self._server.listen(4)
+            self._server.listen(16)
         except OSError as exc:  # nobody could stop this robot from elsewhere: do not go on
             self._server.close()
             self._file.close()
@@ -129,7 +179,7 @@ class PortOwner:
         self._file.seek(0)
         self._file.truncate()
         json.dump({"pid": os.getpid(), "command": " ".join(["tenslab", *sys.argv[1:]])[:200], "url": url,
-                   "socket": self.socket_path}, self._file)
+                   "key": port_key(url), "socket": self.socket_path}, self._file)
         self._file.flush()
         self._closed = False
         threading.Thread(target=self._serve, name="tenslab-port-control", daemon=True).start()
@@ -140,55 +190,75 @@ class PortOwner:
                 client, _ = self._server.accept()
             except OSError:
                 return  # closed
-            with client:
-                client.settimeout(1.0)
-                try:
-                    request = client.recv(_REQUEST_BYTES).decode("ascii", "replace").strip().upper()
-                    client.sendall((json.dumps(self._answer(request)) + "\n").encode())
-                except OSError:
-                    pass
+            # a thread per asker: an idle or slow one never delays another's ESTOP
+            threading.Thread(target=self._serve_one, args=(client,), name="tenslab-port-request", daemon=True).start()
 
-    def _answer(self, request: str) -> dict:
-        if request == "ESTOP":
+    def _serve_one(self, client: socket.socket) -> None:
+        with client:
+            client.settimeout(1.0)
             try:
-                return {"ok": True, "pid": os.getpid(), **self._estops[-1]()}
+                pid, uid = peer(client)
+                if uid != os.getuid():  # (the socket's mode already keeps others out)
+                    client.sendall(b'{"ok": false, "error": "not your port"}\n')
+                    return
+                request = client.recv(_REQUEST_BYTES).decode("ascii", "replace")
+                answer = self._answer(request, pid)
+                client.sendall((json.dumps(answer) + "\n").encode())
+            except OSError:
+                pass  # the asker left: an ESTOP it sent was still carried out
+
+    def _answer(self, request: str, pid: int) -> dict:
+        words = request.split()
+        verb = words[0].upper() if words else ""
+        if verb == "ESTOP":
+            taken = {"from_pid": pid, "received": time.time(), **_sent(words)}
+            taken["late_s"] = round(taken["received"] - taken["sent"], 3) if "sent" in taken else None
+            taken["late"] = taken["late_s"] is not None and taken["late_s"] > ANSWER_WAIT_S
+            try:
+                answer = {"ok": True, "pid": os.getpid(), **self._estops[-1]()}
             except Exception as exc:  # noqa: BLE001 (the asker must hear why the stop failed)
-                return {"ok": False, "pid": os.getpid(), "error": f"{type(exc).__name__}: {exc}"}
-        if request == "STATUS":
+                answer = {"ok": False, "pid": os.getpid(), "error": f"{type(exc).__name__}: {exc}"}
+            self.requests.append(taken | {"ok": answer["ok"], "state": answer.get("state")})
+            return answer
+        if verb == "STATUS":
             return {"ok": True, "pid": os.getpid(), **_read_info(self._file)}
-        return {"ok": False, "error": f"unknown request {request[:20]!r} (ESTOP or STATUS)"}
+        return {"ok": False, "error": f"unknown request {verb[:20]!r} (ESTOP or STATUS)"}
 
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
         self._server.close()
-        for path in (self.socket_path,):
-            try:
-                os.unlink(path)
-            except FileNotFoundError:
-                pass
+        try:
+            os.unlink(self.socket_path)
+        except FileNotFoundError:
+            pass
         self._file.close()  # drops the flock; the file stays (unlinking it would race a new owner)
+
+
+def _sent(words: list[str]) -> dict:
+    for word in words[1:]:
+        key, _, value = word.partition("=")
+        if key == "sent":
+            try:
+                return {"sent": float(value)}
+            except ValueError:
+                pass
+    return {}
 
 
 _HELD: dict[str, list] = {}  # port key -> [PortOwner, holders]
 _HELD_LOCK = threading.Lock()
 
 
-def claim(url: str, estop) -> PortOwner | None:
+def claim(url: str, estop) -> PortOwner:
     """Take (or, within this process, share) the port's owner lock; PortInUse if another process
-    holds it. A sim:// robot lives inside its process, so two processes' sim://six-rod are two
-    robots: the second goes on without the lock (None), and `tenslab estop` reaches the first."""
+    holds it (a sim:// robot too: one robot, its stored state, one process driving it)."""
     key = port_key(url)
     with _HELD_LOCK:
         held = _HELD.get(key)
         if held is None:
-            try:
-                held = _HELD[key] = [PortOwner(url, estop), 0]
-            except PortInUse:
-                if key.startswith("sim://"):
-                    return None
-                raise
+            held = _HELD[key] = [PortOwner(url, estop), 0]
         else:
             held[0]._estops.append(estop)
         held[1] += 1
@@ -211,19 +281,45 @@ def release(owner: PortOwner | None, estop) -> None:
             owner.close()
 
 
+@contextlib.contextmanager
+def locked(url: str):
+    """The port's owner lock for a moment, without a control socket: `tenslab estop` writing a
+    stop into the stored state of a sim:// robot no process runs, so none opens it meanwhile.
+    PortInUse if a process holds it."""
+    lock_path, _ = _paths(url)
+    with _open_lock(lock_path, os.O_RDWR | os.O_CREAT) as file:
+        try:
+            fcntl.flock(file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise PortInUse(f"port {url} was just opened by process {_read_info(file).get('pid', '?')}") from None
+        file.seek(0)
+        file.truncate()
+        json.dump({"pid": os.getpid(), "command": " ".join(["tenslab", *sys.argv[1:]])[:200], "url": url,
+                   "key": port_key(url)}, file)
+        file.flush()
+        yield
+
+
+def held_here(url: str) -> PortOwner | None:
+    """This process's hold on the port, if it has one."""
+    with _HELD_LOCK:
+        held = _HELD.get(port_key(url))
+        return held[0] if held else None
+
+
 def _read_info(file) -> dict:
     try:
         file.seek(0)
-        return json.loads(file.read() or "{}")
+        info = json.loads(file.read() or "{}")
     except (OSError, ValueError):
         return {}
+    return info if isinstance(info, dict) else {}
 
 
-def find_owner(url: str) -> dict | None:
-    """The live owner of a port ({pid, command, url, socket}), or None (no lock, or a stale one)."""
-    lock_path, _ = _paths(url)
+def _live_info(path: str) -> dict | None:
+    """The info of a lock file whose holder is alive, or None (no file, or a stale one)."""
     try:
-        file = open(lock_path)
+        file = _open_lock(path, os.O_RDONLY)
     except FileNotFoundError:
         return None
     with file:
@@ -235,19 +331,62 @@ def find_owner(url: str) -> dict | None:
         return None  # nobody holds it: a stale file of a process that is gone
 
 
+def find_owner(url: str) -> dict | None:
+    """The live owner of a port ({pid, command, url, key, socket}), or None."""
+    return _live_info(_paths(url)[0])
+
+
+def holders(url: str) -> list[dict]:
+    """Every live owner of the port a person means: the owner of its lock; for a sim:// URL
+    that leaves out seed or name, every process holding a simulated robot it covers
+    (`sim://six-rod`: any simulated six-rod)."""
+    if urllib.parse.urlsplit(url).scheme.lower() != "sim":
+        found = find_owner(url)
+        return [found] if found is not None else []
+    from .simstate import identity
+    wanted = identity(url)
+    folder = runtime_dir()
+    found = []
+    for name in sorted(os.listdir(folder)):
+        if not name.endswith(".lock"):
+            continue
+        info = _live_info(os.path.join(folder, name))
+        key = (info or {}).get("key") or (info or {}).get("url") or ""
+        if key.lower().startswith("sim://") and wanted.covers(identity(key).exact):
+            found.append(info)
+    return found
+
+
+class OwnerSilent(OSError):
+    """The owner took the request but did not answer in time (frozen, or very busy)."""
+
+
 def request_owner(owner: dict, request: str, timeout: float = 2.0) -> dict:
-    """Ask a port's owner (from find_owner) over its control socket; OSError if it does not answer."""
+    """Ask a port's owner (from find_owner) over its control socket; OwnerSilent when no answer
+    came within `timeout`, OSError when it cannot be asked or the socket is not the owner's
+    (its peer must be the lock's process, of this user: a stranger answering {"ok": true} is
+    not a stop)."""
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
         s.settimeout(timeout)
         s.connect(owner["socket"])
-        s.sendall(request.encode("ascii") + b"\n")
+        pid, uid = peer(s)
+        if uid != os.getuid() or pid != owner.get("pid"):
+            raise OSError(f"the control socket {owner['socket']} is served by process {pid} (user id {uid}), "
+                          f"not by the port's owner, process {owner.get('pid')}: not trusted")
+        s.sendall(f"{request} sent={time.time():.3f}\n".encode("ascii"))
         data = b""
-        while not data.endswith(b"\n"):
-            chunk = s.recv(4096)
-            if not chunk:
-                break
-            data += chunk
+        try:
+            while not data.endswith(b"\n"):
+                chunk = s.recv(4096)
+                if not chunk:
+                    break
+                data += chunk
+        except TimeoutError:
+            raise OwnerSilent(f"no answer within {timeout:g} s") from None
     try:
-        return json.loads(data)
+        answer = json.loads(data)
     except ValueError:
         raise OSError(f"the owner's answer was not understood: {data[:80]!r}") from None
+    if not isinstance(answer, dict):
+        raise OSError(f"the owner's answer was not understood: {data[:80]!r}")
+    return answer

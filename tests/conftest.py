@@ -31,9 +31,22 @@ def pytest_configure(config):
     import os
     import tempfile
     root = tempfile.mkdtemp(prefix="tenslab-tests-")
+    _ROOT.append(root)
     os.environ["XDG_RUNTIME_DIR"] = os.path.join(root, "run")
     os.environ["TENSLAB_STATE_DIR"] = os.path.join(root, "state")
     os.makedirs(os.environ["XDG_RUNTIME_DIR"], mode=0o700)
+
+
+@pytest.fixture(autouse=True)
+def _own_state_dir(monkeypatch):
+    """A state folder per test: a sim:// robot keeps its latches there between processes (as a
+    powered robot does), so a stop one test latched must not meet another test's robot of the
+    same seed."""
+    import tempfile
+    monkeypatch.setenv("TENSLAB_STATE_DIR", tempfile.mkdtemp(prefix="state-", dir=_ROOT[0]))
+
+
+_ROOT: list[str] = []
 
 
 def paper_csv(name: str) -> list[dict]:

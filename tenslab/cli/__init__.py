@@ -21,7 +21,7 @@ from ..errors import TenslabError
 # (tests/test_cli_lazy.py checks it against each docstring and that no command is missing).
 COMMANDS = {
     "calibrate": ("calibrate_cmd:calibrate", "Calibrate springs and actuators (docs/calibration.md)."),
-    "estop": ("hardware_cmd:estop", "Emergency stop: every actuator stops and motion is refused until cleared."),
+    "estop": ("estop_cmd:estop", "Emergency stop: every actuator stops and motion is refused until cleared."),
     "move": ("hardware_cmd:move",
              "Move edges to lengths in cm (the others stay), e.g. tenslab move --port URL 1-5=25 2-7=22."),
     "policy": ("policy_cmd:policy", "Show, check, predict, map by symmetry and chain policy files."),

@@ -6,41 +6,11 @@ A port is anything pyserial opens: a device (/dev/ttyACM0, COM3), socket://127.0
 
 from __future__ import annotations
 
-import math
-
 import click
 
 from ..errors import TenslabError
 from . import common
-
-PORT_HELP = "The robot's port: a device (/dev/ttyACM0), socket://127.0.0.1:7777 or sim://six-rod."
-
-
-def _positive_seconds(ctx, param, value):
-    if value is not None and not (0 < value < math.inf):
-        raise TenslabError(f"--timeout {value:g}: give a number of seconds > 0 (e.g. 0.25)")
-    return value
-
-
-def _retries(ctx, param, value):
-    if value is not None and not 0 <= value <= 100:
-        raise TenslabError(f"--retries {value}: give 0..100 extra attempts")
-    return value
-
-
-def _port(ctx, param, value):
-    from ..portowner import check_url  # (not through tenslab.drivers: estop must start fast)
-    check_url(value)
-    return value
-
-
-def port_option(f):
-    f = click.option("--retries", type=int, default=3, show_default=True, callback=_retries,
-                     help="Extra attempts of a command whose reply did not come (the handshake's reads "
-                          "always get at least 24).")(f)
-    f = click.option("--timeout", type=float, default=0.25, show_default=True, callback=_positive_seconds,
-                     help="Seconds to wait for each reply before trying again.")(f)
-    return click.option("--port", "url", required=True, metavar="URL", help=PORT_HELP, callback=_port)(f)
+from .estop_cmd import PORT_HELP, estop, port_option  # noqa: F401 (estop: where it was; its own module starts fast)
 
 
 @click.command()
@@ -168,79 +138,3 @@ def move(url, timeout, retries, robot_name, numbering, ramp_speed, no_wait, cali
 
 def _number(x: float):
     return None if x != x else float(x)  # NaN (no sensor) -> null
-
-
-@click.command()
-@port_option
-@click.option("--clear", is_flag=True, help="Clear the emergency stop (and every other latch) instead: "
-                                            "a person's decision; refused while another process holds the port.")
-def estop(url, timeout, retries, clear):
-    """Emergency stop: every actuator stops and motion is refused until cleared.
-
-    It reaches the robot whatever holds the port: if another process has it open (a
-    `tenslab run`, `move`, `calibrate`; a sim:// robot lives inside that process), the stop
-    goes through that process, which sends it to the firmware at once; otherwise this
-    command opens the port itself. If the robot cannot be reached it says NOT stopped, in
-    red, and exits 1: then use the robot's hardware stop or cut its power.
-
-    \b
-    Examples:
-      tenslab estop --port /dev/ttyACM0
-      tenslab estop --port /dev/ttyACM0 --clear
-    """
-    from .. import portowner as owner
-
-    holder = owner.find_owner(url)
-    if clear:
-        if holder is not None:
-            raise TenslabError(f"port {url} is held by process {holder.get('pid', '?')} "
-                               f"({holder.get('command', '?')}): clear the stop once it has ended")
-        _clear(url, timeout, retries)
-        return
-    try:
-        if holder is not None:
-            answer = _estop_through(holder)
-            click.echo(f"emergency stop latched; state {answer.get('state', '?')} (sent by process "
-                       f"{answer.get('pid')}, which holds the port: {holder.get('command', '?')}; "
-                       f"tenslab estop --port {url} --clear to go on)")
-            return
-        state = _estop_directly(url, timeout, retries)
-    except (TenslabError, OSError) as exc:
-        click.secho(f"NOT stopped: {exc}. Press the robot's hardware stop or cut its power now; "
-                    f"then check the port (tenslab probe --port {url}).", fg="red", bold=True, err=True)
-        raise SystemExit(1) from None
-    note = ("; a sim:// robot lives inside the process that opened it and none has it open, so this "
-            "stopped a new one in this command" if url.lower().startswith("sim://") else "")
-    click.echo(f"emergency stop latched; state {state} (tenslab estop --port {url} --clear to go on){note}")
-
-
-def _estop_through(holder: dict) -> dict:
-    """ESTOP through the process that holds the port; TenslabError when it did not happen."""
-    from .. import portowner as owner
-    if "socket" not in holder:
-        raise TenslabError(f"process {holder.get('pid', '?')} holds the port but has no control socket yet")
-    try:
-        answer = owner.request_owner(holder, "ESTOP")
-    except OSError as exc:
-        raise TenslabError(f"process {holder.get('pid', '?')} holds the port and did not answer ({exc})") from None
-    if not answer.get("ok"):
-        raise TenslabError(f"process {answer.get('pid', '?')} holds the port and could not stop the robot: "
-                           f"{answer.get('error')}")
-    return answer
-
-
-def _estop_directly(url, timeout, retries) -> str:
-    from ..drivers import Link
-    from ..drivers.robot import read_status
-    with Link.open(url, timeout=timeout, retries=retries, heartbeat=False, own=True) as link:
-        link.request("ESTOP")
-        return read_status(link, int(link.hello.get("ch", 0))).state
-
-
-def _clear(url, timeout, retries) -> None:
-    from ..drivers import Link
-    from ..drivers.robot import read_status
-    with Link.open(url, timeout=timeout, retries=retries, heartbeat=False, own=True) as link:
-        link.request("CLEAR")
-        status = read_status(link, int(link.hello.get("ch", 0)))
-    click.echo(f"cleared; state {status.state}")

@@ -55,6 +55,7 @@ class DriverRobot:
         self.driver = driver
         self._record = None  # the run's journal (Executor.record), once prepare() gave it
         self._stances_seen = None  # the firmware's stance count at the last reading (STAT gndh=)
+        self._requests_seen = 0  # the port owner's stop requests journalled so far
 
     @classmethod
     def open(cls, url: str, robot) -> "DriverRobot":
@@ -115,6 +116,7 @@ class DriverRobot:
 
     def read(self) -> Reading:
         from ..drivers import DriverError
+        self._journal_stop_requests()
         m = self.driver.measure()
         if m.status.latches or m.status.faults.any():  # an e-stop, a watchdog trip or a stall
             raise DriverError(self.driver.latch_message(m.status))
@@ -142,6 +144,7 @@ class DriverRobot:
         before = self._status_or_none()
         self.driver.estop()
         after = self._status_or_none()
+        self._journal_stop_requests()
         if before is not None and "ESTOP" in before.latches:
             return "emergency stop latched (it already was, not by this run: a resume will not clear it)"
         own = (before is not None and after is not None and before.estops is not None and after.estops is not None
@@ -150,6 +153,21 @@ class DriverRobot:
             self._journal(Kind.ROBOT_LATCH, event="own_estop", serial=self.driver.handshake.serial, estops=after.estops)
             return "emergency stop latched (actuators halted; --resume clears it)"
         return "emergency stop latched (actuators halted; clear it with tenslab estop --clear before --resume)"
+
+    def _journal_stop_requests(self) -> None:
+        """Journal the stops other processes asked for through the port's owner (the control
+        thread took them; the journal is written on this thread only), saying which came late
+        (this process was frozen or busy: the asker may have gone to the robot itself)."""
+        from ..portowner import held_here
+        port_owner = held_here(self._url)
+        requests = [] if port_owner is None else port_owner.requests
+        seen = self._requests_seen
+        for request in requests[seen:]:
+            late = (f"received {request['late_s']:.2f} s after it was sent: late" if request.get("late")
+                    else "received at once")
+            self._journal(Kind.ROBOT_LATCH, event="estop_request", estops=None, **request,
+                          text=f"emergency stop asked for by process {request.get('from_pid')}, {late}")
+        self._requests_seen = len(requests)
 
     def _status_or_none(self):
         from ..drivers import DriverError

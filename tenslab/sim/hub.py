@@ -83,6 +83,7 @@ class SimRobot:
         self._owner = 0  # number of the connection that owns motion (0: none)
         self._serial = 0
         self._unplugged_until = -math.inf
+        self.store = None  # sim:// robots: what it keeps between processes (sim/store.py, set by the registry)
 
     def firmware_time(self, now: float | None = None) -> float:
         """The firmware's clock at wall time `now` (default: now): it runs `timescale` times the
@@ -90,6 +91,12 @@ class SimRobot:
         (its delays, an unplugged cable) keeps wall-clock time."""
         now = self.clock() if now is None else now
         return self._origin + (now - self._origin) * self.config.timescale
+
+    def keep(self, store) -> None:
+        """Continue from `store` (a sim/store.SimStore) and save every change there from now on."""
+        with self._cond:
+            self.store = store
+            store.restore(self)
 
     # -- connections -------------------------------------------------------------------
     def connect(self, shared: bool = False) -> int:
@@ -205,10 +212,18 @@ class SimRobot:
             conn.queue.append((due, self._corrupt(frame)))
 
     def _pump(self, now: float) -> None:
-        self._send(self._connections.get(self._owner), self.firmware.advance(self.firmware_time(now)), now)
+        if self.store is not None:
+            self.store.before(self, now)  # stops another process left for this robot
+        self.deliver(self.firmware.advance(self.firmware_time(now)), now)
         for conn in self._connections.values():
             while conn.queue and conn.queue[0][0] <= now:
                 conn.ready += conn.queue.popleft()[1]
+        if self.store is not None:
+            self.store.after(self, now)
+
+    def deliver(self, frames, now: float) -> None:
+        """The firmware's own frames (events, telemetry) to the host that owns motion."""
+        self._send(self._connections.get(self._owner), frames, now)
 
     def _chance(self, p: float) -> bool:
         return p > 0 and self._rng.random() < p
