@@ -116,7 +116,13 @@ def _through(holder: dict, url: str, timeout: float, retries: int) -> str:
             return f"state ESTOP (sent by {who.removesuffix(',').replace(', which', '; it')})"
         why = (f"{who} could not stop the robot: {answer.get('error')}" if not answer.get("ok") else
                f"{who} sent it, but the state it read back is {answer.get('state', '?')}, not ESTOP")
-    return f"{_around(holder, url, timeout, retries, why)}; {why}"
+    try:
+        done = _around(holder, url, timeout, retries, why)
+    except NotStopped:
+        raise
+    except (TenslabError, OSError) as exc:
+        raise NotStopped(f"{why}; going to the robot itself failed too: {exc}") from None
+    return f"{done}; {why}"
 
 
 def _around(holder: dict, url: str, timeout: float, retries: int, why: str) -> str:
