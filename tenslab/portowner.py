@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import hashlib
 import json
 import os
 import socket
@@ -29,6 +28,7 @@ import sys
 import threading
 import time
 import urllib.parse
+from _blake2 import blake2b  # (not hashlib: it loads OpenSSL, 5-50 ms of a person's stop)
 
 from .errors import TenslabError
 
@@ -113,10 +113,15 @@ def port_key(url: str) -> str:
     return os.path.realpath(url)  # a device: /dev/serial/by-id/... and /dev/ttyACM0 are one port
 
 
+def digest(text: str, size: int = 10) -> str:
+    """A short stable name for `text` (hex, 2 * size characters)."""
+    return blake2b(text.encode(), digest_size=size).hexdigest()
+
+
 def _paths(url: str) -> tuple[str, str]:
-    digest = hashlib.sha256(port_key(url).encode()).hexdigest()[:20]
+    digest_ = digest(port_key(url))
     folder = runtime_dir()
-    return os.path.join(folder, f"port-{digest}.lock"), os.path.join(folder, f"port-{digest}.sock")
+    return os.path.join(folder, f"port-{digest_}.lock"), os.path.join(folder, f"port-{digest_}.sock")
 
 
 def _open_lock(path: str, flags: int):

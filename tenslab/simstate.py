@@ -17,7 +17,6 @@ robot, with one owner lock and one stored state. Looking a robot up, a URL that 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import re
@@ -25,6 +24,7 @@ import time
 import urllib.parse
 
 from .errors import TenslabError
+from .portowner import digest
 
 STATE_FOLDER = "sim-robots"  # under state_dir(): <robot>-<hash>.json and its stop inbox .estop
 
@@ -80,11 +80,11 @@ def state_dir() -> str:
 
 def _base(ident: SimIdentity, folder: str | None = None) -> str:
     me = ident.exact
-    digest = hashlib.sha256(f"{me.robot}\0{me.seed}\0{me.name}".encode()).hexdigest()[:12]
+    name = digest(f"{me.robot}\0{me.seed}\0{me.name}", 6)
     slug = re.sub(r"[^A-Za-z0-9_.-]", "_", os.path.basename(me.robot))[:40]
     folder = folder or os.path.join(state_dir(), STATE_FOLDER)
     os.makedirs(folder, exist_ok=True)
-    return os.path.join(folder, f"{slug}-seed{me.seed[:12]}-{digest}")
+    return os.path.join(folder, f"{slug}-seed{me.seed[:12]}-{name}")
 
 
 def state_path(ident: SimIdentity, folder: str | None = None) -> str:
