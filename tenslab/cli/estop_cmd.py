@@ -195,11 +195,11 @@ def _sim_stored(url: str) -> str:
 
 
 def _link_estop(url: str, timeout: float, retries: int, own: bool) -> str:
-    from ..drivers import Link
-    from ..drivers.robot import read_status
+    """ESTOP over a link of this process and the state STAT reads back (the link alone: no numpy)."""
+    from ..drivers.link import Link
     with Link.open(url, timeout=timeout, retries=retries, heartbeat=False, own=own) as link:
         link.request("ESTOP")
-        return read_status(link, int(link.hello.get("ch", 0))).state
+        return link.request("STAT").fields.get("st", "?")
 
 
 def _clear(url, timeout, retries) -> None:

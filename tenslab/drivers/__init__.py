@@ -9,14 +9,20 @@ Layers: `codec` (bytes <-> frames, pure), `link` (requests, retries, heartbeat, 
 `edges` (one channel: units <-> metres, limits, tension), `robot` (the whole robot).
 """
 
-from .codec import BadFrame, Frame, FrameError
-from .edges import ChannelInfo, LinearActuatorEdge, LinearCalibration, SpoolCalibration, SpoolMotorEdge
-from .errors import DriverError, FirmwareError, GuardTripped, LengthOutOfRange, LinkDown, LinkError, LinkTimeout
-from .link import Link, LinkStats, Reply
-from .ports import list_ports, open_port, register_sim_handlers
-from .robot import Handshake, Imu, Measurement, RobotDriver, Status, connect
+from .._lazy import lazy_exports
 
-__all__ = ["BadFrame", "ChannelInfo", "DriverError", "FirmwareError", "Frame", "FrameError", "GuardTripped",
-           "Handshake", "LengthOutOfRange", "LinearActuatorEdge", "LinearCalibration", "Link", "LinkDown",
-           "Imu", "LinkError", "LinkStats", "LinkTimeout", "Measurement", "Reply", "RobotDriver", "SpoolCalibration",
-           "SpoolMotorEdge", "Status", "connect", "list_ports", "open_port", "register_sim_handlers"]
+# imported on first use: `tenslab estop` going to a robot past a frozen owner needs the link
+# alone, not numpy (edges, robot)
+_EXPORTS = {
+    "BadFrame": ".codec", "Frame": ".codec", "FrameError": ".codec",
+    "ChannelInfo": ".edges", "LinearActuatorEdge": ".edges", "LinearCalibration": ".edges",
+    "SpoolCalibration": ".edges", "SpoolMotorEdge": ".edges",
+    "DriverError": ".errors", "FirmwareError": ".errors", "GuardTripped": ".errors", "LengthOutOfRange": ".errors",
+    "LinkDown": ".errors", "LinkError": ".errors", "LinkTimeout": ".errors",
+    "Link": ".link", "LinkStats": ".link", "Reply": ".link",
+    "list_ports": ".ports", "open_port": ".ports", "register_sim_handlers": ".ports",
+    "Handshake": ".robot", "Imu": ".robot", "Measurement": ".robot", "RobotDriver": ".robot", "Status": ".robot",
+    "connect": ".robot",
+}
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
+__all__ = sorted(_EXPORTS)
