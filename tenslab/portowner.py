@@ -1,18 +1,20 @@
 """Who holds a robot's port, and a way in for an emergency stop from another process.
 
 The process that connects to a robot takes the port's **owner lock**: a file in a per-user
-runtime folder (``$XDG_RUNTIME_DIR/tenslab``, else ``/tmp/tenslab-<uid>``), named after the
-normalised port URL, locked with ``flock`` (the kernel drops the lock when the process dies,
-so a file left by a killed process is known stale) and holding the owner's pid, command and
-**control socket**: a Unix-domain socket on which the owner takes one-line requests
+runtime folder (``$XDG_RUNTIME_DIR/tenslab``, else ``tenslab-<uid>`` in the temp folder,
+checked: ours, mode 0700, not a link), named after the normalised port URL (a sim:// robot:
+its identity, tenslab.simstate), locked with ``flock`` (the kernel drops the lock when the
+process dies, so a file left by a killed process is known stale) and holding the owner's
+pid, command and **control socket**: a Unix-domain socket on which the owner takes
+one-line requests, each connection on its own thread
 
-    ESTOP     -> {"ok": true, "reply": "OK", "state": "ESTOP", ...}  (sent to the firmware at once)
-    STATUS    -> {"ok": true, "pid": ..., "command": ..., "url": ...}
+    ESTOP sent=<unix time> -> {"ok": true, "reply": "OK", "state": "ESTOP", ...}  (sent to the firmware at once)
+    STATUS                 -> {"ok": true, "pid": ..., "command": ..., "url": ...}
 
-`tenslab estop --port X` asks the owner first (`request_owner`); only when nobody holds the
-port does it open the port itself. This is what makes a stop reach a robot whatever holds
-the port: a ``sim://`` robot living inside a run's process, a pty two processes would
-otherwise read at once, or ``socket://`` (where the server would also take it directly).
+`tenslab estop --port X` asks the owner first (`holders`, `request_owner`: the socket's
+peer must be the lock's process, of this user); see tenslab/cli/estop_cmd.py for what it
+does when the owner is silent or nobody holds the port. No numpy and no pyserial here:
+this is the start-up of a person's stop.
 """
 
 from __future__ import annotations
