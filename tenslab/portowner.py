@@ -138,6 +138,19 @@ def _open_lock(path: str, flags: int):
     return os.fdopen(fd, "r+" if flags & os.O_RDWR else "r")
 
 
+def _lock_now(file, tries: int = 3) -> bool:
+    """flock LOCK_EX without waiting; a few tries, since `tenslab estop` looking at the lock
+    holds it shared for a moment."""
+    for attempt in range(tries):
+        try:
+            fcntl.flock(file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return True
+        except OSError:
+            if attempt + 1 < tries:
+                time.sleep(0.01)
+    return False
+
+
 def peer(sock: socket.socket) -> tuple[int, int]:
     """(pid, uid) of the process at the other end of a Unix-domain socket (SO_PEERCRED)."""
     pid, uid, _ = _PEERCRED.unpack(sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, _PEERCRED.size))
@@ -161,9 +174,7 @@ class PortOwner:
             self._file = _open_lock(self.lock_path, os.O_RDWR | os.O_CREAT)
         except OSError as exc:
             raise TenslabError(f"cannot take the lock of port {url}: {self.lock_path}: {exc.strerror}") from None
-        try:
-            fcntl.flock(self._file, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
+        if not _lock_now(self._file):
             info = _read_info(self._file)
             self._file.close()
             raise PortInUse(f"port {url} is in use by process {info.get('pid', '?')} "
@@ -295,10 +306,8 @@ def locked(url: str):
     PortInUse if a process holds it."""
     lock_path, _ = _paths(url)
     with _open_lock(lock_path, os.O_RDWR | os.O_CREAT) as file:
-        try:
-            fcntl.flock(file, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            raise PortInUse(f"port {url} was just opened by process {_read_info(file).get('pid', '?')}") from None
+        if not _lock_now(file):
+            raise PortInUse(f"port {url} was just opened by process {_read_info(file).get('pid', '?')}")
         file.seek(0)
         file.truncate()
         json.dump({"pid": os.getpid(), "command": " ".join(["tenslab", *sys.argv[1:]])[:200], "url": url,

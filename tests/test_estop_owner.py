@@ -323,3 +323,24 @@ def test_a_symlink_at_the_lock_path_is_not_followed(no_xdg, tmp_path):
     with pytest.raises(TenslabError, match="symbolic link"):
         owner.claim(url, lambda: {})
     assert target.read_text() == "keep me"
+
+
+def test_a_stored_sim_robot_is_stopped_and_cleared_by_the_short_spelling(runtime):
+    url = "sim://six-rod?seed=11&speed=0.5"
+    Link.open(url, own=True, heartbeat=False).close()  # the robot has run once: it has a stored state
+    tenslab.sim.discard(url)
+    stopped = CliRunner().invoke(main, ["estop", "--port", "sim://six-rod"])
+    assert stopped.exit_code == 0 and "stored state of simulated robot sim://six-rod?seed=11" in stopped.output
+    path = simstate.state_path(simstate.identity(url))
+    assert "ESTOP" in simstate.load(path)["latches"]
+    cleared = CliRunner().invoke(main, ["estop", "--port", "sim://six-rod", "--clear"])
+    assert cleared.exit_code == 0 and "cleared" in cleared.output, cleared.output
+    assert "ESTOP" not in simstate.load(path)["latches"]
+    tenslab.sim.discard_all()
+
+    Link.open("sim://six-rod?seed=12", own=True, heartbeat=False).close()  # a second stored six-rod
+    tenslab.sim.discard_all()
+    ambiguous = CliRunner().invoke(main, ["estop", "--port", "sim://six-rod"])
+    assert ambiguous.exit_code == 1 and "NOT stopped" in ambiguous.output
+    assert "sim://six-rod?seed=11" in ambiguous.output and "sim://six-rod?seed=12" in ambiguous.output
+    assert "ESTOP" not in simstate.load(path)["latches"]  # nothing was stopped

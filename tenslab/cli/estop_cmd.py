@@ -179,19 +179,25 @@ def _sim_stored(url: str) -> str:
     process opens it meanwhile)."""
     from .. import portowner as owner
     from .. import simstate
-    wanted = simstate.identity(url)
-    known = simstate.stored(wanted) if None in (wanted.seed, wanted.name) else []
-    if len(known) > 1:
-        raise NotStopped(f"no process holds a robot {url} names and {len(known)} simulated robots it names have a "
-                         f"stored state: {', '.join(k.url for k in known)}; name the one you mean",
-                         advice="nothing was sent; none of them is running")
-    ident = known[0] if known else wanted.exact
+    ident = _stored_robot(url, "nothing was sent; none of them is running")
     with owner.locked(ident.url):
         state = simstate.stop_stored(ident)
     if "ESTOP" not in state.get("latches", []):
         raise NotStopped(f"the stored state of {ident.url} reads back {state.get('latches')}, not ESTOP")
     return (f"state ESTOP, in the stored state of simulated robot {ident.url} (no process runs it: whichever "
             f"opens it next finds the stop latched; estops {state.get('estops')})")
+
+
+def _stored_robot(url: str, advice: str):
+    """The simulated robot a sim:// URL names when no process runs it: a URL without seed or
+    name, the one robot with a stored state it covers (NotStopped naming several)."""
+    from .. import simstate
+    wanted = simstate.identity(url)
+    known = simstate.stored(wanted) if None in (wanted.seed, wanted.name) else []
+    if len(known) > 1:
+        raise NotStopped(f"no process holds a robot {url} names and {len(known)} simulated robots it names have a "
+                         f"stored state: {', '.join(k.url for k in known)}; name the one you mean", advice=advice)
+    return known[0] if known else wanted.exact
 
 
 def _link_estop(url: str, timeout: float, retries: int, own: bool) -> str:
@@ -205,6 +211,11 @@ def _link_estop(url: str, timeout: float, retries: int, own: bool) -> str:
 def _clear(url, timeout, retries) -> None:
     from ..drivers import Link
     from ..drivers.robot import read_status
+    if url.lower().startswith("sim://"):  # the robot `estop --port sim://six-rod` stopped
+        try:
+            url = _stored_robot(url, "nothing was cleared").url
+        except NotStopped as exc:
+            raise TenslabError(str(exc)) from None
     with Link.open(url, timeout=timeout, retries=retries, heartbeat=False, own=True) as link:
         link.request("CLEAR")
         status = read_status(link, int(link.hello.get("ch", 0)))

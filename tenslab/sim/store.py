@@ -44,7 +44,7 @@ class SimStore:
         if state:
             fw.latches |= set(state.get("latches", [])) & {"ESTOP"}
             fw.stats.estops = max(fw.stats.estops, int(state.get("estops", 0)))
-        now = sim.clock()
+        now = self._last = sim.clock()  # a stop sent before this robot started acts at its start
         self.before(sim, now)
         self.after(sim, now)
 
