@@ -344,3 +344,18 @@ def test_a_stored_sim_robot_is_stopped_and_cleared_by_the_short_spelling(runtime
     assert ambiguous.exit_code == 1 and "NOT stopped" in ambiguous.output
     assert "sim://six-rod?seed=11" in ambiguous.output and "sim://six-rod?seed=12" in ambiguous.output
     assert "ESTOP" not in simstate.load(path)["latches"]  # nothing was stopped
+
+
+def test_a_stop_written_to_the_stored_state_reaches_a_robot_still_alive_in_a_process(runtime):
+    """A session that closed its link keeps its robot in memory (a notebook): nobody holds the
+    port, so the estop writes the stored state, and that robot latches on its next frame."""
+    url = "sim://six-rod?seed=13&speed=0.5"
+    runner = CliRunner()
+    assert runner.invoke(main, ["probe", "--port", url]).exit_code == 0  # the robot now lives here
+    stopped = runner.invoke(main, ["estop", "--port", url])
+    assert stopped.exit_code == 0 and "stored state" in stopped.output
+    refused = runner.invoke(main, ["move", "--port", url, "1-5=25"])
+    assert refused.exit_code != 0 and "ESTOP" in refused.output
+    sim = tenslab.sim.attach(url)
+    assert "ESTOP" in sim.firmware.latches and sim.firmware.stats.estops == 1 and sim.firmware.stats.motion_commands == 0
+    tenslab.sim.discard(url)
