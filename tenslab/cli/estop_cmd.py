@@ -212,10 +212,12 @@ def _clear(url, timeout, retries) -> None:
     from ..drivers import Link
     from ..drivers.robot import read_status
     if url.lower().startswith("sim://"):  # the robot `estop --port sim://six-rod` stopped
+        from ..simstate import identity
         try:
-            url = _stored_robot(url, "nothing was cleared").url
+            robot = _stored_robot(url, "nothing was cleared")
         except NotStopped as exc:
             raise TenslabError(str(exc)) from None
+        url = url if robot == identity(url).exact else robot.url  # the person's URL when it is that robot
     with Link.open(url, timeout=timeout, retries=retries, heartbeat=False, own=True) as link:
         link.request("CLEAR")
         status = read_status(link, int(link.hello.get("ch", 0)))
