@@ -359,3 +359,14 @@ def test_a_stop_written_to_the_stored_state_reaches_a_robot_still_alive_in_a_pro
     sim = tenslab.sim.attach(url)
     assert "ESTOP" in sim.firmware.latches and sim.firmware.stats.estops == 1 and sim.firmware.stats.motion_commands == 0
     tenslab.sim.discard(url)
+
+
+def test_stopping_a_stored_sim_robot_while_another_of_its_kind_runs_says_so(runtime):
+    estop = lambda: {"reply": "OK", "state": "ESTOP"}  # noqa: E731
+    held = owner.claim("sim://six-rod?seed=1&speed=0.1", estop)  # the default run's robot
+    try:
+        result = CliRunner().invoke(main, ["estop", "--port", "sim://six-rod?seed=2"], color=True)
+    finally:
+        owner.release(held, estop)
+    assert result.exit_code == 1 and "stored state of simulated robot sim://six-rod?seed=2" in result.output
+    assert "NOT stopped" in result.output and "sim://six-rod?seed=1" in result.output and "\x1b[31m" in result.output

@@ -96,6 +96,22 @@ def estop(url, timeout, retries, clear):
         click.secho(f"NOT stopped: {exc}. {advice}.", fg="red", bold=True, err=True)
         raise SystemExit(1) from None
     click.echo(f"emergency stop latched; {said} (tenslab estop --port {url} --clear to go on)")
+    others = _other_sims(url) if not found else []
+    if others:  # the person may have meant one of these: say so, and let a script notice
+        click.secho("NOT stopped: " + "; ".join(
+            f"process {h.get('pid', '?')} holds another simulated robot of that kind, {h.get('key')} "
+            f"({h.get('command', '?')}): tenslab estop --port {h.get('key')} stops it" for h in others) + ".",
+            fg="red", bold=True, err=True)
+        raise SystemExit(1)
+
+
+def _other_sims(url: str) -> list[dict]:
+    """The processes holding a simulated robot of the same kind as a sim:// URL names (any seed, any name)."""
+    if not url.lower().startswith("sim://"):
+        return []
+    from .. import portowner as owner
+    from ..simstate import identity
+    return owner.holders(identity(url).exact.url.split("?")[0])
 
 
 def _through(holder: dict, url: str, timeout: float, retries: int) -> str:
