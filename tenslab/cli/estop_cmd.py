@@ -8,6 +8,7 @@ its start-up is most of a person's stop time (docs/drivers.md "Stopping the robo
 from __future__ import annotations
 
 import math
+import os
 import time
 
 import click
@@ -84,11 +85,7 @@ def estop(url, timeout, retries, clear):
         return
     try:
         if len(found) > 1:
-            raise NotStopped(f"{len(found)} processes hold a robot that {url} names: "
-                             + "; ".join(f"process {h.get('pid', '?')} holds {h.get('key', h.get('url'))} "
-                                         f"({h.get('command', '?')})" for h in found)
-                             + "; name the one you mean (e.g. --port " + str(found[0].get('key', url)) + ")",
-                             advice="nothing was sent; run the command again with the robot's full URL")
+            raise _several(found, url)
         said = _through(found[0], url, timeout, retries) if found else _directly(url, timeout, retries)
     except (TenslabError, OSError) as exc:
         advice = getattr(exc, "advice", None) or (f"Press the robot's hardware stop or cut its power now; "
@@ -103,6 +100,15 @@ def estop(url, timeout, retries, clear):
             f"({h.get('command', '?')}): tenslab estop --port {h.get('key')} stops it" for h in others) + ".",
             fg="red", bold=True, err=True)
         raise SystemExit(1)
+
+
+def _several(found: list[dict], url: str) -> NotStopped:
+    """Which robot is meant is not clear: stop none, name them all."""
+    listed = "; ".join(f"process {h.get('pid', '?')} holds {h.get('key', h.get('url'))} ({h.get('command', '?')})"
+                       for h in found)
+    return NotStopped(f"{len(found)} processes hold a robot that {url} names: {listed}; name the one you mean "
+                      f"(e.g. --port {found[0].get('key', url)})",
+                      advice="nothing was sent; run the command again with the robot's full URL")
 
 
 def _other_sims(url: str) -> list[dict]:
@@ -129,7 +135,8 @@ def _through(holder: dict, url: str, timeout: float, retries: int) -> str:
         why = f"{who} could not be asked ({exc})"
     else:
         if answer.get("ok") and answer.get("state") == "ESTOP":
-            return f"state ESTOP (sent by {who.removesuffix(',').replace(', which', '; it')})"
+            return (f"state ESTOP (sent by process {answer.get('pid')}, which holds the port: "
+                    f"{holder.get('command', '?')})")
         why = (f"{who} could not stop the robot: {answer.get('error')}" if not answer.get("ok") else
                f"{who} sent it, but the state it read back is {answer.get('state', '?')}, not ESTOP")
     try:
@@ -162,7 +169,6 @@ def _sim_inbox(holder: dict, key: str, why: str) -> str:
     simstate.leave_stop(ident)
     inbox = simstate.inbox_path(ident)
     deadline = time.monotonic() + _SIM_CONFIRM_S
-    import os
     while time.monotonic() < deadline:
         state = simstate.load(simstate.state_path(ident)) or {}
         if not os.path.exists(inbox) and "ESTOP" in state.get("latches", []) \
