@@ -35,6 +35,16 @@ def read_text(path, error=None, missing: str | None = None) -> str:
         raise error(f"{path}: cannot read: {exc.strerror or exc}") from None
 
 
+def exists(path) -> bool:
+    """Whether `path` names something on disk; False, not an OSError, for a name no file can
+    have (thousands of characters: "File name too long"; a NUL byte), so the caller's own
+    "no such file" message names it in one line."""
+    try:
+        return Path(path).exists()
+    except (OSError, ValueError):
+        return False
+
+
 def parse_toml(text: str, source, error=None) -> dict:
     """TOML text as a dict; `error` (a TenslabError class) naming `source` if it is not TOML."""
     import tomllib

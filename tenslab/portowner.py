@@ -41,9 +41,15 @@ def check_url(url: str) -> None:
     like sokcet://) is caught before anything is created for it."""
     if "://" not in url:
         return  # a device path (/dev/ttyACM0, COM3)
-    scheme = urllib.parse.urlsplit(url).scheme.lower()
+    parts = urllib.parse.urlsplit(url)
+    scheme = parts.scheme.lower()
     if scheme == "sim":
         return  # ours (SIM_HANDLERS); looked up without importing the simulator
+    try:
+        parts.port  # noqa: B018 (urllib checks the number: pyserial would raise a bare ValueError)
+    except ValueError:
+        raise TenslabError(f"port {url!r}: {parts.netloc.rpartition(':')[2]!r} is not a TCP port "
+                           f"(0 .. 65535)") from None
     for package in serial.protocol_handler_packages:
         if package == SIM_HANDLERS:
             continue

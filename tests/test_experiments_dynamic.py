@@ -75,9 +75,9 @@ def out_records(exp):
     ('model = "dynamics"', "key 'scene.model': 'dynamics' is not one of form-finding, ground, standing, dynamic"),
     ('model = "ground"\nfriction = 0.3',
      "key 'scene.friction': only scene.model = \"dynamic\" takes it (the scene is 'ground')"),
-    ('model = "dynamic"\nfriction = -0.1', "key 'scene.friction': must be >= 0, got -0.1"),
-    ('model = "dynamic"\nramp_s = 0', "key 'scene.ramp_s': must be > 0, got 0"),
-    ('model = "dynamic"\nrecover_s = -1', "key 'scene.recover_s': must be > 0, got -1"),
+    ('model = "dynamic"\nfriction = -0.1', "key 'scene.friction': -0.1 is outside the physical range 0 .. 10"),
+    ('model = "dynamic"\nramp_s = 0', "key 'scene.ramp_s': 0 is outside the physical range 0.01 .. 600 s"),
+    ('model = "dynamic"\nrecover_s = -1', "key 'scene.recover_s': -1 is outside the physical range 0.01 .. 600 s"),
 ])
 def test_a_bad_scene_is_one_line_naming_the_key_and_what_is_allowed(tmp_path, scene, message):
     path = write_experiment(tmp_path, dynamic_text(scene))

@@ -118,6 +118,16 @@ def parse_nodes(robot, text, numbering=None, what="--base", size=None) -> tuple[
         raise TenslabError(f"{what}: {exc}") from None
 
 
+def parse_polygon(robot, text, numbering=None, what="--base") -> tuple[int, ...]:
+    """A polygon the robot can stand on, as parse_nodes reads it; TenslabError for any other
+    set of nodes (two nodes are no base: the plant would start from a shape that cannot stand)."""
+    nodes = parse_nodes(robot, text, numbering, what)
+    if robot.polygon_type(nodes) is None:
+        raise TenslabError(f"{what}: {text!r} is not one of {robot.name}'s polygons "
+                           f"({', '.join(robot.polygons)}; tenslab policy show lists a policy's)")
+    return nodes
+
+
 def nodes_json(robot, nodes, numbering=None) -> list[int] | None:
     return None if nodes is None else [robot.label(int(v), numbering) for v in nodes]
 

@@ -222,10 +222,10 @@ def roll(policy_file, base, friction, ramp_s, settle_s, recover_s, rod_contact, 
     from ..physics.rolling import RollSettings, check_roll_inputs
     from ..policies.replay import replay
 
-    check_roll_inputs(friction, ramp_s, settle_s)
+    check_roll_inputs(friction, ramp_s, settle_s, recover_s)
     pol = common.load_policy_arg(policy_file)
     robot, num = pol.robot, numbering or pol.numbering
-    start = common.parse_nodes(robot, base, num, "--base") if base else None
+    start = common.parse_polygon(robot, base, num) if base else None
     quasi = replay(pol).landing
     start = start or pol.base or quasi.polygons[0]
     show = sys.stderr.isatty() if progress is None else progress

@@ -11,12 +11,14 @@ import dataclasses
 import hashlib
 from pathlib import Path
 
+from ..checks import show
 from ..errors import TenslabError
+from ..fileio import exists
 from ..model import Model
 from ..relax.options import SolverOptions
 from . import DATA
 from .measurements import Measurements, load_measurements, load_reference
-from .schema import DYNAMIC_KEYS, SECTIONS, STEP_KEYS, STEP_KINDS, ExperimentFileError, check_table
+from .schema import DYNAMIC_KEYS, MAX_UNITS, SECTIONS, STEP_KEYS, STEP_KINDS, ExperimentFileError, check_table
 
 NO_PORT = "none"
 
@@ -105,8 +107,8 @@ def experiment_path(name_or_path: str | Path) -> Path:
     if text in shipped_experiments():
         return DATA / f"{text}.toml"
     path = Path(text)
-    if not path.exists():
-        raise ExperimentFileError(f"unknown experiment {text!r}: not a shipped experiment "
+    if not exists(path):
+        raise ExperimentFileError(f"unknown experiment {show(text)}: not a shipped experiment "
                                   f"({', '.join(shipped_experiments())}) and no such file")
     return path
 
@@ -262,6 +264,10 @@ def _units(steps, robot, ramp_speed, base_dir, source, options) -> tuple[Unit, .
         elif spec["policies"] is None:
             raise ExperimentFileError(f"{source}: key '{where}.policies' is missing: the policies the "
                                       f"primitive maps by symmetry (e.g. [\"table2-mgmc-co\", \"table1-oc\"])")
+        planned = len(units) + spec["repeat"] * (spec["count"] if kind == "primitive" else 1)
+        if planned > MAX_UNITS:  # checked before anything is planned or allocated for them
+            raise ExperimentFileError(f"{source}: key '{where}.repeat': the run would have {planned} steps; "
+                                      f"at most {MAX_UNITS} in one run")
         speed = spec["ramp_speed_m_per_s"] or ramp_speed
         names = [spec["policy"]] if kind == "policy" else spec["chain" if kind == "chain" else "policies"]
         key = "policy" if kind == "policy" else ("chain" if kind == "chain" else "policies")

@@ -10,6 +10,7 @@ import dataclasses
 import math
 from typing import Any
 
+from ..checks import check_keys, outside, show
 from ..errors import TenslabError
 
 REQUIRED = object()
@@ -23,6 +24,10 @@ PRIMITIVES = ("forward", "left", "right")
 # The stages of a step (PAPER.md "Steps"); the measured ones are those the robot holds still in.
 STAGES = ("rest", "deformation", "rotation", "strike", "recovery")
 MEASURED_STAGES = ("rest", "deformation", "recovery")
+# 0.1 mm/s (a 10 cm move in 17 min: slower never ends) .. 1 m/s (beyond any actuator tenslab drives)
+SPEED = (1e-4, 1.0, "m/s")
+SIM_S = (0.01, 600.0, "s")  # a simulated stage of the dynamic scene: at least one plant step, at most 10 min
+MAX_UNITS = 10_000  # steps of one run (repeats and primitives counted): a run of days, not a typo of 1e9
 
 
 class ExperimentFileError(TenslabError):
@@ -36,8 +41,7 @@ class Key:
     default: Any
     help: str
     choices: tuple | None = None
-    minimum: float | None = None  # inclusive lower bound for numbers
-    positive: bool = False  # strictly > 0
+    range: tuple | None = None  # numbers: (low, high, unit), inclusive, the physical range (checks.outside)
 
 
 SECTIONS: dict[str, tuple[Key, ...]] = {
@@ -53,16 +57,17 @@ SECTIONS: dict[str, tuple[Key, ...]] = {
                                         "file's nominal springs)"),
     ),
     "motion": (
-        Key("ramp_speed_m_per_s", "float", 0.05, "actuator speed while moving to a new length", positive=True),
+        Key("ramp_speed_m_per_s", "float", 0.05, "actuator speed while moving to a new length",
+            range=SPEED),
     ),
     "settle": (
         # 5 x the simulated sensors' 1 mm rms noise: a still robot's window (7 readings of 24 edges
         # at the default hold and poll) spreads less than this in 84 % of polls, 0.5 mm in none
         Key("tolerance_m", "float", 0.005, "settled when every edge length varies less than this (default: 5 "
-                                           "times the simulated sensors' 1 mm noise) ...", positive=True),
-        Key("hold_s", "float", 0.3, "... for this long", minimum=0.0),
-        Key("timeout_s", "float", 10.0, "give up waiting after this long", positive=True),
-        Key("poll_s", "float", 0.05, "time between two readings of the sensors", positive=True),
+                                           "times the simulated sensors' 1 mm noise) ...", range=(1e-5, 0.1, "m")),
+        Key("hold_s", "float", 0.3, "... for this long", range=(0.0, 600.0, "s")),
+        Key("timeout_s", "float", 10.0, "give up waiting after this long", range=(0.01, 3600.0, "s")),
+        Key("poll_s", "float", 0.05, "time between two readings of the sensors", range=(0.001, 10.0, "s")),
         Key("on_timeout", "str", "continue", "what a settle timeout does: measure anyway (and say so in the "
                                              "report) or stop the run", choices=ON_TIMEOUT),
     ),
@@ -81,16 +86,18 @@ SECTIONS: dict[str, tuple[Key, ...]] = {
                                             "and the landing of every deformation simulated on the MuJoCo "
                                             "plant (tenslab policy roll)", choices=SCENES),
         # the dynamic scene's roll (tenslab.physics.rolling.RollSettings; None: policy roll's defaults)
-        Key("friction", "float", None, "dynamic: the floor's friction coefficient (default 0.8)", minimum=0.0),
+        Key("friction", "float", None, "dynamic: the floor's friction coefficient (default 0.8)",
+            range=(0.0, 10.0, "")),
         Key("ramp_s", "float", None, "dynamic: seconds over which the simulated actuation goes from the neutral "
-                                     "to the policy (default 5)", positive=True),
-        Key("settle_s", "float", None, "dynamic: seconds simulated after the ramp (default 4)", minimum=0.0),
+                                     "to the policy (default 5)", range=SIM_S),
+        Key("settle_s", "float", None, "dynamic: seconds simulated after the ramp (default 4)",
+            range=(0.0, 600.0, "s")),
         Key("recover_s", "float", None, "dynamic: a recovery stage in the simulation: back to the neutral over "
-                                        "this many seconds as soon as it tips (default: none)", positive=True),
+                                        "this many seconds as soon as it tips (default: none)", range=SIM_S),
     ),
     "faults": (
         Key("retries", "int", 3, "consecutive failed sensor readings tolerated (each logged) before the run "
-                                 "stops safely", minimum=0),
+                                 "stops safely", range=(0, 100, "")),
         Key("on_wrong_base", "str", "stop", "what the run does when the robot's ground contacts show it on "
                                             "another base than the next policy's (it rolled on past, or "
                                             "fell short): stop safely, naming both; skip the policy where the "
@@ -108,10 +115,11 @@ STEP_KEYS: tuple[Key, ...] = (
                                    "(e.g. a CO then an OC policy: a COC step)"),
     Key("primitive", "str", None, "a motion primitive: a chain of COC steps", choices=PRIMITIVES),
     Key("policies", "str-list", None, "primitive: the policies it maps by symmetry (e.g. [CO, OC])"),
-    Key("count", "int", 1, "primitive: number of steps", minimum=1),
-    Key("repeat", "int", 1, "how many times to run this step", minimum=1),
+    Key("count", "int", 1, "primitive: number of steps", range=(1, 100, "")),
+    Key("repeat", "int", 1, "how many times to run this step", range=(1, 1000, "")),
     Key("recover", "bool", True, "go back to neutral after the step (false: chain straight into the next step)"),
-    Key("ramp_speed_m_per_s", "float", None, "override of motion.ramp_speed_m_per_s for this step", positive=True),
+    Key("ramp_speed_m_per_s", "float", None, "override of motion.ramp_speed_m_per_s for this step",
+        range=SPEED),
 )
 STEP_KINDS = ("policy", "chain", "primitive")
 
@@ -121,12 +129,9 @@ def check_table(table: Any, keys: tuple[Key, ...], where: str, source: str) -> d
     if table is None:
         table = {}
     if not isinstance(table, dict):
-        raise ExperimentFileError(f"{source}: key '{where}': expected a table, got {_show(table)}")
+        raise ExperimentFileError(f"{source}: key '{where}': expected a table, got {show(table)}")
     known = {k.name: k for k in keys}
-    for name in table:
-        if name not in known:
-            raise ExperimentFileError(f"{source}: key '{where}.{name}': unknown key "
-                                      f"(allowed: {', '.join(known)})")
+    check_keys(table, known, f"{where}.", lambda key, why: _fail(source, key, why))
     out = {}
     for key in keys:
         path = f"{where}.{key.name}"
@@ -139,33 +144,32 @@ def check_table(table: Any, keys: tuple[Key, ...], where: str, source: str) -> d
     return out
 
 
+def _fail(source: str, key: str, why: str):
+    raise ExperimentFileError(f"{source}: key '{key}': {why}")
+
+
 def _check_value(value, key: Key, path: str, source: str):
     def fail(why):
-        raise ExperimentFileError(f"{source}: key '{path}': {why}")
+        _fail(source, path, why)
 
     if key.kind == "str":
         if not isinstance(value, str) or not value:
-            fail(f"expected a non-empty string, got {_show(value)}")
+            fail(f"expected a non-empty string, got {show(value)}")
     elif key.kind == "bool":
         if not isinstance(value, bool):
-            fail(f"expected true or false, got {_show(value)}")
+            fail(f"expected true or false, got {show(value)}")
     elif key.kind == "str-list":
         if not (isinstance(value, list) and value and all(isinstance(v, str) and v for v in value)):
-            fail(f"expected a non-empty list of strings, got {_show(value)}")
+            fail(f"expected a non-empty list of strings, got {show(value)}")
     else:
         ok_type = int if key.kind == "int" else (int, float)
         if isinstance(value, bool) or not isinstance(value, ok_type) or not math.isfinite(value):
-            fail(f"expected {'an integer' if key.kind == 'int' else 'a number'}, got {_show(value)}")
-        if key.positive and not value > 0:
-            fail(f"must be > 0, got {value}")
-        if key.minimum is not None and value < key.minimum:
-            fail(f"must be >= {key.minimum:g}, got {value}")
+            fail(f"expected {'an integer' if key.kind == 'int' else 'a number'}, got {show(value)}")
+        problem = outside(value, *key.range)
+        if problem:
+            fail(problem)
         value = float(value) if key.kind == "float" else int(value)
     if key.choices is not None and value not in key.choices:
         fail(f"{value!r} is not one of {', '.join(key.choices)}")
     return value
 
-
-def _show(value) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."

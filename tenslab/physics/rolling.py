@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from ..checks import outside
 from ..errors import TenslabError
 from ..relax.scene import ground_frame
 from .model import PlantOptions
@@ -83,12 +84,18 @@ class Roll:
                 "max_tension_N": self.max_tension_N}
 
 
-def check_roll_inputs(friction: float, ramp_s: float, settle_s: float) -> None:
-    for value, name, ok in ((friction, "--friction", friction >= 0), (ramp_s, "--ramp-s", ramp_s > 0),
-                            (settle_s, "--settle-s", settle_s >= 0)):
-        if not (np.isfinite(value) and ok):
-            rule = ">= 0" if name != "--ramp-s" else "> 0 s"
-            raise TenslabError(f"{name} must be {rule}, got {value!r}")
+# The physical range of a roll's settings (inclusive): a ramp of at least one plant step, at
+# most 10 simulated minutes (a ramp of 1e9 s would simulate for days). (low, high, unit).
+ROLL_RANGES = {"--friction": (0.0, 10.0, ""), "--ramp-s": (0.01, 600.0, "s"), "--settle-s": (0.0, 600.0, "s"),
+               "--recover-s": (0.01, 600.0, "s")}
+
+
+def check_roll_inputs(friction: float, ramp_s: float, settle_s: float, recover_s: float | None = None) -> None:
+    values = {"--friction": friction, "--ramp-s": ramp_s, "--settle-s": settle_s, "--recover-s": recover_s}
+    for name, value in values.items():
+        problem = None if value is None else outside(value, *ROLL_RANGES[name])
+        if problem:
+            raise TenslabError(f"{name} {problem}")
 
 
 def plant_neutral(robot, d_neutral, preferred=None, rod_contact=True) -> np.ndarray:
@@ -116,9 +123,7 @@ def roll(policy, base=None, friction=DEFAULT_FRICTION, ramp_s=DEFAULT_RAMP_S, se
     nodes on the floor, or another face held STAND_S), the actuation goes
     back linearly to the neutral over recover_s seconds (recovering on landing is too late:
     the momentum carries it on, docs/rolling.md)."""
-    check_roll_inputs(friction, ramp_s, settle_s)
-    if recover_s is not None and not (np.isfinite(recover_s) and recover_s > 0):
-        raise TenslabError(f"--recover-s must be > 0 s, got {recover_s!r}")
+    check_roll_inputs(friction, ramp_s, settle_s, recover_s)
     robot = policy.robot
     base = tuple(base if base is not None else policy.base)
     t0 = time.perf_counter()

@@ -22,8 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..checks import show
 from ..errors import TenslabError
-from ..fileio import read_toml, write_atomic
+from ..fileio import exists, read_toml, write_atomic
 from ..robots import Robot, load_robot
 
 DATA = Path(__file__).parent / "data"
@@ -75,8 +76,8 @@ def load_policy(name_or_path: str | Path, robot: Robot | None = None) -> Policy:
     """A shipped policy by name (e.g. "table2-mgmc-co") or a policy file by path."""
     text = str(name_or_path)
     path = DATA / f"{text}.toml" if text in shipped_policies() else Path(text)
-    if not path.exists():
-        raise PolicyFileError(f"unknown policy {text!r}: not a shipped policy "
+    if not exists(path):
+        raise PolicyFileError(f"unknown policy {show(text)}: not a shipped policy "
                               f"({', '.join(shipped_policies())}) and no such file")
     data = read_toml(path, PolicyFileError)
     return policy_from_dict(data, str(path), robot)

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..checks import show
+from ..fileio import exists
 from .errors import RobotFileError
 from .model import Robot, load_robot_file
 
@@ -24,9 +26,9 @@ def load_robot(name_or_path: str | Path) -> Robot:
     if text in shipped_robots():
         return _load_shipped(text)
     path = Path(text)
-    if path.suffix == ".toml" or path.exists():
+    if path.suffix == ".toml" or exists(path):
         return load_robot_file(path)
-    raise RobotFileError(f"unknown robot {text!r}: not a shipped robot ({', '.join(shipped_robots())}) "
+    raise RobotFileError(f"unknown robot {show(text)}: not a shipped robot ({', '.join(shipped_robots())}) "
                          f"and no such file")
 
 

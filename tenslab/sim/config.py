@@ -10,10 +10,21 @@ simulated robot (a cable plugged back in); ``name=`` tells apart robots otherwis
 from __future__ import annotations
 
 import dataclasses
-import math
 import urllib.parse
 
+from ..checks import outside
 from ..errors import TenslabError
+
+# The physical range of every numeric option (inclusive; SI): what a simulated robot can be
+# asked for and still behave as a robot (a timescale of 1e-6 never gets anywhere, a speed of
+# 1e-300 m/s never arrives). (low, high, unit).
+RANGES = {
+    "seed": (0, 2**32 - 1, ""),  # numpy's seeds are unsigned 32-bit words
+    "speed": (1e-4, 1.0, "m/s"), "watchdog": (0.001, 3600.0, "s"), "stall_time": (0.001, 60.0, "s"),
+    "noise": (0.0, 0.1, "m"), "position_noise": (0.0, 0.01, "m"), "current_noise": (0.0, 1e4, "mA"),
+    "corrupt": (0.0, 1.0, ""), "drop": (0.0, 1.0, ""), "delay": (0.0, 1.0, ""), "delay_s": (0.0, 60.0, "s"),
+    "timescale": (0.01, 1000.0, ""),
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,21 +54,12 @@ class SimConfig:
 
     def __post_init__(self):
         if self.watchdog is None:
-            valid = math.isfinite(self.timescale) and self.timescale > 0  # else refused below, by its name
+            valid = outside(self.timescale, *RANGES["timescale"]) is None  # else refused below, by its name
             object.__setattr__(self, "watchdog", float(self.timescale) if valid else 1.0)
-        for field in dataclasses.fields(self):
-            value = getattr(self, field.name)
-            if isinstance(value, float) and not math.isfinite(value):
-                raise TenslabError(f"sim option {field.name}={value}: must be a finite number")
-        for key in ("corrupt", "drop", "delay"):
-            if not 0.0 <= getattr(self, key) <= 1.0:
-                raise TenslabError(f"sim option {key}={getattr(self, key)}: a probability is in [0, 1]")
-        for key in ("speed", "watchdog", "stall_time", "timescale"):
-            if not getattr(self, key) > 0:
-                raise TenslabError(f"sim option {key}={getattr(self, key)}: must be > 0")
-        for key in ("noise", "position_noise", "current_noise", "delay_s"):
-            if getattr(self, key) < 0:
-                raise TenslabError(f"sim option {key}={getattr(self, key)}: must be >= 0")
+        for key, bounds in RANGES.items():
+            problem = outside(getattr(self, key), *bounds)
+            if problem:
+                raise TenslabError(f"sim option {key}={problem}")
         if self.watchdog_action not in ("hold", "release"):
             raise TenslabError(f"sim option watchdog_action={self.watchdog_action!r}: hold or release")
         if self.physics not in ("relax", "mujoco"):
