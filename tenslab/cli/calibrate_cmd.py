@@ -31,15 +31,15 @@ GAINS = click.option("--gains/--no-gains", default=None,
               help="Folder of calibration sessions (default: ./calibrations, or $TENSLAB_CALIBRATIONS).")
 @click.option("--bench", "bench_path", type=click.Path(exists=True, dir_okay=False),
               help="Bench calibration (tenslab calibrate bench) fixing the stiffness scale and spring l0.")
-@click.option("--repeats", type=int, default=8, show_default=True,
+@click.option("--repeats", type=int, callback=common.in_range, default=8, show_default=True,
               help="Readings per pose (their mean is fitted: 1 mm sensor noise -> 0.35 mm).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the schedule's random poses.")
-@click.option("--random", "n_random", type=int, default=None,
+@click.option("--seed", type=int, callback=common.in_range, default=0, show_default=True, help="Seed of the schedule's random poses.")
+@click.option("--random", "n_random", type=int, callback=common.in_range, default=None,
               help="Random fit poses (default: one per edge); fewer make a shorter, less informative session.")
-@click.option("--holdout-random", "n_holdout", type=int, default=8, show_default=True,
+@click.option("--holdout-random", "n_holdout", type=int, callback=common.in_range, default=8, show_default=True,
               help="Random held-out poses (besides the shipped policies).")
-@click.option("--ramp-speed", type=float, default=1.0, show_default=True, help="Actuator ramp speed, cm/s.")
-@click.option("--settle", type=float, default=1.0, show_default=True, help="Wait after each move, s.")
+@click.option("--ramp-speed", type=float, callback=common.in_range, default=1.0, show_default=True, help="Actuator ramp speed, cm/s.")
+@click.option("--settle", type=float, callback=common.in_range, default=1.0, show_default=True, help="Wait after each move, s.")
 @GAINS
 @SCENE
 @ACCURACY
@@ -431,10 +431,11 @@ def _print_fit(result, doc):
 @calibrate.command()
 @common.robot_option()
 @click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="Recording CSV to write.")
-@click.option("--seed", type=int, default=1, show_default=True, help="Seed of the hidden parameters and noise.")
-@click.option("--repeats", type=int, default=8, show_default=True,
+@click.option("--seed", type=int, callback=common.in_range, default=1, show_default=True, help="Seed of the hidden parameters and noise.")
+@click.option("--repeats", type=int, callback=common.in_range, default=8, show_default=True,
               help="Readings per pose (their mean is fitted: 1 mm sensor noise -> 0.35 mm).")
-@click.option("--noise", "noise_mm", type=float, default=1.0, show_default=True, help="Length noise per reading, mm.")
+@click.option("--noise", "noise_mm", type=float, callback=common.in_range, default=1.0, show_default=True,
+              help="Length noise per reading, mm.")
 @click.option("--tensions", is_flag=True, help="Also record spool tensions (as from motor current).")
 def simulate(robot_name, out_path, seed, repeats, noise_mm, tensions):
     """Record the schedule on a solver-simulated robot with hidden spring parameters (no hardware)."""

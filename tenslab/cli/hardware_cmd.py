@@ -6,26 +6,12 @@ A port is anything pyserial opens: a device (/dev/ttyACM0, COM3), socket://127.0
 
 from __future__ import annotations
 
-import math
-
 import click
 
 from ..errors import TenslabError
 from . import common
 
 PORT_HELP = "The robot's port: a device (/dev/ttyACM0), socket://127.0.0.1:7777 or sim://six-rod."
-
-
-def _positive_seconds(ctx, param, value):
-    if value is not None and not (0 < value < math.inf):
-        raise TenslabError(f"--timeout {value:g}: give a number of seconds > 0 (e.g. 0.25)")
-    return value
-
-
-def _retries(ctx, param, value):
-    if value is not None and not 0 <= value <= 100:
-        raise TenslabError(f"--retries {value}: give 0..100 extra attempts")
-    return value
 
 
 def _port(ctx, param, value):
@@ -35,10 +21,10 @@ def _port(ctx, param, value):
 
 
 def port_option(f):
-    f = click.option("--retries", type=int, default=3, show_default=True, callback=_retries,
+    f = click.option("--retries", type=int, default=3, show_default=True, callback=common.in_range,
                      help="Extra attempts of a command whose reply did not come (the handshake's reads "
                           "always get at least 24).")(f)
-    f = click.option("--timeout", type=float, default=0.25, show_default=True, callback=_positive_seconds,
+    f = click.option("--timeout", type=float, default=0.25, show_default=True, callback=common.in_range,
                      help="Seconds to wait for each reply before trying again.")(f)
     return click.option("--port", "url", required=True, metavar="URL", help=PORT_HELP, callback=_port)(f)
 
@@ -111,7 +97,7 @@ def _channels(mask) -> str:
 @port_option
 @common.robot_option(required=False)
 @common.numbering_option
-@click.option("--ramp-speed", type=float, default=1.0, show_default=True, metavar="CM/S",
+@click.option("--ramp-speed", type=float, default=1.0, show_default=True, metavar="CM/S", callback=common.in_range,
               help="Speed of the edge that moves most; the others keep in step.")
 @click.option("--no-wait", is_flag=True, help="Return once the ramp is sent, without waiting to settle.")
 @click.option("--calibration", "calibration_path", type=click.Path(exists=True, dir_okay=False), metavar="FILE",
@@ -146,9 +132,11 @@ def move(url, timeout, retries, robot_name, numbering, ramp_speed, no_wait, cali
         d = start.copy()
         for e, metres in targets.items():
             d[e] = metres
+        _refuse_latched(driver, url)  # before "moving ...": a latched robot would refuse the first command
         distance = float(max(abs(d - start)))
-        say(f"moving {len(targets)} edge(s) up to {distance * 100:.2f} cm at {ramp_speed:g} cm/s "
-            f"(about {distance * 100 / ramp_speed / driver.link.timescale:.1f} s); "
+        speed = min(ramp_speed / 100.0, *(e.speed_m_s for e in driver.edges))  # the driver's own cap
+        say(f"moving {len(targets)} edge(s) up to {distance * 100:.2f} cm at {speed * 100:g} cm/s "
+            f"(about {distance / speed / driver.link.timescale:.1f} s); "
             f"tenslab estop --port {url} stops it")
         driver.command(d, ramp_speed=ramp_speed / 100.0, wait=not no_wait)
         say("settled; measuring" if not no_wait else "ramp sent; measuring")
@@ -164,6 +152,14 @@ def move(url, timeout, retries, robot_name, numbering, ramp_speed, no_wait, cali
         length = "-" if m.edge_lengths[e] != m.edge_lengths[e] else f"{m.edge_lengths[e] * 100:.2f}"
         click.echo(f"{names[e]:>6} {d[e] * 100:>9.2f} {m.d[e] * 100:>7.2f} {length:>9}")
     click.echo(f"state: {m.status.state}")
+
+
+def _refuse_latched(driver, url) -> None:
+    """TenslabError when the robot holds a latch: nothing is sent, and only a person clears it."""
+    status = driver.status()
+    if status.latches:
+        raise TenslabError(f"the robot on {url} is latched ({', '.join(status.latches)}, state {status.state}): "
+                           f"nothing was moved; a person clears it with tenslab estop --port {url} --clear")
 
 
 def _number(x: float):

@@ -14,7 +14,7 @@ def sim():
 
 @sim.command()
 @common.robot_option()
-@click.option("--port", "tcp_port", type=int, default=None, metavar="PORT",
+@click.option("--port", "tcp_port", type=int, default=None, metavar="PORT", callback=common.in_range,
               help="Serve on 127.0.0.1:PORT (reach it as socket://127.0.0.1:PORT).")
 @click.option("--pty", is_flag=True, help="Serve on a pseudo-terminal instead (for a serial terminal).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Hidden springs, noise and faults.")
