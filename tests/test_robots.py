@@ -117,14 +117,20 @@ def test_a_lab_can_define_its_own_robot(tmp_path):
     ("edges = [[1, 3], [2, 4], [1, 4], [2, 3]]", "edges = [[1, 2]]", "joins the two ends of a rod"),
     ("min_m = 0.1", "min_m = 0.6", "key 'actuation': min_m (0.6) must be below max_m (0.5)"),
     ("neutral_m = 0.3", "neutral_m = 0.05", "actuation.neutral_m': 0.05 is outside"),
-    ("k_N_per_m = 100.0", "k_N_per_m = -1.0", "spring.k_N_per_m': must be a positive number"),
+    ("k_N_per_m = 100.0", "k_N_per_m = -1.0", "spring.k_N_per_m': -1 is outside the physical range 1 .. 1e+06 N/m"),
+    ("k_N_per_m = 100.0", "k_N_per_m = 1e300", "spring.k_N_per_m': 1e+300 is outside the physical range 1 .. 1e+06 N/m"),
+    ("k_N_per_m = 100.0", "k_N_per_m = 100.0\nk_N_per_mm = 1.0",
+     "key 'spring.k_N_per_mm': unknown key (allowed: k_N_per_m, l0_m)"),
+    ("[polygons]", "[polygon]\nface = [[1, 3, 2]]\n[polygons]", "key 'polygon': unknown key (allowed: robot, spring,"),
+    ("[geometries.initial]", "[geometries.initial]\nnode = []", "key 'geometries.initial.node': unknown key (allowed: nodes)"),
     ("edge_kind = \"spool\"", "edge_kind = \"piston\"", "robot.edge_kind': 'piston' is not one of"),
     ("rod_length_m = 1.0", "rod_length_m = 2.0", "rod 1-2 is 1.0000 m long"),
     ("[[1, 0, 0, 0], [2, 1, 0, 0],", "[[1, 0, 0, 0],", "no position for node 2"),
     ("total_mass_kg = 1.0\n", "", "robot.total_mass_kg': missing"),
     ("[polygons]", "[polygons\n", "not valid TOML"),
     ("total_mass_kg = 1.0\n", "total_mass_kg = 1.0\nrod_mass_kg = 0.4\n", "0.4 kg x 2 rods = 0.8 kg disagrees"),
-    ("total_mass_kg = 1.0\n", "total_mass_kg = 1.0\nrod_radius_m = 0\n", "robot.rod_radius_m': must be a positive"),
+    ("total_mass_kg = 1.0\n", "total_mass_kg = 1.0\nrod_radius_m = 0\n",
+     "robot.rod_radius_m': 0 is outside the physical range 0.0001 .. 0.5 m"),
 ])
 def test_bad_robot_files_name_file_and_key(tmp_path, old, new, message):
     assert old in GOOD

@@ -65,3 +65,66 @@ def test_a_latched_robot_is_refused_before_move_says_it_is_moving():
     assert f"Error: the robot on {url} is latched (ESTOP" in result.output and "nothing was moved" in result.output
     assert f"tenslab estop --port {url} --clear" in result.output  # a person's decision, said how
     assert tenslab.sim.attach(url).firmware.stats.motion_commands == 0
+
+
+def robot_file(tmp_path, old, new):
+    """The shipped six-rod's file with one change, as a lab's own robot file."""
+    from tenslab.robots import DATA
+    text = (DATA / "six-rod.toml").read_text()
+    assert old in text
+    path = tmp_path / "mine.toml"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+def test_a_spring_k_of_1e300_is_refused_not_inf_in_json(tmp_path):
+    path = robot_file(tmp_path, "k_N_per_m = 1193.0", "k_N_per_m = 1e300")
+    one_line_error(run("relax", "--robot", path, "--json"),
+                   f"{path}: key 'spring.k_N_per_m': 1e+300 is outside the physical range 1 .. 1e+06 N/m")
+
+
+def test_a_misspelt_robot_key_is_refused_by_the_experiment_files_mechanism(tmp_path):
+    path = robot_file(tmp_path, "rod_length_m = 0.65", "rod_length_m = 0.65\nrod_lenght_m = 0.7")
+    one_line_error(run("relax", "--robot", path), f"{path}: key 'robot.rod_lenght_m': unknown key (allowed: name, ")
+
+
+def experiment(tmp_path, old, new):
+    from runner_helpers import experiment_text, write_experiment
+    text = experiment_text("sim://six-rod")
+    assert old in text
+    return write_experiment(tmp_path, text.replace(old, new, 1))
+
+
+@pytest.mark.parametrize("old, new, words", [
+    ('policy = "table2-mgmc-co"', 'policy = "table2-mgmc-co"\nrepeat = 1000000000',
+     "key 'steps[0].repeat': 1000000000 is outside the physical range 1 .. 1000"),
+    ("ramp_speed_m_per_s = 0.2", "ramp_speed_m_per_s = 1e-300",
+     "key 'motion.ramp_speed_m_per_s': 1e-300 is outside the physical range 0.0001 .. 1 m/s"),
+    ("timeout_s = 5.0", "timeout_s = 1e12", "key 'settle.timeout_s': 1e+12 is outside the physical range 0.01 .. 3600 s"),
+])
+def test_an_experiment_number_out_of_range_is_one_line_before_anything_is_planned(tmp_path, old, new, words):
+    path = experiment(tmp_path, old, new)
+    one_line_error(run("run", path, "--dry-run"), f"{path}: {words}")
+
+
+def test_an_experiment_of_too_many_steps_is_refused_before_they_are_made(tmp_path):
+    steps = "\n".join('[[steps]]\npolicy = "table2-mgmc-co"\nrepeat = 1000' for _ in range(11))
+    path = experiment(tmp_path, '[[steps]]\npolicy = "table2-mgmc-co"', steps)
+    one_line_error(run("run", path, "--dry-run"),
+                   f"{path}: key 'steps[10].repeat': the run would have 11000 steps; at most 10000 in one run")
+
+
+def test_a_sweep_of_a_billion_steps_is_refused_before_it_allocates(tmp_path):
+    path = tmp_path / "big.toml"
+    path.write_text('[sweep]\nrobot = "six-rod"\n[parameters]\n'
+                    '"spring.k_N_per_m" = { from = 300.0, to = 3000.0, steps = 1000000000 }\n'
+                    '[[tasks]]\nkind = "greedy"\nstep = "CO"\n')
+    one_line_error(run("sweep", "run", path, "--out", tmp_path / "out"),
+                   f"{path}: key 'parameters.\"spring.k_N_per_m\".steps': 1000000000 is outside the physical "
+                   f"range 2 .. 100000")
+    grid = path.read_text().replace("steps = 1000000000 }", "steps = 1000 }\n"
+                                    '"spring.l0_m" = { from = 0.03, to = 0.05, steps = 1000 }')
+    path.write_text(grid)
+    one_line_error(run("sweep", "run", path, "--out", tmp_path / "out"),
+                   f"{path}: key 'parameters': the grid has 1e+06 designs (1000 x 1000); at most 100000 in one sweep")
+    assert not (tmp_path / "out").exists()

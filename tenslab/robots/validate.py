@@ -8,8 +8,37 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..checks import check_keys, outside
 from .errors import RobotFileError
 from .model import DEFAULT_ROD_RADIUS, EDGE_KINDS, Robot
+
+# The physical range of every number of a robot file, by its key (inclusive; SI): generous for
+# any tensegrity a lab builds (the shipped ones: k 770-1193 N/m, rods 0.45-0.65 m, 1.8-2.7 kg),
+# tight enough that a typo or an overflow (k = 1e300: inf in every tension) is refused by name.
+# Sweeps vary these keys and check them here too (sweeps/params.py). (low, high, unit).
+_LENGTH = (1e-4, 10.0, "m")
+RANGES = {
+    "robot.springs_per_edge": (1, 100, ""), "robot.total_mass_kg": (1e-3, 1e3, "kg"),
+    "robot.rod_mass_kg": (1e-4, 1e3, "kg"), "robot.rod_radius_m": (1e-4, 0.5, "m"),
+    "robot.rod_length_m": (0.01, 10.0, "m"), "spring.k_N_per_m": (1.0, 1e6, "N/m"), "spring.l0_m": _LENGTH,
+    "actuation.min_m": _LENGTH, "actuation.max_m": _LENGTH, "actuation.neutral_m": _LENGTH,
+}
+# The keys of a robot file (docs/robot-format.md), so that a misspelt one is refused by name;
+# "*" stands for a name the file chooses (a polygon type, numbering, geometry or edge).
+KEYS = {
+    "": ("robot", "spring", "spring_overrides", "actuation", "topology", "polygons", "steps", "mirror",
+         "numberings", "geometries"),
+    "robot": ("name", "description", "numbering", "edge_kind", "springs_per_edge", "total_mass_kg",
+              "rod_mass_kg", "rod_radius_m", "rod_length_m"),
+    "spring": ("k_N_per_m", "l0_m"), "actuation": ("min_m", "max_m", "neutral_m"), "topology": ("rods", "edges"),
+    "mirror": ("map",), "numberings.*": ("map",), "geometries.*": ("nodes",),
+    "spring_overrides.*": ("k_N_per_m", "l0_m"),
+}
+
+
+def range_of(key: str) -> tuple:
+    """The physical range of a robot file's numeric key (a spring override's as [spring]'s)."""
+    return RANGES[key if not key.startswith("spring_overrides.") else "spring." + key.rpartition(".")[2]]
 
 
 class _Reader:
@@ -35,13 +64,27 @@ class _Reader:
             self.fail(key, f"expected {getattr(kind, '__name__', kind)}, got {type(node).__name__} {node!r}")
         return node
 
-    def positive(self, key: str, default=...) -> float:
+    def number(self, key: str, default=...) -> float:
+        """A number within the key's physical range (RANGES)."""
         value = self.get(key, float, default)
         if value is None and default is None:
             return None
-        if not np.isfinite(value) or value <= 0:
-            self.fail(key, f"must be a positive number, got {value!r}")
+        problem = outside(value, *range_of(key))
+        if problem:
+            self.fail(key, problem)
         return value
+
+    def known_keys(self) -> None:
+        """Every table's keys are those KEYS names (a misspelt key is refused, never ignored)."""
+        for where, allowed in KEYS.items():
+            head, _, rest = where.partition(".")
+            sub = self.data.get(head) if where else self.data
+            tables = [(head, sub)]
+            if rest == "*":
+                tables = [(f"{head}.{name}", t) for name, t in (sub.items() if isinstance(sub, dict) else ())]
+            for path, table in tables:
+                if isinstance(table, dict):
+                    check_keys(table, allowed, f"{path}." if path else "", self.fail)
 
     def node_lists(self, key: str, labels: dict[int, int], size: int | None = None) -> list[tuple[int, ...]]:
         """A list of lists of node labels (rods, edges, polygons) as tuples of node indices."""
@@ -64,25 +107,27 @@ class _Reader:
 
 def build_robot(data: dict, source: str) -> Robot:
     r = _Reader(data, source)
+    r.known_keys()
     name = r.get("robot.name", str)
     kind = r.get("robot.edge_kind", str)
     if kind not in EDGE_KINDS:
         r.fail("robot.edge_kind", f"{kind!r} is not one of {sorted(EDGE_KINDS)}")
     springs = r.get("robot.springs_per_edge", int, EDGE_KINDS[kind])
-    if springs < 1:
-        r.fail("robot.springs_per_edge", f"must be >= 1, got {springs}")
+    problem = outside(springs, *RANGES["robot.springs_per_edge"])
+    if problem:
+        r.fail("robot.springs_per_edge", problem)
 
     labels, rods = _rods(r)
     label_index = {lab: i for i, lab in enumerate(labels)}
     edges = _edges(r, label_index, rods)
     n_edges = len(edges)
 
-    spring_k = np.full((n_edges, springs), r.positive("spring.k_N_per_m"))
-    spring_l0 = np.full((n_edges, springs), r.positive("spring.l0_m"))
+    spring_k = np.full((n_edges, springs), r.number("spring.k_N_per_m"))
+    spring_l0 = np.full((n_edges, springs), r.number("spring.l0_m"))
     _spring_overrides(r, edges, labels, spring_k, spring_l0)
 
-    d_min, d_max = r.positive("actuation.min_m"), r.positive("actuation.max_m")
-    neutral = r.positive("actuation.neutral_m")
+    d_min, d_max = r.number("actuation.min_m"), r.number("actuation.max_m")
+    neutral = r.number("actuation.neutral_m")
     if not d_min < d_max:
         r.fail("actuation", f"min_m ({d_min}) must be below max_m ({d_max})")
     if not d_min <= neutral <= d_max:
@@ -98,7 +143,7 @@ def build_robot(data: dict, source: str) -> Robot:
         edge_kind=kind,
         springs_per_edge=springs,
         total_mass=_total_mass(r, len(rods)),
-        rod_length=r.positive("robot.rod_length_m"),
+        rod_length=r.number("robot.rod_length_m"),
         rods=np.array(rods, dtype=np.int64),
         edges=np.array(edges, dtype=np.int64),
         spring_k=spring_k,
@@ -111,7 +156,7 @@ def build_robot(data: dict, source: str) -> Robot:
         mirror=_mirror(r, label_index, edges),
         numberings=_numberings(r, label_index),
         geometries=_geometries(r, label_index),
-        rod_radius=r.positive("robot.rod_radius_m", DEFAULT_ROD_RADIUS),
+        rod_radius=r.number("robot.rod_radius_m", DEFAULT_ROD_RADIUS),
     )
     _check_rod_lengths(r, robot)
     return robot
@@ -119,8 +164,8 @@ def build_robot(data: dict, source: str) -> Robot:
 
 def _total_mass(r: _Reader, n_rods: int) -> float:
     """robot.total_mass_kg, or robot.rod_mass_kg x rods; if both are given they must agree."""
-    total = r.positive("robot.total_mass_kg", None)
-    rod = r.positive("robot.rod_mass_kg", None)
+    total = r.number("robot.total_mass_kg", None)
+    rod = r.number("robot.rod_mass_kg", None)
     if total is None and rod is None:
         r.fail("robot.total_mass_kg", "missing (give robot.total_mass_kg or robot.rod_mass_kg)")
     if total is not None and rod is not None and abs(rod * n_rods - total) > 1e-9 * total:
@@ -177,10 +222,11 @@ def _spring_overrides(r: _Reader, edges, labels, spring_k, spring_l0):
             r.fail(key, "expected a table with k_N_per_m and/or l0_m")
         for field, target in (("k_N_per_m", spring_k), ("l0_m", spring_l0)):
             if field in values:
-                v = np.broadcast_to(np.asarray(values[field], dtype=float), target.shape[1:])
-                if not np.all(np.isfinite(v)) or np.any(v <= 0):
-                    r.fail(f"{key}.{field}", f"must be positive, got {values[field]!r}")
-                target[e] = v
+                given = values[field] if isinstance(values[field], list) else [values[field]]
+                problem = next(filter(None, (outside(v, *range_of(f"{key}.{field}")) for v in given)), None)
+                if problem:
+                    r.fail(f"{key}.{field}", problem)
+                target[e] = np.broadcast_to(np.asarray(given, dtype=float), target.shape[1:])
 
 
 def _polygons(r: _Reader, label_index):

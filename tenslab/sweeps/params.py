@@ -14,9 +14,12 @@ import dataclasses
 
 import numpy as np
 
+from ..checks import outside
 from ..errors import TenslabError
+from ..robots.validate import range_of
 
 SPRING_FIELDS = ("k_N_per_m", "l0_m")
+PAYLOAD = (0.0, 100.0, "kg")  # a point mass at the centre (PlantOptions.payload_kg)
 KEYS = {
     "spring.k_N_per_m": "stiffness of every spring, N/m",
     "spring.l0_m": "rest length of every spring, m",
@@ -67,12 +70,12 @@ def apply(robot, design: dict):
     d_min, d_max, neutral = robot.d_min.copy(), robot.d_max.copy(), robot.d_neutral.copy()
     rod_length, geometries, total_mass = robot.rod_length, robot.geometries, robot.total_mass
     for key, value in design.items():
-        if key == "payload_kg":  # not the robot's: the plant's (payload_of), none is allowed
-            if not (np.isfinite(value) and value >= 0):
-                raise TenslabError(f"{key} = {value}: must be >= 0 kg")
+        # the robot file's own ranges (robots/validate.py); the payload is the plant's, none is allowed
+        problem = outside(value, *(PAYLOAD if key == "payload_kg" else range_of(key)))
+        if problem:
+            raise TenslabError(f"{key} = {problem}")
+        if key == "payload_kg":
             continue
-        if not (np.isfinite(value) and value > 0):
-            raise TenslabError(f"{key} = {value}: must be a positive number")
         parts = key.split(".")
         if key == "spring.k_N_per_m":
             k[:] = value

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..checks import check_keys, outside
 from ..errors import TenslabError
 from ..fileio import read_toml
 from . import params as P
@@ -28,6 +29,8 @@ if TYPE_CHECKING:
 DATA = Path(__file__).parent / "data"
 METHODS = ("grid", "random", "latin-hypercube")
 SCALES = ("linear", "log")
+
+MAX_DESIGNS = 100_000  # designs of one sweep: days of relaxations on a workstation, not a typo of 1e9
 
 
 class SweepFileError(TenslabError):
@@ -76,9 +79,9 @@ def build_sweep(data: dict, path: Path) -> Sweep:
     def fail(key, why):
         raise SweepFileError(f"{src}: key '{key}': {why}")
 
-    _only(data, ("sweep", "parameters", "sampling", "tasks"), "", fail)
+    check_keys(data, ("sweep", "parameters", "sampling", "tasks"), "", fail)
     head = _table(data, "sweep", fail)
-    _only(head, ("name", "description", "robot", "accuracy"), "sweep.", fail)
+    check_keys(head, ("name", "description", "robot", "accuracy"), "sweep.", fail)
     robot_name = _get(head, "robot", str, "sweep.robot", fail)
     robot = _load_robot(robot_name, path, fail)
     accuracy = head.get("accuracy", "fast")
@@ -89,7 +92,7 @@ def build_sweep(data: dict, path: Path) -> Sweep:
     sampling = data.get("sampling", {})
     if not isinstance(sampling, dict):
         fail("sampling", "expected a table")
-    _only(sampling, ("method", "samples", "seed"), "sampling.", fail)
+    check_keys(sampling, ("method", "samples", "seed"), "sampling.", fail)
     method = sampling.get("method", "grid")
     if method not in METHODS:
         fail("sampling.method", f"{method!r} is not one of {', '.join(METHODS)}")
@@ -100,12 +103,18 @@ def build_sweep(data: dict, path: Path) -> Sweep:
         for key in ("samples", "seed"):
             if key in sampling:
                 fail(f"sampling.{key}", "only random and latin-hypercube sampling take it (grid: every combination)")
+        sizes = {key: len(r.values) if r.values is not None else r.steps for key, r in ranges.items()}
+        total = int(np.prod([float(n) for n in sizes.values()]))
+        if total > MAX_DESIGNS:  # counted before any design is made (a billion would be GiBs)
+            fail("parameters", f"the grid has {total:g} designs ({' x '.join(map(str, sizes.values()))}); "
+                               f"at most {MAX_DESIGNS} in one sweep")
         designs, seed = _grid(ranges), None
     else:
         n = _get(sampling, "samples", int, "sampling.samples", fail)
         seed = _get(sampling, "seed", int, "sampling.seed", fail)
-        if n < 1:
-            fail("sampling.samples", f"must be at least 1, got {n}")
+        problem = outside(n, 1, MAX_DESIGNS)
+        if problem:
+            fail("sampling.samples", problem)
         designs = _sample(ranges, method, n, seed)
 
     for i, design in enumerate(designs):
@@ -120,12 +129,6 @@ def build_sweep(data: dict, path: Path) -> Sweep:
 
 def _show(design: dict) -> str:
     return json.dumps(design)
-
-
-def _only(table: dict, allowed, prefix, fail):
-    for key in table:
-        if key not in allowed:
-            fail(f"{prefix}{key}", f"unknown key (allowed: {', '.join(allowed)})")
 
 
 def _table(data, key, fail) -> dict:
@@ -196,7 +199,7 @@ def _parameters(table: dict, robot, method: str, fail, dynamic: bool) -> dict[st
 
 
 def _range(value: dict, method: str, where: str, fail) -> _Range:
-    _only(value, ("values", "from", "to", "steps", "scale"), f"{where}.", fail)
+    check_keys(value, ("values", "from", "to", "steps", "scale"), f"{where}.", fail)
     if "values" in value:
         if method != "grid":
             fail(f"{where}.values", f"a list of values needs sampling.method = \"grid\" ({method} samples from = .., to = ..)")
@@ -219,8 +222,9 @@ def _range(value: dict, method: str, where: str, fail) -> _Range:
     steps = None
     if method == "grid":
         steps = _get(value, "steps", int, f"{where}.steps", fail)
-        if steps < 2:
-            fail(f"{where}.steps", f"a grid from..to needs at least 2 steps, got {steps}")
+        problem = outside(steps, 2, MAX_DESIGNS)  # a grid from..to has both ends
+        if problem:
+            fail(f"{where}.steps", problem)
     elif "steps" in value:
         fail(f"{where}.steps", f"{method} sampling draws sampling.samples values; steps is for grids")
     return _Range(values=None, lo=lo, hi=hi, steps=steps, scale=scale)
