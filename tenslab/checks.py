@@ -13,19 +13,22 @@ import math
 
 
 def show(value) -> str:
-    """A number as a person reads it (ints whole, floats short); anything else as repr, cut."""
-    if isinstance(value, float):
-        return f"{value:g}"
-    text = str(value) if isinstance(value, int) else repr(value)
+    """A value as the person gave it (repr: exact for a number), cut to 60 characters."""
+    text = repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
 
 
 def outside(value, low, high, unit: str = "") -> str | None:
-    """Why `value` is not a finite number in [low, high] (None when it is)."""
+    """Why `value` is not a finite number in [low, high] (None when it is); the value exactly,
+    the range short."""
     number = isinstance(value, (int, float)) and not isinstance(value, bool)
     if number and math.isfinite(value) and low <= value <= high:
         return None
-    return f"{show(value)} is outside the physical range {show(low)} .. {show(high)}{' ' + unit if unit else ''}"
+    return f"{show(value)} is outside the physical range {_short(low)} .. {_short(high)}{' ' + unit if unit else ''}"
+
+
+def _short(bound) -> str:
+    return str(bound) if isinstance(bound, int) else f"{bound:g}"
 
 
 def check_keys(table: dict, allowed, prefix: str, fail) -> None:

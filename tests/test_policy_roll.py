@@ -47,12 +47,12 @@ def test_roll_output_is_in_the_asked_numbering():
 
 @pytest.mark.parametrize("args, message", [
     (("policy", "roll", "table2-mgmc-co", "--friction", "-0.5"), "--friction -0.5 is outside the physical range 0 .. 10"),
-    (("policy", "roll", "table2-mgmc-co", "--ramp-s", "0"), "--ramp-s 0 is outside the physical range 0.01 .. 600 s"),
-    (("policy", "roll", "table2-mgmc-co", "--ramp-s", "-2"), "--ramp-s -2 is outside the physical range 0.01 .. 600 s"),
-    (("policy", "roll", "table2-mgmc-co", "--recover-s", "0"), "--recover-s 0 is outside the physical range 0.01 .. 600 s"),
+    (("policy", "roll", "table2-mgmc-co", "--ramp-s", "0"), "--ramp-s 0.0 is outside the physical range 0.01 .. 600 s"),
+    (("policy", "roll", "table2-mgmc-co", "--ramp-s", "-2"), "--ramp-s -2.0 is outside the physical range 0.01 .. 600 s"),
+    (("policy", "roll", "table2-mgmc-co", "--recover-s", "0"), "--recover-s 0.0 is outside the physical range 0.01 .. 600 s"),
     (("policy", "roll", "table2-mgmc-co", "--base", "1 5"),
      "--base: '1 5' is not one of six-rod's polygons (closed_triangle, open_triangle; tenslab policy show lists a policy's)"),
-    (("policy", "roll", "table2-mgmc-co", "--ramp-s", "1e9"), "--ramp-s 1e+09 is outside the physical range 0.01 .. 600 s"),
+    (("policy", "roll", "table2-mgmc-co", "--ramp-s", "1e9"), "--ramp-s 1000000000.0 is outside the physical range 0.01 .. 600 s"),
     (("relax", "--policy", "table2-mgmc-co", "--physics", "bogus"), "--physics 'bogus' is not one of relax, mujoco"),
 ])
 def test_bad_input_is_one_line_naming_the_value(args, message):

@@ -117,7 +117,7 @@ def test_a_lab_can_define_its_own_robot(tmp_path):
     ("edges = [[1, 3], [2, 4], [1, 4], [2, 3]]", "edges = [[1, 2]]", "joins the two ends of a rod"),
     ("min_m = 0.1", "min_m = 0.6", "key 'actuation': min_m (0.6) must be below max_m (0.5)"),
     ("neutral_m = 0.3", "neutral_m = 0.05", "actuation.neutral_m': 0.05 is outside"),
-    ("k_N_per_m = 100.0", "k_N_per_m = -1.0", "spring.k_N_per_m': -1 is outside the physical range 1 .. 1e+06 N/m"),
+    ("k_N_per_m = 100.0", "k_N_per_m = -1.0", "spring.k_N_per_m': -1.0 is outside the physical range 1 .. 1e+06 N/m"),
     ("k_N_per_m = 100.0", "k_N_per_m = 1e300", "spring.k_N_per_m': 1e+300 is outside the physical range 1 .. 1e+06 N/m"),
     ("k_N_per_m = 100.0", "k_N_per_m = 100.0\nk_N_per_mm = 1.0",
      "key 'spring.k_N_per_mm': unknown key (allowed: k_N_per_m, l0_m)"),
@@ -130,7 +130,7 @@ def test_a_lab_can_define_its_own_robot(tmp_path):
     ("[polygons]", "[polygons\n", "not valid TOML"),
     ("total_mass_kg = 1.0\n", "total_mass_kg = 1.0\nrod_mass_kg = 0.4\n", "0.4 kg x 2 rods = 0.8 kg disagrees"),
     ("total_mass_kg = 1.0\n", "total_mass_kg = 1.0\nrod_radius_m = 0\n",
-     "robot.rod_radius_m': 0 is outside the physical range 0.0001 .. 0.5 m"),
+     "robot.rod_radius_m': 0.0 is outside the physical range 0.0001 .. 0.5 m"),
 ])
 def test_bad_robot_files_name_file_and_key(tmp_path, old, new, message):
     assert old in GOOD

@@ -30,7 +30,7 @@ def one_line_error(result, *words):
 
 
 # -- item 9: one-line errors naming the value ------------------------------------------------------
-@pytest.mark.parametrize("speed, shown", [("0", "0"), ("1e-9", "1e-09"), ("-3", "-3"), ("inf", "inf")])
+@pytest.mark.parametrize("speed, shown", [("0", "0.0"), ("1e-9", "1e-09"), ("-3", "-3.0"), ("inf", "inf")])
 def test_move_ramp_speed_out_of_range_is_refused_before_connecting(speed, shown):
     url = sim_url()
     line = one_line_error(run("move", "--port", url, "--ramp-speed", speed, "1-5=25"),
@@ -100,7 +100,7 @@ def experiment(tmp_path, old, new):
      "key 'steps[0].repeat': 1000000000 is outside the physical range 1 .. 1000"),
     ("ramp_speed_m_per_s = 0.2", "ramp_speed_m_per_s = 1e-300",
      "key 'motion.ramp_speed_m_per_s': 1e-300 is outside the physical range 0.0001 .. 1 m/s"),
-    ("timeout_s = 5.0", "timeout_s = 1e12", "key 'settle.timeout_s': 1e+12 is outside the physical range 0.01 .. 3600 s"),
+    ("timeout_s = 5.0", "timeout_s = 1e12", "key 'settle.timeout_s': 1000000000000.0 is outside the physical range 0.01 .. 3600 s"),
 ])
 def test_an_experiment_number_out_of_range_is_one_line_before_anything_is_planned(tmp_path, old, new, words):
     path = experiment(tmp_path, old, new)
@@ -128,3 +128,11 @@ def test_a_sweep_of_a_billion_steps_is_refused_before_it_allocates(tmp_path):
     one_line_error(run("sweep", "run", path, "--out", tmp_path / "out"),
                    f"{path}: key 'parameters': the grid has 1e+06 designs (1000 x 1000); at most 100000 in one sweep")
     assert not (tmp_path / "out").exists()
+
+
+def test_a_calibration_whose_springs_entry_is_a_number_is_one_line(tmp_path):
+    path = tmp_path / "bench.toml"
+    path.write_text('[calibration]\nformat = "tenslab-calibration"\nformat_version = 1\nkind = "bench"\n'
+                    'robot = "six-rod"\n[springs]\n"*" = 5\n')
+    one_line_error(run("calibrate", "show", path),
+                   f"{path}: key 'springs.*': expected a table of k_N_per_m, l0_m, got 5")

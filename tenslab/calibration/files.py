@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
+from ..checks import outside, show
 from ..errors import TenslabError
 from ..fileio import parse_toml, read_text, write_atomic
 
@@ -249,6 +250,9 @@ def load_calibration(path) -> Calibration:
     if not isinstance(table, dict) or not table:
         raise CalibrationFileError(f"{path}: missing table [{section}]")
     for name, entry in table.items():
+        if not isinstance(entry, dict):
+            raise CalibrationFileError(f"{path}: key '{section}.{name}': expected a table of "
+                                       f"{', '.join(need)}, got {show(entry)}")
         for key in (*need, "gain"):
             if key not in entry:
                 if key == "gain":  # optional: no gain fitted
@@ -274,11 +278,9 @@ def _check_bounds(path, where: str, entry: dict, bounds: dict) -> None:
             continue
         values = entry[key] if isinstance(entry[key], list) else [entry[key]]
         for v in values:
-            number = isinstance(v, (int, float)) and not isinstance(v, bool)
-            if not (number and math.isfinite(v) and low <= v <= high):
-                raise CalibrationFileError(
-                    f"{path}: key '{where}.{key}': {v!r} is outside the physical range {low:g} .. {high:g}"
-                    f"{' ' + unit if unit else ''} ({what})")
+            problem = outside(v, low, high, unit)
+            if problem:
+                raise CalibrationFileError(f"{path}: key '{where}.{key}': {problem} ({what})")
 
 
 def manifest_entry(cal: Calibration) -> dict:
