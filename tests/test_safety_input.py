@@ -136,3 +136,19 @@ def test_a_calibration_whose_springs_entry_is_a_number_is_one_line(tmp_path):
                     'robot = "six-rod"\n[springs]\n"*" = 5\n')
     one_line_error(run("calibrate", "show", path),
                    f"{path}: key 'springs.*': expected a table of k_N_per_m, l0_m, got 5")
+
+
+# -- item 10: refuse instead of accepting silently -------------------------------------------------
+def test_a_policy_naming_one_edge_twice_under_two_spellings_is_refused(tmp_path):
+    from tenslab.policies.files import DATA
+    text = (DATA / "table2-mgmc-co.toml").read_text()
+    assert '"1-5" = 0.291\n' in text
+    path = tmp_path / "twice.toml"
+    path.write_text(text.replace('"1-5" = 0.291\n', '"1-5" = 0.291\n"5-1" = 0.25\n'))
+    one_line_error(run("policy", "show", path),
+                   f"{path}: key 'actuation.lengths_m.5-1': edge 1-5 is already given by actuation.lengths_m.1-5 "
+                   f"(one edge, two names)")
+    actuated = text[:text.index("[actuation.lengths_m]")] + '[actuation]\nactuated = ["1-5", "5-1"]\n'
+    path.write_text(actuated)
+    one_line_error(run("policy", "show", path),
+                   f"{path}: key 'actuation.actuated[1]': edge 1-5 is already given by actuation.actuated[0]")

@@ -162,11 +162,21 @@ def _actuation(table, robot: Robot, numbering, d, fail):
     style = given[0]
     value = table[style]
 
-    def edge(text, key):
+    seen = {}  # edge -> the key that named it: one edge named twice ("1-5" and "5-1") is refused
+
+    def edge(text, key, claim=True):
         try:
-            return robot.parse_edge(text, numbering)
+            e = robot.parse_edge(text, numbering)
         except TenslabError as exc:
             fail(key, str(exc))
+        if claim:
+            claimed(e, key)
+        return e
+
+    def claimed(e, key):
+        if e in seen:
+            fail(key, f"edge {robot.edge_name(e, numbering)} is already given by {seen[e]} (one edge, two names)")
+        seen[e] = key
 
     def length(v, key):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
@@ -196,8 +206,10 @@ def _actuation(table, robot: Robot, numbering, d, fail):
                 fail(key, "expected {edge = \"A-B\", mirror = \"C-D\", length_m = ...}")
             e = edge(item["edge"], f"{key}.edge")
             m = int(mirror[e])
-            if "mirror" in item and edge(item["mirror"], f"{key}.mirror") != m:
+            if "mirror" in item and edge(item["mirror"], f"{key}.mirror", claim=False) != m:
                 fail(f"{key}.mirror", f"the mirror image of {item['edge']} is {robot.edge_name(m, numbering)}")
+            if m != e:
+                claimed(m, f"{key}.mirror")
             d[e] = d[m] = length(item["length_m"], f"{key}.length_m")
     return style, d
 
