@@ -152,3 +152,32 @@ def test_a_policy_naming_one_edge_twice_under_two_spellings_is_refused(tmp_path)
     path.write_text(actuated)
     one_line_error(run("policy", "show", path),
                    f"{path}: key 'actuation.actuated[1]': edge 1-5 is already given by actuation.actuated[0]")
+
+
+def completed_run(tmp_path):
+    """A completed one-step run of the simulated robot (folder path)."""
+    from runner_helpers import experiment_text, sim_url, write_experiment
+    path = write_experiment(tmp_path, experiment_text(sim_url(speed=0.5)))
+    result = run("run", path, "--runs-dir", tmp_path / "runs", "-q")
+    assert result.exit_code == 0, result.output
+    (folder,) = (tmp_path / "runs").iterdir()
+    return folder
+
+
+def test_a_completed_run_whose_journal_was_torn_in_half_is_not_listed_completed(tmp_path):
+    import json
+    folder = completed_run(tmp_path)
+    journal = folder / "journal.jsonl"
+    lines = journal.read_bytes().splitlines(keepends=True)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["status"] == "completed" and manifest["last_seq"] == len(lines)
+    half = b"".join(lines)[:len(b"".join(lines)) // 2]
+    journal.write_bytes(half)
+    kept = half.count(b"\n")
+    listed = run("runs", "--runs-dir", tmp_path / "runs")
+    assert listed.exit_code == 0
+    (row,) = [line for line in listed.output.splitlines() if folder.name in line]
+    assert "completed" not in row.split()[1] and "damaged" in row
+    assert f"records {kept + 1}..{len(lines)} and 1 of the 1 steps the manifest says were done missing" in row
+    one_line_error(run("report", folder), f"records {kept + 1}..{len(lines)}", "cannot be rebuilt")
+    assert run("run", "--resume", folder, "--runs-dir", tmp_path / "runs").exit_code == 1  # nor resumed

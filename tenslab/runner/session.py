@@ -336,7 +336,7 @@ def finish_from_journal(run: RunFolder, run_end: dict) -> None:
     """A run whose process died during the finishing writes (the journal ends with `run_end`,
     the manifest still says running): write them now, the manifest last. Needs the lock."""
     from .report import build_report
-    run.conclude(run_end["status"], run_end.get("reason"), stopped=run_end.get("time"))
+    run.conclude(run_end["status"], run_end.get("reason"), stopped=run_end.get("time"), last_seq=run_end["seq"])
     records = run.records()
     report = build_report(run.manifest, records)
     problems = write_derived(run, records, report)

@@ -162,7 +162,25 @@ class RunFolder:
             raise RunFolderError(f"{path / MANIFEST}: not a {cls.FORMAT.replace('-', ' ')} manifest")
         run = cls(path, manifest)
         run.reconcile()
+        run.check_journal()
         return run
+
+    def check_journal(self) -> None:
+        """RunFolderError saying what is missing when the journal holds less than the manifest
+        says was written (cut or torn after the run ended): never listed or reported as if whole."""
+        if self.status == RUNNING:
+            return
+        records = self.records()
+        have = records[-1].get("seq", 0) if records else 0
+        want = self.manifest.get("last_seq", 0)
+        done = len({r.get("unit") for r in records if r.get("kind") == Kind.UNIT_DONE})
+        said = self.manifest.get("units_done") or 0
+        missing = ([f"records {have + 1}..{want}"] if have < want else []) + \
+            ([f"{said - done} of the {said} steps the manifest says were done"] if done < said else [])
+        if missing:
+            raise RunFolderError(f"{self.path / JOURNAL}: {' and '.join(missing)} missing (the journal holds "
+                                 f"records 1..{have}: cut or torn after the run ended); its samples and report "
+                                 f"cannot be rebuilt from it")
 
     def need(self, *keys: str) -> None:
         """RunFolderError naming the first of `keys` the manifest lacks (a damaged or hand-edited file)."""
@@ -257,6 +275,8 @@ class RunFolder:
     def conclude(self, status: str, reason: str | None = None, stopped: str | None = None, **changes) -> None:
         """How the run ended, in memory only: the manifest is written after the derived files."""
         self._close_attempt(status, reason)
+        # the journal's length, so that a journal cut later is found out (check_journal)
+        changes.setdefault("last_seq", max(self._seq, self.manifest.get("last_seq", 0)))
         self.manifest.update(jsonable({"status": status, "reason": reason, "stopped": stopped or now_iso(),
                                        **changes}))
 
