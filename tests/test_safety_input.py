@@ -181,3 +181,69 @@ def test_a_completed_run_whose_journal_was_torn_in_half_is_not_listed_completed(
     assert f"records {kept + 1}..{len(lines)} and 1 of the 1 steps the manifest says were done missing" in row
     one_line_error(run("report", folder), f"records {kept + 1}..{len(lines)}", "cannot be rebuilt")
     assert run("run", "--resume", folder, "--runs-dir", tmp_path / "runs").exit_code == 1  # nor resumed
+
+
+# -- item 11 ---------------------------------------------------------------------------------------
+def journal_of(folder):
+    import json
+    return [json.loads(line) for line in (folder / "journal.jsonl").read_text().splitlines(keepends=True)
+            if line.endswith("\n")]
+
+
+class _FillTheDisk:
+    """A progress sink that fills the run's file system to the last byte at the first sample:
+    the next journal write, and every one after it, finds the disk full."""
+
+    def __init__(self, folder):
+        self.filler, self.full = folder / "filler", False
+
+    def handle(self, record):
+        if record["kind"] == "sample" and not self.full:
+            self.full = True
+            with open(self.filler, "wb", buffering=0) as f:
+                for size in (1 << 20, 1 << 12, 1):
+                    try:
+                        while True:
+                            f.write(b"\0" * size)
+                    except OSError:
+                        pass
+
+
+def test_a_disk_full_stop_keeps_its_reason_once_space_is_freed(tmp_path):
+    import json
+
+    from test_runner_safety import _tmpfs
+
+    from tenslab.experiments.loader import load_experiment
+    from tenslab.runner import session
+    path = experiment(tmp_path, 'policy = "table2-mgmc-co"', 'policy = "table2-mgmc-co"\nrepeat = 3')
+    path.write_text(path.read_text().replace("sim://six-rod", sim_url(speed=0.5)))
+    with _tmpfs(tmp_path / "small", "4m") as small:
+        fill = _FillTheDisk(small)
+        outcome = session.start(load_experiment(path), runs_dir=small / "runs", progress=fill)
+        assert fill.full and outcome.status == "failed" and outcome.reason.startswith("disk full"), outcome.reason
+        folder = outcome.run.path
+        end = journal_of(folder)[-1]
+        assert end["kind"] == "run_end" and end["reason"].startswith("disk full: cannot write"), end  # in the space kept
+        fill.filler.unlink()  # space again
+        listed = run("runs", "--runs-dir", small / "runs")
+        (row,) = [line for line in listed.output.splitlines() if folder.name in line]
+        assert " failed " in row and "disk full: cannot write" in row, row
+        manifest = json.loads((folder / "manifest.json").read_text())
+        assert manifest["status"] == "failed" and manifest["reason"].startswith("disk full"), manifest
+        assert not (folder / ".end-reserve.tmp").exists()
+
+
+def test_a_run_whose_recording_did_not_fit_does_not_exit_0(tmp_path):
+    from test_runner_safety import _remount, _tmpfs
+    path = experiment(tmp_path, "sim://six-rod", sim_url(speed=0.5))
+    with _tmpfs(tmp_path / "small", "1m") as small:  # the journal (50 kB) fits, the recording (2.4 MB) not
+        result = run("run", path, "--runs-dir", small, "-q")
+        assert result.exit_code == 1, result.output
+        assert "run completed, but its folder is unfinished: disk full: cannot write" in result.output
+        assert "resume it with" not in result.output  # nothing to resume: every step was done
+        (folder,) = small.iterdir()
+        _remount(small, "size=8m")
+        listed = run("runs", "--runs-dir", small)
+        (row,) = [line for line in listed.output.splitlines() if folder.name in line]
+        assert " completed " in row and (folder / "recording.rrd").exists()  # finished from the journal

@@ -83,6 +83,9 @@ def _conclude(outcome):
     click.echo(outcome.report, nl=False)
     click.echo(f"\nrun folder: {outcome.run.path}")
     if outcome.status == COMPLETED:
+        if outcome.reason:  # every step done, but a finishing write was not (said above): not a success
+            click.echo(f"run completed, but its folder is unfinished: {outcome.reason}", err=True)
+            raise SystemExit(1)
         return
     click.echo(f"run {outcome.status}: {outcome.reason}", err=True)
     elsewhere = outcome.reason and outcome.reason.startswith(("cannot reach the robot", "cannot open"))

@@ -185,6 +185,7 @@ def _execute(run: RunFolder, experiment, done, options, spawn, progress, robot_f
             raise
         finally:
             finishing.enter_context(_signals_wait())
+            run.free_reserve()  # the space kept for this record: a disk-full stop still journals its reason
             try:
                 executor.record(Kind.RUN_END, status=status, reason=reason)
             except RunWriteError:

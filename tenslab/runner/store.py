@@ -37,6 +37,9 @@ FORMAT, FORMAT_VERSION = "tenslab-run", 1
 MANIFEST, JOURNAL, SAMPLES = "manifest.json", "journal.jsonl", "samples.parquet"
 REPORT, RECORDING, EXPERIMENT = "report.md", "recording.rrd", "experiment.toml"
 LOCK = ".lock"
+# Space set aside while the journal is open and given back just before the run's end is written,
+# so that a run stopped by a full disk can still journal why (a .tmp: a killed run's is removed)
+RESERVE, RESERVE_BYTES = ".end-reserve.tmp", 64 * 1024
 RUNNING, COMPLETED, INTERRUPTED, FAILED = "running", "completed", "interrupted", "failed"
 DAMAGED = "damaged"  # listed by list_runs: a folder that cannot be read as a run (the reason says why)
 DERIVED = (SAMPLES, REPORT, RECORDING)  # rebuilt from the journal; written before the manifest says how the run ended
@@ -246,6 +249,7 @@ class RunFolder:
         if self._journal is not None:
             self._journal.close()
             self._journal = None
+            self.free_reserve()
         if self._lock_fd is not None:
             os.close(self._lock_fd)  # closing the file drops the flock
             self._lock_fd = None
@@ -298,9 +302,27 @@ class RunFolder:
         records = self.records()
         self._seq = records[-1]["seq"] if records else 0
         self._journal = open(path, "ab", buffering=0)  # each record one os.write, so a failed one can be undone
+        self._reserve()
         if torn:
             self.append(Kind.JOURNAL_REPAIRED, bytes_dropped=torn,
                         text=f"dropped a torn last line of {torn} bytes left by a crash")
+
+    def _reserve(self) -> None:
+        try:
+            fd = os.open(self.path / RESERVE, os.O_WRONLY | os.O_CREAT, 0o600)
+            try:
+                os.posix_fallocate(fd, 0, RESERVE_BYTES)
+            finally:
+                os.close(fd)
+        except (OSError, AttributeError):  # full already, or no fallocate: the journal's writes say so
+            pass
+
+    def free_reserve(self) -> None:
+        """Give back the space set aside for the run's end: call just before writing it."""
+        try:
+            os.unlink(self.path / RESERVE)
+        except OSError:
+            pass
 
     def append(self, kind: str, **fields) -> dict:
         """Write one record and make it durable (flush + fsync) before returning it."""
