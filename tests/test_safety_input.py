@@ -247,3 +247,25 @@ def test_a_run_whose_recording_did_not_fit_does_not_exit_0(tmp_path):
         listed = run("runs", "--runs-dir", small)
         (row,) = [line for line in listed.output.splitlines() if folder.name in line]
         assert " completed " in row and (folder / "recording.rrd").exists()  # finished from the journal
+
+
+def test_a_refused_start_leaves_no_failed_run_folder(tmp_path):
+    import subprocess
+    import sys
+    path = experiment(tmp_path, "sim://six-rod", "sim://six-rod?seed=1&speed=0.5")
+    runs = tmp_path / "runs"
+    bad = run("run", path, "--port", "sim://six-rod?seed=-1", "--runs-dir", runs)
+    one_line_error(bad, "sim option seed=-1 is outside the physical range 0 .. 4294967295")
+    held = "socket://127.0.0.1:9"
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from tenslab import portowner; "
+                               f"portowner.claim({held!r}, dict); print('held', flush=True); time.sleep(60)"],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        busy = run("run", path, "--port", held, "--runs-dir", runs)
+        one_line_error(busy, f"port {held} is in use by process {holder.pid}")
+        assert "resume it with" not in busy.output
+    finally:
+        holder.kill()
+        holder.wait()
+    assert not runs.exists() or not any(runs.iterdir())

@@ -76,11 +76,27 @@ def start(experiment: Experiment, *, runs_dir, options: SolverOptions | None = N
     """A new run of `experiment` in a new folder of `runs_dir`; options: as for dry_run."""
     options = options or experiment.model.options
     if experiment.port is not None:
-        from ..drivers.ports import check_url
-        check_url(experiment.port)  # a typo'd URL scheme is one line, and no failed run folder
+        check_port(experiment.port)
     run = RunFolder.create(Path(runs_dir), experiment.name, _manifest(experiment, options) | {
         "status": RUNNING, "started": None, "units_done": 0}, experiment.text)
     return _execute(run, experiment, frozenset(), options, spawn, progress, robot_factory)
+
+
+def check_port(url: str) -> None:
+    """What a port refuses before it is opened (a typo'd scheme, a sim:// option out of range,
+    another process holding it), said in one line before a run folder is made: a start refused
+    there leaves no failed run to resume. Taking and giving back the port's owner lock is the
+    connect's own test."""
+    from .. import portowner
+    portowner.check_url(url)
+    if url.lower().startswith("sim://"):
+        from ..robots import load_robot
+        from ..sim.config import parse_url
+        load_robot(parse_url(url)[0])
+
+    def nothing():
+        return {}
+    portowner.release(portowner.claim(url, nothing), nothing)
 
 
 def resume(spec, *, runs_dir=None, port: str | None = None, spawn: bool = False, progress=None,
