@@ -269,3 +269,88 @@ def test_a_refused_start_leaves_no_failed_run_folder(tmp_path):
         holder.kill()
         holder.wait()
     assert not runs.exists() or not any(runs.iterdir())
+
+
+# -- item 5: silent mismatches ------------------------------------------------------------------------
+def bench_made_on(tmp_path, serial):
+    """A bench calibration (nominal springs) made on the robot of firmware serial `serial`."""
+    import numpy as np
+
+    from tenslab.calibration.bench import fit_spring
+    from tenslab.calibration.files import bench_document, save_calibration
+    length = np.linspace(0.03, 0.06, 40)
+    doc = bench_document([fit_spring(length, 1193.0 * np.maximum(length - 0.038, 0), n_bootstrap=5)],
+                         {"firmware_serial": serial}, "six-rod")
+    path = tmp_path / "bench.toml"
+    save_calibration(doc, path)
+    return path
+
+
+def test_a_calibration_made_on_another_robot_is_not_applied_silently(tmp_path):
+    import json
+    cal = bench_made_on(tmp_path, "SIM-six-rod-0009")
+    url = sim_url(seed=1, speed=0.5)  # serial SIM-six-rod-0001
+    path = experiment(tmp_path, 'robot = "six-rod"\n', f'robot = "six-rod"\ncalibration = "{cal.name}"\n')
+    path.write_text(path.read_text().replace("sim://six-rod", url))
+    result = run("run", path, "--runs-dir", tmp_path / "runs", "-q")
+    assert result.exit_code == 1
+    (line,) = [ln for ln in result.output.splitlines() if ln.startswith("run failed")]
+    assert (f"{cal}: made on the robot with firmware serial 'SIM-six-rod-0009', this one's is 'SIM-six-rod-0001': "
+            f"not applied; calibrate this robot, or set experiment.calibration_serial = \"SIM-six-rod-0001\" to use "
+            f"it on purpose; nothing was commanded") in line
+    assert tenslab.sim.attach(url).firmware.stats.motion_commands == 0
+    path.write_text(path.read_text().replace('calibration = "bench.toml"\n',
+                                             'calibration = "bench.toml"\ncalibration_serial = "SIM-six-rod-0001"\n'))
+    on_purpose = run("run", path, "--runs-dir", tmp_path / "runs2", "-q")
+    assert on_purpose.exit_code == 0, on_purpose.output
+    (folder,) = (tmp_path / "runs2").iterdir()
+    assert json.loads((folder / "manifest.json").read_text())["experiment"]["calibration"]["firmware_serial"] == \
+        "SIM-six-rod-0009"
+
+
+def test_calibrate_with_a_bench_of_another_robot_is_refused_before_a_session(tmp_path):
+    cal = bench_made_on(tmp_path, "SIM-six-rod-0009")
+    url = sim_url(seed=1, speed=0.5)
+    result = run("calibrate", "--port", url, "--robot", "six-rod", "--out", tmp_path / "cal.toml", "--bench", cal,
+                 "--dir", tmp_path / "sessions")
+    one_line_error(result, "made on the robot with firmware serial 'SIM-six-rod-0009', this one's is "
+                           "'SIM-six-rod-0001'", "give --calibration-serial SIM-six-rod-0001 to use it on purpose")
+    assert not (tmp_path / "sessions").exists() and tenslab.sim.attach(url).firmware.stats.motion_commands == 0
+
+
+def test_run_port_keeps_the_experiments_sim_options(tmp_path):
+    import json
+    path = experiment(tmp_path, "sim://six-rod", "sim://six-rod?seed=3&speed=0.5")
+    given = sim_url()  # sim://six-rod?name=...: no seed, no speed
+    result = run("run", path, "--port", given, "--runs-dir", tmp_path / "runs", "-q")
+    assert result.exit_code == 0, result.output
+    (folder,) = (tmp_path / "runs").iterdir()
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["firmware"]["serial"] == "SIM-six-rod-0003"  # the experiment's seed
+    port = manifest["attempts"][0]["port"]
+    assert "seed=3" in port and "speed=0.5" in port and given.split("?")[1] in port
+    assert manifest["notes"] == []
+
+
+def test_a_real_port_says_the_experiments_sim_options_do_not_apply():
+    from tenslab.experiments.loader import load_experiment
+    exp = load_experiment("forward-roll-dynamic", port="socket://127.0.0.1:7777")
+    assert exp.port == "socket://127.0.0.1:7777"
+    assert exp.notes == ("the experiment's port sim://six-rod?seed=1&speed=0.1 sets its simulated robot's options; "
+                         "socket://127.0.0.1:7777 runs with its own actuators (their speed is not the simulated "
+                         "0.1 m/s)",)
+
+
+def test_the_dynamic_scene_report_says_when_the_robots_ramp_is_not_the_predictions(tmp_path):
+    import json
+    path = experiment(tmp_path, "sim://six-rod", sim_url(speed=0.02, timescale=20))  # 2 cm/s actuators
+    path.write_text(path.read_text().replace("[settle]", '[scene]\nmodel = "dynamic"\nramp_s = 1.0\nsettle_s = 0.5\n'
+                                                         "[settle]"))
+    result = run("run", path, "--runs-dir", tmp_path / "runs", "-q")
+    assert result.exit_code == 0, result.output
+    (folder,) = (tmp_path / "runs").iterdir()
+    (note,) = json.loads((folder / "manifest.json").read_text())["notes"]
+    # table2-mgmc-co's largest change is 10 cm: 5 s at 2 cm/s, where the prediction ramps over 1 s
+    assert note == ("the dynamic scene's landings are simulated with a 1 s ramp; this robot's actuators (0.02 m/s, "
+                    "ramp 0.2 m/s) take up to 5.0 s (scene.ramp_s = 5.0 would match)")
+    assert f"- **note**: {note}" in (folder / "report.md").read_text() and f"- **note**: {note}" in result.output

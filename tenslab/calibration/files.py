@@ -291,6 +291,19 @@ def manifest_entry(cal: Calibration) -> dict:
             "firmware_serial": head.get("firmware_serial", ""), "data_sha256": head.get("data_sha256", "")}
 
 
+def check_serial(cal: Calibration, serial: str, on_purpose: str | None = None, how: str = "") -> None:
+    """CalibrationFileError when `cal` was made on another robot than the one whose firmware
+    serial is `serial` (a calibration of one robot makes another's predictions worse, so it is
+    never applied without a word). `on_purpose`: a serial the person said it may be used on;
+    `how`: how they say so (an option or key, "{serial}" standing for this robot's), named in the message."""
+    made_on = cal.header.get("firmware_serial", "")
+    if not made_on or not serial or serial in (made_on, on_purpose):
+        return
+    raise CalibrationFileError(f"{cal.path}: made on the robot with firmware serial {made_on!r}, this one's is "
+                               f"{serial!r}: not applied; calibrate this robot, or {how.format(serial=serial)} "
+                               f"to use it on purpose")
+
+
 # -- applying ------------------------------------------------------------------------------
 
 def spring_targets(robot, spring_id: str, where: str) -> list[tuple[int, int]]:

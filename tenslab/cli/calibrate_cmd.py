@@ -40,12 +40,13 @@ GAINS = click.option("--gains/--no-gains", default=None,
               help="Random held-out poses (besides the shipped policies).")
 @click.option("--ramp-speed", type=float, callback=common.in_range, default=1.0, show_default=True, help="Actuator ramp speed, cm/s.")
 @click.option("--settle", type=float, callback=common.in_range, default=1.0, show_default=True, help="Wait after each move, s.")
+@common.calibration_serial_option
 @GAINS
 @SCENE
 @ACCURACY
 @click.pass_context
 def calibrate(ctx, port, robot_name, out_path, resume_spec, cal_dir, bench_path, repeats, seed, n_random, n_holdout,
-              ramp_speed, settle, gains, scene, options):
+              ramp_speed, settle, calibration_serial, gains, scene, options):
     """Calibrate springs and actuators (docs/calibration.md).
 
     \b
@@ -93,6 +94,9 @@ def calibrate(ctx, port, robot_name, out_path, resume_spec, cal_dir, bench_path,
                 "scene": scene}
     driver, hand = _open_driver(port, robot)
     try:
+        if bench_path:  # a bench calibration that names a robot is that robot's
+            from ..calibration.files import load_calibration
+            common.check_calibration_serial(load_calibration(bench_path), hand["serial"], calibration_serial)
         folder = session.create(robot, schedule, {"port": port, "out": str(Path(out_path).resolve()),
                                                   "bench": str(Path(bench_path).resolve()) if bench_path else None,
                                                   "settings": settings, "firmware": hand}, directory)

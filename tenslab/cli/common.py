@@ -76,6 +76,17 @@ def in_range(ctx, param, value):
 json_option = click.option("--json", "as_json", is_flag=True, help="Print machine-readable JSON (SI units).")
 
 
+calibration_serial_option = click.option(
+    "--calibration-serial", metavar="SERIAL",
+    help="Apply the calibration on the robot of this firmware serial although it was made on another (on purpose).")
+
+
+def check_calibration_serial(cal, serial: str, on_purpose: str | None) -> None:
+    """A calibration made on another robot is refused, naming both serials and --calibration-serial."""
+    from ..calibration.files import check_serial
+    check_serial(cal, serial, on_purpose, "give --calibration-serial {serial}")
+
+
 def load_robot_arg(name):
     from ..robots import load_robot
     return load_robot(name)

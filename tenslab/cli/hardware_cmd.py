@@ -103,9 +103,11 @@ def _channels(mask) -> str:
 @click.option("--calibration", "calibration_path", type=click.Path(exists=True, dir_okay=False), metavar="FILE",
               help="In-robot calibration (tenslab calibrate): lengths are then true actuator lengths, "
                    "through the fitted conversions.")
+@common.calibration_serial_option
 @click.argument("lengths", nargs=-1, required=True, metavar="EDGE=CM...")
 @common.json_option
-def move(url, timeout, retries, robot_name, numbering, ramp_speed, no_wait, calibration_path, lengths, as_json):
+def move(url, timeout, retries, robot_name, numbering, ramp_speed, no_wait, calibration_path, calibration_serial,
+         lengths, as_json):
     """Move edges to lengths in cm (the others stay), e.g. tenslab move --port URL 1-5=25 2-7=22.
 
     Lengths are checked against each edge's range before anything is sent. Without --robot
@@ -113,7 +115,7 @@ def move(url, timeout, retries, robot_name, numbering, ramp_speed, no_wait, cali
     """
     from ..drivers import connect
 
-    calibrations = None
+    calibrations, cal = None, None
     if calibration_path:
         from ..calibration.files import load_calibration
         from ..model import Model
@@ -126,6 +128,8 @@ def move(url, timeout, retries, robot_name, numbering, ramp_speed, no_wait, cali
     say = (lambda text: click.echo(text, err=True)) if not as_json else (lambda text: None)
     say(f"connecting to {url} ...")
     with connect(url, robot_name, calibrations, timeout=timeout, retries=retries) as driver:
+        if cal is not None:
+            common.check_calibration_serial(cal, driver.handshake.serial, calibration_serial)
         items = [part for item in lengths for part in item.replace(",", " ").split()]
         targets = common.parse_assignments_cm(driver.robot, items, numbering, what="move")
         start = driver.present_actuation()

@@ -69,6 +69,8 @@ class Experiment:
     fault_retries: int
     units: tuple[Unit, ...]
     on_wrong_base: str = "stop"  # faults.on_wrong_base
+    calibration_serial: str | None = None  # experiment.calibration_serial: a robot it may be applied on, on purpose
+    notes: tuple[str, ...] = ()  # what a person should know of how the run differs from its file (the report's)
 
     @property
     def robot(self):
@@ -166,8 +168,7 @@ def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | 
     measure = sec["measure"]
     measurements = _measurements(measure, robot, numbering, base_dir, source)
     reference = _reference(measure["reference"], robot, numbering, base_dir, source)
-    port_url = port if port is not None else head["port"]
-    port_url = f"sim://{nominal.name}" if port_url is None else port_url
+    port_url, notes = run_port(port, head["port"] or f"sim://{nominal.name}")
     units = _units(data.get("steps"), nominal, sec["motion"]["ramp_speed_m_per_s"], base_dir, source, options)
     if robot is not nominal:  # policies name the robot file's robot; they run on the calibrated model
         units = tuple(dataclasses.replace(u, parts=tuple(dataclasses.replace(p, robot=robot) for p in u.parts))
@@ -182,7 +183,28 @@ def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | 
         settle=Settle(**sec["settle"]), measure_source=measure["source"], measurements=measurements,
         reference=reference,
         scene=sec["scene"]["model"], fault_retries=sec["faults"]["retries"], units=units,
-        on_wrong_base=sec["faults"]["on_wrong_base"])
+        on_wrong_base=sec["faults"]["on_wrong_base"], calibration_serial=head["calibration_serial"], notes=notes)
+
+
+def run_port(given: str | None, own: str) -> tuple[str, tuple[str, ...]]:
+    """The port a run uses and the notes it makes: `given` (--port) over the file's `own`.
+
+    A sim:// URL given without the options of the file's sim:// port takes them (its seed and
+    actuator speed are what the file's ramps, settle times and dynamic scene were written for);
+    the given URL's own options win. Another port (a real robot) has its own actuators: the
+    options do not apply, and a note says they were dropped."""
+    import urllib.parse
+    if given is None or given in (own, NO_PORT):
+        return own if given is None else given, ()
+    theirs, mine = urllib.parse.urlsplit(own), urllib.parse.urlsplit(given)
+    options = dict(urllib.parse.parse_qsl(theirs.query, keep_blank_values=True))
+    if theirs.scheme.lower() != "sim" or not options:
+        return given, ()
+    if mine.scheme.lower() != "sim":
+        return given, (f"the experiment's port {own} sets its simulated robot's options; {given} runs with its "
+                       f"own actuators (their speed is not the simulated {options.get('speed', 'default')} m/s)",)
+    merged = options | dict(urllib.parse.parse_qsl(mine.query, keep_blank_values=True))
+    return urllib.parse.urlunsplit(mine._replace(query=urllib.parse.urlencode(merged))), ()
 
 
 def _roll_settings(scene: dict, source: str):

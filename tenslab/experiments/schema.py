@@ -55,6 +55,9 @@ SECTIONS: dict[str, tuple[Key, ...]] = {
                                  "robot); \"none\" for no robot (measurements from a file only)"),
         Key("calibration", "str", None, "a calibration .toml file the solver predicts with (default: the robot "
                                         "file's nominal springs)"),
+        Key("calibration_serial", "str", None, "the firmware serial of a robot the calibration may be applied on "
+                                               "although it was made on another (on purpose; default: only the "
+                                               "robot it was made on)"),
     ),
     "motion": (
         Key("ramp_speed_m_per_s", "float", 0.05, "actuator speed while moving to a new length",

@@ -187,6 +187,7 @@ def _header(m: dict, records: list[dict]) -> list[str]:
     if m.get("firmware"):
         fw = m["firmware"]
         lines.append("- firmware: " + ", ".join(f"{k}={v}" for k, v in fw.items()))
+    lines += [f"- **note**: {note}" for note in m.get("notes") or []]  # how the run differs from its file
     if exp.get("calibration"):
         lines.append(f"- calibration: {exp['calibration']['file']} (sha256 {exp['calibration']['sha256'][:12]})")
     solver = m.get("solver") or {}

@@ -68,6 +68,11 @@ class DriverRobot:
         channels = info.pop("channels")
         return info | {"n_channels": len(channels)}
 
+    @property
+    def actuator_speed_m_s(self) -> float:
+        """The slowest actuator's speed (the firmware's, per second of its clock): what every ramp is capped at."""
+        return min(e.speed_m_s for e in self.driver.edges)
+
     def prepare(self, resumed: bool, records=(), record=None) -> None:
         """Before the first command: what is latched, and whether this run may clear it.
 

@@ -149,7 +149,7 @@ def _manifest(experiment: Experiment, options: SolverOptions) -> dict:
             "robot": {"name": experiment.robot.name, "source": experiment.robot.source,
                       "numbering": experiment.numbering or experiment.robot.numbering},
             "edges": experiment.robot.edge_names(experiment.numbering), "units_total": len(experiment.units),
-            "solver": options.manifest(), "tenslab_version": __version__,
+            "solver": options.manifest(), "tenslab_version": __version__, "notes": list(experiment.notes),
             "host": platform.node(), "python": platform.python_version()}
 
 
@@ -249,8 +249,9 @@ def _connect(experiment, factory, executor, run, resumed):
         raise RunStopped(FAILED, f"cannot open {experiment.port}: {exc}") from exc
     if resumed:
         _same_robot(run, robot, experiment.port)
+    _calibrated_robot(experiment, robot)
     executor.attach(robot)
-    run.write_manifest(firmware=robot.info)
+    run.write_manifest(firmware=robot.info, notes=_notes(run, _ramp_note(experiment, robot)))
     try:
         robot.prepare(resumed, run.records(), executor.record)  # never clears a person's emergency stop
     except BaseException:
@@ -282,6 +283,41 @@ def _same_robot(run: RunFolder, robot, port) -> None:
             robot.close()
             raise RunStopped(FAILED, f"the robot on {port} has firmware {key} {now.get(key)!r}, the run started on "
                                      f"{before.get(key)!r}: not the same robot; nothing was commanded")
+
+
+def _calibrated_robot(experiment, robot) -> None:
+    """A calibration is applied only on the robot it was made on (or on purpose: experiment.calibration_serial)."""
+    from ..calibration.files import CalibrationFileError, check_serial
+    if experiment.model.calibration is None:
+        return
+    try:
+        check_serial(experiment.model.calibration, robot.info.get("serial", ""), experiment.calibration_serial,
+                     'set experiment.calibration_serial = "{serial}"')
+    except CalibrationFileError as exc:
+        robot.close()
+        raise RunStopped(FAILED, f"{exc}; nothing was commanded") from None
+
+
+def _ramp_note(experiment, robot) -> str | None:
+    """The dynamic scene simulates each landing with the actuation ramped over roll.ramp_s; a
+    robot whose actuators take much longer or shorter lands otherwise: the report says so."""
+    import numpy as np
+    speed = getattr(robot, "actuator_speed_m_s", None)
+    roll = experiment.model.roll
+    if roll is None or not speed:
+        return None
+    takes = max(float(np.max(np.abs(p.d - p.neutral_d))) / min(u.ramp_speed, speed)
+                for u in experiment.units for p in u.parts)
+    if roll.ramp_s / 1.5 <= takes <= roll.ramp_s * 1.5:
+        return None
+    return (f"the dynamic scene's landings are simulated with a {roll.ramp_s:g} s ramp; this robot's actuators "
+            f"({speed:g} m/s, ramp {min(u.ramp_speed for u in experiment.units):g} m/s) take up to {takes:.1f} s "
+            f"(scene.ramp_s = {takes:.1f} would match)")
+
+
+def _notes(run: RunFolder, note: str | None) -> list[str]:
+    notes = list(run.manifest.get("notes") or [])
+    return notes + [note] if note and note not in notes else notes
 
 
 def _finish(run: RunFolder, status, reason, robot, board=None) -> tuple[str, str, str | None]:
