@@ -354,3 +354,33 @@ def test_the_dynamic_scene_report_says_when_the_robots_ramp_is_not_the_predictio
     assert note == ("the dynamic scene's landings are simulated with a 1 s ramp; this robot's actuators (0.02 m/s, "
                     "ramp 0.2 m/s) take up to 5.0 s (scene.ramp_s = 5.0 would match)")
     assert f"- **note**: {note}" in (folder / "report.md").read_text() and f"- **note**: {note}" in result.output
+
+
+def test_move_with_a_calibration_of_another_robot_is_refused_before_moving(tmp_path):
+    import dataclasses
+    import json
+
+    import numpy as np
+    from test_calibration_files import fake_fit
+
+    from tenslab.calibration.files import in_robot_document, save_calibration
+    from tenslab.drivers import connect
+    from tenslab.robots import load_robot
+    url = sim_url(seed=1, speed=0.5)
+    robot = load_robot("six-rod")
+    with connect(url, robot) as driver:  # the conversions a recording on this robot would have used
+        conversions = [dataclasses.asdict(e.calibration) for e in driver.edges]
+    n = robot.n_edges
+    doc = in_robot_document(fake_fit(robot, np.zeros(n), np.ones(n)),
+                            {"firmware_serial": "SIM-six-rod-0009", "conversions": json.dumps(conversions)})
+    cal = tmp_path / "cal.toml"
+    save_calibration(doc, cal)
+    refused = run("move", "--port", url, "--calibration", cal, "--ramp-speed", 50, "1-5=25")
+    assert refused.exit_code == 1 and "moving" not in refused.output
+    assert (f"Error: {cal}: made on the robot with firmware serial 'SIM-six-rod-0009', this one's is "
+            f"'SIM-six-rod-0001': not applied; calibrate this robot, or give --calibration-serial SIM-six-rod-0001 "
+            f"to use it on purpose") in refused.output
+    assert tenslab.sim.attach(url).firmware.stats.motion_commands == 0
+    moved = run("move", "--port", url, "--calibration", cal, "--calibration-serial", "SIM-six-rod-0001",
+                "--ramp-speed", 50, "1-5=25")
+    assert moved.exit_code == 0, moved.output
