@@ -384,3 +384,17 @@ def test_move_with_a_calibration_of_another_robot_is_refused_before_moving(tmp_p
     moved = run("move", "--port", url, "--calibration", cal, "--calibration-serial", "SIM-six-rod-0001",
                 "--ramp-speed", 50, "1-5=25")
     assert moved.exit_code == 0, moved.output
+
+
+def test_every_numeric_experiment_key_has_a_range_and_the_format_lists_it():
+    from pathlib import Path
+
+    from tenslab.checks import _short
+    from tenslab.experiments.schema import SECTIONS, STEP_KEYS
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "experiment-format.md").read_text()
+    for section, keys in [*SECTIONS.items(), ("steps", STEP_KEYS)]:
+        for key in keys:
+            if key.kind in ("int", "float"):
+                assert key.range is not None, f"{section}.{key.name} has no physical range"
+                low, high, unit = key.range
+                assert f"| `{section}.{key.name}` | {_short(low)} .. {_short(high)}" in doc, key.name
