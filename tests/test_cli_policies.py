@@ -98,7 +98,7 @@ def test_policy_predict_and_primitive():
     (("search", "greedy", "--robot", "six-rod", "--step", "CO", "--base", "0 8 9", "--axis", "0 3",
       "--numbering", "fig5"), "not a side"),
     (("search", "mgmc", "--robot", "six-rod", "--step", "CO", "--generations", 1, "--samples", 1,
-      "--delta-cm", 0), "must be positive"),
+      "--delta-cm", 0), "--delta-cm 0.0 is outside the physical range 0.001 .. 100 cm"),
     (("search", "greedy", "--robot", "six-rod", "--step", "CO", "--neutral-cm", 40), "outside the range"),
     (("policy", "show", "no-such-policy"), "unknown policy"),
     (("policy", "map", "table2-mgmc-co", "--base", "1 3 5", "--axis", "1 3"), "onto an open_triangle"),

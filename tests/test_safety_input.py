@@ -398,3 +398,16 @@ def test_every_numeric_experiment_key_has_a_range_and_the_format_lists_it():
                 assert key.range is not None, f"{section}.{key.name} has no physical range"
                 low, high, unit = key.range
                 assert f"| `{section}.{key.name}` | {_short(low)} .. {_short(high)}" in doc, key.name
+
+
+@pytest.mark.parametrize("args, words", [
+    (("search", "mgmc", "--robot", "six-rod", "--step", "CO", "--generations", 10**9, "--samples", 1),
+     "--generations 1000000000 is outside the physical range 1 .. 10000"),
+    (("calibrate", "schedule", "--robot", "six-rod", "--margin", "-1"), "--margin -1.0 is outside the physical range 0 .. 10 cm"),
+    (("calibrate", "--port", "sim://six-rod", "--robot", "six-rod", "--out", "x.toml", "--settle", "1e9"),
+     "--settle 1000000000.0 is outside the physical range 0 .. 600 s"),
+    (("sim", "serve", "--robot", "six-rod", "--port", 70000), "--port 70000 is outside the physical range 0 .. 65535"),
+    (("probe", "--port", "sim://six-rod", "--timeout", "0"), "--timeout 0.0 is outside the physical range 0.001 .. 60 s"),
+])
+def test_a_numeric_option_out_of_range_is_one_line_naming_flag_value_and_range(args, words):
+    one_line_error(run(*args), words)

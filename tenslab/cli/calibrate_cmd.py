@@ -276,12 +276,12 @@ def _prior(robot, bench_path):
 @click.argument("csv_path", metavar="FILE.csv", type=click.Path(dir_okay=False))
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), help=OUT_HELP)
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), help="PNG of the fit and its residuals.")
-@click.option("--l0", "l0_cm", type=float, default=None, help="Known rest length in cm: fit k alone.")
+@click.option("--l0", "l0_cm", type=float, callback=common.in_range, default=None, help="Known rest length in cm: fit k alone.")
 @click.option("--spring", "spring_id", default="*", show_default=True,
               help="Spring id when the file has no spring column: '*' (every spring of the robot), 'A-B' or 'A-B/S'.")
 @click.option("--spring-column", default="spring", show_default=True, help="Column grouping rows by spring.")
 @common.robot_option(required=False)
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the bootstrap.")
+@click.option("--seed", type=int, callback=common.in_range, default=0, show_default=True, help="Seed of the bootstrap.")
 @common.json_option
 def bench(csv_path, out_path, plot_path, l0_cm, spring_id, spring_column, robot_name, seed, as_json):
     """Fit F = k * max(l - l0, 0) to force-length samples of a load-cell rig.
@@ -323,9 +323,10 @@ def bench(csv_path, out_path, plot_path, l0_cm, spring_id, spring_column, robot_
 
 @calibrate.command()
 @common.robot_option()
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--random", "n_random", type=int, default=None, help="Random fit poses (default: one per edge).")
-@click.option("--margin", "margin_cm", type=float, default=0.5, show_default=True, help="Distance kept from d_min/d_max, cm.")
+@click.option("--seed", type=int, callback=common.in_range, default=0, show_default=True)
+@click.option("--random", "n_random", type=int, callback=common.in_range, default=None, help="Random fit poses (default: one per edge).")
+@click.option("--margin", "margin_cm", type=float, callback=common.in_range, default=0.5, show_default=True,
+              help="Distance kept from d_min/d_max, cm.")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), help="CSV of the poses (one row per pose, d in m).")
 def schedule(robot_name, seed, n_random, margin_cm, out_path):
     """Print (or write) the calibration schedule: every pose, in order."""

@@ -29,7 +29,7 @@ def search_options(f, accuracy="balanced"):
         click.option("--base", metavar="NODES", help='Fixed base polygon, e.g. "0 8 9".'),
         click.option("--axis", metavar="A B", help='Fixed rotation axis, a side of --base, e.g. "8 9".'),
         common.numbering_option,
-        click.option("--neutral-cm", type=float, help="Length every unit starts from, cm."),
+        click.option("--neutral-cm", type=float, callback=common.in_range, help="Length every unit starts from, cm."),
         click.option("--start-geometry", metavar="NAME", help="Robot geometry the relaxations start from."),
         click.option("--mirror-pairs/--all-edges", default=None,
                      help="Actuate an edge and its mirror image together (default: on for spool robots, as the paper)."),
@@ -71,7 +71,8 @@ def _write_policy(result, out, numbering, comment):
 @search.command()
 @search_options
 @click.option("--cold-start", is_flag=True, help="Relax every child from the start geometry, not its parent's equilibrium.")
-@click.option("--max-evaluations", type=int, default=20_000, show_default=True, help="Give up after this many relaxations.")
+@click.option("--max-evaluations", type=int, callback=common.in_range, default=20_000, show_default=True,
+              help="Give up after this many relaxations.")
 def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mirror_pairs, out, options,
            as_json, cold_start, max_evaluations):
     """Greedy best-first search: fully actuate one more edge (or mirror pair) per expansion.
@@ -114,10 +115,12 @@ def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, 
 
 @search.command()
 @functools.partial(search_options, accuracy="fast")  # 15,000 relaxations; fast's heuristic error <= 0.04 mm
-@click.option("--generations", type=click.IntRange(min=1), required=True, help="Generations (paper: 30 six-rod, 25 twelve-rod).")
-@click.option("--samples", type=click.IntRange(min=1), required=True, help="Samples per generation (paper: 500, 100).")
-@click.option("--delta-cm", type=float, default=1.0, show_default=True, help="Half-width of later generations' sampling, cm.")
-@click.option("--seed", type=int, default=1, show_default=True, help="Random seed: a run is reproducible from it.")
+@click.option("--generations", type=int, callback=common.in_range, required=True, help="Generations (paper: 30 six-rod, 25 twelve-rod).")
+@click.option("--samples", type=int, callback=common.in_range, required=True, help="Samples per generation (paper: 500, 100).")
+@click.option("--delta-cm", type=float, callback=common.in_range, default=1.0, show_default=True,
+              help="Half-width of later generations' sampling, cm.")
+@click.option("--seed", type=int, callback=common.in_range, default=1, show_default=True,
+              help="Random seed: a run is reproducible from it.")
 @click.option("--progress/--no-progress", default=None, help="Progress bar on stderr (default: when stderr is a terminal).")
 def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mirror_pairs, out, options,
          as_json, generations, samples, delta_cm, seed, progress):
@@ -138,8 +141,6 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
     from ..policies.mgmc import plot_stats, write_stats_csv
 
     robot, where = _setup(robot_name, step, base, axis, numbering, neutral_cm)
-    if not delta_cm > 0:
-        raise TenslabError(f"--delta-cm must be positive, got {delta_cm}")
     num = numbering or robot.numbering
     out = out or str(Path("searches") / f"mgmc-{step.lower()}-seed{seed}")
     Path(out).parent.mkdir(parents=True, exist_ok=True)
