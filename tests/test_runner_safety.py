@@ -243,7 +243,9 @@ def test_a_full_disk_during_a_run_stops_the_robot_says_so_and_the_run_resumes(tm
             assert listed.exit_code == 0 and "Traceback" not in listed.output, listed.output
             if journal[-1]["kind"] == "run_end":  # the finishing writes wait for space
                 assert " damaged " in listed.output and "disk full" in listed.output
-            _remount(small, "size=8m")  # space again: the run is resumed where it stopped
+            # space again (the three steps' recording is about 7 MB: a run whose recording does not
+            # fit exits 1): the run is resumed where it stopped
+            _remount(small, "size=32m")
             assert RunFolder.open(folder).status in ("failed", "interrupted")
             cleared = CliRunner().invoke(main, ["estop", "--port", server.url, "--clear"])  # a person clears it
             assert cleared.exit_code == 0, cleared.output

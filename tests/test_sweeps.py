@@ -120,9 +120,11 @@ BAD = [
     ('kind = "greedy"', 'kind = "annealing"', "'annealing' is not one of greedy, mgmc"),
     ('step = "CO"', 'step = "PD"', "not a step type of six-rod (CO, OC, OO)"),
     ('step = "CO"', 'step = "CO"\naccuracy = "exact"', "accuracy: 'exact' is not one of fast, balanced, precise"),
-    ("samples = 30", "samples = 0", "samples: must be at least 1"),
+    ("samples = 30", "samples = 0", "samples: 0 is outside the physical range 1 .. 1000000"),
+    ("generations = 2", "generations = 1000000000", "generations: 1000000000 is outside the physical range 1 .. 10000"),
+    ("seeds = [3]", "seeds = [-1]", "seeds: -1 is outside the physical range 0 .. 4294967295"),
     ("seeds = [3]", "seeds = [3, 3]", "repeats a seed"),
-    ("delta_m = 0.01", "delta_cm = 1", "unknown key for a mgmc task"),
+    ("delta_m = 0.01", "delta_cm = 1", "delta_cm: unknown key (allowed: kind, step, generations"),
     ('name = "tiny"', 'name = "tiny"\nworkers = 3', "sweep.workers': unknown key"),
 ]
 

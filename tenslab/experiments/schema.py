@@ -67,7 +67,7 @@ SECTIONS: dict[str, tuple[Key, ...]] = {
         # 5 x the simulated sensors' 1 mm rms noise: a still robot's window (7 readings of 24 edges
         # at the default hold and poll) spreads less than this in 84 % of polls, 0.5 mm in none
         Key("tolerance_m", "float", 0.005, "settled when every edge length varies less than this (default: 5 "
-                                           "times the simulated sensors' 1 mm noise) ...", range=(1e-5, 0.1, "m")),
+                                           "times the simulated sensors' 1 mm noise) ...", range=(1e-7, 0.1, "m")),
         Key("hold_s", "float", 0.3, "... for this long", range=(0.0, 600.0, "s")),
         Key("timeout_s", "float", 10.0, "give up waiting after this long", range=(0.01, 3600.0, "s")),
         Key("poll_s", "float", 0.05, "time between two readings of the sensors", range=(0.001, 10.0, "s")),

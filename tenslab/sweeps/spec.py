@@ -112,6 +112,8 @@ def build_sweep(data: dict, path: Path) -> Sweep:
     else:
         n = _get(sampling, "samples", int, "sampling.samples", fail)
         seed = _get(sampling, "seed", int, "sampling.seed", fail)
+        if outside(seed, 0, 2**32 - 1):  # numpy's seeds are unsigned 32-bit words
+            fail("sampling.seed", outside(seed, 0, 2**32 - 1))
         problem = outside(n, 1, MAX_DESIGNS)
         if problem:
             fail("sampling.samples", problem)

@@ -21,9 +21,14 @@ import time
 
 import numpy as np
 
+from ..checks import check_keys, outside
 from ..errors import TenslabError
 
 GREEDY_KEYS = ("kind", "step", "max_evaluations", "mirror_pairs", "accuracy")
+# The physical range of a task's numbers (inclusive): searches of days, not a typo of 1e9; seeds
+# are numpy's unsigned 32-bit words. (low, high, unit).
+RANGES = {"max_evaluations": (1, 10_000_000, ""), "generations": (1, 10_000, ""), "samples": (1, 1_000_000, ""),
+          "delta_m": (1e-5, 1.0, "m"), "seeds": (0, 2**32 - 1, "")}
 MGMC_KEYS = ("kind", "step", "generations", "samples", "delta_m", "seeds", "mirror_pairs", "accuracy")
 ROLL_SETTINGS = ("friction", "ramp_s", "settle_s")  # tenslab policy roll's --friction, --ramp-s, --settle-s
 ROLL_KEYS = GREEDY_KEYS + ROLL_SETTINGS
@@ -60,9 +65,7 @@ def parse_task(item: dict, robot) -> list[Task]:
     if kind not in SEARCHES:
         raise TenslabError(f"kind: {kind!r} is not one of {', '.join(SEARCHES)}")
     allowed = {"greedy": GREEDY_KEYS, "mgmc": MGMC_KEYS, "roll": ROLL_KEYS}[kind]
-    for key in item:
-        if key not in allowed:
-            raise TenslabError(f"{key}: unknown key for a {kind} task (allowed: {', '.join(allowed)})")
+    check_keys(item, allowed, "", _fail)
     step = item.get("step")
     if step not in robot.steps:
         raise TenslabError(f"step: {step!r} is not a step type of {robot.name} ({', '.join(robot.steps)})")
@@ -75,7 +78,7 @@ def parse_task(item: dict, robot) -> list[Task]:
         settings["mirror_pairs"] = _typed(item, "mirror_pairs", bool)
     if kind in ("greedy", "roll"):
         if "max_evaluations" in item:
-            settings["max_evaluations"] = _positive_int(item, "max_evaluations")
+            settings["max_evaluations"] = _ranged(item, "max_evaluations", int)
         for key in ROLL_SETTINGS:
             if key in item:
                 settings[key] = _typed(item, key, float)
@@ -83,14 +86,14 @@ def parse_task(item: dict, robot) -> list[Task]:
             from ..physics.rolling import check_roll_inputs
             check_roll_inputs(settings.get("friction", 0.8), settings.get("ramp_s", 1.0), settings.get("settle_s", 0.0))
         return [Task(kind, step, tuple(sorted(settings.items())), accuracy=accuracy)]
-    settings["generations"] = _positive_int(item, "generations")
-    settings["samples"] = _positive_int(item, "samples")
-    settings["delta_m"] = _typed(item, "delta_m", float)
-    if not settings["delta_m"] > 0:
-        raise TenslabError(f"delta_m: must be a positive length in m, got {settings['delta_m']}")
+    settings["generations"] = _ranged(item, "generations", int)
+    settings["samples"] = _ranged(item, "samples", int)
+    settings["delta_m"] = _ranged(item, "delta_m", float)
     seeds = item.get("seeds", [1])
     if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
         raise TenslabError(f"seeds: expected a non-empty list of integers, got {seeds!r}")
+    for seed in seeds:
+        _in_range("seeds", seed)
     if len(set(seeds)) != len(seeds):
         raise TenslabError(f"seeds: {seeds!r} repeats a seed")
     return [Task("mgmc", step, tuple(sorted(settings.items())), seed, accuracy) for seed in seeds]
@@ -107,11 +110,19 @@ def _typed(item, key, kind):
     return value
 
 
-def _positive_int(item, key) -> int:
-    value = _typed(item, key, int)
-    if value < 1:
-        raise TenslabError(f"{key}: must be at least 1, got {value}")
+def _ranged(item, key, kind):
+    return _in_range(key, _typed(item, key, kind))
+
+
+def _in_range(key, value):
+    problem = outside(value, *RANGES[key])
+    if problem:
+        _fail(key, problem)
     return value
+
+
+def _fail(key, why):
+    raise TenslabError(f"{key}: {why}")
 
 
 # -- running --------------------------------------------------------------------------------------
