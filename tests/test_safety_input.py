@@ -56,6 +56,15 @@ def test_a_name_thousands_of_characters_long_is_unknown_in_one_line(args):
     assert len(line) < 400  # the name is cut, not printed whole
 
 
+@pytest.mark.parametrize("args, words", [(("report", LONG), "not a run folder"),
+                                         (("run", "--resume", LONG), "not a run folder"),
+                                         (("calibrate", "--resume", LONG), "not a calibration session")])
+def test_a_run_or_session_name_thousands_of_characters_long_is_one_line(args, words, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # (runs/ and calibrations/ of this test alone)
+    line = one_line_error(run(*args), words, "x" * 50 + "...")
+    assert len(line) < 400
+
+
 def test_a_latched_robot_is_refused_before_move_says_it_is_moving():
     url = sim_url(speed=0.5)
     assert run("estop", "--port", url).exit_code == 0

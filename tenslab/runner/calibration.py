@@ -21,7 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..checks import show
 from ..errors import TenslabError
+from ..fileio import exists
 from .records import Kind
 from .store import COMPLETED, FAILED, INTERRUPTED, MANIFEST, RUNNING, RunFolder, RunFolderError, per_edge  # noqa: F401 (COMPLETED, FAILED, INTERRUPTED: cli/calibrate_cmd.py reads them as session.*)
 
@@ -54,10 +56,10 @@ def create(robot, schedule, settings: dict, directory) -> CalibrationFolder:
 def open_folder(spec, directory=None) -> CalibrationFolder:
     """A session folder by path or by id in `directory`; a dead "running" one becomes "interrupted"."""
     path = Path(spec)
-    if not (path / MANIFEST).exists() and directory is not None:
+    if not exists(path / MANIFEST) and directory is not None:
         path = Path(directory) / str(spec)
-    if not (path / MANIFEST).exists():
-        raise RunFolderError(f"{spec}: not a calibration session (no {MANIFEST}"
+    if not exists(path / MANIFEST):
+        raise RunFolderError(f"{show(str(spec))}: not a calibration session (no {MANIFEST}"
                              + (f"; sessions are in {directory}" if directory is not None else "") + ")")
     return CalibrationFolder.open(path)
 

@@ -29,8 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..checks import show
 from ..errors import TenslabError
-from ..fileio import fsync_dir, write_atomic
+from ..fileio import exists, fsync_dir, write_atomic
 from .records import BadRecord, Kind, new_record, of_kind, parse_line
 
 FORMAT, FORMAT_VERSION = "tenslab-run", 1
@@ -148,8 +149,11 @@ class RunFolder:
     def open(cls, spec: str | Path, runs_dir: Path | None = None) -> "RunFolder":
         """A run folder by path or by id (its folder name in `runs_dir`); marks dead runs interrupted."""
         path = Path(spec)
-        if not (path / MANIFEST).exists() and runs_dir is not None and (Path(runs_dir) / str(spec)).exists():
+        if not exists(path / MANIFEST) and runs_dir is not None and exists(Path(runs_dir) / str(spec)):
             path = Path(runs_dir) / str(spec)
+        if not exists(path / MANIFEST):  # (also a name too long for a file: not an OSError)
+            raise RunFolderError(f"{show(str(spec))}: not a run folder (no {MANIFEST}"
+                                 + (f"; runs are in {runs_dir}" if runs_dir else "") + ")")
         try:
             manifest = json.loads((path / MANIFEST).read_text(encoding="utf-8"))
         except (FileNotFoundError, NotADirectoryError):
