@@ -45,9 +45,17 @@ def check_url(url: str) -> None:
     like sokcet://) is caught before anything is created for it."""
     if "://" not in url:
         return  # a device path (/dev/ttyACM0, COM3)
-    scheme = urllib.parse.urlsplit(url).scheme.lower()
-    if scheme in ("sim", "socket", "loop", "rfc2217", "spy", "hwgrep", "alt", "cp2110"):
-        return  # ours (SIM_HANDLERS) and pyserial's own: no need to import pyserial to know them
+    parts = urllib.parse.urlsplit(url)
+    scheme = parts.scheme.lower()
+    if scheme == "sim":
+        return  # ours (SIM_HANDLERS); looked up without importing the simulator
+    try:
+        parts.port  # noqa: B018 (urllib checks the number: pyserial would raise a bare ValueError)
+    except ValueError:
+        raise TenslabError(f"port {url!r}: {parts.netloc.rpartition(':')[2]!r} is not a TCP port "
+                           f"(0 .. 65535)") from None
+    if scheme in ("socket", "loop", "rfc2217", "spy", "hwgrep", "alt", "cp2110"):
+        return  # pyserial's own: no need to import pyserial to know them
     import importlib.util
 
     import serial  # (here: the estop path need not import pyserial before it asks the owner)

@@ -120,9 +120,11 @@ BAD = [
     ('kind = "greedy"', 'kind = "annealing"', "'annealing' is not one of greedy, mgmc"),
     ('step = "CO"', 'step = "PD"', "not a step type of six-rod (CO, OC, OO)"),
     ('step = "CO"', 'step = "CO"\naccuracy = "exact"', "accuracy: 'exact' is not one of fast, balanced, precise"),
-    ("samples = 30", "samples = 0", "samples: must be at least 1"),
+    ("samples = 30", "samples = 0", "samples: 0 is outside the physical range 1 .. 1000000"),
+    ("generations = 2", "generations = 1000000000", "generations: 1000000000 is outside the physical range 1 .. 10000"),
+    ("seeds = [3]", "seeds = [-1]", "seeds: -1 is outside the physical range 0 .. 4294967295"),
     ("seeds = [3]", "seeds = [3, 3]", "repeats a seed"),
-    ("delta_m = 0.01", "delta_cm = 1", "unknown key for a mgmc task"),
+    ("delta_m = 0.01", "delta_cm = 1", "delta_cm: unknown key (allowed: kind, step, generations"),
     ('name = "tiny"', 'name = "tiny"\nworkers = 3', "sweep.workers': unknown key"),
 ]
 
@@ -360,8 +362,8 @@ def test_mass_is_a_parameter_only_with_a_roll_task(tmp_path):
     with pytest.raises(TenslabError, match="only a dynamic roll task uses it"):
         load_sweep(spec(tmp_path, no_roll))
     bad = ROLL.replace("ramp_s = 1.0", "ramp_s = 0.0")
-    with pytest.raises(TenslabError, match=r"tasks\[0\].*--ramp-s must be > 0 s"):
+    with pytest.raises(TenslabError, match=r"tasks\[0\].*--ramp-s 0 is outside the physical range 0.01 .. 600 s"):
         load_sweep(spec(tmp_path, bad))
     negative = ROLL.replace("[0.0, 1.0]", "[0.0, -1.0]")
-    with pytest.raises(TenslabError, match="payload_kg = -1.0: must be >= 0 kg"):
+    with pytest.raises(TenslabError, match="payload_kg = -1 is outside the physical range 0 .. 100 kg"):
         load_sweep(spec(tmp_path, negative))

@@ -9,6 +9,7 @@ import sys
 
 import click
 
+from ..checks import outside
 from ..errors import TenslabError
 from ..relax.options import PRESETS
 
@@ -53,7 +54,40 @@ def solver_options(accuracy, tol, max_iter):
         raise TenslabError(FLAGS[exc.option] + str(exc).removeprefix(exc.option)) from None
 
 
+# The physical range of every numeric option (inclusive), in the option's own unit, by flag:
+# (low, high, unit). A ramp of 0.01 cm/s moves 10 cm in 17 min; slower is a typo that hangs.
+RANGES = {
+    "--ramp-speed": (0.01, 100.0, "cm/s"), "--settle": (0.0, 600.0, "s"),
+    "--timeout": (0.001, 60.0, "s"), "--retries": (0, 100, ""),
+    "--seed": (0, 2**32 - 1, ""), "--repeats": (1, 1000, ""), "--random": (0, 10_000, ""),
+    "--holdout-random": (0, 10_000, ""), "--noise": (0.0, 100.0, "mm"), "--port": (0, 65535, ""),  # 0: any free port
+    "--l0": (0.01, 50.0, "cm"), "--margin": (0.0, 10.0, "cm"), "--neutral-cm": (0.01, 1000.0, "cm"),
+    "--max-evaluations": (1, 10_000_000, ""), "--generations": (1, 10_000, ""), "--samples": (1, 1_000_000, ""),
+    "--delta-cm": (0.001, 100.0, "cm"),
+}
+
+
+def in_range(ctx, param, value):
+    """click callback: the value within RANGES of its flag, else one line naming flag, value and range."""
+    flag = max(param.opts, key=len)
+    problem = None if value is None else outside(value, *RANGES[flag])
+    if problem:
+        raise TenslabError(f"{flag} {problem}")
+    return value
+
+
 json_option = click.option("--json", "as_json", is_flag=True, help="Print machine-readable JSON (SI units).")
+
+
+calibration_serial_option = click.option(
+    "--calibration-serial", metavar="SERIAL",
+    help="Apply the calibration on the robot of this firmware serial although it was made on another (on purpose).")
+
+
+def check_calibration_serial(cal, serial: str, on_purpose: str | None) -> None:
+    """A calibration made on another robot is refused, naming both serials and --calibration-serial."""
+    from ..calibration.files import check_serial
+    check_serial(cal, serial, on_purpose, "give --calibration-serial {serial}")
 
 
 def load_robot_arg(name):
@@ -116,6 +150,16 @@ def parse_nodes(robot, text, numbering=None, what="--base", size=None) -> tuple[
         return tuple(robot.node(int(p), numbering) for p in parts)
     except TenslabError as exc:
         raise TenslabError(f"{what}: {exc}") from None
+
+
+def parse_polygon(robot, text, numbering=None, what="--base") -> tuple[int, ...]:
+    """A polygon the robot can stand on, as parse_nodes reads it; TenslabError for any other
+    set of nodes (two nodes are no base: the plant would start from a shape that cannot stand)."""
+    nodes = parse_nodes(robot, text, numbering, what)
+    if robot.polygon_type(nodes) is None:
+        raise TenslabError(f"{what}: {text!r} is not one of {robot.name}'s polygons "
+                           f"({', '.join(robot.polygons)}; tenslab policy show lists a policy's)")
+    return nodes
 
 
 def nodes_json(robot, nodes, numbering=None) -> list[int] | None:

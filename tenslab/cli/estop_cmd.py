@@ -1,34 +1,23 @@
 """`tenslab estop`: a person's stop, which must reach the robot they mean, fast.
 
-Kept apart from the other hardware commands so that it imports only click and
+Kept apart from the other hardware commands so that it imports only click, cli/common (the
+option ranges) and
 tenslab.portowner / tenslab.simstate (no numpy, no pyserial) before the stop is asked for:
 its start-up is most of a person's stop time (docs/drivers.md "Stopping the robot").
 """
 
 from __future__ import annotations
 
-import math
 import os
 import time
 
 import click
 
 from ..errors import TenslabError
+from .common import in_range  # (click and the range table only: light)
 
 PORT_HELP = "The robot's port: a device (/dev/ttyACM0), socket://127.0.0.1:7777 or sim://six-rod."
 _SIM_CONFIRM_S = 2.0  # how long to wait for a frozen-looking sim process to take a stop from its inbox
-
-
-def _positive_seconds(ctx, param, value):
-    if value is not None and not (0 < value < math.inf):
-        raise TenslabError(f"--timeout {value:g}: give a number of seconds > 0 (e.g. 0.25)")
-    return value
-
-
-def _retries(ctx, param, value):
-    if value is not None and not 0 <= value <= 100:
-        raise TenslabError(f"--retries {value}: give 0..100 extra attempts")
-    return value
 
 
 def _port(ctx, param, value):
@@ -38,10 +27,10 @@ def _port(ctx, param, value):
 
 
 def port_option(f):
-    f = click.option("--retries", type=int, default=3, show_default=True, callback=_retries,
+    f = click.option("--retries", type=int, default=3, show_default=True, callback=in_range,
                      help="Extra attempts of a command whose reply did not come (the handshake's reads "
                           "always get at least 24).")(f)
-    f = click.option("--timeout", type=float, default=0.25, show_default=True, callback=_positive_seconds,
+    f = click.option("--timeout", type=float, default=0.25, show_default=True, callback=in_range,
                      help="Seconds to wait for each reply before trying again.")(f)
     return click.option("--port", "url", required=True, metavar="URL", help=PORT_HELP, callback=_port)(f)
 

@@ -81,15 +81,17 @@ def _channels(mask) -> str:
 @port_option
 @common.robot_option(required=False)
 @common.numbering_option
-@click.option("--ramp-speed", type=float, default=1.0, show_default=True, metavar="CM/S",
+@click.option("--ramp-speed", type=float, default=1.0, show_default=True, metavar="CM/S", callback=common.in_range,
               help="Speed of the edge that moves most; the others keep in step.")
 @click.option("--no-wait", is_flag=True, help="Return once the ramp is sent, without waiting to settle.")
 @click.option("--calibration", "calibration_path", type=click.Path(exists=True, dir_okay=False), metavar="FILE",
               help="In-robot calibration (tenslab calibrate): lengths are then true actuator lengths, "
                    "through the fitted conversions.")
+@common.calibration_serial_option
 @click.argument("lengths", nargs=-1, required=True, metavar="EDGE=CM...")
 @common.json_option
-def move(url, timeout, retries, robot_name, numbering, ramp_speed, no_wait, calibration_path, lengths, as_json):
+def move(url, timeout, retries, robot_name, numbering, ramp_speed, no_wait, calibration_path, calibration_serial,
+         lengths, as_json):
     """Move edges to lengths in cm (the others stay), e.g. tenslab move --port URL 1-5=25 2-7=22.
 
     Lengths are checked against each edge's range before anything is sent. Without --robot
@@ -97,7 +99,7 @@ def move(url, timeout, retries, robot_name, numbering, ramp_speed, no_wait, cali
     """
     from ..drivers import connect
 
-    calibrations = None
+    calibrations, cal = None, None
     if calibration_path:
         from ..calibration.files import load_calibration
         from ..model import Model
@@ -110,15 +112,19 @@ def move(url, timeout, retries, robot_name, numbering, ramp_speed, no_wait, cali
     say = (lambda text: click.echo(text, err=True)) if not as_json else (lambda text: None)
     say(f"connecting to {url} ...")
     with connect(url, robot_name, calibrations, timeout=timeout, retries=retries) as driver:
+        if cal is not None:
+            common.check_calibration_serial(cal, driver.handshake.serial, calibration_serial)
         items = [part for item in lengths for part in item.replace(",", " ").split()]
         targets = common.parse_assignments_cm(driver.robot, items, numbering, what="move")
         start = driver.present_actuation()
         d = start.copy()
         for e, metres in targets.items():
             d[e] = metres
+        _refuse_latched(driver, url)  # before "moving ...": a latched robot would refuse the first command
         distance = float(max(abs(d - start)))
-        say(f"moving {len(targets)} edge(s) up to {distance * 100:.2f} cm at {ramp_speed:g} cm/s "
-            f"(about {distance * 100 / ramp_speed / driver.link.timescale:.1f} s); "
+        speed = min(ramp_speed / 100.0, *(e.speed_m_s for e in driver.edges))  # the driver's own cap
+        say(f"moving {len(targets)} edge(s) up to {distance * 100:.2f} cm at {speed * 100:g} cm/s "
+            f"(about {distance / speed / driver.link.timescale:.1f} s); "
             f"tenslab estop --port {url} stops it")
         driver.command(d, ramp_speed=ramp_speed / 100.0, wait=not no_wait)
         say("settled; measuring" if not no_wait else "ramp sent; measuring")
@@ -134,6 +140,14 @@ def move(url, timeout, retries, robot_name, numbering, ramp_speed, no_wait, cali
         length = "-" if m.edge_lengths[e] != m.edge_lengths[e] else f"{m.edge_lengths[e] * 100:.2f}"
         click.echo(f"{names[e]:>6} {d[e] * 100:>9.2f} {m.d[e] * 100:>7.2f} {length:>9}")
     click.echo(f"state: {m.status.state}")
+
+
+def _refuse_latched(driver, url) -> None:
+    """TenslabError when the robot holds a latch: nothing is sent, and only a person clears it."""
+    status = driver.status()
+    if status.latches:
+        raise TenslabError(f"the robot on {url} is latched ({', '.join(status.latches)}, state {status.state}): "
+                           f"nothing was moved; a person clears it with tenslab estop --port {url} --clear")
 
 
 def _number(x: float):

@@ -29,14 +29,18 @@ from pathlib import Path
 
 import numpy as np
 
+from ..checks import show
 from ..errors import TenslabError
-from ..fileio import fsync_dir, write_atomic
+from ..fileio import exists, fsync_dir, write_atomic
 from .records import BadRecord, Kind, new_record, of_kind, parse_line
 
 FORMAT, FORMAT_VERSION = "tenslab-run", 1
 MANIFEST, JOURNAL, SAMPLES = "manifest.json", "journal.jsonl", "samples.parquet"
 REPORT, RECORDING, EXPERIMENT = "report.md", "recording.rrd", "experiment.toml"
 LOCK = ".lock"
+# Space set aside while the journal is open and given back just before the run's end is written,
+# so that a run stopped by a full disk can still journal why (a .tmp: a killed run's is removed)
+RESERVE, RESERVE_BYTES = ".end-reserve.tmp", 64 * 1024
 RUNNING, COMPLETED, INTERRUPTED, FAILED = "running", "completed", "interrupted", "failed"
 DAMAGED = "damaged"  # listed by list_runs: a folder that cannot be read as a run (the reason says why)
 DERIVED = (SAMPLES, REPORT, RECORDING)  # rebuilt from the journal; written before the manifest says how the run ended
@@ -145,8 +149,11 @@ class RunFolder:
     def open(cls, spec: str | Path, runs_dir: Path | None = None) -> "RunFolder":
         """A run folder by path or by id (its folder name in `runs_dir`); marks dead runs interrupted."""
         path = Path(spec)
-        if not (path / MANIFEST).exists() and runs_dir is not None and (Path(runs_dir) / str(spec)).exists():
+        if not exists(path / MANIFEST) and runs_dir is not None and exists(Path(runs_dir) / str(spec)):
             path = Path(runs_dir) / str(spec)
+        if not exists(path / MANIFEST):  # (also a name too long for a file: not an OSError)
+            raise RunFolderError(f"{show(str(spec))}: not a run folder (no {MANIFEST}"
+                                 + (f"; runs are in {runs_dir}" if runs_dir else "") + ")")
         try:
             manifest = json.loads((path / MANIFEST).read_text(encoding="utf-8"))
         except (FileNotFoundError, NotADirectoryError):
@@ -162,7 +169,25 @@ class RunFolder:
             raise RunFolderError(f"{path / MANIFEST}: not a {cls.FORMAT.replace('-', ' ')} manifest")
         run = cls(path, manifest)
         run.reconcile()
+        run.check_journal()
         return run
+
+    def check_journal(self) -> None:
+        """RunFolderError saying what is missing when the journal holds less than the manifest
+        says was written (cut or torn after the run ended): never listed or reported as if whole."""
+        if self.status == RUNNING:
+            return
+        records = self.records()
+        have = records[-1].get("seq", 0) if records else 0
+        want = self.manifest.get("last_seq", 0)
+        done = len({r.get("unit") for r in records if r.get("kind") == Kind.UNIT_DONE})
+        said = self.manifest.get("units_done") or 0
+        missing = ([f"records {have + 1}..{want}"] if have < want else []) + \
+            ([f"{said - done} of the {said} steps the manifest says were done"] if done < said else [])
+        if missing:
+            raise RunFolderError(f"{self.path / JOURNAL}: {' and '.join(missing)} missing (the journal holds "
+                                 f"records 1..{have}: cut or torn after the run ended); its samples and report "
+                                 f"cannot be rebuilt from it")
 
     def need(self, *keys: str) -> None:
         """RunFolderError naming the first of `keys` the manifest lacks (a damaged or hand-edited file)."""
@@ -228,6 +253,7 @@ class RunFolder:
         if self._journal is not None:
             self._journal.close()
             self._journal = None
+            self.free_reserve()
         if self._lock_fd is not None:
             os.close(self._lock_fd)  # closing the file drops the flock
             self._lock_fd = None
@@ -257,6 +283,8 @@ class RunFolder:
     def conclude(self, status: str, reason: str | None = None, stopped: str | None = None, **changes) -> None:
         """How the run ended, in memory only: the manifest is written after the derived files."""
         self._close_attempt(status, reason)
+        # the journal's length, so that a journal cut later is found out (check_journal)
+        changes.setdefault("last_seq", max(self._seq, self.manifest.get("last_seq", 0)))
         self.manifest.update(jsonable({"status": status, "reason": reason, "stopped": stopped or now_iso(),
                                        **changes}))
 
@@ -278,9 +306,27 @@ class RunFolder:
         records = self.records()
         self._seq = records[-1]["seq"] if records else 0
         self._journal = open(path, "ab", buffering=0)  # each record one os.write, so a failed one can be undone
+        self._reserve()
         if torn:
             self.append(Kind.JOURNAL_REPAIRED, bytes_dropped=torn,
                         text=f"dropped a torn last line of {torn} bytes left by a crash")
+
+    def _reserve(self) -> None:
+        try:
+            fd = os.open(self.path / RESERVE, os.O_WRONLY | os.O_CREAT, 0o600)
+            try:
+                os.posix_fallocate(fd, 0, RESERVE_BYTES)
+            finally:
+                os.close(fd)
+        except (OSError, AttributeError):  # full already, or no fallocate: the journal's writes say so
+            pass
+
+    def free_reserve(self) -> None:
+        """Give back the space set aside for the run's end: call just before writing it."""
+        try:
+            os.unlink(self.path / RESERVE)
+        except OSError:
+            pass
 
     def append(self, kind: str, **fields) -> dict:
         """Write one record and make it durable (flush + fsync) before returning it."""
