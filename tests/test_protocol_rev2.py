@@ -354,11 +354,18 @@ class ForgetsItsStop(Firmware):
 
 
 def test_estop_does_not_say_latched_when_the_status_shows_no_stop():
-    url, firmware = sim_with(ForgetsItsStop)
-    result = CliRunner().invoke(main, ["estop", "--port", url])
-    assert result.exit_code == 1, result.output
-    assert "NOT confirmed" in result.stderr and "latched" not in result.output
-    ok_url, _ = sim_with(Firmware)
-    fine = CliRunner().invoke(main, ["estop", "--port", ok_url])
-    assert fine.exit_code == 0 and "emergency stop latched; state ESTOP" in fine.output
+    # a served robot (socket://): tenslab estop talks to its firmware (a sim:// URL nobody holds
+    # would be stopped in its stored state instead, docs/drivers.md)
+    for cls, latched in ((ForgetsItsStop, False), (Firmware, True)):
+        sim = SimRobot(load_robot("six-rod"), SimConfig(watchdog=30))
+        firmware = install(sim, cls)
+        with SimServer(sim) as server:
+            result = CliRunner().invoke(main, ["estop", "--port", server.url])
+        assert firmware.stats.estops == 1  # the stop reached the firmware both times
+        if latched:
+            assert result.exit_code == 0 and "emergency stop latched; state ESTOP" in result.output, result.output
+        else:
+            assert result.exit_code == 1, result.output
+            assert "latched" not in result.output and "NOT stopped" in result.stderr
+            assert "not ESTOP" in result.stderr
 
