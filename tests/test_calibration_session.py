@@ -180,4 +180,4 @@ def test_sigkill_keeps_every_pose_and_resume_checks_the_robot(tmp_path, capsys):
 def test_resume_of_what_is_not_a_session_is_one_line(tmp_path):
     result = CliRunner().invoke(main, ["calibrate", "--resume", "nope", "--dir", str(tmp_path)])
     assert result.exit_code == 1
-    assert result.output == f"Error: nope: not a calibration session (no manifest.json; sessions are in {tmp_path})\n"
+    assert result.output == f"Error: 'nope': not a calibration session (no manifest.json; sessions are in {tmp_path})\n"
