@@ -362,8 +362,8 @@ def test_mass_is_a_parameter_only_with_a_roll_task(tmp_path):
     with pytest.raises(TenslabError, match="only a dynamic roll task uses it"):
         load_sweep(spec(tmp_path, no_roll))
     bad = ROLL.replace("ramp_s = 1.0", "ramp_s = 0.0")
-    with pytest.raises(TenslabError, match=r"tasks\[0\].*--ramp-s 0 is outside the physical range 0.01 .. 600 s"):
+    with pytest.raises(TenslabError, match=r"tasks\[0\].*ramp_s: 0.0 is outside the physical range 0.01 .. 600 s"):
         load_sweep(spec(tmp_path, bad))
     negative = ROLL.replace("[0.0, 1.0]", "[0.0, -1.0]")
-    with pytest.raises(TenslabError, match="payload_kg = -1 is outside the physical range 0 .. 100 kg"):
+    with pytest.raises(TenslabError, match="payload_kg = -1.0 is outside the physical range 0 .. 100 kg"):
         load_sweep(spec(tmp_path, negative))

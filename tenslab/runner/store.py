@@ -157,7 +157,7 @@ class RunFolder:
         try:
             manifest = json.loads((path / MANIFEST).read_text(encoding="utf-8"))
         except (FileNotFoundError, NotADirectoryError):
-            raise RunFolderError(f"{spec}: not a run folder (no {MANIFEST}"
+            raise RunFolderError(f"{show(str(spec))}: not a run folder (no {MANIFEST}"
                                  + (f"; runs are in {runs_dir}" if runs_dir else "") + ")") from None
         except UnicodeDecodeError as exc:
             raise RunFolderError(f"{path / MANIFEST}: not UTF-8 text (byte {exc.start}): damaged") from None

@@ -79,12 +79,13 @@ def parse_task(item: dict, robot) -> list[Task]:
     if kind in ("greedy", "roll"):
         if "max_evaluations" in item:
             settings["max_evaluations"] = _ranged(item, "max_evaluations", int)
+        from ..physics.rolling import ROLL_RANGES
         for key in ROLL_SETTINGS:
-            if key in item:
+            if key in item:  # tenslab policy roll's ranges, named as the file names the key
                 settings[key] = _typed(item, key, float)
-        if kind == "roll":
-            from ..physics.rolling import check_roll_inputs
-            check_roll_inputs(settings.get("friction", 0.8), settings.get("ramp_s", 1.0), settings.get("settle_s", 0.0))
+                problem = outside(settings[key], *ROLL_RANGES["--" + key.replace("_", "-")])
+                if problem:
+                    _fail(key, problem)
         return [Task(kind, step, tuple(sorted(settings.items())), accuracy=accuracy)]
     settings["generations"] = _ranged(item, "generations", int)
     settings["samples"] = _ranged(item, "samples", int)
