@@ -2,7 +2,7 @@
 its physical range, and a key no format knows.
 
 Each format keeps its ranges in one table of its own (experiment keys: experiments/schema.py;
-sim:// options: sim/config.py; CLI options: cli/common.py; robot files: robots/validate.py;
+sim:// options: sim/config.py; CLI options: cli/ranges.py; robot files: robots/validate.py;
 calibration files: calibration/files.py; sweeps: sweeps/spec.py); this module only checks a
 value against a range and says so in the same words everywhere, the range in the message.
 """

@@ -370,3 +370,23 @@ def test_stopping_a_stored_sim_robot_while_another_of_its_kind_runs_says_so(runt
         owner.release(held, estop)
     assert result.exit_code == 1 and "stored state of simulated robot sim://six-rod?seed=2" in result.output
     assert "NOT stopped" in result.output and "sim://six-rod?seed=1" in result.output and "\x1b[31m" in result.output
+
+
+def test_an_estop_through_the_owner_imports_only_its_light_path(runtime):
+    """A person's stop time is mostly start-up: the estop process asks the owner having imported
+    neither numpy, pyserial, the drivers nor the other commands' shared module (cli/common)."""
+    asked = []
+    estop = lambda: asked.append(1) or {"reply": "OK", "state": "ESTOP"}  # noqa: E731
+    held = owner.claim("sim://six-rod?seed=11&speed=0.5", estop)
+    try:
+        code = ("import sys\nfrom tenslab.cli import main\ntry:\n    main(['estop', '--port', 'sim://six-rod'])\n"
+                "except SystemExit as e:\n    print('exit', e.code)\nprint(' '.join(sorted(sys.modules)), file=sys.stderr)")
+        done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+        assert "emergency stop latched; state ESTOP" in done.stdout and asked == [1], done.stdout + done.stderr
+        modules = set(done.stderr.split())
+        assert "tenslab.cli.estop_cmd" in modules
+        heavy = {"numpy", "serial", "tenslab.drivers.link", "tenslab.cli.common", "tenslab.cli.hardware_cmd",
+                 "tenslab.relax.options", "tenslab.sim", "hashlib", "_hashlib"}
+        assert not heavy & modules, heavy & modules
+    finally:
+        owner.release(held, estop)

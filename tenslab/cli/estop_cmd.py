@@ -1,7 +1,6 @@
 """`tenslab estop`: a person's stop, which must reach the robot they mean, fast.
 
-Kept apart from the other hardware commands so that it imports only click, cli/common (the
-option ranges) and
+Kept apart from the other hardware commands so that it imports only click, cli/ranges and
 tenslab.portowner / tenslab.simstate (no numpy, no pyserial) before the stop is asked for:
 its start-up is most of a person's stop time (docs/drivers.md "Stopping the robot").
 """
@@ -14,7 +13,7 @@ import time
 import click
 
 from ..errors import TenslabError
-from .common import in_range  # (click and the range table only: light)
+from .ranges import in_range  # (the range table alone: light)
 
 PORT_HELP = "The robot's port: a device (/dev/ttyACM0), socket://127.0.0.1:7777 or sim://six-rod."
 _SIM_CONFIRM_S = 2.0  # how long to wait for a frozen-looking sim process to take a stop from its inbox
