@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
+from ..checks import outside, show
 from ..errors import TenslabError
 from ..fileio import parse_toml, read_text, write_atomic
 
@@ -249,6 +250,9 @@ def load_calibration(path) -> Calibration:
     if not isinstance(table, dict) or not table:
         raise CalibrationFileError(f"{path}: missing table [{section}]")
     for name, entry in table.items():
+        if not isinstance(entry, dict):
+            raise CalibrationFileError(f"{path}: key '{section}.{name}': expected a table of "
+                                       f"{', '.join(need)}, got {show(entry)}")
         for key in (*need, "gain"):
             if key not in entry:
                 if key == "gain":  # optional: no gain fitted
@@ -274,11 +278,9 @@ def _check_bounds(path, where: str, entry: dict, bounds: dict) -> None:
             continue
         values = entry[key] if isinstance(entry[key], list) else [entry[key]]
         for v in values:
-            number = isinstance(v, (int, float)) and not isinstance(v, bool)
-            if not (number and math.isfinite(v) and low <= v <= high):
-                raise CalibrationFileError(
-                    f"{path}: key '{where}.{key}': {v!r} is outside the physical range {low:g} .. {high:g}"
-                    f"{' ' + unit if unit else ''} ({what})")
+            problem = outside(v, low, high, unit)
+            if problem:
+                raise CalibrationFileError(f"{path}: key '{where}.{key}': {problem} ({what})")
 
 
 def manifest_entry(cal: Calibration) -> dict:
@@ -287,6 +289,19 @@ def manifest_entry(cal: Calibration) -> dict:
     return {"path": cal.path, "sha256": cal.sha256, "kind": cal.kind, "robot": head.get("robot", ""),
             "robot_id": head.get("robot_id", ""), "date": head.get("date", ""),
             "firmware_serial": head.get("firmware_serial", ""), "data_sha256": head.get("data_sha256", "")}
+
+
+def check_serial(cal: Calibration, serial: str, on_purpose: str | None = None, how: str = "") -> None:
+    """CalibrationFileError when `cal` was made on another robot than the one whose firmware
+    serial is `serial` (a calibration of one robot makes another's predictions worse, so it is
+    never applied without a word). `on_purpose`: a serial the person said it may be used on;
+    `how`: how they say so (an option or key, "{serial}" standing for this robot's), named in the message."""
+    made_on = cal.header.get("firmware_serial", "")
+    if not made_on or not serial or serial in (made_on, on_purpose):
+        return
+    raise CalibrationFileError(f"{cal.path}: made on the robot with firmware serial {made_on!r}, this one's is "
+                               f"{serial!r}: not applied; calibrate this robot, or {how.format(serial=serial)} "
+                               f"to use it on purpose")
 
 
 # -- applying ------------------------------------------------------------------------------

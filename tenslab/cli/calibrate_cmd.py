@@ -31,21 +31,22 @@ GAINS = click.option("--gains/--no-gains", default=None,
               help="Folder of calibration sessions (default: ./calibrations, or $TENSLAB_CALIBRATIONS).")
 @click.option("--bench", "bench_path", type=click.Path(exists=True, dir_okay=False),
               help="Bench calibration (tenslab calibrate bench) fixing the stiffness scale and spring l0.")
-@click.option("--repeats", type=int, default=8, show_default=True,
+@click.option("--repeats", type=int, callback=common.in_range, default=8, show_default=True,
               help="Readings per pose (their mean is fitted: 1 mm sensor noise -> 0.35 mm).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the schedule's random poses.")
-@click.option("--random", "n_random", type=int, default=None,
+@click.option("--seed", type=int, callback=common.in_range, default=0, show_default=True, help="Seed of the schedule's random poses.")
+@click.option("--random", "n_random", type=int, callback=common.in_range, default=None,
               help="Random fit poses (default: one per edge); fewer make a shorter, less informative session.")
-@click.option("--holdout-random", "n_holdout", type=int, default=8, show_default=True,
+@click.option("--holdout-random", "n_holdout", type=int, callback=common.in_range, default=8, show_default=True,
               help="Random held-out poses (besides the shipped policies).")
-@click.option("--ramp-speed", type=float, default=1.0, show_default=True, help="Actuator ramp speed, cm/s.")
-@click.option("--settle", type=float, default=1.0, show_default=True, help="Wait after each move, s.")
+@click.option("--ramp-speed", type=float, callback=common.in_range, default=1.0, show_default=True, help="Actuator ramp speed, cm/s.")
+@click.option("--settle", type=float, callback=common.in_range, default=1.0, show_default=True, help="Wait after each move, s.")
+@common.calibration_serial_option
 @GAINS
 @SCENE
 @ACCURACY
 @click.pass_context
 def calibrate(ctx, port, robot_name, out_path, resume_spec, cal_dir, bench_path, repeats, seed, n_random, n_holdout,
-              ramp_speed, settle, gains, scene, options):
+              ramp_speed, settle, calibration_serial, gains, scene, options):
     """Calibrate springs and actuators (docs/calibration.md).
 
     \b
@@ -93,6 +94,9 @@ def calibrate(ctx, port, robot_name, out_path, resume_spec, cal_dir, bench_path,
                 "scene": scene}
     driver, hand = _open_driver(port, robot)
     try:
+        if bench_path:  # a bench calibration that names a robot is that robot's
+            from ..calibration.files import load_calibration
+            common.check_calibration_serial(load_calibration(bench_path), hand["serial"], calibration_serial)
         folder = session.create(robot, schedule, {"port": port, "out": str(Path(out_path).resolve()),
                                                   "bench": str(Path(bench_path).resolve()) if bench_path else None,
                                                   "settings": settings, "firmware": hand}, directory)
@@ -272,12 +276,12 @@ def _prior(robot, bench_path):
 @click.argument("csv_path", metavar="FILE.csv", type=click.Path(dir_okay=False))
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), help=OUT_HELP)
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), help="PNG of the fit and its residuals.")
-@click.option("--l0", "l0_cm", type=float, default=None, help="Known rest length in cm: fit k alone.")
+@click.option("--l0", "l0_cm", type=float, callback=common.in_range, default=None, help="Known rest length in cm: fit k alone.")
 @click.option("--spring", "spring_id", default="*", show_default=True,
               help="Spring id when the file has no spring column: '*' (every spring of the robot), 'A-B' or 'A-B/S'.")
 @click.option("--spring-column", default="spring", show_default=True, help="Column grouping rows by spring.")
 @common.robot_option(required=False)
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the bootstrap.")
+@click.option("--seed", type=int, callback=common.in_range, default=0, show_default=True, help="Seed of the bootstrap.")
 @common.json_option
 def bench(csv_path, out_path, plot_path, l0_cm, spring_id, spring_column, robot_name, seed, as_json):
     """Fit F = k * max(l - l0, 0) to force-length samples of a load-cell rig.
@@ -319,9 +323,10 @@ def bench(csv_path, out_path, plot_path, l0_cm, spring_id, spring_column, robot_
 
 @calibrate.command()
 @common.robot_option()
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--random", "n_random", type=int, default=None, help="Random fit poses (default: one per edge).")
-@click.option("--margin", "margin_cm", type=float, default=0.5, show_default=True, help="Distance kept from d_min/d_max, cm.")
+@click.option("--seed", type=int, callback=common.in_range, default=0, show_default=True)
+@click.option("--random", "n_random", type=int, callback=common.in_range, default=None, help="Random fit poses (default: one per edge).")
+@click.option("--margin", "margin_cm", type=float, callback=common.in_range, default=0.5, show_default=True,
+              help="Distance kept from d_min/d_max, cm.")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), help="CSV of the poses (one row per pose, d in m).")
 def schedule(robot_name, seed, n_random, margin_cm, out_path):
     """Print (or write) the calibration schedule: every pose, in order."""
@@ -431,10 +436,11 @@ def _print_fit(result, doc):
 @calibrate.command()
 @common.robot_option()
 @click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="Recording CSV to write.")
-@click.option("--seed", type=int, default=1, show_default=True, help="Seed of the hidden parameters and noise.")
-@click.option("--repeats", type=int, default=8, show_default=True,
+@click.option("--seed", type=int, callback=common.in_range, default=1, show_default=True, help="Seed of the hidden parameters and noise.")
+@click.option("--repeats", type=int, callback=common.in_range, default=8, show_default=True,
               help="Readings per pose (their mean is fitted: 1 mm sensor noise -> 0.35 mm).")
-@click.option("--noise", "noise_mm", type=float, default=1.0, show_default=True, help="Length noise per reading, mm.")
+@click.option("--noise", "noise_mm", type=float, callback=common.in_range, default=1.0, show_default=True,
+              help="Length noise per reading, mm.")
 @click.option("--tensions", is_flag=True, help="Also record spool tensions (as from motor current).")
 def simulate(robot_name, out_path, seed, repeats, noise_mm, tensions):
     """Record the schedule on a solver-simulated robot with hidden spring parameters (no hardware)."""

@@ -11,6 +11,7 @@ import click
 
 from ..errors import TenslabError
 from ..relax.options import PRESETS
+from .ranges import RANGES, in_range  # noqa: F401 (the commands' callback=common.in_range)
 
 ROBOT_HELP = "Robot: a shipped name (six-rod, twelve-rod) or a robot .toml file."
 NUMBERING_HELP = "Node numbering of edges and polygons in input and output (default: the robot's own)."
@@ -54,6 +55,17 @@ def solver_options(accuracy, tol, max_iter):
 
 
 json_option = click.option("--json", "as_json", is_flag=True, help="Print machine-readable JSON (SI units).")
+
+
+calibration_serial_option = click.option(
+    "--calibration-serial", metavar="SERIAL",
+    help="Apply the calibration on the robot of this firmware serial although it was made on another (on purpose).")
+
+
+def check_calibration_serial(cal, serial: str, on_purpose: str | None) -> None:
+    """A calibration made on another robot is refused, naming both serials and --calibration-serial."""
+    from ..calibration.files import check_serial
+    check_serial(cal, serial, on_purpose, "give --calibration-serial {serial}")
 
 
 def load_robot_arg(name):
@@ -116,6 +128,16 @@ def parse_nodes(robot, text, numbering=None, what="--base", size=None) -> tuple[
         return tuple(robot.node(int(p), numbering) for p in parts)
     except TenslabError as exc:
         raise TenslabError(f"{what}: {exc}") from None
+
+
+def parse_polygon(robot, text, numbering=None, what="--base") -> tuple[int, ...]:
+    """A polygon the robot can stand on, as parse_nodes reads it; TenslabError for any other
+    set of nodes (two nodes are no base: the plant would start from a shape that cannot stand)."""
+    nodes = parse_nodes(robot, text, numbering, what)
+    if robot.polygon_type(nodes) is None:
+        raise TenslabError(f"{what}: {text!r} is not one of {robot.name}'s polygons "
+                           f"({', '.join(robot.polygons)}; tenslab policy show lists a policy's)")
+    return nodes
 
 
 def nodes_json(robot, nodes, numbering=None) -> list[int] | None:

@@ -22,8 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..checks import show
 from ..errors import TenslabError
-from ..fileio import read_toml, write_atomic
+from ..fileio import exists, read_toml, write_atomic
 from ..robots import Robot, load_robot
 
 DATA = Path(__file__).parent / "data"
@@ -75,8 +76,8 @@ def load_policy(name_or_path: str | Path, robot: Robot | None = None) -> Policy:
     """A shipped policy by name (e.g. "table2-mgmc-co") or a policy file by path."""
     text = str(name_or_path)
     path = DATA / f"{text}.toml" if text in shipped_policies() else Path(text)
-    if not path.exists():
-        raise PolicyFileError(f"unknown policy {text!r}: not a shipped policy "
+    if not exists(path):
+        raise PolicyFileError(f"unknown policy {show(text)}: not a shipped policy "
                               f"({', '.join(shipped_policies())}) and no such file")
     data = read_toml(path, PolicyFileError)
     return policy_from_dict(data, str(path), robot)
@@ -161,11 +162,21 @@ def _actuation(table, robot: Robot, numbering, d, fail):
     style = given[0]
     value = table[style]
 
-    def edge(text, key):
+    seen = {}  # edge -> the key that named it: one edge named twice ("1-5" and "5-1") is refused
+
+    def edge(text, key, claim=True):
         try:
-            return robot.parse_edge(text, numbering)
+            e = robot.parse_edge(text, numbering)
         except TenslabError as exc:
             fail(key, str(exc))
+        if claim:
+            claimed(e, key)
+        return e
+
+    def claimed(e, key):
+        if e in seen:
+            fail(key, f"edge {robot.edge_name(e, numbering)} is already given by {seen[e]} (one edge, two names)")
+        seen[e] = key
 
     def length(v, key):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
@@ -195,8 +206,10 @@ def _actuation(table, robot: Robot, numbering, d, fail):
                 fail(key, "expected {edge = \"A-B\", mirror = \"C-D\", length_m = ...}")
             e = edge(item["edge"], f"{key}.edge")
             m = int(mirror[e])
-            if "mirror" in item and edge(item["mirror"], f"{key}.mirror") != m:
+            if "mirror" in item and edge(item["mirror"], f"{key}.mirror", claim=False) != m:
                 fail(f"{key}.mirror", f"the mirror image of {item['edge']} is {robot.edge_name(m, numbering)}")
+            if m != e:
+                claimed(m, f"{key}.mirror")
             d[e] = d[m] = length(item["length_m"], f"{key}.length_m")
     return style, d
 
