@@ -74,6 +74,17 @@ def test_search_mgmc_writes_into_searches_by_default(tmp_path, monkeypatch):
         "mgmc-co-seed1.csv", "mgmc-co-seed1.png", "mgmc-co-seed1.toml"]
 
 
+@pytest.mark.parametrize("robot, step, given, paper", [
+    ("six-rod", "CO", ("--generations", 1), {"generations": 1, "samples": 500}),    # paper: 30 x 500
+    ("twelve-rod", "PD", ("--samples", 2), {"generations": 25, "samples": 2}),     # paper: 25 x 100
+])
+def test_search_mgmc_defaults_to_the_papers_settings(tmp_path, robot, step, given, paper):
+    """Without --generations/--samples MGMC runs with the paper's (docs/paper.md "Multi-generation Monte Carlo")."""
+    out = as_json("search", "mgmc", "--robot", robot, "--step", step, *given, "--out", tmp_path / "m")
+    assert {k: out["search"][k] for k in paper} == paper
+    assert out["evaluations"] == paper["generations"] * paper["samples"]
+
+
 def test_policy_map_and_back(tmp_path):
     first = invoke("policy", "map", "table2-mgmc-co", "--base", "1 5 9", "--axis", "1 5", "-o", tmp_path / "m.toml")
     assert first.exit_code == 0, first.output

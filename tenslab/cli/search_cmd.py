@@ -11,6 +11,10 @@ import click
 from ..errors import TenslabError
 from . import common
 
+# The paper's MGMC settings (docs/paper.md "Multi-generation Monte Carlo"), by the robot's
+# kind of edge: six-rod CO 30 generations x 500 samples; twelve-rod PD and DP 25 x 100.
+PAPER_MGMC = {"linear-actuator": (30, 500), "spool": (25, 100)}
+
 
 @click.group()
 def search():
@@ -114,8 +118,11 @@ def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, 
 
 @search.command()
 @functools.partial(search_options, accuracy="fast")  # 15,000 relaxations; fast's heuristic error <= 0.04 mm
-@click.option("--generations", type=click.IntRange(min=1), required=True, help="Generations (paper: 30 six-rod, 25 twelve-rod).")
-@click.option("--samples", type=click.IntRange(min=1), required=True, help="Samples per generation (paper: 500, 100).")
+@click.option("--generations", type=click.IntRange(min=1),
+              help="Generations (default: the paper's, 30 for a linear-actuator robot such as the six-rod, 25 for a "
+                   "spool robot such as the twelve-rod).")
+@click.option("--samples", type=click.IntRange(min=1),
+              help="Samples per generation (default: the paper's, 500 linear-actuator, 100 spool).")
 @click.option("--delta-cm", type=float, default=1.0, show_default=True, help="Half-width of later generations' sampling, cm.")
 @click.option("--seed", type=int, default=1, show_default=True, help="Random seed: a run is reproducible from it.")
 @click.option("--progress/--no-progress", default=None, help="Progress bar on stderr (default: when stderr is a terminal).")
@@ -128,8 +135,12 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
     searches/mgmc-STEP-seedSEED (the folder searches/ is created in the working folder,
     as runs/ is for `tenslab run`).
 
+    --generations and --samples default to the paper's settings for the robot's kind
+    (30 x 500 for the six-rod, 25 x 100 for the twelve-rod).
+
     \b
     Example:
+      tenslab search mgmc --robot six-rod --step CO --seed 1
       tenslab search mgmc --robot twelve-rod --step PD --generations 25 --samples 100 --delta-cm 1 --seed 1
     """
     import sys
@@ -138,6 +149,9 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
     from ..policies.mgmc import plot_stats, write_stats_csv
 
     robot, where = _setup(robot_name, step, base, axis, numbering, neutral_cm)
+    paper_generations, paper_samples = PAPER_MGMC[robot.edge_kind]
+    generations = paper_generations if generations is None else generations
+    samples = paper_samples if samples is None else samples
     if not delta_cm > 0:
         raise TenslabError(f"--delta-cm must be positive, got {delta_cm}")
     num = numbering or robot.numbering
