@@ -57,22 +57,30 @@ def imports_of(args) -> dict:
         from tenslab.cli import main
         try:
             main({list(args)!r})
-        except SystemExit:
-            pass
+            status = 0
+        except SystemExit as exc:
+            status = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
         from numba.core.registry import CPUDispatcher
         compiled = sorted(f"{{v.py_func.__module__}}.{{k}}" for m in list(sys.modules.values())
                           if getattr(m, "__name__", "").startswith("tenslab")
                           for k, v in vars(m).items() if isinstance(v, CPUDispatcher) and v.overloads)
-        print(json.dumps({{"modules": sorted(sys.modules), "compiled": compiled}}), file=sys.stderr)
+        print(json.dumps({{"modules": sorted(sys.modules), "compiled": compiled, "status": status}}),
+              file=sys.stderr)
     """
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
-    return json.loads(done.stderr.strip().splitlines()[-1])
+    seen = json.loads(done.stderr.strip().splitlines()[-1])
+    # the command itself must have succeeded: a failing one imports less and would pass
+    assert seen["status"] == 0, done.stderr
+    return seen
 
 
 def test_help_imports_no_command_module_nor_numpy():
-    code = "import sys\nfrom tenslab.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass\n" \
+    code = "import sys\nfrom tenslab.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit as exc:\n" \
+           "    assert exc.code in (0, None), exc.code\n" \
            "print(' '.join(sorted(sys.modules)), file=sys.stderr)"
-    modules = set(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stderr.split())
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    modules = set(done.stderr.split())
     assert "tenslab.cli" in modules
     assert not {f"tenslab.cli.{m}" for m in COMMAND_MODULES} & modules
     assert not {"tenslab.cli.common", "numpy", "numba"} & modules
@@ -90,3 +98,13 @@ def test_relax_process_imports_only_what_it_needs():
     # numba's disk cache is read for the one kernel a single solve calls: not the lane or
     # parallel kernels of a batch
     assert seen["compiled"] == ["tenslab.relax.kernel.relax_serial"]
+
+
+def test_python_dash_m_tenslab_is_the_cli():
+    """`python -m tenslab` runs the command line (tenslab/__main__.py), as `tenslab` does."""
+    done = subprocess.run([sys.executable, "-m", "tenslab", "--help"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("Usage: tenslab ") and "Commands:" in done.stdout
+    bad = subprocess.run([sys.executable, "-m", "tenslab", "no-such-command"], capture_output=True, text=True,
+                         timeout=120)
+    assert bad.returncode == 2 and "No such command" in bad.stderr
