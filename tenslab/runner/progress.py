@@ -35,6 +35,10 @@ class Progress:
             self.stream.flush()
             self._line_open = True
 
+    def note(self, text: str) -> None:
+        """A line saying what the run is doing before its first step (loading, connecting)."""
+        self._write(text)
+
     def handle(self, r: dict) -> None:
         kind = r["kind"]
         if kind == Kind.UNIT_START:

@@ -150,8 +150,10 @@ def _execute(run: RunFolder, experiment, done, options, spawn, progress, robot_f
     status, reason = FAILED, "the run did not start"
     restore = on_stop_signals()
     finishing = contextlib.ExitStack()
+    note = getattr(progress, "note", None) or (lambda text: None)
     try:
         run.open_journal()
+        note(f"run folder {run.path}; opening the recording")
         board = Dashboard(run.path / "recording.rrd", experiment.robot, experiment.numbering, experiment.scene,
                           recording_id=run.path.name, spawn=spawn)
         for r in previous:  # a resumed run's recording starts with everything the journal already holds
@@ -163,10 +165,12 @@ def _execute(run: RunFolder, experiment, done, options, spawn, progress, robot_f
         executor = Executor(experiment, _predictor(experiment, options), run, sinks=sinks, attempt=attempt)
         try:
             if experiment.port is not None and len(done) < len(experiment.units):  # else: nothing to move
+                note(f"connecting to the robot on {experiment.port}")
                 robot = _connect(experiment, robot_factory or DriverRobot.open, executor, run, resumed)
                 _preflight(experiment, robot, done)
             executor.record(Kind.RUN_START, attempt=attempt, resumed=resumed, done=sorted(done),
                             port=experiment.port, firmware=robot.info if robot else None)
+            note("predicting the first step (the solver's compiled kernel loads on first use)")
             executor.run(plan(experiment, done))
             status, reason = COMPLETED, None
         except KeyboardInterrupt as exc:
