@@ -365,3 +365,26 @@ def test_mass_is_a_parameter_only_with_a_roll_task(tmp_path):
     negative = ROLL.replace("[0.0, 1.0]", "[0.0, -1.0]")
     with pytest.raises(TenslabError, match="payload_kg = -1.0: must be >= 0 kg"):
         load_sweep(spec(tmp_path, negative))
+
+
+def test_ctrl_c_says_interrupted_and_how_to_resume(tmp_path):
+    """A Ctrl-C'd sweep exits 130 naming what it kept and the command that resumes it (issue 22 item 7)."""
+    path = spec(tmp_path, TINY.replace("[600.0, 1200.0]", "[300.0, 600.0, 900.0, 1200.0, 1500.0, 1800.0]"))
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "tenslab", "sweep", str(path), "--workers", "0", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while not list((out / "results").glob("*.parquet")) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert proc.poll() is None, "the sweep ended before it could be interrupted"
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    assert "sweep tiny interrupted" in stderr
+    assert f"resume with: tenslab sweep {path} --out {out} --workers 0" in stderr
+    assert "Traceback" not in stderr and stdout == ""
+    kept = len(read_rows(out))
+    assert 1 <= kept < 12
+    again = CliRunner().invoke(main, ["sweep", str(path), "--workers", "0", "--out", str(out), "--json"])
+    assert again.exit_code == 0, again.output
+    assert json.loads(again.stdout)["skipped_done_before"] == kept

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+import shlex
 from pathlib import Path
 
 import click
@@ -62,11 +63,19 @@ def run(spec, out, workers, scheduler, progress, as_json):
         raise TenslabError("--scheduler and --workers exclude each other (a running cluster has its own workers)")
     sweep_spec = load_sweep(spec)
     folder = Path(out or f"sweep-{sweep_spec.name}")
-    if workers == 0:
-        summary = run_sweep(sweep_spec, folder, None, progress)
-    else:
-        with _client(scheduler, workers) as client:
-            summary = run_sweep(sweep_spec, folder, client, progress)
+    try:
+        if workers == 0:
+            summary = run_sweep(sweep_spec, folder, None, progress)
+        else:
+            with _client(scheduler, workers) as client:
+                summary = run_sweep(sweep_spec, folder, client, progress)
+    except KeyboardInterrupt:
+        again = f"tenslab sweep {shlex.quote(str(spec))} --out {shlex.quote(str(folder))}" + (
+            f" --scheduler {shlex.quote(scheduler)}" if scheduler else
+            f" --workers {workers}" if workers is not None else "")
+        click.echo(f"\nsweep {sweep_spec.name} interrupted: every task that finished is kept in {folder}/results/; "
+                   f"resume with: {again}", err=True)
+        raise SystemExit(130) from None
     if as_json:
         common.emit_json(summary.json(folder))
     else:
