@@ -7,7 +7,7 @@ Both are dry runs in this process (`tenslab run EXPERIMENT --dry-run`'s session.
 predictions only, no robot), after one warm-up of each (numba's kernels and MuJoCo loaded).
 Prints the median wall time of each, the ratio, the seconds per simulated roll and the
 landings the dynamic scene predicts against the quasi-static ones (docs/experiment-format.md
-"The dynamic scene").
+"[scene]").
 """
 
 from __future__ import annotations

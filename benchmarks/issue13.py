@@ -8,7 +8,7 @@
 2. one warm six-rod solve (Table 2 policy): `relax` (and the kernel call inside it) vs both
    anchors: the issue's, one musclepy 1.1.0 solve (benchmarks/musclepy_anchor.py; musclepy is
    not a tenslab dependency: `pip install musclepy==1.1.0` to measure it), and one plain numpy
-   DR solve (tenslab.relax.literal, PAPER.md's scheme), always;
+   DR solve (tenslab.relax.literal, docs/paper.md's scheme), always;
 3. the CLI: `tenslab --help` and `tenslab relax --policy table2-mgmc-co --json` as whole
    processes vs `python -c "import numpy"` (medians, bests and CPU times), beside numba's floor:
    `import numba`, and `import numba` plus loading one trivial function from numba's cache;

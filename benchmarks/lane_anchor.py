@@ -1,7 +1,7 @@
 """The anchor for the batched kernel: a minimal lane-SIMD numba DR written for the comparison.
 
 Free-floating form-finding only (no ground, gravity or half-model), no divergence checks,
-nothing but PAPER.md's kinetic-damping DR with projected rods (the scheme of
+nothing but docs/paper.md's kinetic-damping DR with projected rods (the scheme of
 tenslab/relax/kernel.py): 64 samples per chunk with the sample index innermost, `prange`
 over the chunks, the lane count a run-time trip count so LLVM vectorises every loop over
 lanes. It is what the machine can do for this scheme; `benchmarks/issue13.py` prints

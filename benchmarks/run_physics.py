@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-PAPER_MAX_PERCENT = 5.25  # PAPER.md Table 3: the largest error of the hardware against the prediction
+PAPER_MAX_PERCENT = 5.25  # docs/paper.md "Validation on hardware (Table 3)": the largest error of the hardware against the prediction
 PORT = "sim://six-rod?seed=1&speed=0.1&physics={physics}"
 
 

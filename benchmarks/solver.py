@@ -3,7 +3,7 @@
     python benchmarks/solver.py [--batch 500] [--repeats 5]
 
 Beside tenslab's compiled kernel it runs, in the same process, a straightforward numpy DR
-(`tenslab.relax.literal` with rod projection: PAPER.md's scheme written plainly) so the
+(`tenslab.relax.literal` with rod projection: docs/paper.md's scheme written plainly) so the
 ratio is measured on the same machine at the same moment. Errors are against the
 independent reference solver (energy minimisation) on a few samples, and against a tight
 (1e-11 N) DR on the whole batch. Prints medians of several runs, the batch size and the

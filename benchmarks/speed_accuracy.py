@@ -5,11 +5,11 @@
 For both robots, on random actuation vectors (and, for the twelve-rod, the same vectors made
 mirror-symmetric for the half-model), it prints: time per solve (median of --repeats), the
 median iterations, and the largest error of the edge lengths and of the heuristic (minimum
-over the main step's base type and its sides, PAPER.md) against a tight reference (DR at
+over the main step's base type and its sides, docs/paper.md) against a tight reference (DR at
 1e-11 N, itself checked against the independent energy-minimisation solver).
 
 Solvers: the compiled kinetic-damping DR (single solve and a batch), its mirror half-model
-(twelve-rod), the plain numpy DR of PAPER.md's scheme (tenslab.relax.literal, projected
+(twelve-rod), the plain numpy DR of docs/paper.md's scheme (tenslab.relax.literal, projected
 rods), and the reference solver (scipy energy minimisation). Machine: prints the core count;
 compare ratios within one run.
 """

@@ -2,7 +2,7 @@
 
     >>> import tenslab
     >>> model = tenslab.Model.load("six-rod")              # robot (+ calibration), scene, solver options
-    >>> model.relax(model.robot.d_neutral).lengths         # PAPER.md eqs 3-14, SI units (tenslab.relax.relax)
+    >>> model.relax(model.robot.d_neutral).lengths         # docs/paper.md eqs 3-14, SI units (tenslab.relax.relax)
     >>> model.replay("table2-mgmc-co").value               # a Table 2 policy's heuristic, m
     >>> driver = tenslab.connect("sim://six-rod")          # the robot, or its simulation
     >>> outcome = tenslab.start_run(tenslab.load_experiment("table3"), runs_dir="runs")

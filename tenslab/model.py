@@ -152,7 +152,7 @@ class Model:
         return self.predictor.predict(stage, policy, d)
 
     def heuristic(self, positions, step: str | None = None, base=None, axis=None):
-        """PAPER.md's heuristic of shapes [B, N, 3] (or [N, 3]) on a base (default: every
+        """docs/paper.md's heuristic of shapes [B, N, 3] (or [N, 3]) on a base (default: every
         polygon of the step's base type): a tenslab.policies.heuristic.Heuristic."""
         from .policies.heuristic import candidates, evaluate
         positions = np.asarray(positions, float)

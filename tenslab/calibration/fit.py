@@ -23,7 +23,7 @@ Predictions are one batched relax call (warm-started from the previous equilibri
 force tolerance); the Jacobian with respect to c and u is exact, by implicit
 differentiation of the equilibria (`sensitivity.py`); g, a and b enter in closed form.
 
-The forward model holds the robot as it was measured (`Stance`): free-floating (PAPER.md's
+The forward model holds the robot as it was measured (`Stance`): free-floating (docs/paper.md's
 form-finding, eqs 3-14: a robot hung up, or a model without a floor) or `standing`: on the
 floor under its weight (gravity on the rods' masses, a frictionless ground; relax/scene.py),
 each pose on the polygon the robot's ground contacts reported for it. A robot on the floor

@@ -1,7 +1,7 @@
 """Exact derivatives of a relaxed shape's edge lengths and tensions with respect to each
 edge's rest length and ln k, by implicit differentiation of the equilibrium.
 
-At an equilibrium of PAPER.md's model (eq 9 springs, rigid rods) the node forces vanish:
+At an equilibrium of docs/paper.md's model (eq 9 springs, rigid rods) the node forces vanish:
 grad U(x; theta) + G(x)^T lambda = 0 with rod constraints g_r(x) = |x_b - x_a| - R_r = 0.
 Differentiating with respect to a parameter theta:
 

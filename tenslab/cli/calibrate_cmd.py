@@ -13,7 +13,7 @@ OUT_HELP = "Calibration file to write (TOML; written atomically, only if the fit
 # The fit differentiates equilibria exactly: it wants them precise (docs/calibration.md).
 ACCURACY = common.accuracy_options_with("precise")
 SCENE = click.option("--scene", default="auto", show_default=True, metavar="auto|free|standing",
-                     help="The fit's model of the robot: free-floating (hung up: PAPER.md's form-finding) or "
+                     help="The fit's model of the robot: free-floating (hung up: docs/paper.md's form-finding) or "
                           "standing on the floor under its weight, each pose on the base its ground contacts "
                           "(STAT gnd=) reported. auto: standing when the robot reports ground contacts, else free.")
 GAINS = click.option("--gains/--no-gains", default=None,

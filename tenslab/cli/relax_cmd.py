@@ -28,7 +28,7 @@ from . import common
               help="With --calibration: the lengths are commanded through the driver's uncorrected conversions; "
                    "predict for the true lengths the calibration says they give (zero offsets, gains).")
 @click.option("--physics", default="relax", show_default=True, metavar="relax|mujoco",
-              help="relax: tenslab's solver (PAPER.md eqs 3-14); mujoco: the MuJoCo plant's damped rest shape "
+              help="relax: tenslab's solver (docs/paper.md eqs 3-14); mujoco: the MuJoCo plant's damped rest shape "
                    "in zero gravity, no floor, no rod contact (the same model from another engine, "
                    "docs/solver-accuracy.md).")
 @common.numbering_option

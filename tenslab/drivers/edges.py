@@ -21,8 +21,8 @@ import math
 
 from .errors import DriverError, GuardTripped, LengthOutOfRange
 
-LINEAR_STROKE_M = (0.20, 0.30)  # PAPER.md: actuator length 20..30 cm
-SPOOL_RANGE_M = (0.08, 0.16)  # PAPER.md: string length 8..16 cm
+LINEAR_STROKE_M = (0.20, 0.30)  # docs/paper.md: actuator length 20..30 cm
+SPOOL_RANGE_M = (0.08, 0.16)  # docs/paper.md: string length 8..16 cm
 # Nominal spool-motor constants: what a channel means before it is calibrated. The simulated
 # firmware is built on the same values (with hidden deviations), so an uncalibrated host is
 # a few millimetres and a few percent off, as with a real robot.

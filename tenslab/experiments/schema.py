@@ -20,7 +20,7 @@ DYNAMIC_KEYS = ("friction", "ramp_s", "settle_s", "recover_s")  # [scene] keys o
 ON_TIMEOUT = ("continue", "abort")
 ON_WRONG_BASE = ("stop", "skip", "continue")
 PRIMITIVES = ("forward", "left", "right")
-# The stages of a step (PAPER.md "Steps"); the measured ones are those the robot holds still in.
+# The stages of a step (docs/paper.md "Steps"); the measured ones are those the robot holds still in.
 STAGES = ("rest", "deformation", "rotation", "strike", "recovery")
 MEASURED_STAGES = ("rest", "deformation", "recovery")
 

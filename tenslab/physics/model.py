@@ -8,7 +8,7 @@ and edges, so a lab's own robot file gets a plant too.
 * An edge is one spatial tendon between the sites of its nodes carrying the series springs
   of that edge: stiffness k_eff = 1 / sum(1/k_s) and slack length d + sum(l0_s) (each
   spring's own k and l0, docs/robot-format.md), so its tension is k_eff max(L - rest, 0),
-  PAPER.md eq 9 with eq 10 or 11. MuJoCo's dead band `springlength="0 rest"` makes the
+  docs/paper.md eq 9 with eq 10 or 11. MuJoCo's dead band `springlength="0 rest"` makes the
   tendon tension-only: no force below `rest`, none pushing.
 * The floor is the plane z = 0; friction 0 is a frictionless contact (condim 1).
 * Rod-rod contact is on unless asked off (the solver has none: the zero-gravity statics
@@ -27,7 +27,7 @@ from ..errors import TenslabError
 DEFAULT_TIMESTEP = 0.5e-3  # s; benchmarks/plant.py, docs/solver-accuracy.md
 DEFAULT_INTEGRATOR = "implicitfast"
 INTEGRATORS = ("Euler", "implicit", "implicitfast", "RK4")
-TENDON_DAMPING = 5.0  # N s/m along each tendon: the cords' internal loss (PLANT.md's working value)
+TENDON_DAMPING = 5.0  # N s/m along each tendon: the cords' internal loss (the outside model's working value, docs/rolling.md)
 
 
 @dataclasses.dataclass(frozen=True)

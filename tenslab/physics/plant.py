@@ -108,7 +108,7 @@ class Plant:
 
     @property
     def tensions(self) -> np.ndarray:
-        """[E] k_eff max(L - rest, 0), N (PAPER.md eq 9)."""
+        """[E] k_eff max(L - rest, 0), N (docs/paper.md eq 9)."""
         stretch = self.lengths - self.model.tendon_lengthspring[:self.robot.n_edges, 1]
         return self.robot.k_eff * np.maximum(stretch, 0.0)
 

@@ -22,7 +22,7 @@ from .plant import TOUCH_M, Plant
 from .statics import rest_shape, statics_options
 
 DEFAULT_FRICTION = 0.8
-DEFAULT_RAMP_S = 5.0  # s, PLANT.md's ramp; docs/rolling.md compares 1 s
+DEFAULT_RAMP_S = 5.0  # s, the outside model's ramp; docs/rolling.md compares 1 s
 DEFAULT_SETTLE_S = 4.0  # s after the ramp
 DROP_S = 0.5  # s standing at the neutral before the ramp starts
 SAMPLE_S = 0.01  # s between readings of the base
@@ -112,7 +112,7 @@ def roll(policy, base=None, friction=DEFAULT_FRICTION, ramp_s=DEFAULT_RAMP_S, se
     """Simulate `policy` from `base` (node indices; default the policy's base). `options`
     overrides the plant (time step, integrator, ...); its friction is replaced by `friction`.
     progress: called with the simulated seconds done after every FRAME_S. recover_s: a recovery
-    stage (PAPER.md "Steps"): as soon as it leaves the start base (it tips: fewer than three
+    stage (docs/paper.md "Steps"): as soon as it leaves the start base (it tips: fewer than three
     nodes on the floor, or another face held STAND_S), the actuation goes
     back linearly to the neutral over recover_s seconds (recovering on landing is too late:
     the momentum carries it on, docs/rolling.md)."""

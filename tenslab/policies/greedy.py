@@ -1,4 +1,4 @@
-"""Greedy search with binary actuation (PAPER.md "Greedy search").
+"""Greedy search with binary actuation (docs/paper.md "Greedy search").
 
 Start with every unit at the neutral (the robot's d_max: six-rod actuators at 30 cm,
 twelve-rod strings at 16 cm). Expanding a node fully actuates (to d_min) one more unit, one

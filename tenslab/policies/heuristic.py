@@ -1,5 +1,5 @@
 """The heuristic: signed distance from the ground projection of the centre of mass (GCoM) to
-the rotation axis of the base polygon (PAPER.md "The heuristic"), batched.
+the rotation axis of the base polygon (docs/paper.md "The heuristic"), batched.
 
 The relaxed shape floats free, so each candidate base polygon is put on the ground in turn:
 
@@ -16,7 +16,7 @@ node to its second (origin at the axis midpoint), y towards the inside of the po
 y is the heuristic itself.
 
 Which (polygon, axis) pairs are scored is a `Candidates`: one fixed pair, every side of one
-base, or every polygon of the step's base type with every side (PAPER.md: "take the
+base, or every polygon of the step's base type with every side (docs/paper.md "The heuristic": "take the
 minimum over all outer polygons of the base's type and all their edges"). A side counts
 as an axis of a step only if the polygon beyond it is of the step's landing type: for CO
 and PD that is every side; for OC, OO and DP it keeps e.g. an OC search from scoring a

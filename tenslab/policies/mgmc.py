@@ -1,4 +1,4 @@
-"""Multi-generation Monte Carlo (MGMC, PAPER.md "Multi-generation Monte Carlo").
+"""Multi-generation Monte Carlo (MGMC, docs/paper.md "Multi-generation Monte Carlo").
 
 Generation 1 samples every unit uniformly in [d_min, d_max]; generation j > 1 samples
 uniformly in [d* - delta, d* + delta] around the best sample so far d*, clipped to the

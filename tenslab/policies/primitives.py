@@ -1,4 +1,4 @@
-"""Motion primitives: forward, turn left, turn right as chains of steps (PAPER.md "Steps").
+"""Motion primitives: forward, turn left, turn right as chains of steps (docs/paper.md "Steps").
 
 A primitive step goes from a polygon of the base type to the next one of the same type
 through one intermediate polygon: on the six-rod closed -> open -> closed (a COC step), on

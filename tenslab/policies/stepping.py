@@ -1,4 +1,4 @@
-"""Step prediction: the relaxed shape on the ground, tipping quasi-statically (PAPER.md "Steps").
+"""Step prediction: the relaxed shape on the ground, tipping quasi-statically (docs/paper.md "Steps").
 
 The scene adds a ground to form-finding: the shape (rigid, with the actuation held) rests
 on its base polygon. While the GCoM lies outside the polygon it rests on, it rolls about

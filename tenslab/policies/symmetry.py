@@ -1,7 +1,7 @@
 """The robot's symmetry group, and mapping a policy to another base polygon and axis.
 
 A symmetry is a permutation of the nodes that maps rods onto rods, cables onto cables and
-every outer polygon onto a polygon of the same type (PAPER.md "Steps": policies for other
+every outer polygon onto a polygon of the same type (docs/paper.md "Steps": policies for other
 bases and directions follow from the robot's symmetry). Found by backtracking over node
 images: the six-rod has 24 (the orthogonal icosahedron's T_h), the twelve-rod 48 (those of
 the regular rhombicuboctahedron; its "initial" start geometry keeps only 24 of them).

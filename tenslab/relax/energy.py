@@ -1,4 +1,4 @@
-"""Potential and actuation energy (PAPER.md eq 15) in two named conventions.
+"""Potential and actuation energy (docs/paper.md eq 15) in two named conventions.
 
 * ``springs``: eq 15 over every physical spring (the six-rod has two cords per edge), the
   energy actually stored in the robot;

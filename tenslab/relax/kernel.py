@@ -3,7 +3,7 @@
 One sample is relaxed by `relax_one`; `relax_many` runs samples in parallel over the
 machine's cores. Every array is float64 (float32 cannot reach a 1e-6 N tolerance).
 
-The scheme is PAPER.md's kinetic-damping DR (eqs 3-9, 12-14) with the rods treated as
+The scheme is docs/paper.md's kinetic-damping DR (eqs 3-9, 12-14) with the rods treated as
 exact constraints instead of eq 13's explicit rod force:
 
 * spring forces (eq 9 with eqs 10/11 folded into an effective spring per edge: tension

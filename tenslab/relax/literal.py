@@ -1,4 +1,4 @@
-"""A straightforward numpy DR that follows PAPER.md eqs 3-14 literally, one sample at a time.
+"""A straightforward numpy DR that follows docs/paper.md eqs 3-14 literally, one sample at a time.
 
 It is not what tenslab uses (that is `kernel.py`): it exists to measure what the literal
 scheme does and to give the benchmarks a plain-numpy baseline.

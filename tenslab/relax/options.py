@@ -6,7 +6,7 @@
 They are resolved once, where the user speaks (a CLI flag, an experiment file, a function
 argument), and the same object reaches every relaxation below. The presets' numbers come
 from benchmarks/speed_accuracy.py (docs/solver-accuracy.md holds the measured table): the
-tolerance is the largest residual force on any node at convergence (PAPER.md eq 14's
+tolerance is the largest residual force on any node at convergence (docs/paper.md eq 14's
 equilibrium, to within tol).
 """
 

@@ -1,6 +1,6 @@
 """Scenes: what the solver models, each term switched on explicitly (issue 7).
 
-* ``Scene()``: free-floating form-finding, no gravity, no ground: PAPER.md's scheme and the
+* ``Scene()``: free-floating form-finding, no gravity, no ground: docs/paper.md's scheme and the
   default everywhere.
 * ``ground=True``: the floor z = 0 as a frictionless unilateral contact (nodes may touch
   it, never cross it, and leave it when nothing pushes them down).

@@ -1,4 +1,4 @@
-"""`relax`: form-finding of a robot for a batch of actuation vectors (PAPER.md eqs 3-14).
+"""`relax`: form-finding of a robot for a batch of actuation vectors (docs/paper.md eqs 3-14).
 
     >>> batch = relax(robot, d)          # d: [n_edges] or [batch, n_edges], metres
     >>> batch.converged, batch.lengths   # arrays over the batch

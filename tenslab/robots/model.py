@@ -5,7 +5,7 @@ inside the model nodes are 0-based indices in that numbering's order. Other numb
 (e.g. the six-rod's "fig5" of Table 1) are maps of labels onto the file's labels.
 
 The spring model is generic: every edge is ``springs_per_edge`` identical-kind springs in
-series with an actuator of length d (PAPER.md eqs 10, 11). For the solver an edge is one
+series with an actuator of length d (docs/paper.md eqs 10, 11). For the solver an edge is one
 effective spring: stiffness ``1 / sum(1/k_s)`` and rest length ``d + sum(l0_s)``, so that its
 tension is ``k_eff * max(L - rest, 0)`` and each spring's length is ``l0_s + T / k_s``.
 """
@@ -68,7 +68,7 @@ class Robot:
 
     @property
     def node_mass(self) -> float:
-        """Equal node masses, as PAPER.md's heuristic assumes."""
+        """Equal node masses, as docs/paper.md's heuristic assumes."""
         return self.total_mass / self.n_nodes
 
     # -- the effective edge spring (series springs, see module docstring) ---------------

@@ -1,4 +1,4 @@
-"""Predicted against measured, as the paper's Table 3 compares them (PAPER.md "Validation")."""
+"""Predicted against measured, as the paper's Table 3 compares them (docs/paper.md "Validation on hardware (Table 3)")."""
 
 from __future__ import annotations
 

@@ -260,7 +260,7 @@ class Dashboard:
             self.rec.log("heuristic/measured", self.rr.Scalars(self._heuristic(x) * 100.0))
 
     def _heuristic(self, x) -> float:
-        """Signed distance of the GCoM from the rotation axis in the ground frame (PAPER.md heuristic)."""
+        """Signed distance of the GCoM from the rotation axis in the ground frame (docs/paper.md heuristic)."""
         from ..policies.heuristic import candidates, evaluate
         p = self.prediction
         cand = candidates(self.robot, base=p["base"], axis=p["axis"])

@@ -6,7 +6,7 @@ result back through `send`, e.g. the prediction it asked for. An executor
 (`runner.executor`) runs the messages against a robot, or against the solver alone (a
 dry run); the plan itself never touches a port, a file or the terminal.
 
-A step goes through the paper's stages (PAPER.md "Steps"): at rest, deformation, rotation,
+A step goes through the paper's stages (docs/paper.md "Steps"): at rest, deformation, rotation,
 strike, recovery. Rotation and strike are predicted events of the ground scene (the
 quasi-static landing sequence); nothing is commanded in them. A chain (e.g. CO then OC)
 deforms once per policy, each into the next, then recovers once. In the dynamic scene the

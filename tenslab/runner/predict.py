@@ -1,7 +1,7 @@
 """Predictions of a stage: what the solver says the robot will look like for an actuation.
 
-Only what the experiment's scene needs is modelled (DESIGN.md "Model only what a scene
-requires"): form-finding relaxes the shape alone (PAPER.md eqs 3-14); the ground scene
+Only what the experiment's scene needs is modelled (docs/architecture.md "Model only what a scene
+requires"): form-finding relaxes the shape alone (docs/paper.md eqs 3-14); the ground scene
 also scores the heuristic on the policy's base polygon and predicts the quasi-static
 landing sequence (tenslab.policies); the standing scene predicts the shape standing on
 that base under its own weight (gravity and ground contact, tenslab.relax.scene), its

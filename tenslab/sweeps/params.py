@@ -2,7 +2,7 @@
 
 Keys are the robot file's own (docs/robot-format.md), so a design reads like the file that
 would build it. Only parameters that change what the sweep's tasks compute are accepted: the
-searches are quasi-static (form-finding, PAPER.md eqs 3-14) with equal node masses, so mass
+searches are quasi-static (form-finding, docs/paper.md eqs 3-14) with equal node masses, so mass
 and payload change only what a dynamic `roll` task computes (tasks.py: the policy's step on
 the MuJoCo plant) and are refused in a sweep without one. `payload_kg` is not a robot-file
 key (the plant's PlantOptions.payload_kg: a point mass at the centre); `payload_of` gives it.

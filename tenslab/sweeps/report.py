@@ -3,7 +3,7 @@
 Rows of the same search with different seeds form one "search" (the task label without its
 seed); per design it counts with its best seed (lowest heuristic), as a lab would keep the
 best of its MGMC runs. Energy and actuated edges only compare policies that step at all
-(heuristic <= 0, PAPER.md "The heuristic"): the energy of a policy that does not move the
+(heuristic <= 0, docs/paper.md "The heuristic"): the energy of a policy that does not move the
 robot is no merit.
 """
 

@@ -2,7 +2,7 @@
 
 Every task is a search for a step's policy (greedy or MGMC) followed by the same replay
 `tenslab search` reports: the policy relaxed from its start geometry, scored by the heuristic
-(PAPER.md "The heuristic"), its actuation energy (eq 15: PE(deformed) - PE(neutral)) and its
+(docs/paper.md "The heuristic"), its actuation energy (eq 15: PE(deformed) - PE(neutral)) and its
 predicted landing. A row holds those results, the searches' counts and the solver's
 convergence; nothing here knows of Dask or files (run.py does).
 
