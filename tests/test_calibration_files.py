@@ -261,6 +261,14 @@ def test_fit_summary_names_units_and_never_an_empty_list(unknown, capsys):
     _print_fit(fit, in_robot_document(fit))
     lines = capsys.readouterr().out.splitlines()
     header = next(line for line in lines if line.split()[:1] == ["edge"])
+    # no bench l0 in the prior: the fit cannot tell the zero offset from l0, so no offset column
+    assert "offset" not in header and "+1.00" not in lines[2]
+    # with a bench l0 for every spring the offset is identified: its column, with its unit
+    prior = dataclasses.replace(fit.prior, spring_l0_se=np.full_like(fit.prior.spring_l0, 1e-5))
+    separated = dataclasses.replace(fit, prior=prior)
+    _print_fit(separated, in_robot_document(separated))
+    lines = capsys.readouterr().out.splitlines()
+    header = next(line for line in lines if line.split()[:1] == ["edge"])
     assert "offset mm" in header
     assert lines[2].split()[3] == "+1.00"  # edge 1's zero offset, 1 mm, under that header
     if unknown:

@@ -143,7 +143,7 @@ def test_the_main_job_and_the_run_commands(tmp_path):
     assert result.exit_code == 0, result.output
     rows = _report_rows(result.output)
     assert len(rows) == 24
-    assert "measured cm (firmware)" in result.output and "max " in result.output
+    assert "measured cm (firmware, simulated robot)" in result.output and "max " in result.output
     (folder,) = Path(runs).iterdir()
     listed = CliRunner().invoke(main, ["runs", "--runs-dir", runs])
     assert re.search(rf"{folder.name}\s+completed\s+1/1", listed.output)

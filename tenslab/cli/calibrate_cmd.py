@@ -397,17 +397,21 @@ def _print_fit(result, doc):
                + ("; standing on the floor (each pose on the base its ground contacts reported)"
                   if result.stance.standing else ""))
     gains = bool(result.ident.identified["gain"].any())
-    click.echo(f"{'edge':>7s} {'rest mm':>9s} {'± mm':>6s} {'offset mm':>9s} {'k_eff N/m':>10s} {'± N/m':>7s} "
-               f"{'k':>8s}" + ("   gain %   ± %" if gains else ""))
+    # the zero offset is told apart from the springs' l0 only with a bench l0 (zero_offset_separated):
+    # without one the fit knows only their sum, the rest length, and the column would show a guess
+    offsets = any(doc["edges"][name].get("zero_offset_separated") for name in robot.edge_names())
+    click.echo(f"{'edge':>7s} {'rest mm':>9s} {'± mm':>6s}" + (f" {'offset mm':>9s}" if offsets else "")
+               + f" {'k_eff N/m':>10s} {'± N/m':>7s} {'k':>8s}" + ("   gain %   ± %" if gains else ""))
 
     def value(entry, key, scale, width, digits):
         return f"{entry[key] * scale:{width}.{digits}f}" if key in entry else f"{'-':>{width}s}"
 
     for name in robot.edge_names():
         entry = doc["edges"][name]
-        line = (f"{name:>7s} {entry['rest_m'] * 1e3:9.2f} {value(entry, 'rest_se_m', 1e3, 6, 2)} "
-                f"{entry['zero_offset_m'] * 1e3:+9.2f} {entry['k_eff_N_per_m']:10.1f} "
-                f"{value(entry, 'k_eff_se_N_per_m', 1, 7, 1)} {entry['k_identified']:>8s}")
+        offset = (f" {entry['zero_offset_m'] * 1e3:+9.2f}" if entry.get("zero_offset_separated") else f" {'-':>9s}") \
+            if offsets else ""
+        line = (f"{name:>7s} {entry['rest_m'] * 1e3:9.2f} {value(entry, 'rest_se_m', 1e3, 6, 2)}{offset} "
+                f"{entry['k_eff_N_per_m']:10.1f} {value(entry, 'k_eff_se_N_per_m', 1, 7, 1)} {entry['k_identified']:>8s}")
         if gains:
             line += f" {entry['gain'] * 100:+8.2f} {value(entry, 'gain_se', 100, 5, 2)}"
         click.echo(line)

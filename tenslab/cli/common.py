@@ -183,7 +183,8 @@ def echo_replay(replay, numbering=None, edges=False) -> None:
         for e in range(robot.n_edges):
             click.echo(f"{robot.edge_name(e, num):>7} {r.d[e] * 100:6.1f} {r.lengths[e] * 100:10.2f} {r.tensions[e]:10.2f}")
     en = replay.energies()
-    click.echo(f"potential energy: {en['energy_J']['springs']:.3f} J (springs), {en['energy_J']['paper_edge']:.3f} J "
-               f"(paper_edge); actuation energy {en['actuation_energy_J']['springs']:+.3f} J (springs), "
-               f"{en['actuation_energy_J']['paper_edge']:+.3f} J (paper_edge)")
+    # the energy stored in the springs; the paper's one-member-per-edge convention (~1880 J at the
+    # six-rod's neutral: not an energy the robot holds) is in --json only (docs/solver.md "Energy conventions")
+    click.echo(f"potential energy: {en['energy_J']['springs']:.3f} J in the springs; actuation energy "
+               f"{en['actuation_energy_J']['springs']:+.3f} J (--json: also the paper's per-edge convention)")
     click.echo(f"solver: {replay.result.message}")

@@ -156,8 +156,9 @@ def _print_table(robot, result, numbering, label, comparison, energy, actuation,
     if errors:
         click.echo(f"error % (|measured - predicted| / predicted): max {max(errors):.2f}, "
                    f"mean {sum(errors) / len(errors):.2f} over {len(errors)} edges")
-    click.echo(f"potential energy: {energy['springs']:.3f} J (springs), {energy['paper_edge']:.3f} J (paper_edge)")
-    click.echo(f"actuation energy: {actuation['springs']:+.3f} J (springs), {actuation['paper_edge']:+.3f} J (paper_edge)")
+    # the energy stored in the springs; the paper's per-edge convention is in --json only (docs/solver.md)
+    click.echo(f"potential energy: {energy['springs']:.3f} J in the springs")
+    click.echo(f"actuation energy: {actuation['springs']:+.3f} J (--json: also the paper's per-edge convention)")
     click.echo(f"solver: {result.message}; rod error {result.rod_error:.1e} m")
     if not result.unique:
         click.echo("warning: the equilibrium is not unique (a zero-stiffness mode: slack springs); "

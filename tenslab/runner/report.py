@@ -6,14 +6,43 @@ resumed step reports its last attempt. Lengths are printed in cm, as the paper p
 
 from __future__ import annotations
 
+from pathlib import PurePath
+
 import numpy as np
 
-from .compare import summary
+from .compare import error_percent, summary
 from .executor import LINK_TROUBLE
 from .records import Kind, of_kind
 from .store import per_edge
 
 DEFORMATION = "deformation"
+PAPER_TABLE3 = "table3-edge-lengths.csv"  # the paper's Table 3, shipped in tenslab/experiments/data
+
+
+def is_papers_table3(reference: dict | None) -> bool:
+    """Whether a reference file is the paper's own Table 3 (docs/paper.md "Validation on hardware (Table 3)")."""
+    return bool(reference) and PurePath(reference.get("file") or "").name == PAPER_TABLE3
+
+
+def reference_label(reference: dict | None) -> str:
+    return "paper's Table 3" if is_papers_table3(reference) else "reference"
+
+
+def reference_errors(reference: dict, edges: list[str]) -> np.ndarray:
+    """The reference's own error % per edge: |its measured - its simulated| / its simulated x 100
+    (the paper's Table 3 error), NaN where a row lacks either column."""
+    rows = [reference["edges"].get(name, {}) for name in edges]
+    simulated = np.array([r.get("simulated_cm", np.nan) for r in rows], dtype=float)
+    measured = np.array([r.get("measured_cm", np.nan) for r in rows], dtype=float)
+    return error_percent(measured, simulated)
+
+
+def simulated_robot(manifest: dict) -> bool:
+    """Whether the run's "measured" lengths come from tenslab's simulated robot, not hardware:
+    its port is sim://, or the firmware that answered is tenslab's simulated one."""
+    port = (manifest.get("experiment") or {}).get("port") or ""
+    firmware = str((manifest.get("firmware") or {}).get("firmware") or "")
+    return port.startswith("sim://") or firmware.startswith("tenslab-sim")
 
 
 def stage_results(records: list[dict]) -> dict:
@@ -38,13 +67,16 @@ def build_report(manifest: dict, records: list[dict]) -> str:
     results = stage_results(records)
     events = list(of_kind(records, Kind.EVENT))
     all_errors = []
+    completed = manifest.get("status") == "completed"
     for key, start in units.items():
-        state = "" if key in done else " (not finished)"
+        # a completed run's plan ran to its end: every step it began is finished
+        state = "" if key in done or completed else " (not finished)"
         lines += ["", f"## Step {key}: {start['name']}{state}", ""]
         for (unit, stage, part), res in results.items():
             if unit != key or stage != DEFORMATION:
                 continue
-            lines += deformation_table(res, part, edges, start, manifest["experiment"].get("reference"))
+            lines += deformation_table(res, part, edges, start, manifest["experiment"].get("reference"),
+                                       simulated=simulated_robot(manifest))
             comparison = res["comparison"]
             if comparison:
                 all_errors.append(per_edge(comparison["error_percent"], len(edges)))
@@ -76,8 +108,9 @@ def _stances(records: list[dict]) -> list[str]:
     text = " -> ".join("(" + ",".join(str(n) for n in r["nodes"]) + ")" for r in seen)
     return ["", "## On the floor", "",
             f"Stances in turn (nodes on the floor, from the robot's ground contacts): {text}; "
-            f"{len(seen) - 1} rolls, {seen[-1]['travelled_m'] * 100:.1f} cm travelled (centre of mass, "
-            "horizontal, followed over the shared nodes of each roll)."]
+            f"{len(seen) - 1} rolls, ~{seen[-1]['travelled_m'] * 100:.1f} cm travelled (estimate from the ground "
+            "contacts: the centre of mass, horizontal, followed as rigid rolls over the shared nodes of each roll; "
+            "feet that slide are not seen)."]
 
 
 def landings(p: dict) -> list[str]:
@@ -118,7 +151,7 @@ def _settled(res) -> str:
     return f"yes ({s['seconds']:.1f} s)" if s["settled"] else f"NO ({s.get('text', 'timed out')})"
 
 
-def deformation_table(res, part, edges, start, reference=None) -> list[str]:
+def deformation_table(res, part, edges, start, reference=None, simulated=False) -> list[str]:
     p, c = res["prediction"], res["comparison"]
     n = len(edges)
     d, predicted = per_edge(p["d_m"], n), per_edge(p["lengths_m"], n)
@@ -133,26 +166,43 @@ def deformation_table(res, part, edges, start, reference=None) -> list[str]:
                                                      for e in range(n)]
     if c is not None:
         measured, errors = per_edge(c["measured_m"], n), per_edge(c["error_percent"], n)
-        head += [f"measured cm ({c['source']})", "error %"]
+        head += [f"measured cm ({c['source']}{', simulated robot' if simulated else ''})", "error %"]
         for e in range(n):
             cells[e] += [_cm(measured[e]), _pct(errors[e])]
+    label = reference_label(reference)
     if reference:  # shown beside, for comparison: e.g. the paper's simulated and measured lengths
-        head += ["reference simulated cm", "reference measured cm"]
+        head += [f"{label} simulated cm", f"{label} measured cm"]
         for e in range(n):
             row = reference["edges"].get(edges[e], {})
             cells[e] += [_number(row.get("simulated_cm")), _number(row.get("measured_cm"))]
     out += ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
     out += ["| " + " | ".join(row) + " |" for row in cells]
+    own = summary(reference_errors(reference, edges)) if reference else None
     if reference:
-        out += ["", f"Reference: {reference['file']}."]
+        out += ["", ("The paper's Table 3 columns (its simulated and its hardware's measured lengths, cm): "
+                     if is_papers_table3(reference) else "Reference columns: ") + f"{reference['file']}."]
+    if c is not None and simulated:
+        out += ["", "Measured here by tenslab's simulated robot (its firmware and hidden springs), not hardware."]
     if c is None:
-        return out + ["", "No measurement (dry run, or none in the measurement file)."]
-    out += ["", "Error % = |measured - predicted| / predicted x 100 (as the paper's Table 3): " + _figures(c)]
+        out += ["", "No measurement (dry run, or none in the measurement file)."]
+        if own and own["n_edges"]:
+            out += ["", _own_error(reference, own)]
+        return out
+    out += ["", "Error % = |measured - predicted| / predicted x 100 (as the paper's Table 3): tenslab's " + _figures(c)]
+    if own and own["n_edges"]:
+        out += [_own_error(reference, own)]
     if res["settled"] is not None:
         s = res["settled"]
         out += ["", f"Settled in {s['seconds']:.2f} s." if s["settled"]
                 else f"**Not settled** when measured: {s.get('text', '')}."]
     return out
+
+
+def _own_error(reference, own) -> str:
+    if is_papers_table3(reference):
+        return ("The paper's own error (Table 3: its hardware's measured against its simulated lengths, the same "
+                "formula): " + _figures(own))
+    return "The reference's own error (its measured against its simulated lengths): " + _figures(own)
 
 
 def _number(value) -> str:
