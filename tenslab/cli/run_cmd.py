@@ -51,7 +51,8 @@ def run(experiment, resume_spec, run_name, dry_run, port, spawn, quiet, list_onl
     folder runs/<time>-<name>/ (manifest.json, journal.jsonl, samples.parquet, report.md,
     recording.rrd). Ctrl-C puts the robot in its safe state; the run can be resumed.
     """
-    if not (quiet or list_only):  # at once: the imports, the robot file and the solver take seconds
+    import sys
+    if not (quiet or list_only) and sys.stderr.isatty():  # at once: the imports and the solver take seconds
         what = f"resuming {resume_spec}" if resume_spec else f"loading experiment {experiment or DEFAULT_EXPERIMENT}"
         click.echo(f"tenslab run: {what} (robot, policies, solver) ...", err=True)
     from ..experiments.loader import load_experiment, shipped_experiments
