@@ -37,7 +37,7 @@ _EXPORTS = {
     "fit_recording": ".calibration.fit", "fit_spring": ".calibration.bench",
     # errors
     "TenslabError": ".errors", "InvalidValue": ".errors", "DriverError": ".drivers.errors",
-    "LinkError": ".drivers.errors", "RunStopped": ".runner.executor",
+    "LinkError": ".drivers.errors", "RunStopped": ".runner.stops",
 }
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
 __all__ = ["__version__", *sorted(_EXPORTS)]

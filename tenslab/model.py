@@ -48,8 +48,8 @@ class Model:
         Calibration or a calibration file path); errors name the file and key. roll: how the
         "dynamic" scene simulates a step (tenslab.physics.rolling.RollSettings)."""
         from .errors import InvalidValue
-        from .experiments.schema import SCENES
         from .robots import Robot, load_robot
+        from .scenes import SCENES
         robot = robot if isinstance(robot, Robot) else load_robot(robot)
         if calibration is not None:  # (calibration.files, hashlib and all, only when there is one)
             from .calibration.files import Calibration, load_calibration
@@ -144,7 +144,7 @@ class Model:
     @functools.cached_property
     def predictor(self):
         """The runner's Predictor for this model's scene (predicted stages, with landing)."""
-        from .runner.predict import Predictor
+        from .predict import Predictor
         return Predictor(self.physical, self.scene, self.numbering, self.true_actuation_map, self.options, self.roll)
 
     def predict(self, stage: str, policy, d):

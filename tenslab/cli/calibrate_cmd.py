@@ -108,9 +108,9 @@ def _session(folder, robot, schedule, settings, gains, options, resumed, driver=
     leaves the folder saying how it ended and the robot stopped."""
     from ..calibration.record import DriverMeasurer
     from ..runner import calibration as session
-    from ..runner.executor import Terminated
     from ..runner.records import Kind
     from ..runner.session import on_stop_signals
+    from ..runner.stops import Terminated
 
     port, total = settings["port"], len(schedule)
     done = len(session.poses_done(folder))

@@ -127,7 +127,7 @@ def _run_name(head: dict, source: str, override: str | None) -> str:
     """The name of the experiment's runs: --name, experiment.name, or the file's name made safe."""
     import re
 
-    from ..runner.store import RunFolderError, check_run_name
+    from ..runname import RunFolderError, check_run_name
     if override is not None:
         try:
             return check_run_name(override)

@@ -11,11 +11,10 @@ import math
 from typing import Any
 
 from ..errors import TenslabError
+from ..scenes import GROUND_SCENES, SCENES  # noqa: F401 (the scene.model choices; defined below the model)
 
 REQUIRED = object()
 SOURCES = ("firmware", "mocap", "manual")
-SCENES = ("form-finding", "ground", "standing", "dynamic")
-GROUND_SCENES = ("ground", "standing", "dynamic")  # scenes with a ground: base polygon, GCoM, heuristic, landing
 DYNAMIC_KEYS = ("friction", "ramp_s", "settle_s", "recover_s")  # [scene] keys of the dynamic scene only
 ON_TIMEOUT = ("continue", "abort")
 ON_WRONG_BASE = ("stop", "skip", "continue")

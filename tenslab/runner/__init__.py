@@ -8,7 +8,7 @@ from .._lazy import lazy_exports
 _EXPORTS = {
     "start": ".session", "resume": ".session", "dry_run": ".session", "Outcome": ".session",
     "RunFolder": ".store", "RunFolderError": ".store", "list_runs": ".store",
-    "RunStopped": ".executor", "Predictor": ".predict", "Prediction": ".predict", "build_report": ".report",
+    "RunStopped": ".stops", "Predictor": ".predict", "Prediction": ".predict", "build_report": ".report",
 }
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
 __all__ = sorted(_EXPORTS)

@@ -24,8 +24,9 @@ from ..errors import TenslabError
 from .compare import error_percent, summary
 from .plan import SKIPPED, Msg, MsgKind
 from .predict import Predictor
-from .records import Kind, check_fields, new_record
+from .records import LINK_TROUBLE, Kind, check_fields, new_record
 from .robot import Reading
+from .stops import RunStopped, Terminated
 from .store import RunWriteError
 from .track import Track
 
@@ -33,22 +34,6 @@ if TYPE_CHECKING:
     from ..experiments.loader import Experiment
     from .protocols import Journal, Robot, Sink
 
-
-# Link counters that mean trouble (tenslab.drivers.LinkStats); a change is logged with the step it hit.
-LINK_TROUBLE = ("retries", "timeouts", "naks", "bad_frames", "garbage_bytes", "stale_replies", "failed",
-                "disconnects", "reconnects", "firmware_resets", "heartbeat_failures")
-
-
-class RunStopped(TenslabError):
-    """The run cannot go on; `status` is how the run ends ("failed" or "interrupted")."""
-
-    def __init__(self, status: str, reason: str):
-        super().__init__(reason)
-        self.status, self.reason = status, reason
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, handled like Ctrl-C."""
 
 
 class MemoryJournal:

@@ -128,3 +128,8 @@ def last_of(records: Iterable[dict], kind: Kind) -> dict | None:
         found = record
     return found
 
+
+# Link counters that mean trouble (tenslab.drivers.LinkStats): the executor logs a change with the
+# step it hit, the manifest keeps the last attempt's, the report shows them.
+LINK_TROUBLE = ("retries", "timeouts", "naks", "bad_frames", "garbage_bytes", "stale_replies", "failed",
+                "disconnects", "reconnects", "firmware_resets", "heartbeat_failures")

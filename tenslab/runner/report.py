@@ -11,8 +11,7 @@ from pathlib import PurePath
 import numpy as np
 
 from .compare import error_percent, summary
-from .executor import LINK_TROUBLE
-from .records import Kind, of_kind
+from .records import LINK_TROUBLE, Kind, of_kind
 from .store import per_edge
 
 DEFORMATION = "deformation"

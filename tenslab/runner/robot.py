@@ -88,7 +88,7 @@ class DriverRobot:
             if not own:
                 why = _estop_owner_text(records, self.driver.handshake.serial, status.estops)
                 self._journal(Kind.ROBOT_LATCH, latches=found, estops=status.estops, action="refused", why=why)
-                from .executor import RunStopped
+                from .stops import RunStopped
                 from .store import INTERRUPTED
                 raise RunStopped(INTERRUPTED, f"the robot's emergency stop is latched and this run did not latch it "
                                               f"({why}); a resume never clears a person's stop. Clear it on purpose "

@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import TenslabError
 from ..fileio import fsync_dir, write_atomic
+from ..runname import RUN_NAME_CHARS, RunFolderError, check_run_name  # noqa: F401 (re-exported)
 from .records import BadRecord, Kind, new_record, of_kind, parse_line
 
 FORMAT, FORMAT_VERSION = "tenslab-run", 1
@@ -48,10 +48,6 @@ IMU_COLUMNS = {"imu_quaternion": ("imu_qw", "imu_qx", "imu_qy", "imu_qz"),
 SAMPLE_FIELDS = ("seq", "attempt", "t", "elapsed_s", "unit", "step", "repeat", "sub", "part", "stage", "phase",
                  "poll", "policy", "source", "settled")
 TRACE = "TENSLAB_TRACE"  # set to 1: every durable journal append is echoed to stderr (tests, debugging)
-
-
-class RunFolderError(TenslabError):
-    """A run folder is missing, not a run folder, damaged, or busy."""
 
 
 class RunWriteError(RunFolderError):
@@ -402,14 +398,3 @@ def list_runs(runs_dir: Path) -> list[RunFolder | DamagedRun]:
                 out.append(DamagedRun(path, str(exc)))
     return out
 
-
-RUN_NAME_CHARS = "letters, digits, '-', '_' and '.' (not first), at most 100 characters"
-
-
-def check_run_name(name: str) -> str:
-    """A run's name becomes part of its folder's name: nothing that could leave the runs folder."""
-    import re
-    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_-][A-Za-z0-9._-]{0,99}", name):
-        raise RunFolderError(f"run name {name!r} is not allowed: use {RUN_NAME_CHARS} "
-                             f"(e.g. \"table3-bench-2\")")
-    return name
