@@ -6,14 +6,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-FILE_MODE = 0o666 & ~_umask()  # what open() would give; mkstemp's own 0600 would hide files from the lab
+FILE_MODE = 0o666  # before the umask, as open() creates a file (mkstemp's own 0600 would hide files from the lab)
 
 
 def read_text(path, error=None, missing: str | None = None) -> str:
@@ -61,11 +54,8 @@ def write_atomic(path, data: str | bytes) -> Path:
     raw = data.encode() if isinstance(data, str) else data
     if not isinstance(raw, bytes):
         raise TypeError(f"write_atomic writes str or bytes, not {type(data).__name__}")
-    import tempfile  # here: reading commands (`tenslab relax`) need not import it
-
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = _create_temporary(path)
     try:
-        os.fchmod(fd, FILE_MODE)
         with os.fdopen(fd, "wb") as f:
             f.write(raw)
             f.flush()
@@ -76,6 +66,20 @@ def write_atomic(path, data: str | bytes) -> Path:
         raise
     fsync_dir(path.parent)
     return path
+
+
+def _create_temporary(path: Path) -> tuple[int, str]:
+    """A new file beside `path`, created as open() creates one: mode 0666 less the process's
+    umask as it is now (the kernel applies it; the umask is never changed, not even for a
+    moment, so another thread creating a file meanwhile is not left world-writable)."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
+    for _ in range(100):
+        tmp = str(path.parent / f".{path.name}.{os.urandom(6).hex()}.tmp")
+        try:
+            return os.open(tmp, flags, FILE_MODE), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"{path.parent}: no free temporary name for {path.name}")
 
 
 def fsync_dir(path: Path) -> None:

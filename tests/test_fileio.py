@@ -66,3 +66,38 @@ def test_crlf_file_is_read_byte_for_byte(tmp_path):
     assert read_toml(path) == {"a": {"b": "c"}}
     from tenslab.fileio import read_text
     assert hashlib.sha256(read_text(path).encode()).digest() == hashlib.sha256(raw).digest()
+
+
+def test_importing_fileio_never_touches_the_umask():
+    """Issue 22 item 15: fileio read the umask by setting it to 0 for a moment at import, a window
+    in which a file another thread created would be world-writable."""
+    code = """if True:
+        import os, sys
+        calls = []
+        real = os.umask
+        os.umask = lambda mask: (calls.append(mask), real(mask))[1]
+        import tenslab.fileio
+        print(calls)
+    """
+    import subprocess
+    import sys
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("mask, mode", [(0o022, 0o644), (0o077, 0o600), (0o002, 0o664)])
+def test_write_atomic_creates_files_as_open_would(tmp_path, mask, mode):
+    """The file's mode is 0666 less the umask at the time of the write (the lab's group can read it)."""
+    import os
+
+    from tenslab.fileio import write_atomic
+    old = os.umask(mask)
+    try:
+        write_atomic(tmp_path / "f.txt", "x")
+        with open(tmp_path / "g.txt", "w") as f:
+            f.write("x")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "f.txt").stat().st_mode & 0o777 == mode == (tmp_path / "g.txt").stat().st_mode & 0o777
+    assert (tmp_path / "f.txt").read_text() == "x" and sorted(p.name for p in tmp_path.iterdir()) == ["f.txt", "g.txt"]
