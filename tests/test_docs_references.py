@@ -97,3 +97,15 @@ def test_the_checks_catch_what_they_name(tmp_path):
     assert [m.group(2) for m in SECTION.finditer(sample)] == ["No such heading"]
     assert not names_section("No such heading", "paper.md") and names_section("Steps", "paper.md")
     assert [m.group(1).strip() for m in EQUATION.finditer(sample)] == ["9", "3-16"]
+
+
+def test_drivers_md_lists_every_simulator_option():
+    """docs/drivers.md's table of `sim://ROBOT?key=value` options names every SimConfig field (issue 22 item 15)."""
+    import dataclasses
+
+    from tenslab.sim.config import SimConfig
+    text = text_of(ROOT / "docs" / "drivers.md")
+    table = text[text.index("### Options (`sim://ROBOT?key=value"):]
+    table = table[:table.index("\n###")]
+    documented = {name for row in re.findall(r"^\| ([^|]+) \|", table, re.M) for name in re.findall(r"`(\w+)`", row)}
+    assert {f.name for f in dataclasses.fields(SimConfig)} <= documented

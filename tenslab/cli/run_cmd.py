@@ -99,7 +99,13 @@ def _conclude(outcome):
 @runs_dir_option
 @common.json_option
 def runs(runs_dir, as_json):
-    """List the run folders: status, experiment, steps done, where an unfinished run stopped."""
+    """List the run folders: status, experiment, steps done, where an unfinished run stopped.
+
+    Listing repairs what it opens (its only writes): a run left "running" by a process that is
+    gone is marked interrupted, and a finished run's missing samples.parquet, report.md or
+    recording.rrd is rebuilt from its journal (docs/run-folder.md). Folders a live run holds
+    are only read.
+    """
     from ..runner.session import write_missing
     from ..runner.store import DAMAGED, DamagedRun, RunFolderError, list_runs
     folders = list_runs(_runs_dir(runs_dir))
