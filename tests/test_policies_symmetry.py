@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from paper_geometry import gcom_margin
 
 from tenslab.errors import TenslabError
 from tenslab.policies import load_policy
@@ -58,18 +59,39 @@ def every_target(policy):
     return [(p, side) for p in robot.polygons[kind] for side in polygon_sides(p)]
 
 
-@pytest.mark.parametrize("name", ["table2-mgmc-co", "table1-oo", "table4-mgmc-pd", "table4-mgmc-dp"])
-def test_map_and_back_is_the_original(name):
+def across(robot, base, side):
+    """The type of the outer polygon on the other side of `side` from `base` (where the robot rolls to)."""
+    (kind,) = {k for k, polys in robot.polygons.items() for p in polys
+               if set(side) <= set(p) and frozenset(p) != frozenset(base)}
+    return kind
+
+
+@pytest.mark.parametrize("name, mapped_count, refused_count", [
+    ("table2-mgmc-co", 24, 0),   # 8 closed triangles x 3 sides, each onto an open triangle
+    ("table1-oo", 12, 24),        # 12 open triangles: the side onto an open one, not the two onto closed ones
+    ("table4-mgmc-pd", 24, 0),    # 6 perpendicular rectangles x 4 sides, each onto a diagonal rectangle
+    ("table4-mgmc-dp", 24, 24),   # 12 diagonal rectangles: 2 sides onto a perpendicular one, 2 onto triangles
+])
+def test_map_and_back_is_the_original(name, mapped_count, refused_count):
+    """Every target is either mapped (and maps back to the original) or refused because it rolls
+    onto another type of polygon than the policy's own axis does; the counts are the robots'."""
     pol = load_policy(name)
+    robot = pol.robot
+    own = across(robot, pol.base, pol.axis)
+    mapped, refused = 0, 0
     for base, side in every_target(pol):
-        try:
-            mapped = map_policy(pol, base, side)
-        except TenslabError:
-            continue  # a side leading to another polygon type
-        back = map_policy(mapped, pol.base, pol.axis)
+        if across(robot, base, side) != own:
+            with pytest.raises(TenslabError, match=f"onto an? {across(robot, base, side)}|another|no symmetry"):
+                map_policy(pol, base, side)
+            refused += 1
+            continue
+        mapped_policy = map_policy(pol, base, side)
+        back = map_policy(mapped_policy, pol.base, pol.axis)
         np.testing.assert_array_equal(back.d, pol.d)
         assert back.axis == pol.axis and frozenset(back.base) == frozenset(pol.base)
         assert frozenset(back.landing) == frozenset(pol.landing)
+        mapped += 1
+    assert (mapped, refused) == (mapped_count, refused_count)
 
 
 def test_every_closed_triangle_side_is_reachable():
@@ -89,7 +111,8 @@ def test_mapped_policy_scores_the_same_heuristic():
     own = [evaluate(batch.positions[i:i + 1], candidates(robot, "CO", p.base, p.axis)).value[0]
            for i, p in enumerate([pol] + mapped)]
     assert np.ptp(own) < 1e-9
-    assert own[0] == pytest.approx(-0.0329, abs=1e-4)
+    # and it is the heuristic of docs/paper.md, worked out here from the relaxed shape
+    assert own[0] == pytest.approx(gcom_margin(batch.positions[0], pol.base, pol.axis), abs=1e-9) and own[0] < 0
 
 
 def test_edge_permutation_is_a_permutation():

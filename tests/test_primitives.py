@@ -6,6 +6,7 @@ from tenslab.errors import TenslabError
 from tenslab.policies import load_policy
 from tenslab.policies.greedy import greedy
 from tenslab.policies.primitives import primitive
+from tenslab.policies.replay import replay
 from tenslab.robots import load_robot
 
 
@@ -26,10 +27,13 @@ def test_six_rod_forward_zigzags_and_turns_circle(coc):
     # three left (or right) turns on the orthogonal icosahedron bring it back to the start
     assert rests(left)[-1] == frozenset(coc.base) == rests(right)[-1]
     assert len(set(rests(forward))) == 4  # forward never revisits a triangle in 4 steps
+    own = replay(coc).value  # the searched policy on its own base
+    assert own < 0
     for result in (forward, left, right):
         for step in result.steps:
             (pol, rep), = step.parts
-            assert rep.value == pytest.approx(-0.00669, abs=1e-5)  # every mapped step scores the same
+            # a symmetry maps the step onto another base: relaxed there it scores the same
+            assert rep.value == pytest.approx(own, abs=1e-9)
             assert rep.landing.step_name(pol.robot) == "COC"
 
 

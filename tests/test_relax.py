@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from tenslab.policies import load_policy
 from tenslab.relax import relax, stable_time_step
 from tenslab.relax.literal import relax_literal
+from tenslab.relax.options import SolverOptions
 from tenslab.relax.reference import relax_reference
 
 
@@ -129,14 +130,36 @@ def test_literal_eq13_drifts_and_projection_fixes_it(six):
     assert np.max(np.abs(projected.lengths - ref.lengths)) < 1e-6
 
 
+# docs/paper.md "The robots": spring k and l0, and how many springs in series an edge has
+PAPER_SPRINGS = {"six-rod": (1193.0, 0.038, 2), "twelve-rod": (770.6, 0.038, 1)}
+
+
 def test_spring_lengths_and_tensions_follow_eqs_9_10_11(six, twelve):
+    """From the relaxed node positions alone and the paper's numbers (not the robot file's or
+    the solver's formulas): each spring's length (eq 10, 11), its tension (eq 9), and the
+    equilibrium they must make: on each rod the cable forces at its two ends cancel along it."""
     for robot in (six, twelve):
+        k, l0, n = PAPER_SPRINGS[robot.name]
         d = np.random.default_rng(3).uniform(robot.d_min, robot.d_max, robot.n_edges)
-        r = relax(robot, d)[0]
-        n = robot.springs_per_edge
-        np.testing.assert_allclose(r.spring_lengths, (r.lengths - d) / n)  # eq 10 (n=2), eq 11 (n=1)
-        k, l0 = robot.spring_k[:, 0], robot.spring_l0[:, 0]
-        np.testing.assert_allclose(r.tensions, np.maximum(k * (r.spring_lengths - l0), 0.0), rtol=1e-12, atol=1e-12)
+        r = relax(robot, d, options=SolverOptions.preset("precise"))[0]
+        x = r.positions
+        i, j = robot.edges[:, 0], robot.edges[:, 1]
+        span = np.linalg.norm(x[j] - x[i], axis=1)
+        np.testing.assert_allclose(r.lengths, span, rtol=0, atol=1e-12)
+        spring = (span - d) / 2 if n == 2 else span - d  # eq 10: two cords; eq 11: one spring
+        np.testing.assert_allclose(r.spring_lengths, spring, rtol=0, atol=1e-12)
+        tension = np.where(spring > l0, k * (spring - l0), 0.0)  # eq 9, slack below l0
+        np.testing.assert_allclose(r.tensions, tension, rtol=1e-9, atol=1e-9)
+        assert (tension > 0).sum() > robot.n_edges // 2  # a taut shape: the check has forces to check
+        force = np.zeros_like(x)
+        unit = (x[j] - x[i]) / span[:, None]
+        np.add.at(force, i, tension[:, None] * unit)
+        np.add.at(force, j, -tension[:, None] * unit)
+        a, b = robot.rods[:, 0], robot.rods[:, 1]
+        axis = (x[b] - x[a]) / np.linalg.norm(x[b] - x[a], axis=1)[:, None]
+        # a massless rod only pushes along itself: its two ends' cable forces are opposite and axial
+        np.testing.assert_allclose(force[a] + force[b], 0.0, atol=1e-5)
+        np.testing.assert_allclose(np.cross(force[a], axis), 0.0, atol=1e-5)
 
 
 def test_energy_conventions(six):

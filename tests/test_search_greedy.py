@@ -19,6 +19,15 @@ def run(name, step, base, axis=None, numbering=None, **kw):
     return greedy(robot, step, base=nodes(robot, base, numbering), axis=nodes(robot, axis, numbering), **kw)
 
 
+def replay_without(policy, edge):
+    """The policy with one actuated edge put back to the neutral, replayed."""
+    import dataclasses
+    d = policy.d.copy()
+    e = policy.robot.parse_edge(edge, policy.numbering) if isinstance(edge, str) else edge
+    d[e] = policy.neutral_d[e]
+    return replay(dataclasses.replace(policy, d=d))
+
+
 def edge_set(policy):
     return set(policy.actuated_edges())
 
@@ -65,12 +74,19 @@ def test_greedy_co_is_table1_co_up_to_symmetry():
 
 
 def test_greedy_oo_shares_most_of_table1_oo():
-    # Table 1 OO: 7 edges; ours: 9, six of them Table 1's. Table 1's set tips in this
-    # model too (-0.24 cm) but the best-first path reaches another set first.
+    # Table 1's OO set tips in this model too, but the best-first path, with the model's
+    # slightly different numbers, reaches another set first: one sharing most of Table 1's
+    # edges, an OO step like it, no larger than Table 1's plus the few the path adds.
     result = run("six-rod", "OO", (8, 9, 11), numbering="fig5")
     paper = load_policy("table1-oo")
-    assert len(edge_set(result.policy) & edge_set(paper)) == 6
-    assert replay(paper).value < 0
+    ours, theirs = edge_set(result.policy), edge_set(paper)
+    assert len(ours & theirs) > len(theirs) / 2
+    assert replay(paper).value < 0 and result.value < 0
+    found = replay(result.policy)
+    # its first roll is Table 1's kind of step, open onto open (it may roll on: "OOC")
+    assert found.landing.step_name(paper.robot).startswith("OO") and replay(paper).landing.step_name(paper.robot) == "OO"
+    # best-first stops at the first set that tips: the set it expanded last (one edge fewer) did not
+    assert any(replay_without(result.policy, e).value > 0 for e in ours)
 
 
 def test_counts_one_by_one_against_batched():

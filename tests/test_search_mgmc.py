@@ -5,6 +5,7 @@ import csv
 import numpy as np
 import pytest
 
+from tenslab.policies import load_policy
 from tenslab.policies.greedy import greedy
 from tenslab.policies.mgmc import STAT_COLUMNS, mgmc, plot_stats, write_stats_csv
 from tenslab.policies.replay import replay
@@ -56,7 +57,8 @@ def test_paper_settings_six_rod_co_beat_greedy(six):
     greedy_value = greedy(six, "CO").value
     assert result.evaluations == 15_000 and result.non_converged == 0
     assert result.value < greedy_value < 0
-    assert result.value < -0.0329  # also below the paper's own Table 2 policy in this model
+    # also below the paper's own Table 2 policy (its MGMC answer), scored in this model
+    assert result.value < replay(load_policy("table2-mgmc-co")).value
     assert replay(result.policy).problems() == []  # converges, tips, lands where its file says
 
 

@@ -73,15 +73,30 @@ def test_edge_length_sensors_have_about_1_mm_of_noise(six):
 
 
 def test_spool_motor_current_follows_tension(twelve):
+    """docs/drivers.md: spool current = zero-tension current + tension / (N per mA), +30 mA while
+    moving, +400 mA against a jam. The tension is worked out here from the twin's shape and its
+    hidden springs (eq 9, 11), not read from the twin."""
     hidden = hidden_parameters(twelve, 4)
     twin = Twin(twelve, hidden, np.random.default_rng(0), current_noise_mA=0.0,
                 start=twelve.geometries["neutral_12cm"])
     idle = np.zeros(twelve.n_edges, bool)
-    for d in (twelve.d_neutral, np.full(twelve.n_edges, 0.10)):
-        tension = twin.equilibrium(d).tensions
-        current = twin.motor_currents(d, idle, idle)
-        np.testing.assert_allclose(current, hidden.current_offset_mA + tension / hidden.newton_per_mA)
-    assert tension.max() > 20.0  # the strings are loaded, so the check above means something
+    # every string at 16 cm: the twelve-rod is slack (docs/paper.md "Greedy search"), no tension, the offset alone
+    np.testing.assert_allclose(twin.motor_currents(np.full(twelve.n_edges, 0.16), idle, idle),
+                               hidden.current_offset_mA, atol=1e-9)
+    d = np.full(twelve.n_edges, 0.10)
+    x = twin.equilibrium(d).positions
+    i, j = twelve.edges[:, 0], twelve.edges[:, 1]
+    spring = np.linalg.norm(x[j] - x[i], axis=1) - d  # eq 11: one spring in series with the string
+    k, l0 = hidden.spring_k[:, 0], hidden.spring_l0[:, 0]
+    tension = np.where(spring > l0, k * (spring - l0), 0.0)  # eq 9
+    assert tension.max() > 20.0  # the strings are loaded, so the check means something
+    current = twin.motor_currents(d, idle, idle)
+    np.testing.assert_allclose((current - hidden.current_offset_mA) * hidden.newton_per_mA, tension, atol=1e-6)
+    moving, jammed = idle.copy(), idle.copy()
+    moving[0], jammed[1] = True, True
+    extra = twin.motor_currents(d, moving, jammed) - current
+    np.testing.assert_allclose(extra[:2], [30.0, 400.0], atol=1e-9)
+    assert not extra[2:].any()
 
 
 def test_the_firmware_maps_units_to_true_lengths_through_the_hidden_offsets(six):

@@ -1,6 +1,7 @@
 """Step prediction: quasi-static tipping from the base to where the shape comes to rest."""
 
 import pytest
+from paper_geometry import gcom_margin
 
 from tenslab.policies import load_policy
 from tenslab.policies.replay import replay
@@ -31,9 +32,11 @@ def test_table1_co_actuation_is_a_coc_step_from_another_triangle():
     # (3, 6, 9) onto Table 1's printed landing (6, 9, 11): a COC step (see docs/policy-search.md).
     pol = load_policy("table1-co")
     rep = replay(pol)
-    assert rep.value == pytest.approx(0.0026, abs=5e-4)
-    assert labels(pol, rep.landing.polygons) == [[0, 8, 9]]
     shape = relax(pol.robot, pol.d, pol.start_positions).positions[0]
+    inside = gcom_margin(shape, pol.base, pol.axis)  # plain geometry, not tenslab's heuristic
+    assert inside > 0  # it does not tip from its printed base
+    assert rep.value == pytest.approx(inside, abs=1e-9)
+    assert labels(pol, rep.landing.polygons) == [[0, 8, 9]]
     landing = predict_landing(pol.robot, shape, [pol.robot.node(v, "fig5") for v in (6, 5, 3)])
     assert labels(pol, landing.polygons) == [[3, 5, 6], [3, 6, 9], [6, 9, 11]]
     assert landing.step_name(pol.robot) == "COC"
