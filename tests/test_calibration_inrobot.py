@@ -2,7 +2,6 @@
 tenslab.sim until it lands): recovery, identifiability, held-out error, refusals."""
 
 import dataclasses
-import types
 
 import numpy as np
 import pytest
@@ -223,47 +222,55 @@ def test_schedule_is_safe_and_deterministic():
         assert any(label.startswith("policy ") for label in sched.labels)
 
 
-@dataclasses.dataclass
-class SpoolConversion:  # the fields of tenslab.drivers' SpoolCalibration that the measurer reads
-    newton_per_mA: float = 0.1
-    current_offset_mA: float = 20.0
+def test_driver_measurer_runs_the_schedule_on_the_simulated_robot():
+    """DriverMeasurer drives tenslab's own RobotDriver over real pyserial to the simulated
+    twelve-rod (sim://): each pose is commanded in schedule order and reached before it is read,
+    the lengths are the robot's (its hidden springs), and the tensions come from the motor
+    currents through each edge's present conversion, not clipped at zero."""
+    from tenslab import sim as sim_mod
+    from tenslab.drivers.edges import SpoolCalibration
+    from tenslab.drivers.robot import connect
 
-
-class SolverBackedDriver:
-    """Stands in for tenslab.drivers' RobotDriver (command / measure / edges) until it lands;
-    not the serial link: the driver's own tests cover that."""
-
-    def __init__(self, measurer):
-        self.measurer, self.commands, self.current = measurer, [], None
-        self.edges = [types.SimpleNamespace(calibration=SpoolConversion()) for _ in range(measurer.robot.n_edges)]
-
-    def command(self, d, ramp_speed):
-        self.commands.append((np.array(d), ramp_speed))
-        self.current = np.array(d)
-
-    def measure(self):
-        lengths = self.measurer.measure(self.current[None, :], 1).lengths[0, 0]
-        tension = self.measurer.exact(self.current[None, :]).tensions[0]
-        return {"edge_lengths": lengths, "currents_mA": 20.0 + tension / 0.1 - 1.0}  # 1 mA below the offset
-
-
-def test_driver_measurer_runs_the_schedule_in_order():
     robot = load_robot("twelve-rod")
-    measurer = SolverMeasurer(robot, hidden_parameters(robot, 1), seed=0)
-    driver = SolverBackedDriver(measurer)
+    url = "sim://twelve-rod?seed=3&speed=0.2&timescale=20&watchdog=20&current_noise=0&name=inrobot-measurer"
+    sim_mod.discard(url)
+    sim = sim_mod.attach(url)
     sched = build_schedule(robot, n_random=1, n_holdout_random=1, holdout_policies=())
     sched = type(sched)(d=sched.d[[0, 1, -1]], sets=("fit", "fit", "holdout"), labels=sched.labels[:3],
                         margin=sched.margin, seed=0)
-    dm = DriverMeasurer(driver, ramp_speed=0.02, settle_s=0.0)
-    rec = record(robot, sched, dm, repeats=3)
-    assert [tuple(c) for c, _ in driver.commands] == [tuple(d) for d in sched.d]
-    assert {speed for _, speed in driver.commands} == {0.02}
-    assert rec.lengths.shape == (len(sched), 3, robot.n_edges)
-    exact = measurer.exact(sched.d)
-    assert np.abs(rec.mean_lengths - exact.lengths).max() < 5e-3  # 1 mm noise, mean of 3
-    # tensions from the currents through each edge's conversion, not clipped at zero
-    assert np.allclose(rec.tensions, exact.tensions[:, None, :] - 0.1)
-    assert dm.conversions() == [{"newton_per_mA": 0.1, "current_offset_mA": 20.0}] * robot.n_edges
+    truth = []  # after each command returns: the robot's true actuator lengths and its shape
+
+    def settled(_seconds):  # DriverMeasurer's settle wait, between the command and the reads
+        true_d = sim.true_d()
+        truth.append((true_d, sim.firmware.twin.equilibrium(true_d)))
+
+    try:
+        # edge 0's conversion claims a zero-tension current above anything the motor draws: its
+        # tensions must come out negative, as read, not clipped at zero as the driver's own are
+        high = {0: SpoolCalibration(current_offset_mA=2000.0)}
+        with connect(url, robot, calibrations=high) as driver:
+            dm = DriverMeasurer(driver, ramp_speed=0.05, settle_s=0.0, sleep=settled)
+            rec = record(robot, sched, dm, repeats=3)
+            conversions = dm.conversions()
+            edges = driver.edges
+    finally:
+        sim_mod.discard(url)
+    assert rec.lengths.shape == (len(sched), 3, robot.n_edges) and len(truth) == len(sched)
+    hidden = sim.firmware.hidden
+    for n, (true_d, shape) in enumerate(truth):
+        # commanded in order and reached: the true lengths are the schedule's through the robot's hidden map
+        expected = np.array([hidden.calibration(ch).metres(edges[ch.index].to_units(sched.d[n, ch.index]))
+                             for ch in sim.firmware.channels])
+        np.testing.assert_allclose(true_d, expected, atol=2e-4)
+        assert np.abs(rec.mean_lengths[n] - shape.lengths).max() < 3e-3  # 1 mm noise, mean of 3
+    # the conversion the recording names is the driver's, and the tensions went through it unclipped
+    assert conversions == [dataclasses.asdict(e.calibration) for e in edges]
+    assert rec.tensions is not None and np.isfinite(rec.tensions).all()
+    true_tensions = np.array([shape.tensions for _, shape in truth])
+    nominal_error = np.abs(rec.tensions.mean(axis=1) - true_tensions)[:, 1:].max()
+    assert nominal_error < 5.0  # the nominal conversion against the hidden one: a few N
+    assert conversions[0]["current_offset_mA"] == 2000.0
+    assert (rec.tensions[:, :, 0] < -100.0).all()  # 0.1 N/mA x (a few hundred mA - 2000 mA)
 
 
 def test_recording_round_trip(tmp_path, six):
