@@ -20,11 +20,42 @@ from tenslab.sim.server import SimServer
 pytestmark = pytest.mark.usefixtures("fresh_sims")
 
 
+class SteppedClock:
+    """The hub's injected clock: the wall clock plus the time a test skips (`jump`), so a
+    watchdog's second passes at once and exactly, with no sleep standing in for it."""
+
+    def __init__(self):
+        self.skipped = 0.0
+
+    def __call__(self) -> float:
+        return time.monotonic() + self.skipped
+
+    def jump(self, seconds: float) -> None:
+        self.skipped += seconds
+
+
 @pytest.fixture
-def served():
-    sim = SimRobot(load_robot("six-rod"), SimConfig(speed=0.5, watchdog=1.0))
+def clock():
+    return SteppedClock()
+
+
+@pytest.fixture
+def served(clock):
+    sim = SimRobot(load_robot("six-rod"), SimConfig(speed=0.5, watchdog=1.0), clock=clock)
     with SimServer(sim) as server:
         yield sim, server
+
+
+def wait_until(condition, what, timeout=10.0):
+    """Poll (the server's threads act on their own); fail naming `what` after `timeout`."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.005)
+
+
+def connections(sim) -> int:
+    return len(sim._connections)  # the hub's open connections (the server closes one on EOF)
 
 
 def raw(url, timeout=0.5):
@@ -63,23 +94,27 @@ def test_a_departed_clients_frame_never_acts(served):
     with Link.open(server.url, heartbeat=False) as owner:
         owner.request("CLEAR")
         late = raw(server.url)
+        wait_until(lambda: connections(sim) == 2, "the second client's connection")
         late.write(encode(7, "SET", 0, 205000))  # sent while A owns motion; B never reads, and goes
         late.close()
-        time.sleep(0.2)
-    time.sleep(0.2)  # A gone too: in the issue, this is when the queued SET ran
+        wait_until(lambda: connections(sim) == 1, "the server to close the departed client")
+    wait_until(lambda: connections(sim) == 0, "the owner's close")  # in the issue, the queued SET ran now
     with Link.open(server.url, heartbeat=False) as third:
         third.request("STAT")
     np.testing.assert_array_equal(sim.true_d(), before)
     assert sim.firmware.stats.motion_commands == 0
 
 
-def test_an_observers_frames_do_not_feed_the_owners_watchdog(served):
+def test_an_observers_frames_do_not_feed_the_owners_watchdog(served, clock):
     sim, server = served
     with Link.open(server.url, heartbeat=False) as owner:
         owner.request("PING")
-        with Link.open(server.url, heartbeat=0.05):  # an observer pinging all along
-            time.sleep(1.3)
+        with Link.open(server.url, heartbeat=False) as observer:  # an observer pinging all along
+            for _ in range(5):  # every 0.3 s for 1.5 s: each ping would keep a 1 s watchdog from tripping
+                clock.jump(0.3)
+                observer.request("PING")
         assert "WDOG" in owner.request("STAT").fields["latch"]
+        assert sim.firmware.stats.motion_commands == 0
 
 
 def latches(url) -> str:
@@ -87,26 +122,30 @@ def latches(url) -> str:
         return protocol.split_fields(exchange(port, 1, "STAT").args)[1]["latch"]
 
 
-def test_a_clean_close_says_bye_and_leaves_no_watchdog_latch(served):
+def test_a_clean_close_says_bye_and_leaves_no_watchdog_latch(served, clock):
     sim, server = served
     with Link.open(server.url) as link:
         link.request("CLEAR")
-    time.sleep(1.3)  # longer than the watchdog
+    wait_until(lambda: connections(sim) == 0, "the link's close")
+    clock.jump(1.3)  # longer than the watchdog
     assert latches(server.url) == "-"
     # a host that vanishes (no BYE) still trips it
     port = raw(server.url)
     exchange(port, 1, "PING")
     port.close()
-    time.sleep(1.3)
+    wait_until(lambda: connections(sim) == 0, "the vanished host's close")
+    clock.jump(1.3)
     assert "WDOG" in latches(server.url)
 
 
-def test_two_moves_in_a_row_succeed(served):
+def test_two_moves_in_a_row_succeed(served, clock):
     sim, server = served
     for cm in (25, 24):
         result = CliRunner().invoke(main, ["move", "--port", server.url, "--ramp-speed", "50", f"1-5={cm}"])
         assert result.exit_code == 0, result.output
-        time.sleep(1.3)  # the watchdog's time between two commands of a lab day
+        wait_until(lambda: connections(sim) == 0, "the move's close")
+        clock.jump(1.3)  # the watchdog's time between two commands of a lab day
+        assert latches(server.url) == "-"  # the move said BYE: no watchdog latch
     edge = sim.robot.parse_edge("1-5")
     assert sim.true_d()[edge] - sim.firmware.hidden.d_offset[edge] == pytest.approx(0.24, abs=1e-4)
 
@@ -133,9 +172,13 @@ def test_a_flood_of_junk_gets_a_trickle_of_error_replies():
     with raw(url, timeout=0.2) as port:
         port.write(flood)
         port.write(b"\n")
-        time.sleep(0.3)
-        replies = port.read(10_000_000)
-        stat = exchange(port, 1, "STAT")
+        port.write(encode(1, "STAT"))  # answered after every reply to the flood: read up to it
+        decoder, replies, stat, deadline = Decoder(), b"", None, time.monotonic() + 30
+        while stat is None:
+            assert time.monotonic() < deadline, "no reply to STAT after the flood"
+            chunk = port.read(65536)
+            stat = next((item for item in decoder.feed(chunk) if getattr(item, "id", None) == 1), None)
+            replies += chunk
     bad = int(protocol.split_fields(stat.args)[1]["bad"])
     print(f"\n{len(flood)} bytes of '$' -> {len(replies)} bytes of replies ({bad} frames rejected, all counted)")
     assert bad >= 199_000 and len(replies) < len(flood) / 100
@@ -159,8 +202,7 @@ def test_lenient_mode_takes_a_line_as_a_person_edits_it():
     url = sim_url(lenient=1)
     with raw(url) as port:
         port.write(b"$1 ESTPP\x7f\x7fOP\r\n")  # a typo, two backspaces, the rest
-        time.sleep(0.2)
-        stat = exchange(port, 2, "STAT")
+        stat = exchange(port, 2, "STAT")  # one line at a time, in order: it follows the ESTOP
     assert "ESTOP" in protocol.split_fields(stat.args)[1]["latch"]
 
 
