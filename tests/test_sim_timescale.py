@@ -1,6 +1,7 @@
 """The simulated robot's time scale (`sim://six-rod?timescale=20`): its clock, motion and
 watchdog run that many times the wall clock; the host paces its heartbeat and ramps by it."""
 
+import math
 import time
 
 import numpy as np
@@ -56,17 +57,25 @@ def test_the_heartbeat_keeps_a_fast_watchdog_quiet():
 
 def test_motion_runs_on_the_firmware_clock_and_the_driver_ramps_by_it():
     url = sim_url(timescale=20, watchdog=20.0)  # 2 cm/s actuators: 5 cm takes 2.5 s of robot time
+    sim = tenslab.sim.attach(url)
     with connect(url) as driver:
         d = driver.present_actuation()
         d[0] -= 0.05
+        before = sim.firmware.stats.motion_commands
         started = time.monotonic()
         driver.command(d, ramp_speed=0.02)
         wall = time.monotonic() - started
-        truth = tenslab.sim.attach(url).true_d()
-        offset = driver.link.timescale  # (read to show the driver knew it)
-    assert offset == 20
-    np.testing.assert_allclose(truth[0] - tenslab.sim.attach(url).firmware.hidden.d_offset[0], d[0], atol=1e-4)
-    print(f"\n5 cm at 2 cm/s of robot time (2.5 s) took {wall:.2f} s of wall clock at timescale=20")
+        sent = sim.firmware.stats.motion_commands - before
+        truth = sim.true_d()
+        interval = driver.ramp_interval
+    np.testing.assert_allclose(truth[0] - sim.firmware.hidden.d_offset[0], d[0], atol=1e-4)
+    # the ramp is the robot's 2 cm/s: 2.5 s of its clock, 2.5 / 20 = 0.125 s of wall clock, so
+    # ceil(0.125 / 0.05) = 3 SETALLs one interval apart (at the wall clock's pace it would be 50
+    # over 2.5 s); each covers at most 2 cm/s x 0.05 s x 20 = 2 cm of the 5
+    robot_seconds = 0.05 / 0.02
+    assert sent == math.ceil(robot_seconds / 20 / interval) == 3
+    assert wall < robot_seconds / 2  # far below the 2.5 s a real-time ramp takes
+    print(f"\n5 cm at 2 cm/s of robot time (2.5 s) took {wall:.2f} s of wall clock at timescale=20, {sent} SETALLs")
 
 
 @pytest.mark.parametrize("option", ["timescale=0", "timescale=-2", "timescale=inf", "speed=inf", "noise=nan"])
