@@ -106,3 +106,93 @@ def test_recording_holds_tensions_actuators_colours_and_table3(tmp_path):
             assert float(cells[2]) == round(c["predicted_m"][e] * 100, 2)
             assert float(cells[3]) == round(c["measured_m"][e] * 100, 2)
             assert float(cells[4]) == round(c["error_percent"][e], 2)
+
+
+def _views(container):
+    for item in getattr(container, "contents", None) or []:
+        if hasattr(item, "class_identifier"):
+            yield item
+        else:
+            yield from _views(item)
+
+
+def test_plots_carry_no_legend_over_them_and_name_their_colours():
+    """Issue 22 item 4: the legends covered ~40 % of each plot; the titles say each edge's colour instead."""
+    from tenslab.runner.dashboard import PALETTE_NAMES, blueprint, edge_groups
+    robot = load_robot("six-rod")
+    views = list(_views(blueprint("ground", robot).root_container))
+    series = [v for v in views if v.class_identifier == "TimeSeries" and v.origin != "heuristic"]
+    assert len(series) == 4 * len(edge_groups(robot))  # lengths, error, tension, actuator
+    names = robot.edge_names()
+    for view in series:
+        assert view.properties["PlotLegend"].visible.as_arrow_array().to_pylist() == [False]
+        group = next(g for g in edge_groups(robot) if str(view.name).startswith(g[0] + ":"))
+        for i, e in enumerate(group[1]):
+            assert f"{names[e]} {PALETTE_NAMES[i]}" in str(view.name)
+    # a stage timeline above every grid of time plots, on the one time line
+    timelines = [v for v in views if v.class_identifier == "StateTimeline"]
+    assert len(timelines) == 5 and all(v.origin == "stage" for v in timelines)
+
+
+def test_table3_tab_shows_the_deformation_with_bars_named_by_edge_and_stage_marks(tmp_path):
+    """The "Table 3 at a glance" tab's entities hold only deformations (the viewer opens at the
+    run's end on the last one, not on the recovery); bars are labelled by edge beside the paper's
+    5.25 %; the stage in progress is a state on the time line; predicted and measured cables differ."""
+    import numpy as np
+    from runner_helpers import experiment_text, recording_values, sim_url, write_experiment
+
+    from tenslab.experiments.loader import load_experiment
+    from tenslab.runner import session
+    from tenslab.runner.dashboard import MEASURED_CABLE_COLOUR
+
+    out = session.start(load_experiment(write_experiment(tmp_path, experiment_text(sim_url(watchdog=30)))),
+                        runs_dir=tmp_path / "runs")
+    assert out.status == "completed", out.reason
+    path, records = out.run.path / "recording.rrd", out.run.records()
+    robot = load_robot("six-rod")
+    deformations = [r for r in records if r["kind"] == "comparison" and r["stage"] == "deformation"]
+    assert deformations and len([r for r in records if r["kind"] == "comparison"]) > len(deformations)
+    tables = [v[0] for _, v in recording_values(path, "/table3/deformation/table", "TextDocument:text")]
+    assert len(tables) == len(deformations) and all(", deformation" in t.splitlines()[0] for t in tables)
+    labels = [v for _, v in recording_values(path, "/table3/deformation/bars/edges", "Boxes2D:labels")]
+    assert len(labels) == len(deformations)
+    last = deformations[-1]
+    assert labels[-1] == [f"{name} {e:.2f} %" for name, e in zip(robot.edge_names(), last["error_percent"])]
+    paper = [v for _, v in recording_values(path, "/table3/deformation/bars/paper_max", "LineStrips2D:labels")]
+    assert paper and "5.25 %" in paper[-1][0]
+    stages = [v[0] for _, v in recording_values(path, "/stage", "StateChange:state")]
+    assert stages == [r["stage"] for r in records if r["kind"] == "stage"] + ["end"]
+    predicted = [v for _, v in recording_values(path, "/robot/predicted/cables", "LineStrips3D:colors")]
+    measured = [v for _, v in recording_values(path, "/robot/measured/cables", "LineStrips3D:colors")]
+    assert predicted and measured
+
+    def rgb(packed):
+        return np.array([(packed >> 24) & 255, (packed >> 16) & 255, (packed >> 8) & 255], dtype=float)
+    orange = np.array(MEASURED_CABLE_COLOUR, dtype=float)
+    assert all(np.allclose(rgb(c), orange) for colours in measured for c in colours)
+    nearest = min(np.linalg.norm(rgb(c) - orange) for colours in predicted for c in colours)
+    assert nearest > 150  # no predicted cable is anywhere near the measured orange (red was 95 away)
+
+
+def test_the_floor_has_a_ruler_and_the_track_its_estimated_distance(tmp_path):
+    """On the floor (a robot reporting ground contacts): a 1 m ruler, ticks every 10 cm, and the
+    track's distance labelled as the host's estimate (the report's figure)."""
+    import numpy as np
+    from runner_helpers import recording_values
+
+    robot = load_robot("six-rod")
+    board = Dashboard(tmp_path / "recording.rrd", robot, None, "ground", recording_id="t")
+    x = robot.geometries["initial"]
+    x = np.asarray(x, float) - np.asarray(x, float).min(axis=0)
+    for seq, (shift, travelled) in enumerate([(0.0, 0.0), (0.2034, 0.2034)], start=1):
+        board.handle({"kind": "stance", "seq": seq, "t": 1000.0 + seq, "unit": "1.1.1", "stage": "deformation",
+                      "part": 1, "poll": seq, "nodes": [2, 7, 9], "centre_m": [0.1 + shift, 0.1],
+                      "travelled_m": travelled, "positions_m": (x + [shift, 0, 0]).tolist()})
+    board.close()
+    path = tmp_path / "recording.rrd"
+    ruler = recording_values(path, "/robot/floor/scale", "LineStrips3D:strips")
+    assert ruler and len(ruler[-1][1]) == 12  # the metre and its 11 ticks
+    marks = recording_values(path, "/robot/floor/scale/labels", "Points3D:labels")
+    assert marks[-1][1] == ["0", "50 cm", "1 m"]
+    distance = recording_values(path, "/robot/track/distance", "Points3D:labels")
+    assert distance[-1][1] == ["~20.3 cm travelled (estimate from the ground contacts)"]

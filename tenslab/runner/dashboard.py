@@ -13,14 +13,20 @@ Entities (lengths in cm, as a person reads them; docs/run-folder.md lists them):
     error/<edge>                    |measured - predicted| / predicted x 100
     tension/<edge>/{predicted,measured}   N (measured where the firmware estimates it)
     actuator/<edge>/{commanded,actual}    cm: what the run commanded, where the actuator is
-    table3/{table,error_percent}    per stage measured: Table 3 at a glance (markdown; bars)
+    table3/{table,error_percent}    every stage measured: its Table 3 (markdown; bars in the table's order)
+    table3/deformation/{table,bars} deformations only (what the paper tabulates): the "Table 3 at a
+                                    glance" tab, bars named by edge beside the paper's 5.25 % maximum
+    stage                           the stage in progress, a state timeline above every time plot
     heuristic/{predicted,measured}  ground scene only, cm
     events                          stages, settling, faults, predicted landings
     report                          the run's report.md, at the end
 
 Per edge one colour: the prediction (or command) a solid line, the measurement points on it
 (rerun 0.41's series lines have no dash pattern). The views group the edges by the robot's
-polygons (six-rod: its 8 closed triangles, 3 edges each), so no plot holds more than 8 series.
+polygons (six-rod: its 8 closed triangles, 3 edges each), so no plot holds more than 8 series;
+each view's title names its edges' colours, so the plots need no legend over them. In 3D the
+prediction's cables run blue (slack: grey) to purple with tension, the measured shape is
+orange throughout. On the floor (the plant) a 1 m ruler and the track's estimated distance.
 """
 
 from __future__ import annotations
@@ -44,6 +50,13 @@ TIMELINE_SEQ, TIMELINE_TIME = "journal", "time"
 
 # distinct within a group (matplotlib's tab10): a group never holds more than 4 edges
 PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40))
+PALETTE_NAMES = ("blue", "orange", "green", "red")
+PREDICTED_LOW, PREDICTED_HIGH = (40, 110, 230), (130, 40, 170)  # predicted cables: blue to purple with tension
+MEASURED_CABLE_COLOUR = (240, 150, 20)  # the measured shape: orange, never a tension colour
+PAPER_MAX_PERCENT = 5.25  # docs/paper.md "Validation on hardware (Table 3)": the hardware's largest error
+BAR_UNITS_PER_PERCENT = 2.0  # the named bars' height scale (their 2D view keeps x and y alike)
+STAGE_COLOURS = {"rest": (150, 150, 150), "deformation": (214, 39, 40), "rotation": (255, 127, 14),
+                 "strike": (148, 103, 189), "recovery": (44, 160, 44), "end": (60, 60, 60)}
 GROUP_SIZE = 4  # edges left over by the polygons go in groups of this many
 
 
@@ -69,6 +82,11 @@ def edge_groups(robot, numbering=None) -> list[tuple[str, list[int]]]:
     return groups
 
 
+def group_title(group: str, members: list[int], names: list[str]) -> str:
+    """A plot's title: its group and each edge's colour, in place of a legend over the plot."""
+    return f"{group}: " + ", ".join(f"{names[e]} {PALETTE_NAMES[i]}" for i, e in enumerate(members))
+
+
 def _edge_of(robot, a: int, b: int) -> int | None:
     hits = np.flatnonzero(((robot.edges[:, 0] == a) & (robot.edges[:, 1] == b))
                           | ((robot.edges[:, 0] == b) & (robot.edges[:, 1] == a)))
@@ -84,11 +102,14 @@ def blueprint(scene: str, robot=None, numbering=None, active_tab: int | str = 0)
         names = robot.edge_names(numbering)
 
         def grid(root: str, title: str, unit: str):
-            views = [rrb.TimeSeriesView(origin=root, name=group, plot_legend=rrb.PlotLegend(corner="LeftTop"),
+            # no legend over the plot: the title names each edge's colour (hovering names a series)
+            views = [rrb.TimeSeriesView(origin=root, name=group_title(group, members, names),
+                                        plot_legend=rrb.PlotLegend(visible=False),
                                         contents=[f"+ /{root}/{rr.escape_entity_path_part(names[e])}/**"
                                                   for e in members])
                      for group, members in groups]
-            return rrb.Grid(*views, name=f"{title} ({unit})" if unit else title)
+            return rrb.Vertical(rrb.StateTimelineView(origin="stage", name="stage"), rrb.Grid(*views),
+                                row_shares=[1, 12], name=f"{title} ({unit})" if unit else title)
 
         tabs += [grid("lengths", "edge lengths: predicted line, measured points", "cm"),
                  grid("error", "error % (|measured - predicted| / predicted)", ""),
@@ -98,15 +119,28 @@ def blueprint(scene: str, robot=None, numbering=None, active_tab: int | str = 0)
         tabs += [rrb.TimeSeriesView(origin="lengths", name="edge lengths (cm)"),
                  rrb.TimeSeriesView(origin="error", name="error % (|measured - predicted| / predicted)")]
     if scene in GROUND_SCENES:
-        tabs.append(rrb.TimeSeriesView(origin="heuristic", name="heuristic (cm)"))
+        tabs.append(rrb.Vertical(rrb.StateTimelineView(origin="stage", name="stage"),
+                                 rrb.TimeSeriesView(origin="heuristic", name="heuristic (cm)",
+                                                    plot_legend=rrb.PlotLegend(corner="RightBottom")),
+                                 row_shares=[1, 12], name="heuristic (cm)"))
+    n_bars = robot.n_edges if robot is not None else 24
+    tabs.append(rrb.Vertical(
+        rrb.Spatial2DView(origin="table3/deformation/bars",
+                          name=f"error % per edge at the deformation; line: the paper's max {PAPER_MAX_PERCENT} %",
+                          visual_bounds=rrb.VisualBounds2D(
+                              x_range=[-0.5, n_bars + 0.5],
+                              y_range=[-(PAPER_MAX_PERCENT + 1.5) * BAR_UNITS_PER_PERCENT, 1.5])),
+        rrb.TextDocumentView(origin="table3/deformation/table", name="predicted vs measured per edge (deformation)"),
+        name="Table 3 at a glance", row_shares=[1, 2]))
     tabs.append(rrb.Vertical(rrb.BarChartView(origin="table3/error_percent",
-                                              name="error % per edge (bar i: the table's row i)"),
+                                              name="error % per edge (bar i: the table's row i)",
+                                              plot_legend=rrb.PlotLegend(visible=False)),
                              rrb.TextDocumentView(origin="table3/table", name="predicted vs measured per edge"),
-                             name="Table 3 at a glance", row_shares=[1, 2]))
+                             name="every stage (scrub the time line)", row_shares=[1, 2]))
     tabs.append(rrb.TextDocumentView(origin="report", name="report"))
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(rrb.Spatial3DView(origin="robot", name="robot: predicted (grey) and measured (orange)"),
+            rrb.Vertical(rrb.Spatial3DView(origin="robot", name="robot: predicted (grey rods, cables blue to purple with tension), measured (orange)"),
                          rrb.TextLogView(origin="events", name="events"), row_shares=[3, 1]),
             rrb.Tabs(*tabs, active_tab=active_tab),
             column_shares=[1, 2]),
@@ -144,10 +178,13 @@ class Dashboard:
         self.frame = None  # ground scene: (rotation, origin) of the predicted shape
         self.track = Track()  # the robot on the floor, from the stance records (runner/track.py)
         self.centres: list = []  # [x, y] of the robot's centre at each stance: its track
+        self.travelled_m: float | None = None  # the host's estimate at the last stance
 
     def _static(self) -> None:
         rr = self.rr
         self.rec.log("robot", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self.rec.log("stage", rr.StateConfiguration(values=list(STAGE_COLOURS), labels=list(STAGE_COLOURS),
+                                                    colors=list(STAGE_COLOURS.values())), static=True)
         colour = {}
         for _, members in edge_groups(self.robot, self.numbering):
             colour.update({e: PALETTE[i] for i, e in enumerate(members)})
@@ -184,6 +221,9 @@ class Dashboard:
             self.unit = r
         elif kind == Kind.STAGE:
             self.settled = None
+            self.rec.log("stage", self.rr.StateChange(state=r["stage"]))
+        elif kind == Kind.RUN_END:
+            self.rec.log("stage", self.rr.StateChange(state="end"))
         elif kind == Kind.SETTLED:
             self.settled = r
         elif kind == Kind.COMPARISON:
@@ -207,6 +247,7 @@ class Dashboard:
         self.track.world = world
         self.track.stances.append(tuple(self.robot.node(n, self.numbering) for n in r["nodes"]))
         self.centres.append([*r["centre_m"], 0.0])
+        self.travelled_m = r.get("travelled_m")
         if self.prediction is not None:
             x = np.asarray(self.prediction["positions_m"], dtype=float)
             self.frame = rigid_frame(x, world)
@@ -224,6 +265,22 @@ class Dashboard:
         self.rec.log("robot/floor", self.rr.Boxes3D(centers=[[centre[0], centre[1], -0.001]],
                                                     half_sizes=[[half, half, 0.001]], colors=(200, 200, 200, 120),
                                                     fill_mode="solid"))
+        self._ruler(centre - half)
+
+    def _ruler(self, corner) -> None:
+        """A 1 m ruler along the floor's edge, a tick every 10 cm, and the track's distance (an estimate)."""
+        rr = self.rr
+        x0, y0 = float(corner[0]) + 0.05, float(corner[1]) + 0.05
+        strips = [[[x0, y0, 0.0], [x0 + 1.0, y0, 0.0]]]
+        strips += [[[x0 + k / 10, y0, 0.0], [x0 + k / 10, y0 + (0.04 if k % 5 == 0 else 0.02), 0.0]] for k in range(11)]
+        self.rec.log("robot/floor/scale", rr.LineStrips3D(strips, radii=0.002, colors=(40, 40, 40)))
+        self.rec.log("robot/floor/scale/labels", rr.Points3D(
+            [[x0, y0 + 0.06, 0.0], [x0 + 0.5, y0 + 0.06, 0.0], [x0 + 1.0, y0 + 0.06, 0.0]], radii=0.001,
+            labels=["0", "50 cm", "1 m"], show_labels=True, colors=(40, 40, 40)))
+        if self.centres and self.travelled_m is not None:  # the report's figure, said the same way
+            self.rec.log("robot/track/distance", rr.Points3D(
+                [self.centres[-1]], radii=0.001, show_labels=True, colors=(90, 90, 90),
+                labels=[f"~{self.travelled_m * 100:.1f} cm travelled (estimate from the ground contacts)"]))
 
     def _sample(self, r: dict) -> None:
         rr, n = self.rr, len(self.edges)
@@ -251,8 +308,7 @@ class Dashboard:
             x = align(np.asarray(r["positions_m"], dtype=float), x0)  # motion capture: the capture itself
         else:
             x = fit_to_lengths(self.robot, measured, x0)
-        self._shape("robot/measured", x, per_edge(r.get("tension_N"), len(self.edges)), MEASURED_ROD_COLOUR,
-                    radius=0.004)
+        self._shape("robot/measured", x, None, MEASURED_ROD_COLOUR, radius=0.004)
         if self.frame is not None and self.prediction.get("base"):
             gcom = self._place(x).mean(axis=0)
             self.rec.log("robot/ground/gcom_measured", self.rr.Points3D([[gcom[0], gcom[1], 0.0]], radii=0.012,
@@ -276,8 +332,9 @@ class Dashboard:
         rr, robot = self.rr, self.robot
         w = self._place(x)
         self.rec.log(f"{entity}/rods", rr.LineStrips3D(w[robot.rods], radii=radius * 1.6, colors=rod_colour))
-        self.rec.log(f"{entity}/cables", rr.LineStrips3D(w[robot.edges], radii=radius * 0.5,
-                                                          colors=tension_colours(tensions, rod_colour),
+        colours = (np.tile(np.array(MEASURED_CABLE_COLOUR, dtype=np.uint8), (len(self.edges), 1))
+                   if tensions is None else tension_colours(tensions, rod_colour))
+        self.rec.log(f"{entity}/cables", rr.LineStrips3D(w[robot.edges], radii=radius * 0.5, colors=colours,
                                                           labels=self.edges, show_labels=False))
 
     def _ground(self, x, r: dict) -> None:
@@ -306,6 +363,31 @@ class Dashboard:
         self.rec.log("table3/table", self.rr.TextDocument("\n".join([head, ""] + table), media_type="text/markdown"))
         self.rec.log("table3/error_percent", self.rr.BarChart(np.nan_to_num(errors), color=(214, 39, 40),
                                                               abscissa=np.arange(1, len(errors) + 1)))
+        if c.get("stage") == "deformation":  # what the paper tabulates: the tab's content, last one kept
+            self.rec.log("table3/deformation/table", self.rr.TextDocument("\n".join([head, ""] + table),
+                                                                          media_type="text/markdown"))
+            self._named_bars(errors)
+
+    def _named_bars(self, errors) -> None:
+        """Error % per edge as bars named by their edge (a 2D view: y up is -y), with the paper's
+        largest error (5.25 %) and this stage's as labelled lines."""
+        rr, y = self.rr, BAR_UNITS_PER_PERCENT
+        e = np.nan_to_num(np.asarray(errors, dtype=float))
+        n = len(e)
+        self.rec.log("table3/deformation/bars/edges", rr.Boxes2D(
+            mins=[[i + 0.1, -v * y] for i, v in enumerate(e)], sizes=[[0.8, max(v * y, 1e-3)] for v in e],
+            labels=[f"{name} {v:.2f} %" for name, v in zip(self.edges, e)], show_labels=True,
+            colors=[(214, 39, 40)] * n))
+        self.rec.log("table3/deformation/bars/paper_max", rr.LineStrips2D(
+            [[[0, -PAPER_MAX_PERCENT * y], [n, -PAPER_MAX_PERCENT * y]]], colors=(60, 60, 60), radii=0.05,
+            labels=[f"the paper's max {PAPER_MAX_PERCENT} % (its hardware against its simulation)"], show_labels=True))
+        top = float(e.max()) if n else 0.0
+        self.rec.log("table3/deformation/bars/max", rr.LineStrips2D(
+            [[[0, -top * y], [n, -top * y]]], colors=(214, 39, 40), radii=0.03,
+            labels=[f"tenslab's max {top:.2f} %"], show_labels=True))
+        self.rec.log("table3/deformation/bars/axis", rr.LineStrips2D(
+            [[[0, 0], [n, 0]]] + [[[0, -p * y], [-0.3, -p * y]] for p in range(0, 7)], colors=(120, 120, 120),
+            radii=0.02, labels=["0 %"] + [f"{p} %" for p in range(0, 7)], show_labels=True))
 
     def _event(self, r: dict) -> None:
         text, level = event_text(r)
@@ -377,13 +459,14 @@ def _warn(text: str) -> None:
 
 
 def tension_colours(tensions, fallback) -> np.ndarray:
-    """Blue (low) to red (high) over the tensions present; grey where slack; fallback if unknown."""
+    """Blue (low) to purple (high) over the tensions present (never the measured shape's orange);
+    grey where slack; fallback if unknown."""
     t = np.asarray(tensions, dtype=float)
     if not np.isfinite(t).any():
         return np.tile(np.array(fallback, dtype=np.uint8), (len(t), 1))
     top = max(float(np.nanmax(t)), 1e-9)
     s = np.clip(np.nan_to_num(t) / top, 0.0, 1.0)[:, None]
-    colours = (1 - s) * np.array([40, 110, 230]) + s * np.array([230, 40, 40])
+    colours = (1 - s) * np.array(PREDICTED_LOW) + s * np.array(PREDICTED_HIGH)
     colours[~(t > 0)] = SLACK_COLOUR
     return colours.astype(np.uint8)
 
