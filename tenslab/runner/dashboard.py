@@ -55,6 +55,7 @@ PREDICTED_LOW, PREDICTED_HIGH = (40, 110, 230), (130, 40, 170)  # predicted cabl
 MEASURED_CABLE_COLOUR = (240, 150, 20)  # the measured shape: orange, never a tension colour
 PAPER_MAX_PERCENT = 5.25  # docs/paper.md "Validation on hardware (Table 3)": the hardware's largest error
 BAR_UNITS_PER_PERCENT = 2.0  # the named bars' height scale (their 2D view keeps x and y alike)
+ROBOT_VIEW_NAME = "robot: predicted (grey rods, cables blue to purple with tension), measured (orange)"
 STAGE_COLOURS = {"rest": (150, 150, 150), "deformation": (214, 39, 40), "rotation": (255, 127, 14),
                  "strike": (148, 103, 189), "recovery": (44, 160, 44), "end": (60, 60, 60)}
 GROUP_SIZE = 4  # edges left over by the polygons go in groups of this many
@@ -140,7 +141,7 @@ def blueprint(scene: str, robot=None, numbering=None, active_tab: int | str = 0)
     tabs.append(rrb.TextDocumentView(origin="report", name="report"))
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(rrb.Spatial3DView(origin="robot", name="robot: predicted (grey rods, cables blue to purple with tension), measured (orange)"),
+            rrb.Vertical(rrb.Spatial3DView(origin="robot", name=ROBOT_VIEW_NAME),
                          rrb.TextLogView(origin="events", name="events"), row_shares=[3, 1]),
             rrb.Tabs(*tabs, active_tab=active_tab),
             column_shares=[1, 2]),
