@@ -108,7 +108,7 @@ class Model:
     def prior(self):
         """What the in-robot fit assumes before it sees data: a bench calibration's springs, or nominal."""
         from .calibration.files import bench_prior
-        from .calibration.fit import nominal_prior
+        from .calibration.layout import nominal_prior
         return nominal_prior(self.robot) if self.calibration is None else bench_prior(self.robot, self.calibration)
 
     # -- predicting ---------------------------------------------------------------------

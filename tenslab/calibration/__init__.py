@@ -12,7 +12,7 @@ _EXPORTS = {
     "fit_spring": ".bench", "fit_bench_file": ".bench", "SpringFit": ".bench", "BenchFitError": ".bench",
     "build_schedule": ".schedule", "Schedule": ".schedule",
     "Recording": ".record", "DriverMeasurer": ".record", "load_recording": ".record",
-    "fit_recording": ".fit", "InRobotFit": ".fit", "InRobotFitError": ".fit", "Prior": ".fit",
+    "fit_recording": ".fit", "InRobotFit": ".fit", "InRobotFitError": ".fit_errors", "Prior": ".layout",
     "Calibration": ".files", "CalibrationFileError": ".files", "load_calibration": ".files",
     "save_calibration": ".files", "in_robot_document": ".files", "bench_document": ".files",
     "apply_calibration": ".files", "true_actuation": ".files", "driver_calibrations": ".files",

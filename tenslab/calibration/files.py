@@ -314,7 +314,7 @@ def spring_targets(robot, spring_id: str, where: str) -> list[tuple[int, int]]:
 
 def bench_prior(robot, cal: Calibration):
     """The in-robot fit's prior from a bench calibration: its springs where given, nominal elsewhere."""
-    from .fit import Prior
+    from .layout import Prior
     if cal.kind != "bench":
         raise CalibrationFileError(f"{cal.path}: a prior must be a bench calibration, this one is {cal.kind!r}")
     shape = robot.spring_k.shape

@@ -98,7 +98,7 @@ class SolverMeasurer:
 
     def exact(self, d):
         """The noise-free relaxed batch of the true robot for commanded d [B, E]."""
-        from .fit import Stance
+        from .stance import Stance
         truth = self.truth
         d = np.atleast_2d(d)
         stance = Stance() if self.base is None else Stance("standing", (self.base,) * len(d))
@@ -119,6 +119,6 @@ class SolverMeasurer:
             tensions = reading[:, None, :] + self.rng.normal(0.0, self.tension_noise, shape)
         ground = None
         if self.base is not None:  # the nodes the floor holds: what ground-contact sensors report
-            from .fit import ON_FLOOR_M
+            from .stance import ON_FLOOR_M
             ground = [tuple(int(n) for n in np.flatnonzero(z <= ON_FLOOR_M)) for z in batch.positions[..., 2]]
         return Readings(lengths=lengths, tensions=tensions, ground=ground)
