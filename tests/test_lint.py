@@ -18,8 +18,10 @@ def test_ruff_finds_nothing():
 import ast  # noqa: E402
 
 PACKAGE_LAYERS = [  # lowest first; a unit imports only units of lower layers
-    ("errors", "_lazy", "scenes"),
-    ("fileio", "portowner", "runname"),
+    ("errors", "_lazy", "scenes", "checks"),
+    ("fileio", "runname"),
+    ("simstate",),
+    ("portowner",),
     ("robots",),
     ("relax",),
     ("policies",),
@@ -45,6 +47,8 @@ RUNNER_LAYERS = [  # inside tenslab/runner/, lowest first
 ALLOWED_UP = {
     ("runner.store", "runner.session"):
         "RunFolder.reconcile finishes a run killed during its finishing writes (session.finish_from_journal)",
+    ("drivers.ports", "sim.protocol_sim"):
+        "open_port opens sim:// by its class, lazily: pyserial's lookup would hide the simulator's ImportError",
 }
 
 

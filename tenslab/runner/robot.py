@@ -55,6 +55,7 @@ class DriverRobot:
         self.driver = driver
         self._record = None  # the run's journal (Executor.record), once prepare() gave it
         self._stances_seen = None  # the firmware's stance count at the last reading (STAT gndh=)
+        self._requests_seen = 0  # the port owner's stop requests journalled so far
 
     @classmethod
     def open(cls, url: str, robot) -> "DriverRobot":
@@ -68,6 +69,11 @@ class DriverRobot:
         channels = info.pop("channels")
         return info | {"n_channels": len(channels)}
 
+    @property
+    def actuator_speed_m_s(self) -> float:
+        """The slowest actuator's speed (the firmware's, per second of its clock): what every ramp is capped at."""
+        return min(e.speed_m_s for e in self.driver.edges)
+
     def prepare(self, resumed: bool, records=(), record=None) -> None:
         """Before the first command: what is latched, and whether this run may clear it.
 
@@ -76,7 +82,8 @@ class DriverRobot:
         the one its own interrupted attempt latched (the firmware's ESTOP count, STAT
         ``estops``, is still the one that attempt journalled): a stop a person asked for is
         cleared only by a person. It clears WDOG, FAULT and RESET (the host's own loss, a
-        stall, a boot) and journals every latch it finds and what it did.
+        stall, a boot) and journals every latch it finds and what it did. The clear is the
+        conditional one, at the count read here: a stop arriving in between stays latched.
         """
         self._record = record
         status = self.driver.status()
@@ -93,9 +100,21 @@ class DriverRobot:
                 raise RunStopped(INTERRUPTED, f"the robot's emergency stop is latched and this run did not latch it "
                                               f"({why}); a resume never clears a person's stop. Clear it on purpose "
                                               f"with: tenslab estop --port {self._url} --clear, then resume again")
-        self.driver.clear()
-        self._journal(Kind.ROBOT_LATCH, latches=found, estops=status.estops, action="cleared",
-                      why="this run's own emergency stop" if "ESTOP" in found else "left by the interrupted attempt")
+        self._clear(found, status.estops,
+                    "this run's own emergency stop" if "ESTOP" in found else "left by the interrupted attempt")
+
+    def _clear(self, found: list, estops, why: str) -> None:
+        """The conditional CLEAR of what prepare found; a stop that came since (STALE), or a
+        firmware without the conditional form, refuses the resume and leaves every latch."""
+        from ..drivers.errors import NoConditionalClear, StaleClear
+        try:
+            self.driver.clear_latches(found, estops)
+        except (StaleClear, NoConditionalClear) as exc:
+            self._journal(Kind.ROBOT_LATCH, latches=found, estops=estops, action="refused", why=str(exc))
+            from .stops import RunStopped
+            from .store import INTERRUPTED
+            raise RunStopped(INTERRUPTED, f"resume refused, nothing moved: {exc}") from None
+        self._journal(Kind.ROBOT_LATCH, latches=found, estops=estops, action="cleared", why=why)
 
     @property
     def _url(self) -> str:
@@ -115,6 +134,7 @@ class DriverRobot:
 
     def read(self) -> Reading:
         from ..drivers import DriverError
+        self._journal_stop_requests()
         m = self.driver.measure()
         if m.status.latches or m.status.faults.any():  # an e-stop, a watchdog trip or a stall
             raise DriverError(self.driver.latch_message(m.status))
@@ -142,6 +162,7 @@ class DriverRobot:
         before = self._status_or_none()
         self.driver.estop()
         after = self._status_or_none()
+        self._journal_stop_requests()
         if before is not None and "ESTOP" in before.latches:
             return "emergency stop latched (it already was, not by this run: a resume will not clear it)"
         own = (before is not None and after is not None and before.estops is not None and after.estops is not None
@@ -150,6 +171,21 @@ class DriverRobot:
             self._journal(Kind.ROBOT_LATCH, event="own_estop", serial=self.driver.handshake.serial, estops=after.estops)
             return "emergency stop latched (actuators halted; --resume clears it)"
         return "emergency stop latched (actuators halted; clear it with tenslab estop --clear before --resume)"
+
+    def _journal_stop_requests(self) -> None:
+        """Journal the stops other processes asked for through the port's owner (the control
+        thread took them; the journal is written on this thread only), saying which came late
+        (this process was frozen or busy: the asker may have gone to the robot itself)."""
+        from ..portowner import held_here
+        port_owner = held_here(self._url)
+        requests = [] if port_owner is None else port_owner.requests
+        seen = self._requests_seen
+        for request in requests[seen:]:
+            late = (f"received {request['late_s']:.2f} s after it was sent: late" if request.get("late")
+                    else "received at once")
+            self._journal(Kind.ROBOT_LATCH, event="estop_request", estops=None, **request,
+                          text=f"emergency stop asked for by process {request.get('from_pid')}, {late}")
+        self._requests_seen = len(requests)
 
     def _status_or_none(self):
         from ..drivers import DriverError
