@@ -73,7 +73,7 @@ def recorded_lengths(folder: Path) -> dict[int, np.ndarray]:
             for p, g in frame.groupby("pose")}
 
 
-def test_ctrl_c_keeps_every_pose_and_resume_leaves_the_estop_to_a_person(tmp_path, capsys):
+def test_ctrl_c_keeps_every_pose_and_resume_clears_only_its_own_stop(tmp_path, capsys):
     runner, url, sessions = CliRunner(), sim_url(), tmp_path / "sessions"
     out = tmp_path / "cal.toml"
     args = ["calibrate", "--port", url, "--robot", "six-rod", "--out", str(out), "--dir", str(sessions), *SHORT]
@@ -102,23 +102,18 @@ def test_ctrl_c_keeps_every_pose_and_resume_leaves_the_estop_to_a_person(tmp_pat
     # (Ctrl-C may land between a pose's journal record and its progress line)
     assert len(kept) - 1 <= len(lines) <= len(kept) and lines[0].startswith(f"pose 1/{N_POSES} (neutral, ")
     assert all(" left" in line for line in lines)
-    assert "\nthe robot: emergency stop latched\n" in first.output
-    assert f"go on with: tenslab estop --port {url} --clear, then tenslab calibrate --resume {folder}" in first.output
-    assert [r for r in journal(folder) if r["kind"] == "stopped"][0]["safe_state"] == "emergency stop latched"
+    # the stop is the run's: journalled as this session's own, with the firmware's ESTOP count
+    (stopped,) = [r for r in journal(folder) if r["kind"] == "stopped"]
+    assert stopped["safe_state"] == "emergency stop latched (actuators halted; --resume clears it)"
+    assert "\nthe robot: emergency stop latched (actuators halted; --resume clears it)\n" in first.output
+    assert f"go on with: tenslab calibrate --resume {folder}" in first.output and "--clear" not in first.output
+    (own,) = [r for r in journal(folder) if r["kind"] == "robot_latch" and r.get("event") == "own_estop"]
     assert not out.exists()
 
-    # the emergency stop Ctrl-C latched is a person's stop: resume refuses, moves nothing, says how
-    refused = runner.invoke(main, ["calibrate", "--resume", folder.name, "--dir", str(sessions)])
-    print(refused.output)
-    assert refused.exit_code == 1 and "ESTOP latched" in refused.output
-    assert f"tenslab estop --port {url} --clear" in refused.output
-    assert [r["action"] for r in journal(folder) if r["kind"] == "latch"] == ["refused: left for a person to clear"]
-    assert len(poses_done(open_folder(folder))) == len(kept)
     probe = runner.invoke(main, ["probe", "--port", url])
     assert "latched: ESTOP" in probe.output, probe.output
 
-    # a person clears it; the resume reads the rest and fits
-    assert runner.invoke(main, ["estop", "--port", url, "--clear"]).exit_code == 0
+    # the resume clears that stop (its own, the count unchanged: the run's rule), reads the rest, fits
     done = runner.invoke(main, ["calibrate", "--resume", str(folder)])
     print(done.output)
     assert done.exit_code == 0, done.output
@@ -126,14 +121,17 @@ def test_ctrl_c_keeps_every_pose_and_resume_leaves_the_estop_to_a_person(tmp_pat
     assert out.exists() and (tmp_path / "cal.data.csv").exists()
     manifest = json.loads((folder / "manifest.json").read_text())
     assert manifest["status"] == "completed" and manifest["poses_done"] == N_POSES
-    assert [a["status"] for a in manifest["attempts"]] == ["interrupted", "failed", "completed"]
+    assert [a["status"] for a in manifest["attempts"]] == ["interrupted", "completed"]
+    (cleared,) = [r for r in journal(folder) if r["kind"] == "robot_latch" and r.get("action")]
+    assert cleared["action"] == "cleared" and cleared["latches"] == ["ESTOP"] and cleared["estops"] == own["estops"]
+    assert cleared["why"] == "this calibration session's own emergency stop"
     lengths = recorded_lengths(folder)
     assert sorted(lengths) == list(range(N_POSES))
     for pose, record in kept.items():  # the first attempt's readings, bit for bit
         assert np.array_equal(lengths[pose], np.array(record["lengths_m"]))
     with capsys.disabled():
-        print(f"\ncalibration session: Ctrl-C after {len(kept)} poses kept all {len(kept)}; "
-              f"resumed to {N_POSES} after a person's estop --clear")
+        print(f"\ncalibration session: Ctrl-C after {len(kept)} poses kept all {len(kept)}; its own stop "
+              f"journalled and cleared by the resume; resumed to {N_POSES}")
 
     again = runner.invoke(main, ["calibrate", "--resume", str(folder)])
     assert again.exit_code == 1 and "already completed" in again.output and "not touched" in again.output

@@ -37,7 +37,7 @@ PACKAGE_LAYERS = [  # lowest first; a unit imports only units of lower layers
 RUNNER_LAYERS = [  # inside tenslab/runner/, lowest first
     ("records", "stops", "compare", "shape", "track", "predict", "plan"),
     ("store",),
-    ("robot", "report", "calibration"),
+    ("robot", "report", "calibration", "lifecycle"),
     ("protocols", "dashboard"),
     ("executor", "progress"),
     ("session",),

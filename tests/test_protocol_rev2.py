@@ -21,6 +21,7 @@ from tenslab.errors import TenslabError
 from tenslab.experiments.loader import load_experiment
 from tenslab.robots import load_robot
 from tenslab.runner import calibration, session
+from tenslab.runner.robot import DriverRobot
 from tenslab.sim import SimConfig, SimRobot
 from tenslab.sim.firmware import Firmware, Session
 from tenslab.sim.server import SimServer
@@ -267,12 +268,12 @@ def test_a_stop_during_a_calibration_resumes_check_survives_and_the_person_is_to
         _trip_the_watchdog(driver)  # what a killed attempt leaves: WDOG
         firmware.arm(1)
         with pytest.raises(TenslabError) as raised:
-            calibration.prepare(folder, driver, url)
+            _prepare_resume(folder, driver)
         assert firmware.person_stops == 1
         assert "ESTOP" in firmware.latches and "WDOG" in firmware.latches  # the stop and what it refused
-    assert "an emergency stop arrived" in str(raised.value) and "nothing was moved" in str(raised.value)
-    (latch,) = [r for r in folder.records() if r["kind"] == "latch"]
-    assert latch["action"].startswith("refused: an emergency stop arrived")
+    assert "an emergency stop arrived" in str(raised.value) and "nothing moved" in str(raised.value)
+    (latch,) = [r for r in folder.records() if r["kind"] == "robot_latch"]
+    assert latch["action"] == "refused" and "an emergency stop arrived" in latch["why"]
 
 
 def test_a_calibration_resume_clears_the_watchdog_when_no_stop_comes(tmp_path):
@@ -280,9 +281,36 @@ def test_a_calibration_resume_clears_the_watchdog_when_no_stop_comes(tmp_path):
     folder = _calibration_folder(url, tmp_path)
     with connect(url) as driver:
         _trip_the_watchdog(driver)
-        calibration.prepare(folder, driver, url)
+        _prepare_resume(folder, driver)
         assert driver.status().latches == ()
-    assert [r["action"] for r in folder.records() if r["kind"] == "latch"] == ["cleared"]
+    assert [r["action"] for r in folder.records() if r["kind"] == "robot_latch"] == ["cleared"]
+
+
+def test_a_calibration_resume_clears_its_own_stop_and_refuses_a_persons(tmp_path):
+    """The calibration's stop is the run's (runner/lifecycle.py): journalled as its own with the ESTOP
+    count; the resume clears that one, and refuses once a person's stop came after it."""
+    url, firmware = sim_with(Firmware)
+    for person in (False, True):
+        folder = _calibration_folder(url, tmp_path / str(person))
+        with connect(url) as driver:
+            robot = DriverRobot(driver, what="calibration session")
+            robot.prepare(False, folder.records(), folder.append)
+            assert robot.safe_state() == "emergency stop latched (actuators halted; --resume clears it)"
+            if person:
+                driver.estop()  # a person's, after the session's own
+        (own,) = [r for r in folder.records() if r.get("event") == "own_estop"]
+        with connect(url) as driver:
+            if person:
+                with pytest.raises(TenslabError, match="this calibration session did not latch it"):
+                    _prepare_resume(folder, driver)
+                assert "ESTOP" in driver.status().latches
+                driver.clear()  # (the bare CLEAR: a person's estop --clear) for the next round
+            else:
+                _prepare_resume(folder, driver)
+                assert driver.status().latches == ()
+        (latch,) = [r for r in folder.records() if r["kind"] == "robot_latch" and r.get("action")]
+        assert latch["action"] == ("refused" if person else "cleared")
+        assert latch["estops"] == own["estops"] + (1 if person else 0)
 
 
 def _calibration_folder(url, tmp_path):
@@ -291,6 +319,11 @@ def _calibration_folder(url, tmp_path):
     folder.open_journal()
     folder.start_attempt(port=url, resumed=True, done=0)
     return folder
+
+
+def _prepare_resume(folder, driver) -> None:
+    """What a calibration's resume does before anything moves: the run's check (runner/robot.py)."""
+    DriverRobot(driver, what="calibration session").prepare(True, folder.records(), folder.append)
 
 
 def _trip_the_watchdog(driver) -> None:
@@ -340,7 +373,7 @@ def test_on_a_revision_1_firmware_a_calibration_resume_clears_nothing(tmp_path):
         driver.clear()  # a person acknowledged the boot (the bare CLEAR)
         _trip_the_watchdog(driver)
         with pytest.raises(TenslabError, match="lacks the conditional clear"):
-            calibration.prepare(folder, driver, url)
+            _prepare_resume(folder, driver)
         assert "WDOG" in driver.status().latches
 
 

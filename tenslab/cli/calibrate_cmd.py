@@ -108,80 +108,66 @@ def calibrate(ctx, port, robot_name, out_path, resume_spec, cal_dir, bench_path,
 
 
 def _session(folder, robot, schedule, settings, gains, options, resumed, driver=None):
-    """Read the poses the session's journal lacks (progress on stderr), then fit; every way out
-    leaves the folder saying how it ended and the robot stopped."""
+    """Read the poses the session's journal lacks (progress on stderr), then fit, on the session
+    engine a run uses (runner/lifecycle.py): every way out leaves the folder saying how it
+    ended and a robot that moved stopped, its stop journalled as the session's own when it is
+    (the resume clears that one, and only a person clears another's)."""
     from ..calibration.record import DriverMeasurer
     from ..runner import calibration as session
+    from ..runner.lifecycle import Lifecycle
     from ..runner.records import Kind
-    from ..runner.session import on_stop_signals
-    from ..runner.stops import Terminated
+    from ..runner.robot import DriverRobot
 
     port, total = settings["port"], len(schedule)
     done = len(session.poses_done(folder))
-    status, reason = session.FAILED, "the session did not start"
-    moved = False  # a robot this attempt never moved (refused: another robot, a latch) is left as it is
-    restore = on_stop_signals()
-    try:
-        folder.open_journal()
-        folder.start_attempt(port=port, resumed=resumed, done=done)
-        if folder.manifest.get("started") is None:
-            folder.write_manifest(started=folder.manifest["attempts"][0]["started"])
+    held = {"driver": driver}
+
+    def body(life):
         if done < total:
-            if driver is None:
-                driver, hand = _open_driver(port, robot)
+            if held["driver"] is None:
+                held["driver"], hand = _open_driver(port, robot)
                 session.check_robot(folder, robot, hand)
-            folder.append(Kind.SESSION_START, port=port, resumed=resumed, done=done, firmware=driver.handshake.as_dict())
-            if resumed:
-                session.prepare(folder, driver, port)
+            driver = held["driver"]
+            folder.append(Kind.SESSION_START, port=port, resumed=resumed, done=done,
+                          firmware=driver.handshake.as_dict())
+            # the run's robot: latches found on a resume cleared only when they are this session's own
+            stoppable = DriverRobot(driver, what="calibration session")
+            stoppable.prepare(resumed, folder.records(), folder.append)
             measurer = DriverMeasurer(driver, ramp_speed=settings["ramp_speed_m_per_s"], settle_s=settings["settle_s"])
             _check_conversions(folder, measurer.conversions())
-            moved = True
+            life.arm(stoppable)
             click.echo(f"calibrating {robot.name} on {port}: {total} poses x {settings['repeats']} readings"
                        + (f", {done} already read" if done else "") + f"; session {folder.path}", err=True)
             session.record_poses(folder, schedule, measurer, settings["repeats"],
                                  on_pose=PoseProgress(schedule, done))
-        if driver is not None:
-            driver.close()
-            driver = None
+        _close(held)  # the robot is let go before the fit (minutes on a slow machine)
+        life.disarm()
         _fit_session(folder, robot, schedule, settings, gains, options)
-        status, reason = session.COMPLETED, None
-    except KeyboardInterrupt as exc:
-        status = session.INTERRUPTED
-        reason = f"{'SIGTERM' if isinstance(exc, Terminated) else 'Ctrl-C'} after {_n_done(folder)} of {total} poses"
-    except TenslabError as exc:
-        status, reason = session.FAILED, str(exc)
-    except OSError as exc:  # the port itself went away (a cable pulled): said, not a traceback
-        status, reason = session.FAILED, f"the port {port} failed: {exc}"
-    finally:
-        stopped = _stop(driver) if status != session.COMPLETED and driver is not None and moved else None
-        if status != session.COMPLETED and folder.journal_open:
-            folder.append(Kind.STOPPED, reason=reason, safe_state=stopped or "no robot connected")
-        if folder.journal_open:
-            folder.append(Kind.SESSION_END, status=status, reason=reason)
+
+    def finish(life, status, reason):
         folder.finish(status, reason, poses_done=_n_done(folder))
-        folder.release()
-        restore()
-        if driver is not None:
-            try:
-                driver.close()
-            except Exception:  # noqa: BLE001 (a dead link may not close cleanly; the session is over)
-                pass
+        _close(held)
+        return status, reason
+
+    life = Lifecycle(folder, Kind.SESSION_END, port=port, resumed=resumed, done=done, what="calibration",
+                     interrupted=lambda signal_name: f"{signal_name} after {_n_done(folder)} of {total} poses")
+    status, reason = life.live(body, finish)
     if status != session.COMPLETED:
-        _conclude(folder, status, reason, stopped, port)
+        _conclude(folder, status, reason, life.stop.state, port)
+
+
+def _close(held) -> None:
+    if held["driver"] is not None:
+        try:
+            held["driver"].close()
+        except Exception:  # noqa: BLE001 (a dead link may not close cleanly; the session is over)
+            pass
+        held["driver"] = None
 
 
 def _n_done(folder) -> int:
     from ..runner.calibration import poses_done
     return len(poses_done(folder))
-
-
-def _stop(driver) -> str:
-    """The robot's safe state after an interruption or a failure: its emergency stop latched."""
-    try:
-        driver.estop()
-        return "emergency stop latched"
-    except Exception as exc:  # noqa: BLE001 (the link may be the very thing that failed)
-        return f"NOT stopped: could not reach the robot ({exc}); stop it by hand"
 
 
 def _conclude(folder, status, reason, stopped, port):
@@ -191,7 +177,9 @@ def _conclude(folder, status, reason, stopped, port):
     click.echo(f"{m['poses_done']} of {m['poses_total']} poses kept in {folder.path}", err=True)
     if stopped:  # a robot that could not be stopped is said in red: a person must act
         click.secho(f"the robot: {stopped}", err=True, fg="red" if stopped.startswith("NOT") else None)
-    clear = f"tenslab estop --port {port} --clear, then " if stopped == "emergency stop latched" else ""
+    # the session's own stop is cleared by its resume; another's (or a stop not known as ours) by a person
+    person = stopped is not None and stopped.startswith("emergency stop latched") and "--resume clears it" not in stopped
+    clear = f"tenslab estop --port {port} --clear, then " if person else ""
     click.echo(f"go on with: {clear}tenslab calibrate --resume {folder.path}", err=True)
     raise SystemExit(130 if status == INTERRUPTED else 1)
 

@@ -29,9 +29,6 @@ from .store import COMPLETED, FAILED, INTERRUPTED, MANIFEST, RUNNING, RunFolder,
 
 FORMAT = "tenslab-calibration-session"
 SCHEDULE, RECORDING = "schedule.csv", "recording.csv"
-# latches a resume may clear: the watchdog trips by itself when the interrupted attempt's process
-# died. Every other latch (ESTOP above all) was set by a person or a fault: a person clears it.
-CLEARABLE = ("WDOG",)
 
 
 class CalibrationFolder(RunFolder):
@@ -87,30 +84,6 @@ def check_robot(folder: CalibrationFolder, robot, handshake: dict) -> None:
                            f"reaches {handshake.get('serial')}: a session's readings must come from one robot")
     if folder.manifest["edges"] != robot.edge_names():
         raise TenslabError(f"calibration {folder.path.name}: the robot's edges changed since the session started")
-
-
-def prepare(folder: CalibrationFolder, driver, port: str) -> None:
-    """Before anything moves: a latch the watchdog set (a killed attempt) is cleared and journaled;
-    any other (an emergency stop a person pressed, a fault) refuses, saying how to clear it. The
-    clear is conditional on the ESTOP count read here: a stop arriving in between stays latched."""
-    from ..drivers.errors import NoConditionalClear, StaleClear
-    status = driver.status()
-    latches = tuple(status.latches)
-    if not latches:
-        return
-    others = [latch for latch in latches if latch not in CLEARABLE]
-    if others:
-        folder.append(Kind.LATCH, latches=list(latches), action="refused: left for a person to clear")
-        raise TenslabError(f"the robot on {port} has {', '.join(others)} latched (an emergency stop or a fault "
-                           f"someone or something set); nothing was moved. Clear it on purpose, e.g. "
-                           f"`tenslab estop --port {port} --clear`, then resume")
-    try:
-        driver.clear_latches(latches, status.estops)
-    except (StaleClear, NoConditionalClear) as exc:
-        folder.append(Kind.LATCH, latches=list(latches), action=f"refused: {exc}")
-        raise TenslabError(f"the robot on {port}: {exc}; nothing was moved") from None
-    folder.append(Kind.LATCH, latches=list(latches), action="cleared",
-                  text="the firmware's watchdog tripped when the previous attempt's host went silent")
 
 
 def record_poses(folder: CalibrationFolder, schedule, measurer, repeats: int, on_pose=None) -> None:

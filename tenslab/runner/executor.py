@@ -22,6 +22,7 @@ import numpy as np
 
 from ..errors import TenslabError
 from .compare import error_percent, summary
+from .lifecycle import SafeStop
 from .plan import SKIPPED, Msg, MsgKind
 from .predict import Predictor
 from .records import LINK_TROUBLE, Kind, check_fields, new_record
@@ -56,8 +57,12 @@ class MemoryJournal:
 
 class Executor:
     def __init__(self, experiment: Experiment, predictor: Predictor, journal: Journal, *, robot: Robot | None = None,
-                 sinks: Iterable[Sink] = (), attempt: int = 1, clock=time.monotonic, sleep=time.sleep):
+                 sinks: Iterable[Sink] = (), attempt: int = 1, clock=time.monotonic, sleep=time.sleep,
+                 stop: SafeStop | None = None):
         self.exp, self.predictor, self.journal, self.robot = experiment, predictor, journal, robot
+        # the attempt's one stop (its session engine's, runner/lifecycle.py), journalled through record
+        self.stop = stop or SafeStop(self.record)
+        self.stop.record = self.record
         self.sinks, self.attempt, self.clock, self.sleep = list(sinks), attempt, clock, sleep
         self.t0 = clock()
         self.poll = 0  # sensor readings asked for, over the whole attempt
@@ -120,20 +125,9 @@ class Executor:
         return rec
 
     def safe_stop(self, reason: str) -> None:
-        """Put the robot in its safe state and say so in the journal (never raises)."""
-        done = "no robot connected"
-        if self.robot is not None:
-            done = self._stop_robot()
-        try:
-            self.record(Kind.STOPPED, reason=reason, safe_state=done, **self.position)
-        except RunWriteError:
-            pass  # the robot is stopped; a full disk cannot take the record of it (the reason says so)
-
-    def _stop_robot(self) -> str:
-        try:
-            return self.robot.safe_state()
-        except Exception as exc:  # noqa: BLE001 (the link may be the very thing that failed)
-            return f"could not reach the robot to stop it: {exc}"
+        """Put the robot in its safe state and say so in the journal, once (never raises): the
+        session engine's one stop (lifecycle.SafeStop), with where the run was."""
+        self.stop(self.robot, reason, **self.position)
 
     def _where(self) -> str:
         p = self.position

@@ -51,8 +51,9 @@ def sim_start_url(experiment) -> str:
 class DriverRobot:
     """A robot reached through tenslab.drivers (any pyserial URL: sim://, socket://, /dev/tty...)."""
 
-    def __init__(self, driver):
+    def __init__(self, driver, what: str = "run"):
         self.driver = driver
+        self.what = what  # "run", "calibration session": in what it says of its own stops
         self._record = None  # the run's journal (Executor.record), once prepare() gave it
         self._stances_seen = None  # the firmware's stance count at the last reading (STAT gndh=)
         self._requests_seen = 0  # the port owner's stop requests journalled so far
@@ -97,11 +98,11 @@ class DriverRobot:
                 self._journal(Kind.ROBOT_LATCH, latches=found, estops=status.estops, action="refused", why=why)
                 from .stops import RunStopped
                 from .store import INTERRUPTED
-                raise RunStopped(INTERRUPTED, f"the robot's emergency stop is latched and this run did not latch it "
+                raise RunStopped(INTERRUPTED, f"the robot's emergency stop is latched and this {self.what} did not latch it "
                                               f"({why}); a resume never clears a person's stop. Clear it on purpose "
                                               f"with: tenslab estop --port {self._url} --clear, then resume again")
         self._clear(found, status.estops,
-                    "this run's own emergency stop" if "ESTOP" in found else "left by the interrupted attempt")
+                    f"this {self.what}'s own emergency stop" if "ESTOP" in found else "left by the interrupted attempt")
 
     def _clear(self, found: list, estops, why: str) -> None:
         """The conditional CLEAR of what prepare found; a stop that came since (STALE), or a

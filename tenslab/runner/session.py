@@ -15,11 +15,8 @@ finishes them (finish_from_journal).
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import os
 import platform
-import signal
 import sys
 from pathlib import Path
 
@@ -28,17 +25,18 @@ from ..errors import TenslabError
 from ..experiments.loader import Experiment, experiment_from_text
 from ..fileio import read_text, write_atomic
 from ..relax.options import SolverOptions
-from .executor import Executor, MemoryJournal, RunStopped, Terminated
+from .executor import Executor, MemoryJournal
+from .lifecycle import Lifecycle, on_stop_signals  # noqa: F401 (on_stop_signals: re-exported)
 from .plan import plan
 from .predict import Predictor
-from .records import Kind, last_of
+from .records import Kind
 from .robot import sim_start_url
+from .stops import RunStopped
 from .store import (
     COMPLETED,
     DERIVED,
     EXPERIMENT,
     FAILED,
-    INTERRUPTED,
     RECORDING,
     REPORT,
     RUNNING,
@@ -158,93 +156,39 @@ def _predictor(experiment: Experiment, options: SolverOptions) -> Predictor:
 
 
 def _execute(run: RunFolder, experiment, done, options, spawn, progress, robot_factory, resumed=False) -> Outcome:
+    """One attempt of the run on the session engine (lifecycle.py): the recording, the robot, the plan."""
     from .dashboard import Dashboard
     from .robot import DriverRobot
     previous = run.records()
-    board = None
-    robot = None
-    status, reason = FAILED, "the run did not start"
-    restore = on_stop_signals()
-    finishing = contextlib.ExitStack()
-    note = getattr(progress, "note", None) or (lambda text: None)
-    try:
-        run.open_journal()
-        note(f"run folder {run.path}; opening the recording")
-        board = Dashboard(run.path / "recording.rrd", experiment.robot, experiment.numbering, experiment.scene,
-                          recording_id=run.path.name, spawn=spawn)
+    parts = {"board": None, "report": ""}
+    life = Lifecycle(run, Kind.RUN_END, port=experiment.port, resumed=resumed, done=sorted(done), what="run")
+
+    def body(life):
+        board = parts["board"] = Dashboard(run.path / "recording.rrd", experiment.robot, experiment.numbering,
+                                           experiment.scene, recording_id=run.path.name, spawn=spawn)
         for r in previous:  # a resumed run's recording starts with everything the journal already holds
             board.handle(r)
-        attempt = run.start_attempt(port=experiment.port, resumed=resumed, done=sorted(done))
-        if run.manifest.get("started") is None:
-            run.write_manifest(started=run.manifest["attempts"][0]["started"])
         sinks = [s for s in (progress, board) if s is not None]
-        executor = Executor(experiment, _predictor(experiment, options), run, sinks=sinks, attempt=attempt)
-        try:
-            if experiment.port is not None and len(done) < len(experiment.units):  # else: nothing to move
-                note(f"connecting to the robot on {experiment.port}")
-                robot = _connect(experiment, robot_factory or DriverRobot.open, executor, run, resumed)
-                _preflight(experiment, robot, done)
-            executor.record(Kind.RUN_START, attempt=attempt, resumed=resumed, done=sorted(done),
-                            port=experiment.port, firmware=robot.info if robot else None)
-            note("predicting the first step (the solver's compiled kernel loads on first use)")
-            executor.run(plan(experiment, done))
-            status, reason = COMPLETED, None
-        except KeyboardInterrupt as exc:
-            status = INTERRUPTED
-            reason = _last_stop(run) or ("SIGTERM" if isinstance(exc, Terminated) else "Ctrl-C")
-        except RunStopped as exc:
-            status, reason = exc.status, exc.reason
-        except RunWriteError as exc:  # disk full before the plan ran (e.g. the manifest's firmware): stop anyway
-            status, reason = FAILED, str(exc)
-            executor.safe_stop(reason)
-            robot = executor.robot  # connected, though _connect did not return it: closed below
-        except TenslabError as exc:
-            status, reason = FAILED, str(exc)
-        except Exception as exc:
-            status, reason = FAILED, f"internal error: {type(exc).__name__}: {exc}"
-            raise
-        finally:
-            finishing.enter_context(_signals_wait())
-            run.free_reserve()  # the space kept for this record: a disk-full stop still journals its reason
-            try:
-                executor.record(Kind.RUN_END, status=status, reason=reason)
-            except RunWriteError:
-                pass  # the reason already says the run folder cannot be written; the manifest may still be
-    except RunWriteError as exc:  # before the executor ran: the journal or manifest cannot be written
-        status, reason = FAILED, str(exc)
-    finally:
-        try:
-            with finishing:
-                report, status, reason = _finish(run, status, reason, robot, board)
-                run.release()
-        finally:
-            restore()  # after `finishing` put back the handlers it deferred (ours): else SIGTERM stays ours
-    return Outcome(run, status, reason, report)
+        executor = Executor(experiment, _predictor(experiment, options), run, sinks=sinks, attempt=life.attempt,
+                            stop=life.stop)
+        if experiment.port is not None and len(done) < len(experiment.units):  # else: nothing to move
+            _connect(experiment, robot_factory or DriverRobot.open, executor, run, resumed, life)
+            _preflight(experiment, life.robot, done)
+        executor.record(Kind.RUN_START, attempt=life.attempt, resumed=resumed, done=sorted(done),
+                        port=experiment.port, firmware=life.robot.info if life.robot else None)
+        executor.run(plan(experiment, done))
+
+    def finish(life, status, reason):
+        parts["report"], status, reason = _finish(run, status, reason, life.robot, parts["board"])
+        return status, reason
+
+    status, reason = life.live(body, finish)
+    return Outcome(run, status, reason, parts["report"])
 
 
-@contextlib.contextmanager
-def _signals_wait():
-    """Ctrl-C and SIGTERM wait until the finishing writes are done (they take milliseconds):
-    a run is never left half-written by an impatient second Ctrl-C."""
-    caught = []
-    previous = {}
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        try:
-            previous[signum] = signal.signal(signum, lambda n, frame: caught.append(n))
-        except ValueError:  # not the main thread: nothing to defer
-            pass
-    try:
-        yield
-    finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
-        if caught:
-            print(f"tenslab: {signal.Signals(caught[0]).name} came while the run's files were written; "
-                  f"they were finished first", file=sys.stderr, flush=True)
-
-
-def _connect(experiment, factory, executor, run, resumed):
-    """Open the robot's port; a failure stops the run before anything is commanded."""
+def _connect(experiment, factory, executor, run, resumed, life):
+    """Open the robot's port and arm it in the session engine; a failure stops the run before
+    anything is commanded (a robot refused is closed and left as it is)."""
     try:
         robot = factory(sim_start_url(experiment), experiment.robot)
     except TenslabError as exc:
@@ -255,13 +199,14 @@ def _connect(experiment, factory, executor, run, resumed):
         _same_robot(run, robot, experiment.port)
     _calibrated_robot(experiment, robot)
     executor.attach(robot)
+    life.arm(robot)
     run.write_manifest(firmware=robot.info, notes=_notes(run, _ramp_note(experiment, robot)))
     try:
         robot.prepare(resumed, run.records(), executor.record)  # never clears a person's emergency stop
     except BaseException:
+        life.disarm()
         robot.close()  # refused: let go of the port at once (nothing was commanded)
         raise
-    return robot
 
 
 def _preflight(experiment, robot, done) -> None:
@@ -420,34 +365,3 @@ def write_missing(run: RunFolder) -> list[str]:
 
 def _warn(text: str) -> None:
     print(f"tenslab: {text}", file=sys.stderr, flush=True)
-
-
-def _last_stop(run: RunFolder) -> str | None:
-    stop = last_of(run.records(), Kind.STOPPED)
-    return stop["reason"] if stop else None
-
-
-def on_stop_signals():
-    """While a robot may move, Ctrl-C (SIGINT) raises KeyboardInterrupt and SIGTERM raises
-    Terminated (a KeyboardInterrupt) in the main thread; returns the undo.
-
-    SIGINT is set even where this process inherited it ignored (a job started in the
-    background by a shell without job control, a nohup'd script, a pytest-xdist worker's
-    child): Python then installs no handler of its own, and `kill -INT` would go unheard
-    while the robot moves. A person's stop is never ignored."""
-    if os.name != "posix":
-        return lambda: None
-    try:
-        previous = {signal.SIGTERM: signal.signal(signal.SIGTERM, _raise_terminated),
-                    signal.SIGINT: signal.signal(signal.SIGINT, signal.default_int_handler)}
-    except ValueError:  # not the main thread
-        return lambda: None
-
-    def undo():
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
-    return undo
-
-
-def _raise_terminated(signum, frame):
-    raise Terminated()
