@@ -35,41 +35,8 @@ from .errors import TenslabError
 from .simstate import digest, identity
 
 _REQUEST_BYTES = 128
-SIM_HANDLERS = "tenslab.sim"  # the package holding pyserial's protocol_sim (tenslab.drivers.ports)
 ANSWER_WAIT_S = 0.5  # how long `tenslab estop` waits for the owner before it goes to the robot itself
 _PEERCRED = struct.Struct("3i")  # struct ucred: pid, uid, gid
-
-
-def check_url(url: str) -> None:
-    """TenslabError (one line) for a port URL pyserial cannot open: an unknown scheme (a typo
-    like sokcet://) is caught before anything is created for it."""
-    if "://" not in url:
-        return  # a device path (/dev/ttyACM0, COM3)
-    parts = urllib.parse.urlsplit(url)
-    scheme = parts.scheme.lower()
-    if scheme == "sim":
-        return  # ours (SIM_HANDLERS); looked up without importing the simulator
-    try:
-        parts.port  # noqa: B018 (urllib checks the number: pyserial would raise a bare ValueError)
-    except ValueError:
-        raise TenslabError(f"port {url!r}: {parts.netloc.rpartition(':')[2]!r} is not a TCP port "
-                           f"(0 .. 65535)") from None
-    if scheme in ("socket", "loop", "rfc2217", "spy", "hwgrep", "alt", "cp2110"):
-        return  # pyserial's own: no need to import pyserial to know them
-    import importlib.util
-
-    import serial  # (here: the estop path need not import pyserial before it asks the owner)
-    for package in serial.protocol_handler_packages:
-        if package == SIM_HANDLERS:
-            continue
-        try:
-            if importlib.util.find_spec(f"{package}.protocol_{scheme}") is not None:
-                return
-        except (ImportError, ValueError):
-            continue
-    raise TenslabError(f"port {url!r}: unknown URL scheme '{scheme}://'; use a device (/dev/ttyACM0), "
-                       f"sim://six-rod, socket://127.0.0.1:PORT (tenslab sim serve) or another pyserial URL "
-                       f"(rfc2217://, loop://)")
 
 
 class PortInUse(TenslabError):

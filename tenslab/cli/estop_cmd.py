@@ -1,8 +1,8 @@
 """`tenslab estop`: a person's stop, which must reach the robot they mean, fast.
 
 Kept apart from the other hardware commands so that it imports only click, cli/common (the
-option ranges) and
-tenslab.portowner / tenslab.simstate (no numpy, no pyserial) before the stop is asked for:
+option ranges), tenslab.drivers.ports (the URL check) and tenslab.portowner /
+tenslab.simstate (no numpy, no pyserial) before the stop is asked for:
 its start-up is most of a person's stop time (docs/drivers.md "Stopping the robot").
 """
 
@@ -21,7 +21,7 @@ _SIM_CONFIRM_S = 2.0  # how long to wait for a frozen-looking sim process to tak
 
 
 def _port(ctx, param, value):
-    from ..portowner import check_url
+    from ..drivers.ports import check_url  # (no pyserial, no numpy: light)
     check_url(value)
     return value
 

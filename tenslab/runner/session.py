@@ -86,7 +86,8 @@ def check_port(url: str) -> None:
     there leaves no failed run to resume. Taking and giving back the port's owner lock is the
     connect's own test."""
     from .. import portowner
-    portowner.check_url(url)
+    from ..drivers.ports import check_url
+    check_url(url)
     if url.lower().startswith("sim://"):
         from ..robots import load_robot
         from ..sim.config import parse_url
