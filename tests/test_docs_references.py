@@ -109,3 +109,36 @@ def test_drivers_md_lists_every_simulator_option():
     table = table[:table.index("\n###")]
     documented = {name for row in re.findall(r"^\| ([^|]+) \|", table, re.M) for name in re.findall(r"`(\w+)`", row)}
     assert {f.name for f in dataclasses.fields(SimConfig)} <= documented
+
+
+BENCHMARK = re.compile(r"\bbenchmarks/([\w-]+\.py)\b")
+DATE = re.compile(r"\|\s*(\d{4})-(\d{2})-(\d{2})\s*\|\s*$")
+
+
+def benchmark_rows() -> dict[str, list[str]]:
+    """script -> the docs/benchmarks.md table rows that name it."""
+    rows = [line for line in text_of(ROOT / "docs" / "benchmarks.md").splitlines() if line.startswith("| ")]
+    out: dict[str, list[str]] = {}
+    for row in rows:
+        for name in set(BENCHMARK.findall(row)):
+            out.setdefault(name, []).append(row)
+    return out
+
+
+def test_every_benchmark_a_doc_cites_exists_and_says_when_it_measured():
+    """Issue 22 item 2: a figure from a benchmark says which script made it, and docs/benchmarks.md
+    when; a script cited in a doc but missing from the table (or without a date) fails here."""
+    rows = benchmark_rows()
+    cited = {}
+    for path in [ROOT / "README.md", *ROOT.glob("docs/*.md")]:
+        text = text_of(path)
+        for m in BENCHMARK.finditer(text) if path.name != "benchmarks.md" else ():  # (the table itself)
+            cited.setdefault(m.group(1), where(path, text, m.start()))
+    assert {"sweep.py", "plant.py", "issue13.py"} <= set(cited)  # the search finds citations at all
+    missing = [f"{at}: benchmarks/{name}" for name, at in cited.items() if not (ROOT / "benchmarks" / name).is_file()]
+    assert not missing, "cited but not in benchmarks/: " + "; ".join(missing)
+    unlisted = [f"{at}: benchmarks/{name}" for name, at in cited.items()
+                if name != "timing.py" and not any(DATE.search(r) for r in rows.get(name, []))]
+    assert not unlisted, "not in docs/benchmarks.md's table with a measured date: " + "; ".join(unlisted)
+    scripts = {p.name for p in (ROOT / "benchmarks").glob("*.py")} - {"timing.py"}
+    assert scripts <= set(rows), f"benchmarks without a row in docs/benchmarks.md: {sorted(scripts - set(rows))}"
