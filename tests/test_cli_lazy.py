@@ -1,6 +1,7 @@
 """The CLI loads only what a command needs (issue 13): `tenslab --help` lists every command
 from tenslab.cli.COMMANDS without importing a command module, and a `tenslab relax` process
-imports no other command, no pandas, rerun or scipy.optimize, and loads one compiled kernel."""
+imports no other command, no pandas, rerun or scipy.optimize, and no numba (its single solves
+are the kernel's numpy port)."""
 
 import importlib
 import json
@@ -60,11 +61,12 @@ def imports_of(args) -> dict:
             status = 0
         except SystemExit as exc:
             status = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        modules = sorted(sys.modules)  # (before numba is imported below to look for compiled code)
         from numba.core.registry import CPUDispatcher
         compiled = sorted(f"{{v.py_func.__module__}}.{{k}}" for m in list(sys.modules.values())
                           if getattr(m, "__name__", "").startswith("tenslab")
                           for k, v in vars(m).items() if isinstance(v, CPUDispatcher) and v.overloads)
-        print(json.dumps({{"modules": sorted(sys.modules), "compiled": compiled, "status": status}}),
+        print(json.dumps({{"modules": modules, "compiled": compiled, "status": status}}),
               file=sys.stderr)
     """
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
@@ -89,15 +91,16 @@ def test_help_imports_no_command_module_nor_numpy():
 def test_relax_process_imports_only_what_it_needs():
     seen = imports_of(["relax", "--policy", "table2-mgmc-co", "--json"])
     modules = set(seen["modules"])
-    assert "tenslab.cli.relax_cmd" in modules and "tenslab.relax.kernel" in modules
+    assert "tenslab.cli.relax_cmd" in modules and "tenslab.relax.numpy_dr" in modules
     assert {f"tenslab.cli.{m}" for m in COMMAND_MODULES} & modules == {"tenslab.cli.relax_cmd"}
     unwanted = {"pandas", "pyarrow", "rerun", "scipy.optimize", "matplotlib", "mujoco", "dask", "serial",
                 "tenslab.runner", "tenslab.drivers", "tenslab.physics", "tenslab.sweeps",
                 "tenslab.calibration.files"}  # (no --calibration given)
     assert not unwanted & modules
-    # numba's disk cache is read for the one kernel a single solve calls: not the lane or
-    # parallel kernels of a batch
-    assert seen["compiled"] == ["tenslab.relax.kernel.relax_serial"]
+    # its two single solves are numpy's port of the kernel (issue 22 item 10): numba, whose
+    # start-up costs more than the solves, is never loaded
+    assert not {"numba", "llvmlite", "tenslab.relax.kernel"} & modules
+    assert seen["compiled"] == []
 
 
 def test_python_dash_m_tenslab_is_the_cli():

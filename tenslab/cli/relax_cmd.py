@@ -48,6 +48,8 @@ def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, 
     """
     from ..model import Model
     from ..relax.energy import actuation_energies, energies
+    from ..relax.solver import short_lived
+    short_lived()  # two single solves and the process ends: numpy's DR, not numba's start-up
 
     if physics not in ("relax", "mujoco"):
         raise TenslabError(f"--physics {physics!r} is not one of relax, mujoco")

@@ -11,9 +11,9 @@ import time
 
 import numpy as np
 
-from ..relax.kernel import CONVERGED, MAX_ITER
 from ..relax.scene import FORM_FINDING, Scene
 from ..relax.solver import DEFAULT_TOL, RelaxBatch
+from ..relax.status import CONVERGED, MAX_ITER
 from .model import PlantOptions
 from .plant import Plant
 

@@ -36,7 +36,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
-CONVERGED, MAX_ITER, DIVERGED, NOT_FINITE = 0, 1, 2, 3
+from .status import CONVERGED, DIVERGED, MAX_ITER, NOT_FINITE  # noqa: F401 (the kernel's return codes)
+
 # fastmath without "nnan"/"ninf": divergence checks must still see NaN and inf
 FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
 

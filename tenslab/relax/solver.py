@@ -17,14 +17,12 @@ import sys
 import time
 import typing
 
-import numba
 import numpy as np
 
 from ..errors import TenslabError
-from . import kernel
-from .kernel import CONVERGED, DIVERGED, MAX_ITER, NOT_FINITE
 from .options import DEFAULT_MAX_ITER, DEFAULT_TOL, SolverOptions  # noqa: F401 (re-exported: physics/statics.py)
 from .scene import FORM_FINDING, GRAVITY, Scene, check_mirror_symmetric, tables, unfold
+from .status import CONVERGED, DIVERGED, MAX_ITER, NOT_FINITE
 
 DT_SAFETY = 0.9  # fraction of the stability bound used by the automatic time step
 
@@ -298,9 +296,31 @@ def _tol_and_budget(options, tol, max_iter) -> tuple[float, int]:
     return float(options.tol), int(options.max_iter)
 
 
+_NUMPY_SINGLE = False  # short_lived(): a single solve by numpy_dr while numba is not loaded
+
+
+def short_lived(on: bool = True) -> None:
+    """This process is short (a one-off command such as `tenslab relax`): relax a single
+    free-floating sample by the numpy port of the kernel (numpy_dr.py) for as long as numba
+    has not been loaded, instead of paying numba's start-up (about a second) for a solve of
+    milliseconds. Off by default: a long process gains from the compiled kernel at once."""
+    global _NUMPY_SINGLE
+    _NUMPY_SINGLE = bool(on)
+
+
 def _run_kernel(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground, *out):
     """The batch on the kernel that is fastest at its size (benchmarks/issue13.py measures the switch)."""
     n_batch = len(x)
+    if n_batch == 1 and _NUMPY_SINGLE and "numba" not in sys.modules:
+        from . import numpy_dr
+        if numpy_dr.supports(rods, edges, ground):
+            status, iterations, resets, residual = out
+            status[0], iterations[0], resets[0], residual[0] = numpy_dr.relax_one(
+                x[0], rods, edges, k[0], rest[0], rod_length, mass, dt[0], tol, max_iter, blowup, load)
+            return
+    import numba
+
+    from . import kernel
     args = (x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load)
     if n_batch < kernel.PARALLEL_FROM:
         run, args = kernel.relax_serial, (*args, ground, *out)
