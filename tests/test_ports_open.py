@@ -30,9 +30,9 @@ def test_third_party_serial_for_url_still_reaches_the_simulator():
         assert port.read_until(b"\n").startswith(b"$2 OK")
 
 
-def _open_with_numba_unimportable(how: str) -> subprocess.CompletedProcess:
-    """A fresh process where numba cannot be imported (the simulator's twin needs it) opens sim://."""
-    code = ("import sys; sys.modules['numba'] = None\n"  # `import numba` now raises ImportError
+def _open_with_a_module_unimportable(module: str, how: str) -> subprocess.CompletedProcess:
+    """A fresh process where `module` cannot be imported opens sim:// `how`; prints the error."""
+    code = (f"import sys; sys.modules[{module!r}] = None\n"  # `import module` now raises ImportError
             "import serial\n"
             "from tenslab.drivers import Link, register_sim_handlers\n"
             "register_sim_handlers()\n"
@@ -44,15 +44,21 @@ def _open_with_numba_unimportable(how: str) -> subprocess.CompletedProcess:
                           cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
 
 
-def test_with_numba_unimportable_link_open_says_so():
-    """The issue's case: Link.open("sim://six-rod") with numba broken names numba, where pyserial's
-    lookup (what open_port used) says only that the protocol is not known."""
-    ours = _open_with_numba_unimportable("Link.open('sim://six-rod?name=ports-numba')")
-    assert "numba" in ours.stdout and "not known" not in ours.stdout, ours.stdout + ours.stderr
+@pytest.mark.parametrize("module", ["numba", "tenslab.sim.registry"])
+def test_with_the_simulator_unimportable_link_open_says_why(module):
+    """The issue's case (numba, which the twin's solver needs) and a module the simulator's port
+    imports at once: Link.open("sim://six-rod") names the module that failed."""
+    ours = _open_with_a_module_unimportable(module, "Link.open('sim://six-rod?name=ports-broken')")
+    assert module in ours.stdout and "not known" not in ours.stdout, ours.stdout + ours.stderr
     assert ours.stdout.startswith(("ModuleNotFoundError", "ImportError")), ours.stdout
-    # the same break through pyserial's own lookup: the cause is lost (why tenslab does not use it)
-    theirs = _open_with_numba_unimportable("serial.serial_for_url('sim://six-rod?name=ports-numba')")
-    assert "protocol 'sim' not known" in theirs.stdout and "numba" not in theirs.stdout, theirs.stdout
+
+
+def test_pyserials_lookup_would_hide_it():
+    """Why tenslab does not open sim:// through serial_for_url: the same break there is only
+    'protocol not known' (were this to change, the explicit open would still be right)."""
+    theirs = _open_with_a_module_unimportable("tenslab.sim.registry",
+                                              "serial.serial_for_url('sim://six-rod?name=ports-broken')")
+    assert "protocol 'sim' not known" in theirs.stdout and "registry" not in theirs.stdout, theirs.stdout
 
 
 def test_the_url_check_and_the_registration_live_in_the_ports_module_and_import_no_pyserial():
