@@ -150,7 +150,8 @@ def _session(folder, robot, schedule, settings, gains, options, resumed, driver=
         return status, reason
 
     life = Lifecycle(folder, Kind.SESSION_END, port=port, resumed=resumed, done=done, what="calibration",
-                     interrupted=lambda signal_name: f"{signal_name} after {_n_done(folder)} of {total} poses")
+                     interrupted=lambda signal_name: f"{signal_name} after {_n_done(folder)} of {total} poses",
+                     port_errors=True)
     status, reason = life.live(body, finish)
     if status != session.COMPLETED:
         _conclude(folder, status, reason, life.stop.state, port)

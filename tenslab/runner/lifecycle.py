@@ -7,7 +7,7 @@ and a calibration on the robot (cli/calibrate_cmd.py) alike.
 `live` takes Ctrl-C and SIGTERM while the robot may move (`on_stop_signals`), opens the
 journal and starts the folder's attempt, runs `body(life)` and sorts how it ended: completed,
 interrupted (Ctrl-C, SIGTERM), stopped (RunStopped) or failed (a TenslabError, a full disk, a
-port gone). A robot the body armed (`life.arm`: connected and cleared to move) and that did
+port gone; anything else is a bug, journalled and raised). A robot the body armed (`life.arm`: connected and cleared to move) and that did
 not complete is put in its safe state by `life.stop` (the one stop path: `SafeStop`), the
 journal gets `stopped` and the end record, and `finish(life, status, reason)` does the
 finishing writes with Ctrl-C and SIGTERM deferred until they are done (`signals_wait`);
@@ -64,8 +64,11 @@ class Lifecycle:
     """One attempt of a session folder (a run's, a calibration's) on a robot: see the module docstring."""
 
     def __init__(self, folder, end: Kind, *, port, resumed: bool, done, what: str = "run",
-                 interrupted: Callable[[str], str] | None = None):
+                 interrupted: Callable[[str], str] | None = None, port_errors: bool = False):
         self.folder, self.end, self.what = folder, end, what
+        # an OSError out of the body is the port's (a body reading the port itself: the
+        # calibration's measurer), else a bug (a run's executor turns link errors into its own)
+        self.port_errors = port_errors
         self.port, self.resumed, self.done = port, resumed, done
         self.interrupted = interrupted or (lambda signal_name: signal_name)  # the reason of a Ctrl-C/SIGTERM
         self.stop = SafeStop(folder.append)
@@ -106,11 +109,12 @@ class Lifecycle:
                 status, reason = FAILED, str(exc)
             except TenslabError as exc:
                 status, reason = FAILED, str(exc)
-            except OSError as exc:  # the port itself went away (a cable pulled): said, not a traceback
-                status, reason = FAILED, f"the port {self.port} failed: {exc}"
             except Exception as exc:
-                status, reason = FAILED, f"internal error: {type(exc).__name__}: {exc}"
-                raise
+                if isinstance(exc, OSError) and self.port_errors:  # a cable pulled: said, not a traceback
+                    status, reason = FAILED, f"the port {self.port} failed: {exc}"
+                else:
+                    status, reason = FAILED, f"internal error: {type(exc).__name__}: {exc}"
+                    raise
             finally:
                 if status != COMPLETED and self.robot is not None:
                     self.safe_stop(reason)
