@@ -40,7 +40,7 @@ class Kind(enum.StrEnum):
     SESSION_START = "session_start"
     SESSION_END = "session_end"
     POSE = "pose"
-    LATCH = "latch"
+    LATCH = "latch"  # written by sessions before the one session engine (now robot_latch, as a run); still read
     FIT = "fit"
 
 
