@@ -48,8 +48,8 @@ class Model:
         Calibration or a calibration file path); errors name the file and key. roll: how the
         "dynamic" scene simulates a step (tenslab.physics.rolling.RollSettings)."""
         from .errors import InvalidValue
-        from .experiments.schema import SCENES
         from .robots import Robot, load_robot
+        from .scenes import SCENES
         robot = robot if isinstance(robot, Robot) else load_robot(robot)
         if calibration is not None:  # (calibration.files, hashlib and all, only when there is one)
             from .calibration.files import Calibration, load_calibration
@@ -108,7 +108,7 @@ class Model:
     def prior(self):
         """What the in-robot fit assumes before it sees data: a bench calibration's springs, or nominal."""
         from .calibration.files import bench_prior
-        from .calibration.fit import nominal_prior
+        from .calibration.layout import nominal_prior
         return nominal_prior(self.robot) if self.calibration is None else bench_prior(self.robot, self.calibration)
 
     # -- predicting ---------------------------------------------------------------------
@@ -144,7 +144,7 @@ class Model:
     @functools.cached_property
     def predictor(self):
         """The runner's Predictor for this model's scene (predicted stages, with landing)."""
-        from .runner.predict import Predictor
+        from .predict import Predictor
         return Predictor(self.physical, self.scene, self.numbering, self.true_actuation_map, self.options, self.roll)
 
     def predict(self, stage: str, policy, d):
@@ -152,7 +152,7 @@ class Model:
         return self.predictor.predict(stage, policy, d)
 
     def heuristic(self, positions, step: str | None = None, base=None, axis=None):
-        """PAPER.md's heuristic of shapes [B, N, 3] (or [N, 3]) on a base (default: every
+        """docs/paper.md's heuristic of shapes [B, N, 3] (or [N, 3]) on a base (default: every
         polygon of the step's base type): a tenslab.policies.heuristic.Heuristic."""
         from .policies.heuristic import candidates, evaluate
         positions = np.asarray(positions, float)

@@ -22,11 +22,16 @@ import os
 import re
 import time
 import urllib.parse
+from _blake2 import blake2b  # (not hashlib: it loads OpenSSL, 5-50 ms of a person's stop)
 
 from .errors import TenslabError
-from .portowner import digest
 
 STATE_FOLDER = "sim-robots"  # under state_dir(): <robot>-<hash>.json and its stop inbox .estop
+
+
+def digest(text: str, size: int = 10) -> str:
+    """A short stable name for `text` (hex, 2 * size characters)."""
+    return blake2b(text.encode(), digest_size=size).hexdigest()
 
 
 @dataclasses.dataclass(frozen=True)

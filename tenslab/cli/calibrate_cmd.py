@@ -13,7 +13,7 @@ OUT_HELP = "Calibration file to write (TOML; written atomically, only if the fit
 # The fit differentiates equilibria exactly: it wants them precise (docs/calibration.md).
 ACCURACY = common.accuracy_options_with("precise")
 SCENE = click.option("--scene", default="auto", show_default=True, metavar="auto|free|standing",
-                     help="The fit's model of the robot: free-floating (hung up: PAPER.md's form-finding) or "
+                     help="The fit's model of the robot: free-floating (hung up: docs/paper.md's form-finding) or "
                           "standing on the floor under its weight, each pose on the base its ground contacts "
                           "(STAT gnd=) reported. auto: standing when the robot reports ground contacts, else free.")
 GAINS = click.option("--gains/--no-gains", default=None,
@@ -108,80 +108,67 @@ def calibrate(ctx, port, robot_name, out_path, resume_spec, cal_dir, bench_path,
 
 
 def _session(folder, robot, schedule, settings, gains, options, resumed, driver=None):
-    """Read the poses the session's journal lacks (progress on stderr), then fit; every way out
-    leaves the folder saying how it ended and the robot stopped."""
+    """Read the poses the session's journal lacks (progress on stderr), then fit, on the session
+    engine a run uses (runner/lifecycle.py): every way out leaves the folder saying how it
+    ended and a robot that moved stopped, its stop journalled as the session's own when it is
+    (the resume clears that one, and only a person clears another's)."""
     from ..calibration.record import DriverMeasurer
     from ..runner import calibration as session
-    from ..runner.executor import Terminated
+    from ..runner.lifecycle import Lifecycle
     from ..runner.records import Kind
-    from ..runner.session import on_stop_signals
+    from ..runner.robot import DriverRobot
 
     port, total = settings["port"], len(schedule)
     done = len(session.poses_done(folder))
-    status, reason = session.FAILED, "the session did not start"
-    moved = False  # a robot this attempt never moved (refused: another robot, a latch) is left as it is
-    restore = on_stop_signals()
-    try:
-        folder.open_journal()
-        folder.start_attempt(port=port, resumed=resumed, done=done)
-        if folder.manifest.get("started") is None:
-            folder.write_manifest(started=folder.manifest["attempts"][0]["started"])
+    held = {"driver": driver}
+
+    def body(life):
         if done < total:
-            if driver is None:
-                driver, hand = _open_driver(port, robot)
+            if held["driver"] is None:
+                held["driver"], hand = _open_driver(port, robot)
                 session.check_robot(folder, robot, hand)
-            folder.append(Kind.SESSION_START, port=port, resumed=resumed, done=done, firmware=driver.handshake.as_dict())
-            if resumed:
-                session.prepare(folder, driver, port)
+            driver = held["driver"]
+            folder.append(Kind.SESSION_START, port=port, resumed=resumed, done=done,
+                          firmware=driver.handshake.as_dict())
+            # the run's robot: latches found on a resume cleared only when they are this session's own
+            stoppable = DriverRobot(driver, what="calibration session")
+            stoppable.prepare(resumed, folder.records(), folder.append)
             measurer = DriverMeasurer(driver, ramp_speed=settings["ramp_speed_m_per_s"], settle_s=settings["settle_s"])
             _check_conversions(folder, measurer.conversions())
-            moved = True
+            life.arm(stoppable)
             click.echo(f"calibrating {robot.name} on {port}: {total} poses x {settings['repeats']} readings"
                        + (f", {done} already read" if done else "") + f"; session {folder.path}", err=True)
             session.record_poses(folder, schedule, measurer, settings["repeats"],
                                  on_pose=PoseProgress(schedule, done))
-        if driver is not None:
-            driver.close()
-            driver = None
+        _close(held)  # the robot is let go before the fit (minutes on a slow machine)
+        life.disarm()
         _fit_session(folder, robot, schedule, settings, gains, options)
-        status, reason = session.COMPLETED, None
-    except KeyboardInterrupt as exc:
-        status = session.INTERRUPTED
-        reason = f"{'SIGTERM' if isinstance(exc, Terminated) else 'Ctrl-C'} after {_n_done(folder)} of {total} poses"
-    except TenslabError as exc:
-        status, reason = session.FAILED, str(exc)
-    except OSError as exc:  # the port itself went away (a cable pulled): said, not a traceback
-        status, reason = session.FAILED, f"the port {port} failed: {exc}"
-    finally:
-        stopped = _stop(driver) if status != session.COMPLETED and driver is not None and moved else None
-        if status != session.COMPLETED and folder.journal_open:
-            folder.append(Kind.STOPPED, reason=reason, safe_state=stopped or "no robot connected")
-        if folder.journal_open:
-            folder.append(Kind.SESSION_END, status=status, reason=reason)
+
+    def finish(life, status, reason):
         folder.finish(status, reason, poses_done=_n_done(folder))
-        folder.release()
-        restore()
-        if driver is not None:
-            try:
-                driver.close()
-            except Exception:  # noqa: BLE001 (a dead link may not close cleanly; the session is over)
-                pass
+        _close(held)
+        return status, reason
+
+    life = Lifecycle(folder, Kind.SESSION_END, port=port, resumed=resumed, done=done, what="calibration",
+                     interrupted=lambda signal_name: f"{signal_name} after {_n_done(folder)} of {total} poses",
+                     port_errors=True)
+    status, reason = life.live(body, finish)
     if status != session.COMPLETED:
-        _conclude(folder, status, reason, stopped, port)
+        _conclude(folder, status, reason, life.stop.state, port)
+
+
+def _close(held) -> None:
+    if held["driver"] is not None:
+        try:
+            held["driver"].close()
+        except Exception:  # noqa: BLE001 (a dead link may not close cleanly; the session is over)
+            pass
+        held["driver"] = None
 
 
 def _n_done(folder) -> int:
     from ..runner.calibration import poses_done
     return len(poses_done(folder))
-
-
-def _stop(driver) -> str:
-    """The robot's safe state after an interruption or a failure: its emergency stop latched."""
-    try:
-        driver.estop()
-        return "emergency stop latched"
-    except Exception as exc:  # noqa: BLE001 (the link may be the very thing that failed)
-        return f"NOT stopped: could not reach the robot ({exc}); stop it by hand"
 
 
 def _conclude(folder, status, reason, stopped, port):
@@ -191,7 +178,9 @@ def _conclude(folder, status, reason, stopped, port):
     click.echo(f"{m['poses_done']} of {m['poses_total']} poses kept in {folder.path}", err=True)
     if stopped:  # a robot that could not be stopped is said in red: a person must act
         click.secho(f"the robot: {stopped}", err=True, fg="red" if stopped.startswith("NOT") else None)
-    clear = f"tenslab estop --port {port} --clear, then " if stopped == "emergency stop latched" else ""
+    # the session's own stop is cleared by its resume; another's (or a stop not known as ours) by a person
+    person = stopped is not None and stopped.startswith("emergency stop latched") and "--resume clears it" not in stopped
+    clear = f"tenslab estop --port {port} --clear, then " if person else ""
     click.echo(f"go on with: {clear}tenslab calibrate --resume {folder.path}", err=True)
     raise SystemExit(130 if status == INTERRUPTED else 1)
 
@@ -402,17 +391,21 @@ def _print_fit(result, doc):
                + ("; standing on the floor (each pose on the base its ground contacts reported)"
                   if result.stance.standing else ""))
     gains = bool(result.ident.identified["gain"].any())
-    click.echo(f"{'edge':>7s} {'rest mm':>9s} {'± mm':>6s} {'offset mm':>9s} {'k_eff N/m':>10s} {'± N/m':>7s} "
-               f"{'k':>8s}" + ("   gain %   ± %" if gains else ""))
+    # the zero offset is told apart from the springs' l0 only with a bench l0 (zero_offset_separated):
+    # without one the fit knows only their sum, the rest length, and the column would show a guess
+    offsets = any(doc["edges"][name].get("zero_offset_separated") for name in robot.edge_names())
+    click.echo(f"{'edge':>7s} {'rest mm':>9s} {'± mm':>6s}" + (f" {'offset mm':>9s}" if offsets else "")
+               + f" {'k_eff N/m':>10s} {'± N/m':>7s} {'k':>8s}" + ("   gain %   ± %" if gains else ""))
 
     def value(entry, key, scale, width, digits):
         return f"{entry[key] * scale:{width}.{digits}f}" if key in entry else f"{'-':>{width}s}"
 
     for name in robot.edge_names():
         entry = doc["edges"][name]
-        line = (f"{name:>7s} {entry['rest_m'] * 1e3:9.2f} {value(entry, 'rest_se_m', 1e3, 6, 2)} "
-                f"{entry['zero_offset_m'] * 1e3:+9.2f} {entry['k_eff_N_per_m']:10.1f} "
-                f"{value(entry, 'k_eff_se_N_per_m', 1, 7, 1)} {entry['k_identified']:>8s}")
+        offset = (f" {entry['zero_offset_m'] * 1e3:+9.2f}" if entry.get("zero_offset_separated") else f" {'-':>9s}") \
+            if offsets else ""
+        line = (f"{name:>7s} {entry['rest_m'] * 1e3:9.2f} {value(entry, 'rest_se_m', 1e3, 6, 2)}{offset} "
+                f"{entry['k_eff_N_per_m']:10.1f} {value(entry, 'k_eff_se_N_per_m', 1, 7, 1)} {entry['k_identified']:>8s}")
         if gains:
             line += f" {entry['gain'] * 100:+8.2f} {value(entry, 'gain_se', 100, 5, 2)}"
         click.echo(line)

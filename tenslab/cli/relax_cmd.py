@@ -28,7 +28,7 @@ from . import common
               help="With --calibration: the lengths are commanded through the driver's uncorrected conversions; "
                    "predict for the true lengths the calibration says they give (zero offsets, gains).")
 @click.option("--physics", default="relax", show_default=True, metavar="relax|mujoco",
-              help="relax: tenslab's solver (PAPER.md eqs 3-14); mujoco: the MuJoCo plant's damped rest shape "
+              help="relax: tenslab's solver (docs/paper.md eqs 3-14); mujoco: the MuJoCo plant's damped rest shape "
                    "in zero gravity, no floor, no rod contact (the same model from another engine, "
                    "docs/solver-accuracy.md).")
 @common.numbering_option
@@ -48,6 +48,8 @@ def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, 
     """
     from ..model import Model
     from ..relax.energy import actuation_energies, energies
+    from ..relax.solver import short_lived
+    short_lived()  # two single solves and the process ends: numpy's DR, not numba's start-up
 
     if physics not in ("relax", "mujoco"):
         raise TenslabError(f"--physics {physics!r} is not one of relax, mujoco")
@@ -156,8 +158,9 @@ def _print_table(robot, result, numbering, label, comparison, energy, actuation,
     if errors:
         click.echo(f"error % (|measured - predicted| / predicted): max {max(errors):.2f}, "
                    f"mean {sum(errors) / len(errors):.2f} over {len(errors)} edges")
-    click.echo(f"potential energy: {energy['springs']:.3f} J (springs), {energy['paper_edge']:.3f} J (paper_edge)")
-    click.echo(f"actuation energy: {actuation['springs']:+.3f} J (springs), {actuation['paper_edge']:+.3f} J (paper_edge)")
+    # the energy stored in the springs; the paper's per-edge convention is in --json only (docs/solver.md)
+    click.echo(f"potential energy: {energy['springs']:.3f} J in the springs")
+    click.echo(f"actuation energy: {actuation['springs']:+.3f} J (--json: also the paper's per-edge convention)")
     click.echo(f"solver: {result.message}; rod error {result.rod_error:.1e} m")
     if not result.unique:
         click.echo("warning: the equilibrium is not unique (a zero-stiffness mode: slack springs); "

@@ -51,6 +51,10 @@ def run(experiment, resume_spec, run_name, dry_run, port, spawn, quiet, list_onl
     folder runs/<time>-<name>/ (manifest.json, journal.jsonl, samples.parquet, report.md,
     recording.rrd). Ctrl-C puts the robot in its safe state; the run can be resumed.
     """
+    import sys
+    if not (quiet or list_only) and sys.stderr.isatty():  # at once: the imports and the solver take seconds
+        what = f"resuming {resume_spec}" if resume_spec else f"loading experiment {experiment or DEFAULT_EXPERIMENT}"
+        click.echo(f"tenslab run: {what} (robot, policies, solver) ...", err=True)
     from ..experiments.loader import load_experiment, shipped_experiments
     from ..runner import session
     from ..runner.progress import Progress
@@ -98,7 +102,13 @@ def _conclude(outcome):
 @runs_dir_option
 @common.json_option
 def runs(runs_dir, as_json):
-    """List the run folders: status, experiment, steps done, where an unfinished run stopped."""
+    """List the run folders: status, experiment, steps done, where an unfinished run stopped.
+
+    Listing repairs what it opens (its only writes): a run left "running" by a process that is
+    gone is marked interrupted, and a finished run's missing samples.parquet, report.md or
+    recording.rrd is rebuilt from its journal (docs/run-folder.md). Folders a live run holds
+    are only read.
+    """
     from ..runner.session import write_missing
     from ..runner.store import DAMAGED, DamagedRun, RunFolderError, list_runs
     folders = list_runs(_runs_dir(runs_dir))

@@ -12,16 +12,15 @@ from typing import Any
 
 from ..checks import check_keys, outside, show
 from ..errors import TenslabError
+from ..scenes import GROUND_SCENES, SCENES  # noqa: F401 (the scene.model choices; defined below the model)
 
 REQUIRED = object()
 SOURCES = ("firmware", "mocap", "manual")
-SCENES = ("form-finding", "ground", "standing", "dynamic")
-GROUND_SCENES = ("ground", "standing", "dynamic")  # scenes with a ground: base polygon, GCoM, heuristic, landing
 DYNAMIC_KEYS = ("friction", "ramp_s", "settle_s", "recover_s")  # [scene] keys of the dynamic scene only
 ON_TIMEOUT = ("continue", "abort")
 ON_WRONG_BASE = ("stop", "skip", "continue")
 PRIMITIVES = ("forward", "left", "right")
-# The stages of a step (PAPER.md "Steps"); the measured ones are those the robot holds still in.
+# The stages of a step (docs/paper.md "Steps"); the measured ones are those the robot holds still in.
 STAGES = ("rest", "deformation", "rotation", "strike", "recovery")
 MEASURED_STAGES = ("rest", "deformation", "recovery")
 # 0.1 mm/s (a 10 cm move in 17 min: slower never ends) .. 1 m/s (beyond any actuator tenslab drives)

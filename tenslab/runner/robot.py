@@ -51,8 +51,9 @@ def sim_start_url(experiment) -> str:
 class DriverRobot:
     """A robot reached through tenslab.drivers (any pyserial URL: sim://, socket://, /dev/tty...)."""
 
-    def __init__(self, driver):
+    def __init__(self, driver, what: str = "run"):
         self.driver = driver
+        self.what = what  # "run", "calibration session": in what it says of its own stops
         self._record = None  # the run's journal (Executor.record), once prepare() gave it
         self._stances_seen = None  # the firmware's stance count at the last reading (STAT gndh=)
         self._requests_seen = 0  # the port owner's stop requests journalled so far
@@ -95,13 +96,13 @@ class DriverRobot:
             if not own:
                 why = _estop_owner_text(records, self.driver.handshake.serial, status.estops)
                 self._journal(Kind.ROBOT_LATCH, latches=found, estops=status.estops, action="refused", why=why)
-                from .executor import RunStopped
+                from .stops import RunStopped
                 from .store import INTERRUPTED
-                raise RunStopped(INTERRUPTED, f"the robot's emergency stop is latched and this run did not latch it "
+                raise RunStopped(INTERRUPTED, f"the robot's emergency stop is latched and this {self.what} did not latch it "
                                               f"({why}); a resume never clears a person's stop. Clear it on purpose "
                                               f"with: tenslab estop --port {self._url} --clear, then resume again")
         self._clear(found, status.estops,
-                    "this run's own emergency stop" if "ESTOP" in found else "left by the interrupted attempt")
+                    f"this {self.what}'s own emergency stop" if "ESTOP" in found else "left by the interrupted attempt")
 
     def _clear(self, found: list, estops, why: str) -> None:
         """The conditional CLEAR of what prepare found; a stop that came since (STALE), or a
@@ -111,7 +112,7 @@ class DriverRobot:
             self.driver.clear_latches(found, estops)
         except (StaleClear, NoConditionalClear) as exc:
             self._journal(Kind.ROBOT_LATCH, latches=found, estops=estops, action="refused", why=str(exc))
-            from .executor import RunStopped
+            from .stops import RunStopped
             from .store import INTERRUPTED
             raise RunStopped(INTERRUPTED, f"resume refused, nothing moved: {exc}") from None
         self._journal(Kind.ROBOT_LATCH, latches=found, estops=estops, action="cleared", why=why)
