@@ -136,13 +136,14 @@ def test_time_steps_at_and_beyond_the_stability_bound(six, factor):
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    (dict(d=np.full(24, np.nan)), "actuation d contains NaN"),
-    (dict(k_eff=np.full(24, -1.0)), "stiffness k_eff must be positive"),
-    (dict(k_eff=np.full(24, np.inf)), "stiffness k_eff must be positive and finite"),
-    (dict(rod_length=0.0), "rod lengths must be positive"),
-    (dict(dt=-1.0), "time step dt must be positive"),
+    (dict(d=np.full(24, np.nan)), r"actuation d\[edge .*\] is nan: it must be a finite length"),
+    (dict(k_eff=np.full(24, -1.0)), r"stiffness k_eff\[edge .*\] is -1.0 N/m: it must be > 0"),
+    (dict(k_eff=np.full(24, np.inf)), r"stiffness k_eff\[edge .*\] is inf N/m: it must be > 0 and finite"),
+    (dict(rod_length=0.0), r"rod length 0.0 m \(rod 0\) must be > 0"),
+    (dict(dt=-1.0), "time step dt must be a positive"),
     (dict(x0=np.full((12, 3), np.nan)), "start positions x0 contain NaN"),
-    (dict(d=np.full(23, 0.25)), "actuation has 23 entries per sample"),
+    (dict(d=np.full(23, 0.25)), r"actuation d has shape \(23,\)"),
+    (dict(d=np.full(24, -0.5)), r"rest length must be > 0 \(d > -0.076 m\)"),
 ])
 def test_input_no_physics_can_relax_is_refused_by_name(six, kwargs, message):
     args = dict(d=six.d_neutral, **{k: v for k, v in kwargs.items() if k != "d"})

@@ -14,13 +14,14 @@ import dataclasses
 import functools
 import math
 import sys
+import threading
 import time
 import typing
 
 import numba
 import numpy as np
 
-from ..errors import TenslabError
+from ..errors import InvalidValue
 from . import kernel
 from .kernel import CONVERGED, DIVERGED, MAX_ITER, NOT_FINITE
 from .options import DEFAULT_MAX_ITER, DEFAULT_TOL, SolverOptions  # noqa: F401 (re-exported: physics/statics.py)
@@ -65,6 +66,9 @@ class RelaxBatch:
     """Results over a batch; index it for a per-sample `RelaxResult`. SI units.
 
     What a search does not need (lengths, tensions, energies, ...) is computed on first use.
+    A batch is a value: relax() hands it copies of what the caller passed (a caller reusing
+    its `d` or `k_eff` buffer cannot change a result), and every array it keeps, or derives,
+    is read-only.
     """
 
     robot: object
@@ -84,43 +88,63 @@ class RelaxBatch:
     seconds: float  # wall time of the whole batch
     scene: Scene = FORM_FINDING
 
+    def __post_init__(self):
+        # relax() hands over its own arrays already read-only; another maker's (the plant's
+        # statics, select) are kept as read-only views
+        for name in _KEPT_ARRAYS:
+            value = getattr(self, name)
+            if isinstance(value, np.ndarray) and value.flags.writeable:
+                value = value.view()
+                value.setflags(write=False)
+                setattr(self, name, value)
+
     @functools.cached_property
     def lengths(self) -> np.ndarray:
         """[B, E] node-to-node edge lengths."""
         edges = self.robot.edges
-        return np.linalg.norm(self.positions[:, edges[:, 1]] - self.positions[:, edges[:, 0]], axis=-1)
+        return _frozen(np.linalg.norm(self.positions[:, edges[:, 1]] - self.positions[:, edges[:, 0]], axis=-1))
 
     @functools.cached_property
     def slack(self) -> np.ndarray:
-        return self.lengths <= self.rest
+        return _frozen(self.lengths <= self.rest)
 
     @functools.cached_property
     def tensions(self) -> np.ndarray:
-        return np.where(self.slack, 0.0, self.k_eff * (self.lengths - self.rest))
+        return _frozen(np.where(self.slack, 0.0, self.k_eff * (self.lengths - self.rest)))
 
     @functools.cached_property
     def spring_lengths(self) -> np.ndarray:
         """Length of each spring of an edge: (L - d)/2 on the six-rod (eq 10), L - d on the twelve-rod (eq 11)."""
-        return (self.lengths - self.d) / self.robot.springs_per_edge
+        return _frozen((self.lengths - self.d) / self.robot.springs_per_edge)
 
     @functools.cached_property
     def energy_springs(self) -> np.ndarray:
         """[B] eq 15 over every physical spring: sum_s k_s (l_s - l0_s)^2 / 2 = T^2 / (2 k_eff) per edge."""
-        return np.sum(self.tensions ** 2 / (2.0 * self.k_eff), axis=1)
+        return _frozen(np.sum(self.tensions ** 2 / (2.0 * self.k_eff), axis=1))
 
     @functools.cached_property
     def energy_paper_edge(self) -> np.ndarray:
         """[B] eq 15 on the whole edge length with one spring's k and l0 (the paper's printed energies)."""
         k_member = self.robot.spring_k.mean(axis=1)
         l0_member = self.robot.spring_l0.mean(axis=1)
-        return np.sum(0.5 * k_member * (self.lengths - l0_member) ** 2, axis=1)
+        return _frozen(np.sum(0.5 * k_member * (self.lengths - l0_member) ** 2, axis=1))
 
     @functools.cached_property
     def rod_error(self) -> np.ndarray:
         """[B] largest |rod length - nominal|, m."""
         rods = self.robot.rods
         length = np.linalg.norm(self.positions[:, rods[:, 1]] - self.positions[:, rods[:, 0]], axis=-1)
-        return np.max(np.abs(length - self.rod_lengths), axis=1)
+        return _frozen(np.max(np.abs(length - self.rod_lengths), axis=1))
+
+    @property
+    def success(self) -> np.ndarray:
+        """[B] scipy's OptimizeResult name for `converged`."""
+        return self.converged
+
+    @property
+    def nit(self) -> np.ndarray:
+        """[B] scipy's OptimizeResult name for `iterations`."""
+        return self.iterations
 
     def __len__(self) -> int:
         return len(self.d)
@@ -141,13 +165,13 @@ class RelaxBatch:
     def __iter__(self):
         return (self[i] for i in range(len(self)))
 
-    @property
+    @functools.cached_property
     def converged(self) -> np.ndarray:
-        return self.status == CONVERGED
+        return _frozen(self.status == CONVERGED)
 
     @functools.cached_property
     def n_slack(self) -> np.ndarray:
-        return self.slack.sum(axis=1)
+        return _frozen(self.slack.sum(axis=1))
 
     def message(self, i: int) -> str:
         # Python scalars: formatting numpy scalars costs several times more per sample
@@ -169,8 +193,20 @@ class RelaxBatch:
                 f"{float(self.dt_bound[i]):.3g} s); the start geometry is returned, not a shape")
 
 
+_KEPT_ARRAYS = ("d", "positions", "k_eff", "rest", "rod_lengths")  # what the derived arrays are computed from
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
 class RelaxResult:
-    """One sample of a RelaxBatch, in the spirit of scipy's OptimizeResult."""
+    """One sample of a RelaxBatch, with scipy's OptimizeResult conventions for what it shares:
+    `success` (bool), `nit` (iterations) and `message`; `status` is a name ("converged",
+    "max_iter", "diverged", "not_finite", STATUS_NAMES), not scipy's integer code (that is
+    `status_code`), and `x`, `fun` are `positions` and `energy_springs`. Its arrays are
+    read-only views into the batch."""
 
     _ARRAYS = ("d", "positions", "lengths", "spring_lengths", "tensions", "slack", "energy_springs",
                "energy_paper_edge", "iterations", "resets", "residual", "rod_error", "dt", "dt_bound")
@@ -179,13 +215,17 @@ class RelaxResult:
         # O(1): every field is read from the batch on first use (the batch computes each derived
         # array once for all its samples), so iterating a batch costs little per sample
         self._batch, self._i = batch, i
-        self.converged = bool(batch.status[i] == CONVERGED)
-        self.status = STATUS_NAMES[int(batch.status[i])]
+        self.status_code = int(batch.status[i])
+        self.converged = self.success = self.status_code == CONVERGED
+        self.status = STATUS_NAMES[self.status_code]
+
+    _ALIASES = {"nit": "iterations", "x": "positions", "fun": "energy_springs"}  # scipy's names
 
     def __getattr__(self, name):
-        if name not in RelaxResult._ARRAYS:
+        field = RelaxResult._ALIASES.get(name, name)
+        if field not in RelaxResult._ARRAYS:
             raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
-        value = getattr(self._batch, name)[self._i]
+        value = getattr(self._batch, field)[self._i]
         setattr(self, name, value)
         return value
 
@@ -229,34 +269,39 @@ def relax(robot, d, x0=None, *, options: SolverOptions | None = None, tol: float
     # A warm single solve is one kernel call of tens of microseconds: the Python around it only
     # reads what _Own prepared once per robot, and checks only what the caller gave (issue 13).
     tol, max_iter = _tol_and_budget(options, tol, max_iter)
-    d = np.asarray(d, dtype=np.float64)
-    if d.ndim == 1:
-        d = d[None, :]
+    given = d
+    d = np.array(d, dtype=np.float64, ndmin=2)  # a copy: the batch keeps d, never the caller's buffer
+    if d.ndim != 2 or d.shape[1] != robot.n_edges:
+        raise InvalidValue(f"relax: actuation d has shape {np.shape(given)}, robot {robot.name!r} takes [n_edges] or "
+                           f"[batch, n_edges] with n_edges = {robot.n_edges}")
     n_batch, n_edges = d.shape
-    if n_edges != robot.n_edges:
-        raise TenslabError(f"relax: actuation has {n_edges} entries per sample, robot {robot.name!r} has {robot.n_edges} edges")
     own = _own(robot)
     # ndarray.repeat: one call where broadcast_to + copy take several (each costs a microsecond)
-    k = own.k[None].repeat(n_batch, axis=0) if k_eff is None else _per_sample(k_eff, d.shape)
-    rest = np.add(d, own.l0_sum if l0_sum is None else l0_sum, order="C")
-    rods_len = own.rod_length.copy() if rod_length is None else _per_sample(rod_length, (len(robot.rods),))
+    k = own.k[None].repeat(n_batch, axis=0) if k_eff is None else _per_sample(k_eff, d.shape, "k_eff", copy=True)
+    rest = np.add(d, own.l0_sum if l0_sum is None else _per_sample(l0_sum, d.shape, "l0_sum"), order="C")
+    rods_len = own.rod_length.copy() if rod_length is None else \
+        _per_sample(rod_length, (len(robot.rods),), "rod_length", copy=True)
     if x0 is None:
         start = own.initial
         x = start[None].repeat(n_batch, axis=0)
     else:
         start = np.asarray(x0, dtype=np.float64)
+        if start.shape not in ((own.n_nodes, 3), (n_batch, own.n_nodes, 3)):
+            raise InvalidValue(f"relax: start positions x0 have shape {start.shape}, robot {robot.name!r} takes "
+                               f"[{own.n_nodes}, 3] or [{n_batch}, {own.n_nodes}, 3] (batch of {n_batch})")
         x = np.empty((n_batch, own.n_nodes, 3))
         x[:] = start
     # what comes from the robot was checked once (_own); only the caller's is checked here
     _check_inputs(d, None if k_eff is None else k, rest, None if rod_length is None else rods_len,
-                  x0 is None or np.isfinite(start).all())
+                  x0 is None or np.isfinite(start).all(), robot)
     bound = own.bound.repeat(n_batch) if k_eff is None else stable_time_step(robot, k)
     if dt is None:
         step = own.step.repeat(n_batch) if k_eff is None else DT_SAFETY * bound
     else:
-        step = _per_sample(dt, (n_batch,)).copy()
+        step = _per_sample(dt, (n_batch,), "dt", copy=True)
         if not (np.isfinite(step).all() and (step > 0).all()):
-            raise TenslabError(f"relax: time step dt must be positive and finite, got {dt!r}")
+            bad = step[~(np.isfinite(step) & (step > 0))][0]
+            raise InvalidValue(f"relax: time step dt must be a positive, finite number of seconds, got {bad!r}")
     blowup = own.blowup if rod_length is None else 100.0 * float(np.max(rods_len))
 
     rods_t, edges_t, source, kept = tables(robot, scene)
@@ -281,6 +326,8 @@ def relax(robot, d, x0=None, *, options: SolverOptions | None = None, tol: float
     if n_batch and np.maximum.reduce(status) >= DIVERGED:
         bad = status >= DIVERGED
         x[bad] = np.broadcast_to(start, x.shape)[bad]  # never hand out a blown-up shape
+    for kept_array in (d, k, rest, x, rods_len):  # what derived values are computed from: read-only
+        kept_array.setflags(write=False)
     return RelaxBatch(robot=robot, d=d, positions=x, k_eff=k, rest=rest, rod_lengths=rods_len,
                       status=status, iterations=iterations, resets=resets, residual=residual,
                       dt=step, dt_bound=bound, tol=tol, max_iter=max_iter, seconds=seconds, scene=scene)
@@ -309,7 +356,19 @@ def _run_kernel(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, bl
     else:
         run, args = kernel.relax_lanes, (*args, *out, kernel.chunk_lanes(n_batch, numba.get_num_threads()))
     _announce_compile(run, args)
-    run(*args)
+    if run is kernel.relax_serial:
+        run(*args)
+        return
+    with _PARALLEL:  # one parallel region at a time (see _PARALLEL)
+        run(*args)
+
+
+# numba's workqueue threading layer (its fallback without TBB or OpenMP) aborts the process
+# (exit 134) when two Python threads launch parallel regions at once: a lab's `dask worker` with
+# several threads runs searches concurrently. A parallel kernel already spreads one batch over
+# every core, so solving two at once gains nothing: the parallel kernels take turns under this
+# lock whatever the layer (cost measured in docs/solver.md). The serial kernel holds the GIL.
+_PARALLEL = threading.Lock()
 
 
 _CHECKED: set = set()
@@ -363,44 +422,84 @@ def _own(robot) -> _Own:
     (robots are frozen and hash by identity; the cache keeps the robot alive)."""
     k = _per_sample(robot.k_eff, (robot.n_edges,))
     rods_len = _per_sample(robot.rod_length, (len(robot.rods),))
-    _check_inputs(np.zeros(1), k, np.zeros(1), rods_len, True)
+    _check_inputs(np.zeros(1), k, np.ones(1), rods_len, True)
     bound = np.array([stable_time_step(robot, k)])
     return _Own(k, bound, DT_SAFETY * bound, rods_len, 100.0 * float(np.max(rods_len)), robot.l0_sum,
                 np.asarray(robot.initial_positions, dtype=np.float64), robot.n_nodes, robot.node_mass,
                 np.zeros(3), np.array([0.0, 0.0, -robot.node_mass * GRAVITY]))
 
 
-def _check_inputs(d, k, rest, rods_len, x0_ok):
-    """Refuse input no physics can relax, naming it (instead of returning NaN shapes).
+def _check_inputs(d, k, rest, rods_len, x0_ok, robot=None):
+    """Refuse input no physics can relax, naming the value and what is allowed (InvalidValue)
+    instead of returning NaN shapes or "converging" on a spring of negative rest length.
 
-    k or rods_len None: already checked (the robot's own, `_own`).
+    k or rods_len None: already checked (the robot's own, `_own`). robot: names the edges.
     """
-    # rest = d + l0 is finite only if d is; a finite sum means every term is (the common path's
-    # one call; an overflowing sum of finite terms takes the element-wise check)
-    rest_ok = math.isfinite(np.add.reduce(rest, axis=None)) or bool(np.isfinite(rest).all())
-    if not (rest_ok or np.isfinite(d).all()):
-        raise TenslabError("relax: actuation d contains NaN or infinite values")
-    if k is not None and not (np.isfinite(k).all() and (k > 0).all()):
-        raise TenslabError("relax: spring stiffness k_eff must be positive and finite")
+    # rest = d + l0 is finite and positive only if d is in range; the common path is two reductions
+    rest_ok = rest.size == 0 or (bool(np.minimum.reduce(rest, axis=None) > 0.0)
+                                 and math.isfinite(np.add.reduce(rest, axis=None)))
     if not rest_ok:
-        raise TenslabError("relax: spring rest lengths l0 must be finite")
+        finite = np.isfinite(d)
+        if not finite.all():
+            raise InvalidValue(f"relax: actuation d{_at(robot, finite)} is {float(d[~finite][0])!r}: "
+                               "it must be a finite length in m")
+        good = np.isfinite(rest)
+        if not good.all():
+            raise InvalidValue(f"relax: spring rest length l0{_at(robot, good)} is not finite; it must be a finite length in m")
+        positive = rest > 0.0
+        if not positive.all():
+            b, e = (int(i[0]) for i in np.nonzero(~positive))
+            l0 = float(rest[b, e] - d[b, e])
+            raise InvalidValue(f"relax: actuation d{_at(robot, positive)} = {float(d[b, e]):g} m leaves edge "
+                               f"{_edge(robot, e)} a rest length d + l0 = {float(rest[b, e]):g} m; "
+                               f"a spring's rest length must be > 0 (d > {-l0:g} m)")
+    if k is not None and not (np.isfinite(k).all() and (k > 0).all()):
+        good = np.isfinite(k) & (k > 0)
+        raise InvalidValue(f"relax: spring stiffness k_eff{_at(robot, good)} is {float(k[~good][0])!r} N/m: "
+                           "it must be > 0 and finite")
     if rods_len is not None and not (np.isfinite(rods_len).all() and (rods_len > 0).all()):
-        raise TenslabError("relax: rod lengths must be positive and finite")
+        good = np.isfinite(rods_len) & (rods_len > 0)
+        raise InvalidValue(f"relax: rod length {float(rods_len[~good][0])!r} m (rod {int(np.flatnonzero(~good)[0])}) "
+                           "must be > 0 and finite")
     if not x0_ok:
-        raise TenslabError("relax: start positions x0 contain NaN or infinite values")
+        raise InvalidValue("relax: start positions x0 contain NaN or infinite values; they must be finite, in m")
 
 
-def _per_sample(value, shape) -> np.ndarray:
-    """A C-contiguous, writable float64 array of `shape` (broadcast, copied only when needed).
+def _at(robot, good) -> str:
+    """Where the first False of `good` ([B, E] or [E]) is: "[sample 2, edge 1-3]" (an empty text without a robot)."""
+    good = np.asarray(good)
+    index = [int(i[0]) for i in np.nonzero(~good)]
+    if robot is None or not index:
+        return ""
+    *sample, e = index
+    many = sample and good.shape[0] > 1  # a batch of one is named by its edge alone
+    return "[" + (f"sample {sample[0]}, " if many else "") + f"edge {_edge(robot, e)}]"
+
+
+def _edge(robot, e: int) -> str:
+    try:
+        return robot.edge_name(e)
+    except Exception:  # noqa: BLE001 (a name is only for the message)
+        return str(e)
+
+
+def _per_sample(value, shape, name: str | None = None, copy: bool = False) -> np.ndarray:
+    """A C-contiguous, writable float64 array of `shape` (broadcast, copied only when needed,
+    always when `copy`: a batch keeps it, and a caller's buffer may change).
 
     Writable even when the caller's is not: numba compiles a read-only array as another type,
     so a read-only input would cost a second compilation of the kernel.
+    name: what the value is, for the error when its shape does not broadcast to `shape`.
     """
     value = np.asarray(value, dtype=np.float64)
-    if value.shape == shape and value.flags.c_contiguous and value.flags.writeable:
+    if value.shape == shape and value.flags.c_contiguous and value.flags.writeable and not copy:
         return value
     # a copy: ascontiguousarray would hand back a read-only broadcast view as it is when its
     # layout is already C ([E] to [1, E]), and that compiled a second, read-only kernel
     out = np.empty(shape)
-    out[:] = value
+    try:
+        out[:] = value
+    except ValueError:
+        raise InvalidValue(f"relax: {name or 'a value'} has shape {value.shape}, which does not fit "
+                           f"{list(shape)} (one per {'sample and edge' if len(shape) == 2 else 'entry'})") from None
     return out
