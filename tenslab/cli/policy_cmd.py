@@ -59,18 +59,50 @@ def show(policy_file, numbering, options, as_json, edges):
 
 @policy.command()
 @replay_options
-def check(policy_file, numbering, options, as_json):
+@click.option("--physics", type=click.Choice(["solver", "mujoco"]), default="solver", show_default=True,
+              help="mujoco: also roll the step on the MuJoCo plant (as `policy roll`, friction 0.8, 5 s ramp) and "
+                   "check that it comes to rest where the file says.")
+def check(policy_file, numbering, options, as_json, physics):
     """Check a policy: it loads, its relaxation converges, its heuristic is <= 0, and it is
-    predicted to land where the file says. Exit status 1 if any of this fails."""
+    predicted to land where the file says (with --physics mujoco: also on the plant). Exit
+    status 1 if any of this fails."""
     rep, num = _replayed(policy_file, numbering, options)
     problems = rep.problems()
+    plant = None
+    if physics == "mujoco":
+        plant, problem = _plant_check(rep.policy, num, rep.policy.base or rep.landing.polygons[0])
+        problems += [problem] if problem else []
     if as_json:
-        common.emit_json({**common.replay_json(rep, num), "ok": not problems})
+        common.emit_json({**common.replay_json(rep, num), **({"plant": plant} if plant else {}), "ok": not problems})
     else:
         common.echo_replay(rep, num)
+        if plant:
+            click.echo(f"on the plant (friction {plant['friction']:g}, ramp {plant['ramp_s']:g} s): bases "
+                       + " -> ".join(str(b) for b in plant["bases"])
+                       + (f", at rest on {plant['rest_base']}" if plant["at_rest"] else ", not at rest")
+                       + (f"; tips at {plant['tip_s']:.2f} s" if plant["tip_s"] is not None else "; does not tip"))
         click.echo("ok" if not problems else "problems:\n" + "\n".join(f"  - {p}" for p in problems))
     if problems:
         raise SystemExit(1)
+
+
+def _plant_check(pol, num, base) -> tuple[dict, str | None]:
+    """The policy rolled on the plant with `policy roll`'s defaults: (its summary with
+    lands_as_file, a problem or None)."""
+    from ..physics.rolling import RollSettings
+    settings = RollSettings()
+    robot = pol.robot
+    result = settings.roll(pol, base)
+    nodes = lambda p: common.nodes_json(robot, p, num)  # noqa: E731
+    lands = None if pol.landing is None else result.lands_on(pol.landing)
+    out = {**settings.record(), **result.summary(robot, nodes), "lands_as_file": lands,
+           "expected_landing": None if pol.landing is None else nodes(pol.landing)}
+    if lands is False:
+        where = f"comes to rest on {out['rest_base']}" if result.at_rest else \
+            f"is not at rest after {settings.settle_s:g} s (touching the floor: {out['final_contact']})"
+        return out, (f"on the plant (friction {settings.friction:g}, ramp {settings.ramp_s:g} s) it {where}, "
+                     f"the file says it lands on {out['expected_landing']}")
+    return out, None
 
 
 @policy.command()
@@ -244,7 +276,8 @@ def roll(policy_file, base, friction, ramp_s, settle_s, recover_s, rod_contact, 
     nodes = lambda p: common.nodes_json(robot, p, num)  # noqa: E731
     out = {"robot": robot.name, "policy": pol.name, "numbering": num, "friction": friction, "ramp_s": ramp_s,
            "settle_s": settle_s, "recover_s": recover_s, "rod_contact": rod_contact,
-           **result.summary(robot, nodes), "expected_landing": nodes(pol.landing),
+           **result.summary(robot, nodes), "expected_landing": None if pol.landing is None else nodes(pol.landing),
+           "lands_as_file": None if pol.landing is None else result.lands_on(pol.landing),
            "quasi_static_landing": [nodes(p) for p in quasi.polygons]}
     if as_json:
         common.emit_json(out)
@@ -255,6 +288,10 @@ def roll(policy_file, base, friction, ramp_s, settle_s, recover_s, rod_contact, 
                                              f"not at rest (touching the floor: {out['final_contact']})"))
     for n, (b, kind) in enumerate(zip(out["bases"], kinds)):
         click.echo(f"  {'start' if n == 0 else n:>5} {str(b):<20} {kind}")
+    if pol.landing is not None:
+        click.echo(f"lands where the file says ({out['expected_landing']}): {'yes' if out['lands_as_file'] else 'NO'}")
+    click.echo(("tips off its start base %.2f s after the ramp began" % result.tip_s) if result.tip_s is not None
+               else "does not leave its start base")
     click.echo(f"distance travelled {result.distance_m * 100:.1f} cm; largest tension {result.max_tension_N:.1f} N; "
                f"{result.sim_seconds:.1f} s simulated in {result.wall_seconds:.1f} s")
     click.echo(f"quasi-static landing: {' -> '.join(str(p) for p in out['quasi_static_landing'])}"

@@ -67,6 +67,7 @@ class Roll:
     max_tension_N: float
     frame_times: np.ndarray  # [F] s
     frames: np.ndarray  # [F, N, 3] node positions, world frame, m
+    tip_s: float | None = None  # s from the start of the ramp to its leaving the start base (None: it never did)
 
     @property
     def rolls(self) -> int:
@@ -80,7 +81,11 @@ class Roll:
                 "rest_base": None if self.rest_base is None else label(self.rest_base), "at_rest": self.at_rest,
                 "rolls": self.rolls, "final_contact": label(self.final_contact), "distance_m": self.distance_m,
                 "sim_seconds": self.sim_seconds, "wall_seconds": self.wall_seconds,
-                "max_tension_N": self.max_tension_N}
+                "max_tension_N": self.max_tension_N, "tip_s": self.tip_s}
+
+    def lands_on(self, polygon) -> bool:
+        """Is it at rest on `polygon` (node indices) at the end?"""
+        return self.at_rest and self.rest_base is not None and set(self.rest_base) == set(polygon)
 
 
 def check_roll_inputs(friction: float, ramp_s: float, settle_s: float) -> None:
@@ -134,6 +139,7 @@ def roll(policy, base=None, friction=DEFAULT_FRICTION, ramp_s=DEFAULT_RAMP_S, se
     stance, since = base, plant.time  # what it stands on now, and since when
     end = plant.time + ramp_s + settle_s
     ramp_start, recovery = plant.time, None  # recovery: (start time, actuation then)
+    tip = None  # s from the ramp's start when it left the start base
     while plant.time < end - 1e-9:
         if recovery is None:
             share = min(1.0, (plant.time - ramp_start) / ramp_s)
@@ -151,6 +157,8 @@ def roll(policy, base=None, friction=DEFAULT_FRICTION, ramp_s=DEFAULT_RAMP_S, se
             stance, since = now, plant.time
         held = plant.time - since >= STAND_S - 1e-9
         tipping = now is None or (held and _key(stance) != _key(base))  # on a side, or on another face
+        if tipping and tip is None:  # on a side now, or since `since` on another face
+            tip = (plant.time if now is None else since) - ramp_start
         if recover_s is not None and recovery is None and tipping:
             recovery = (plant.time, plant.d.copy())
         if stance is not None and held and _key(stance) != _key(bases[-1]):
@@ -166,7 +174,7 @@ def roll(policy, base=None, friction=DEFAULT_FRICTION, ramp_s=DEFAULT_RAMP_S, se
                 final_contact=tuple(int(n) for n in np.flatnonzero(plant.heights < TOUCH_M)),
                 distance_m=float(np.hypot(travel[0], travel[1])), sim_seconds=plant.time,
                 wall_seconds=time.perf_counter() - t0, max_tension_N=max_tension,
-                frame_times=np.array(times), frames=np.array(frames))
+                frame_times=np.array(times), frames=np.array(frames), tip_s=None if tip is None else round(float(tip), 4))
 
 
 def _key(stance):

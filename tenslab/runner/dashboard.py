@@ -15,7 +15,9 @@ Entities (lengths in cm, as a person reads them; docs/run-folder.md lists them):
     actuator/<edge>/{commanded,actual}    cm: what the run commanded, where the actuator is
     table3/{table,error_percent}    per stage measured: Table 3 at a glance (markdown; bars)
     heuristic/{predicted,measured}  ground scene only, cm
-    events                          stages, settling, faults, predicted landings
+    robot/track/landings            a mark at each step's landing: green where the robot
+                                    reached the predicted polygon, red where it did not
+    events                          stages, settling, faults, predicted landings (and reached)
     report                          the run's report.md, at the end
 
 Per edge one colour: the prediction (or command) a solid line, the measurement points on it
@@ -39,6 +41,7 @@ from .track import Track, rigid_frame
 ROD_COLOUR = (90, 90, 100)
 MEASURED_ROD_COLOUR = (230, 140, 30)
 SLACK_COLOUR = (170, 170, 170)
+LANDING_COLOURS = {True: (40, 170, 60), False: (220, 30, 30)}  # reached the predicted polygon, or not
 TIMELINE_SEQ, TIMELINE_TIME = "journal", "time"
 
 
@@ -144,6 +147,7 @@ class Dashboard:
         self.frame = None  # ground scene: (rotation, origin) of the predicted shape
         self.track = Track()  # the robot on the floor, from the stance records (runner/track.py)
         self.centres: list = []  # [x, y] of the robot's centre at each stance: its track
+        self.landings: list = []  # (point, colour, label) of each step's landing checked (runner/landing.py)
 
     def _static(self) -> None:
         rr = self.rr
@@ -177,8 +181,10 @@ class Dashboard:
             self._sample(r)
         elif kind == Kind.STANCE:
             self._stance(r)
-        elif kind in (Kind.STAGE, Kind.SETTLED, Kind.FAULT, Kind.LINK, Kind.EVENT, Kind.STOPPED, Kind.UNIT_START, Kind.RUN_END,
-                      Kind.COMPARISON, Kind.WRONG_BASE):
+        elif kind == Kind.LANDING:
+            self._landing(r)
+        if kind in (Kind.STAGE, Kind.SETTLED, Kind.FAULT, Kind.LINK, Kind.EVENT, Kind.STOPPED, Kind.UNIT_START, Kind.RUN_END,
+                    Kind.COMPARISON, Kind.WRONG_BASE, Kind.LANDING):
             self._event(r)
         if kind == Kind.UNIT_START:
             self.unit = r
@@ -198,7 +204,7 @@ class Dashboard:
         elif self.scene in GROUND_SCENES and r.get("base"):
             self.frame = ground_frame(x, r["base"], r.get("axis"))
         self._shape("robot/predicted", x, per_edge(r["tensions_N"], len(self.edges)), ROD_COLOUR)
-        if self.frame is not None:
+        if self.frame is not None and r.get("base"):  # a form-finding prediction has no base, even on the floor
             self._ground(x, r)
 
     def _stance(self, r: dict) -> None:
@@ -215,6 +221,16 @@ class Dashboard:
         self.rec.log("robot/track", rr.LineStrips3D([self.centres], radii=0.004, colors=(90, 90, 90)))
         self.rec.log("robot/track/stances", rr.Points3D(self.centres, radii=0.01, colors=(90, 90, 90)))
         self._floor(world)
+
+    def _landing(self, r: dict) -> None:
+        """A mark on the track where the step landed: green as predicted, red not, grey unknown."""
+        if r["agrees"] is not None:
+            self.landings.append(([*self.centres[-1][:2], 0.0] if self.centres else [0.0, 0.0, 0.0],
+                                  LANDING_COLOURS[bool(r["agrees"])],
+                                  f"step {r['unit']}: reached {r['reached']}, predicted {r['predicted']}"))
+        if self.landings:
+            points, colours, labels = zip(*self.landings)
+            self.rec.log("robot/track/landings", self.rr.Points3D(points, radii=0.02, colors=colours, labels=labels))
 
     def _floor(self, world) -> None:
         """The floor: a grey square around the robot's track (rerun draws no ground of its own)."""
@@ -414,6 +430,8 @@ def event_text(r: dict) -> tuple[str, str]:
         return f"{where}: {r['text']}", "INFO"
     if kind == Kind.WRONG_BASE:
         return f"{where}: not on the policy's base: {r['text']} -> {r['action']}", "WARN"
+    if kind == Kind.LANDING:
+        return f"{where}: {r['text']}", "WARN" if r["agrees"] is False else "INFO"
     return f"{where} ({r.get('policy', '')})", "DEBUG"
 
 

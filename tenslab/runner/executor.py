@@ -81,6 +81,7 @@ class Executor:
         self.measured = None  # (lengths, source) of the stage in progress
         self.commanded = None  # last actuation sent, m
         self.settled = None  # did the stage in progress settle (None: not waited for)
+        self.imu = None  # the IMU of the last reading (None: none, or no IMU)
         self._ramp_s, self._commanded_at = 0.0, clock()
         self.position: dict = {}
         self._link: dict = {}  # the link's counters at the last look
@@ -277,6 +278,8 @@ class Executor:
                          positions=positions)
 
     def _compare(self, msg: Msg):
+        if msg.stage == "deformation" and self.robot is not None:
+            self._landing(msg)
         if self.measured is None:
             return
         lengths, source = self.measured
@@ -345,6 +348,8 @@ class Executor:
             raise TenslabError(f"the robot reported {lengths.size} edge lengths, the model has {n} edges")
         if phase == "measure":
             self.measured = (lengths, source)
+        if reading.imu is not None:
+            self.imu = reading.imu
         for ground in (*reading.stances, reading.ground):  # stances since the last poll, then the present
             if self.track.update(ground, self.prediction.positions):
                 self._stance(msg)
@@ -358,6 +363,15 @@ class Executor:
                     positions_m=positions, ground_nodes=None if reading.ground is None else list(reading.ground),
                     **_imu_fields(reading.imu))
 
+
+    def _landing(self, msg: Msg) -> None:
+        """After a deformation: where the prediction says it lands, against where the robot stands
+        (its ground contacts, else its IMU; runner/landing.py). Nothing when the robot tells neither."""
+        from .landing import landing_fields
+        fields = landing_fields(self.exp.robot, self.exp.numbering, self.prediction, msg.policy, self.track, self.imu)
+        if fields is not None:
+            self.record(Kind.LANDING, unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name,
+                        **fields)
 
     def _stance(self, msg: Msg) -> None:
         """A new stance: the nodes now on the floor and where the robot is (runner/track.py)."""

@@ -49,5 +49,8 @@ class Progress:
                       Kind.WRONG_BASE):
             text, _level = event_text(r)
             self._write("    " + text.split(": ", 1)[-1] if kind != Kind.STOPPED else text)
+        elif kind == Kind.LANDING:
+            text = r["text"]
+            self._write(f"    WARNING: step {r['unit']}: {text}" if r["agrees"] is False else f"    {text}")
         elif kind == Kind.RUN_END:
             self._write(f"run {r['status']}" + (f": {r['reason']}" if r.get("reason") else ""))

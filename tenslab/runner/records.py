@@ -35,6 +35,7 @@ class Kind(enum.StrEnum):
     ROBOT_LATCH = "robot_latch"
     STANCE = "stance"
     WRONG_BASE = "wrong_base"
+    LANDING = "landing"
     JOURNAL_REPAIRED = "journal_repaired"
     # a calibration session (runner/calibration.py, cli/calibrate_cmd.py)
     SESSION_START = "session_start"
@@ -66,6 +67,8 @@ REQUIRED: dict[Kind, tuple[str, ...]] = {
     Kind.SINK_FAILED: ("sink", "error", "text"),
     Kind.STANCE: _WHERE + ("poll", "nodes", "centre_m", "travelled_m", "positions_m"),
     Kind.WRONG_BASE: _WHERE + ("policy", "expected", "expected_kind", "actual", "actual_kind", "action", "text"),
+    Kind.LANDING: _WHERE + ("policy", "predicted", "predicted_by", "reached", "reached_kind", "reached_by", "agrees",
+                            "text"),
     Kind.ROBOT_LATCH: ("estops",),  # and either latches/action/why, or event="own_estop" with serial
     Kind.JOURNAL_REPAIRED: ("bytes_dropped", "text"),
     Kind.SESSION_START: ("port", "resumed", "done", "firmware"),

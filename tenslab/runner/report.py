@@ -60,12 +60,35 @@ def build_report(manifest: dict, records: list[dict]) -> str:
         if any(res["comparison"] or res["settled"] for _, res in others):
             lines += ["", "| stage | " + " | ".join(_SUMMARY_HEAD) + " |", "|---|" + "---:|" * len(_SUMMARY_HEAD)]
             lines += [f"| {stage} | " + " | ".join(_summary_cells(res)) + " |" for stage, res in others]
+    lines += landing_table(records)
     lines += _stances(records)
     if all_errors:
         total = summary(np.concatenate(all_errors))
         lines += ["", "## Summary", "",
                   "Error % over every deformation measured: " + _figures(total)]
     return "\n".join(lines) + "\n"
+
+
+def landing_table(records: list[dict]) -> list[str]:
+    """Per deformation, the predicted landing against the stance reached (the `landing` records,
+    runner/landing.py); the last attempt of a step wins."""
+    rows = {(r["unit"], r.get("part", 0)): r for r in of_kind(records, Kind.LANDING)}
+    if not rows:
+        return []
+    poly = lambda nodes: "-" if nodes is None else "(" + ",".join(str(n) for n in nodes) + ")"  # noqa: E731
+    agree = {True: "yes", False: "**NO**", None: "-"}
+    out = ["", "## Landings", "",
+           "| step | policy | predicted landing | reached | agrees |", "|---|---|---|---|---|"]
+    for (unit, _), r in rows.items():
+        predicted = poly(r["predicted"]) + (f" ({r['predicted_by']})" if r["predicted_by"] else "")
+        out.append(f"| {unit} | {r['policy']} | {predicted} | {poly(r['reached'])} ({r['reached_by']}) | "
+                   f"{agree[r['agrees']]} |")
+    wrong = sum(r["agrees"] is False for r in rows.values())
+    out += ["", f"{wrong} of {len(rows)} landings differ from the prediction." if wrong
+            else "Every landing checked is where it was predicted."]
+    out += ["", "Predicted: the plant's roll (dynamic scene), the quasi-static tipping (ground, standing) or the "
+            "policy file's landing (form-finding); reached: the robot's ground contacts, else its IMU."]
+    return out
 
 
 def _stances(records: list[dict]) -> list[str]:
