@@ -67,6 +67,7 @@ class Experiment:
     fault_retries: int
     units: tuple[Unit, ...]
     on_wrong_base: str = "stop"  # faults.on_wrong_base
+    measure_readings: int = 1  # measure.readings: readings averaged per measured stage
 
     @property
     def robot(self):
@@ -92,7 +93,8 @@ class Experiment:
         return {"name": self.name, "file": self.source, "sha256": self.sha256, "robot": self.robot_spec,
                 "port": self.port, "calibration": self.calibration, "scene": self.scene,
                 "measure": {"source": self.measure_source,
-                            "file": getattr(self.measurements, "source", None)}, "reference": self.reference,
+                            "file": getattr(self.measurements, "source", None), "readings": self.measure_readings},
+                "reference": self.reference,
                 "units": [{"key": u.key, "name": u.name, "parts": [p.name for p in u.parts]} for u in self.units]}
 
 
@@ -170,6 +172,10 @@ def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | 
     if robot is not nominal:  # policies name the robot file's robot; they run on the calibrated model
         units = tuple(dataclasses.replace(u, parts=tuple(dataclasses.replace(p, robot=robot) for p in u.parts))
                       for u in units)
+    if measure["readings"] > 1 and measure["source"] != "firmware":
+        raise ExperimentFileError(f"{source}: key 'measure.readings': {measure['readings']} readings are averaged "
+                                  f"from the robot's sensors only (measure.source = \"firmware\"), not from a "
+                                  f"{measure['source']} file")
     if measure["source"] == "firmware" and port_url == NO_PORT:
         raise ExperimentFileError(f"{source}: key 'experiment.port': \"none\" (no robot) needs "
                                   f"measure.source = \"mocap\" or \"manual\"")
@@ -180,7 +186,7 @@ def experiment_from_text(text: str, source: str, base_dir: Path, *, port: str | 
         settle=Settle(**sec["settle"]), measure_source=measure["source"], measurements=measurements,
         reference=reference,
         scene=sec["scene"]["model"], fault_retries=sec["faults"]["retries"], units=units,
-        on_wrong_base=sec["faults"]["on_wrong_base"])
+        on_wrong_base=sec["faults"]["on_wrong_base"], measure_readings=measure["readings"])
 
 
 def _roll_settings(scene: dict, source: str):

@@ -38,6 +38,7 @@ class Key:
     choices: tuple | None = None
     minimum: float | None = None  # inclusive lower bound for numbers
     positive: bool = False  # strictly > 0
+    maximum: float | None = None  # inclusive upper bound for numbers
 
 
 SECTIONS: dict[str, tuple[Key, ...]] = {
@@ -72,6 +73,10 @@ SECTIONS: dict[str, tuple[Key, ...]] = {
                                  "(\"table3\" is the paper's Table 3, shipped)"),
         Key("reference", "str", None, "a Table-3 style CSV (edge, simulated_cm, measured_cm) shown beside every "
                                       "deformation for comparison (\"table3\": the paper's)"),
+        # 1..MAX_READINGS: 100 readings at the default 0.05 s poll are 5 s a stage, the noise cut 10x
+        Key("readings", "int", 1, "firmware: each stage measured as the mean of this many readings, one a "
+                                  "settle.poll_s apart (their spread goes in the report and the journal)",
+            minimum=1, maximum=100),
     ),
     "scene": (
         Key("model", "str", "form-finding", "form-finding: the shape alone; ground: also the base polygon, "
@@ -159,7 +164,11 @@ def _check_value(value, key: Key, path: str, source: str):
         if key.positive and not value > 0:
             fail(f"must be > 0, got {value}")
         if key.minimum is not None and value < key.minimum:
-            fail(f"must be >= {key.minimum:g}, got {value}")
+            fail(f"must be >= {key.minimum:g}" + (f" and <= {key.maximum:g}" if key.maximum is not None else "")
+                 + f", got {value}")
+        if key.maximum is not None and value > key.maximum:
+            fail(f"must be <= {key.maximum:g}" + (f" and >= {key.minimum:g}" if key.minimum is not None else "")
+                 + f", got {value}")
         value = float(value) if key.kind == "float" else int(value)
     if key.choices is not None and value not in key.choices:
         fail(f"{value!r} is not one of {', '.join(key.choices)}")

@@ -82,6 +82,7 @@ class Executor:
         self.commanded = None  # last actuation sent, m
         self.settled = None  # did the stage in progress settle (None: not waited for)
         self.imu = None  # the IMU of the last reading (None: none, or no IMU)
+        self.spread = None  # [E] m: sample standard deviation of the stage's measure.readings (None: one reading)
         self._ramp_s, self._commanded_at = 0.0, clock()
         self.position: dict = {}
         self._link: dict = {}  # the link's counters at the last look
@@ -266,10 +267,19 @@ class Executor:
 
     def _measure(self, msg: Msg):
         source = self.exp.measure_source
+        self.spread = None
         if source == "firmware":
             if self.robot is not None:
-                while self._read(msg, "measure") is None:
-                    pass  # a failed reading was logged; _read stops the run once retries are used up
+                readings = []
+                for n in range(self.exp.measure_readings):
+                    if n:  # a poll apart, as the settling window's readings
+                        self.sleep(self.exp.settle.poll_s)
+                    while (reading := self._read(msg, "measure")) is None:
+                        pass  # a failed reading was logged; _read stops the run once retries are used up
+                    readings.append(np.asarray(reading.lengths, dtype=float))
+                if len(readings) > 1:  # the stage is their mean; its spread goes with the comparison
+                    self.measured = (np.mean(readings, axis=0), source)
+                    self.spread = np.std(readings, axis=0, ddof=1)
             return
         found = self.exp.measurements.lookup(msg.unit.step, msg.part or None, msg.stage)
         if found is not None:
@@ -287,7 +297,7 @@ class Executor:
         self.record(Kind.COMPARISON, unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name,
                     source=source, predicted_m=self.prediction.lengths, measured_m=lengths,
                     error_percent=errors, settled=self.settled,
-                    **summary(errors))
+                    **summary(errors), **_averaged(self.spread, self.exp.measure_readings))
 
     def _event(self, msg: Msg):
         self.record(Kind.EVENT, unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name,
@@ -379,6 +389,16 @@ class Executor:
         self.record(Kind.STANCE, unit=msg.unit.key, stage=msg.stage, part=msg.part, poll=self.poll,
                     nodes=[robot.label(n, numbering) for n in self.track.stances[-1]],
                     centre_m=self.track.centre, travelled_m=self.track.travelled_m, positions_m=self.track.world)
+
+
+def _averaged(spread, readings: int) -> dict:
+    """A comparison's fields for a stage measured as the mean of `readings` readings (none for one):
+    the readings' per-edge sample standard deviation, and the mean's standard error (spread / sqrt(N))."""
+    if spread is None:
+        return {}
+    finite = spread[np.isfinite(spread)]
+    return {"readings": readings, "reading_spread_m": spread, "mean_error_m": spread / np.sqrt(readings),
+            "median_reading_spread_m": float(np.median(finite)) if len(finite) else None}
 
 
 def _imu_fields(imu) -> dict:

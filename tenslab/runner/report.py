@@ -60,6 +60,12 @@ def build_report(manifest: dict, records: list[dict]) -> str:
         if any(res["comparison"] or res["settled"] for _, res in others):
             lines += ["", "| stage | " + " | ".join(_SUMMARY_HEAD) + " |", "|---|" + "---:|" * len(_SUMMARY_HEAD)]
             lines += [f"| {stage} | " + " | ".join(_summary_cells(res)) + " |" for stage, res in others]
+            spreads = [(stage, res["comparison"]) for stage, res in others
+                       if res["comparison"] and res["comparison"].get("median_reading_spread_m") is not None]
+            if spreads:
+                lines += ["", "Spread of the readings averaged (median over the edges, mm): "
+                          + ", ".join(f"{stage} {c['median_reading_spread_m'] * 1000:.2f} ({c['readings']} readings)"
+                                      for stage, c in spreads) + "."]
     lines += landing_table(records)
     lines += _stances(records)
     if all_errors:
@@ -159,6 +165,11 @@ def deformation_table(res, part, edges, start, reference=None) -> list[str]:
         head += [f"measured cm ({c['source']})", "error %"]
         for e in range(n):
             cells[e] += [_cm(measured[e]), _pct(errors[e])]
+        if c.get("readings"):  # measure.readings: the mean of N readings, with their spread
+            spread = per_edge(c["reading_spread_m"], n)
+            head += [f"spread mm ({c['readings']} readings)"]
+            for e in range(n):
+                cells[e] += ["-" if not np.isfinite(spread[e]) else f"{spread[e] * 1000:.2f}"]
     if reference:  # shown beside, for comparison: e.g. the paper's simulated and measured lengths
         head += ["reference simulated cm", "reference measured cm"]
         for e in range(n):
@@ -171,11 +182,25 @@ def deformation_table(res, part, edges, start, reference=None) -> list[str]:
     if c is None:
         return out + ["", "No measurement (dry run, or none in the measurement file)."]
     out += ["", "Error % = |measured - predicted| / predicted x 100 (as the paper's Table 3): " + _figures(c)]
+    out += averaged_line(c)
     if res["settled"] is not None:
         s = res["settled"]
         out += ["", f"Settled in {s['seconds']:.2f} s." if s["settled"]
                 else f"**Not settled** when measured: {s.get('text', '')}."]
     return out
+
+
+def averaged_line(c: dict) -> list[str]:
+    """How a stage measured as the mean of measure.readings readings was averaged (none for one)."""
+    if not c or not c.get("readings"):
+        return []
+    median = c.get("median_reading_spread_m")
+    if median is None:
+        return []
+    n = c["readings"]
+    return ["", f"Measured lengths are the mean of {n} readings per edge: their spread (sample standard deviation) "
+                f"is {median * 1000:.2f} mm (median over the edges), so each mean is good to about "
+                f"{median * 1000 / np.sqrt(n):.2f} mm (spread / sqrt({n}))."]
 
 
 def _number(value) -> str:
