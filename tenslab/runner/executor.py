@@ -174,6 +174,7 @@ class Executor:
             return SKIPPED
         self.prediction = self.predictor.predict(msg.stage, msg.policy, msg.d)
         self.measured, self.settled = None, None
+        self.track.reshape(self.prediction.positions)  # the robot changes shape where it stands (runner/track.py)
         self.record(Kind.PREDICTION, unit=msg.unit.key, part=msg.part, policy=msg.policy.name,
                     **self.prediction.record())
         return self.prediction

@@ -98,15 +98,35 @@ def landing_table(records: list[dict]) -> list[str]:
 
 
 def _stances(records: list[dict]) -> list[str]:
-    """The robot's stances in turn and the distance travelled (the executor's `stance` records)."""
+    """The robot's stances in turn and the distance travelled (the executor's `stance` records):
+    an estimate from rolling kinematics, marked as one; motion capture wins where the run has it."""
     seen = [r for r in records if r["kind"] == Kind.STANCE]
     if not seen:
         return []
     text = " -> ".join("(" + ",".join(str(n) for n in r["nodes"]) + ")" for r in seen)
-    return ["", "## On the floor", "",
-            f"Stances in turn (nodes on the floor, from the robot's ground contacts): {text}; "
-            f"{len(seen) - 1} rolls, {seen[-1]['travelled_m'] * 100:.1f} cm travelled (centre of mass, "
-            "horizontal, followed over the shared nodes of each roll)."]
+    out = ["", "## On the floor", "",
+           f"Stances in turn (nodes on the floor, from the robot's ground contacts): {text}; {len(seen) - 1} rolls.", "",
+           f"Distance travelled: **{seen[-1]['travelled_m'] * 100:.1f} cm, an estimate** from rolling kinematics "
+           "(horizontal travel of the centre of mass: each roll turns the stage's predicted shape about the nodes "
+           "the two stances share; a change of shape on a stance keeps the centre of mass above the same point of "
+           "the floor while the feet slide; runner/track.py). Against the MuJoCo plant's true travel it read "
+           "+3 to +9 % on forward-roll (docs/rolling.md); a single step can be off by more."]
+    mocap = captured_travel(records)
+    if mocap is not None:
+        out += ["", f"Measured by motion capture: **{mocap * 100:.1f} cm** (centre of the captured nodes, "
+                    "first to last capture): this, not the estimate, is the distance travelled."]
+    return out
+
+
+def captured_travel(records: list[dict]) -> float | None:
+    """Travel of the captured nodes' centre from the first capture to the last, m
+    (samples with positions_m, motion capture); None without captures."""
+    frames = [np.asarray(r["positions_m"], dtype=float) for r in records
+              if r["kind"] == Kind.SAMPLE and r.get("positions_m") is not None]
+    if len(frames) < 2:
+        return None
+    a, b = (np.nanmean(f, axis=0) for f in (frames[0], frames[-1]))  # a capture's frame is any: its whole distance
+    return float(np.linalg.norm(b - a))
 
 
 def landings(p: dict) -> list[str]:

@@ -14,10 +14,20 @@ over it shares fewer than two nodes, and the host then turns the shape over
 the robot's polygon that shares an edge with both stances (else, one node shared: kept fixed;
 none: the footprints' centres matched).
 
-It is an estimate of rigid rolls: the feet also slide on the floor while the actuation
-deforms the base (on the plant, table2-mgmc-co's feet 2 and 9 slide 11-13 cm during its
-ramp), which the contacts cannot tell. Fed the plant's own frames of that roll it gives
-34.5 cm where the plant's centre of mass travels 25.8 cm (docs/rolling.md).
+It is an estimate from rolling kinematics, and says so wherever it is shown:
+
+* a roll turns the shape rigidly about the nodes two stances share (an edge of both
+  polygons): the centre moves by what that rotation of the stage's shape gives;
+* a change of shape while standing (a new stage: the deformation ramping in, the recovery
+  ramping out; `reshape`) keeps the centre of mass above the same point of the floor and
+  lets the footprint slide under it: the actuation's forces are internal, and while the robot
+  moves slowly the floor's friction forces on its feet sum to about nothing, so they do not
+  move its centre of mass (the feet do slide: on the plant, table2-mgmc-co's feet 2 and 9
+  slide 10-13 cm during its ramp). Keeping the footprint's nodes in place instead read 1.8x
+  long (99.0 cm for forward-roll on the plant against a true 55.3 cm).
+
+Measured on `forward-roll` on the plant (docs/rolling.md): 56.9 cm against the plant's true
+55.3, 54.0 and 52.1 cm (seeds 1, 2, 3: +2.9, +5.4, +9.2 %).
 """
 
 from __future__ import annotations
@@ -63,6 +73,16 @@ class Track:
             if len(set(p) & set(before)) >= 2 and len(set(p) & set(ground)) >= 2:
                 return p
         return None
+
+    def reshape(self, positions) -> None:
+        """The robot takes a new shape [N, 3] (a new stage's) on the present stance: placed on the
+        nodes down, turned to match their floor positions, its centre of mass kept above the same
+        point of the floor (the footprint slides under it; see the module's docstring)."""
+        if self.world is None:
+            return
+        placed = self.place(positions)
+        placed[:, :2] += self.world.mean(axis=0)[:2] - placed.mean(axis=0)[:2]
+        self.world = placed
 
     def place(self, positions) -> np.ndarray | None:
         """A shape of the present stage [N, 3] where the robot stands now (None: no stance yet)."""

@@ -74,6 +74,7 @@ class PlantTwin(Twin):
             plant.settle(BOOT_S, force_tol=FORCE_TOL, speed_tol=SPEED_TOL)
             plant.model.dof_damping[:] = 0.0
             self._booted = True
+            self.start_centre = plant.centre_of_mass  # where it was set down: the truth a travel estimate is checked against
             self._note_stance()
             return
         if self._clock is None:  # the first call after power-on: setting it down took no robot time
