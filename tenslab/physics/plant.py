@@ -149,30 +149,12 @@ class Plant:
         return float(self.robot.rod_mass * np.max(np.linalg.norm(acc, axis=1)))
 
     def base(self) -> tuple[int, ...] | None:
-        """What the robot stands on, when three or more nodes touch the floor: the outer polygon
-        with the most touching nodes (at least three: a warped rectangle may stand on three of
-        its four; the lowest if several), else the touching nodes themselves (a face the
-        deformed shape made, not one of the robot's polygons); None on a side or in the air."""
-        polys, nodes = self._polygon_table
-        touching = self.heights < TOUCH_M
-        n_touching = int(touching.sum())
-        if n_touching < 3:
-            return None
-        inside = np.where(nodes >= 0, touching[nodes], False).sum(axis=1)  # touching nodes of each polygon
-        hits = np.flatnonzero((inside == inside.max()) & (inside >= 3))
-        if len(hits) == 0:
-            return tuple(int(n) for n in np.flatnonzero(touching))
-        top = np.max(np.where(nodes[hits] >= 0, self.heights[nodes[hits]], -np.inf), axis=1)
-        return polys[int(hits[np.argmin(top)])]
+        """What the robot stands on (`stance`): an outer polygon, the touching nodes, or None."""
+        return stance(self.heights, *self._polygon_table)
 
     @functools.cached_property
     def _polygon_table(self):
-        """(every outer polygon, [P, max vertices] node indices padded with -1)."""
-        polys = [p for group in self.robot.polygons.values() for p in group]
-        nodes = np.full((len(polys), max(len(p) for p in polys)), -1)
-        for n, p in enumerate(polys):
-            nodes[n, :len(p)] = p
-        return polys, nodes
+        return polygon_table(self.robot)
 
     def settle(self, max_seconds: float = 30.0, force_tol: float = 1e-6, speed_tol: float = 1e-7) -> bool:
         """Step until no rod is left with more than `force_tol` N unbalanced and every node is
@@ -186,3 +168,31 @@ class Plant:
             if self.speed < speed_tol and self.residual < force_tol:
                 return True
         return False
+
+
+def polygon_table(robot):
+    """(every outer polygon, [P, max vertices] node indices padded with -1), for `stance`."""
+    polys = [p for group in robot.polygons.values() for p in group]
+    nodes = np.full((len(polys), max(len(p) for p in polys)), -1)
+    for n, p in enumerate(polys):
+        nodes[n, :len(p)] = p
+    return polys, nodes
+
+
+def stance(heights, polys, nodes) -> tuple[int, ...] | None:
+    """What a robot with node clearances `heights` [N] (m) stands on, when three or more nodes
+    touch the floor: the outer polygon with the most touching nodes (at least three: a warped
+    rectangle may stand on three of its four; the lowest if several), else the touching nodes
+    themselves (a face the deformed shape made, not one of the robot's polygons); None on a
+    side or in the air. A function of the heights alone, so one plant and a batch of them
+    (tenslab.physics.rolling.roll_batch) read stances the same way."""
+    touching = heights < TOUCH_M
+    n_touching = int(touching.sum())
+    if n_touching < 3:
+        return None
+    inside = np.where(nodes >= 0, touching[nodes], False).sum(axis=1)  # touching nodes of each polygon
+    hits = np.flatnonzero((inside == inside.max()) & (inside >= 3))
+    if len(hits) == 0:
+        return tuple(int(n) for n in np.flatnonzero(touching))
+    top = np.max(np.where(nodes[hits] >= 0, heights[nodes[hits]], -np.inf), axis=1)
+    return polys[int(hits[np.argmin(top)])]
