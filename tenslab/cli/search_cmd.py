@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 from pathlib import Path
 
 import click
+import numpy as np
 
 from ..errors import TenslabError
 from . import common
@@ -34,6 +36,14 @@ def search_options(f, accuracy="balanced"):
         click.option("--mirror-pairs/--all-edges", default=None,
                      help="Actuate an edge and its mirror image together (default: on for spool robots, as the paper)."),
         click.option("--out", "out", metavar="PREFIX", help="Write PREFIX.toml (the policy) and, for MGMC, .csv and .png."),
+        click.option("--verify", type=click.Choice(["plant"]), default=None,
+                     help="plant: roll the best candidates on the MuJoCo plant and return the best one that comes "
+                          "to rest where its quasi-static landing says (docs/policy-search.md)."),
+        click.option("--friction", type=float, default=0.8, show_default=True, help="With --verify: the floor's friction."),
+        click.option("--ramp-s", type=float, default=5.0, show_default=True,
+                     help="With --verify: seconds the actuation ramps from the neutral to the policy."),
+        click.option("--verify-candidates", type=click.IntRange(min=1), default=32, show_default=True,
+                     help="With --verify: roll at most this many candidates."),
         common.accuracy_options_with(accuracy),
         common.json_option,
     ]):
@@ -72,32 +82,46 @@ def _write_policy(result, out, numbering, comment):
 @search_options
 @click.option("--cold-start", is_flag=True, help="Relax every child from the start geometry, not its parent's equilibrium.")
 @click.option("--max-evaluations", type=int, default=20_000, show_default=True, help="Give up after this many relaxations.")
-def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mirror_pairs, out, options,
-           as_json, cold_start, max_evaluations):
+def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mirror_pairs, out, verify, friction,
+           ramp_s, verify_candidates, options, as_json, cold_start, max_evaluations):
     """Greedy best-first search: fully actuate one more edge (or mirror pair) per expansion.
 
     \b
     Examples:
       tenslab search greedy --robot six-rod --step CO --base "0 8 9" --numbering fig5
       tenslab search greedy --robot twelve-rod --step PD --base "2 4 6 8" --axis "2 8"
+      tenslab search greedy --robot six-rod --step CO --base "2 7 9" --verify plant --out P
+
+    With --verify plant the search goes on past its first answer until --verify-candidates
+    actuated sets with heuristic <= 0 are found; the best of them (by heuristic) that comes
+    to rest on the plant where its quasi-static landing says is the policy.
     """
     from ..policies.greedy import greedy as run
 
     robot, where = _setup(robot_name, step, base, axis, numbering, neutral_cm)
+    _check_verify(verify, friction, ramp_s)
     result = run(robot, step, start_geometry=start_geometry, mirror_pairs=mirror_pairs, warm_start=not cold_start,
                  max_evaluations=max_evaluations, name=Path(out).name if out else None,
-                 **where, options=options)
+                 collect=verify_candidates if verify else 1, **where, options=options)
     num = numbering or robot.numbering
+    checked = _verified(result, result.hits, verify, friction, ramp_s, verify_candidates,
+                        f"Greedy {step} step of the {robot.name}, verified on the plant (tenslab search greedy --verify plant)",
+                        "actuated", Path(out).name if out else f"greedy-{step.lower()}") if result.found else None
     units = result.space.units
     order = [" ".join(robot.edge_name(e, num) for e in units[u]) for u in result.order]
     search_info = {"kind": "greedy", "found": result.found, "evaluations": result.evaluations,
                    "evaluations_one_by_one": result.evaluations_one_by_one, "non_converged": result.non_converged,
                    "expansions": result.expansions, "order": order, "mirror_pairs": result.space.mirror_pairs,
                    "search_value_m": result.search_value, "seconds": result.seconds}
-    path = _write_policy(result, out, num, f"tenslab search greedy --step {step}: {result.evaluations} evaluations "
-                                           f"({result.evaluations_one_by_one} one by one)") if out and result.found else None
-    out_json, rep = _report(result, num, options, {"evaluations": result.evaluations, "search": search_info,
-                                                         "output": str(path) if path else None})
+    comment = f"tenslab search greedy --step {step}: {result.evaluations} evaluations " \
+              f"({result.evaluations_one_by_one} one by one)"
+    answer = result if checked is None else checked
+    ok = result.found and (checked is None or checked.verification.chosen is not None)
+    path = _write_policy(answer, out, num, comment + _verify_comment(checked)) if out and ok else None
+    extra = {"evaluations": result.evaluations, "search": search_info, "output": str(path) if path else None}
+    if checked is not None:
+        extra["verify"] = checked.verification.summary(robot, lambda p: common.nodes_json(robot, p, num))
+    out_json, rep = _report(answer, num, options, extra)
     if as_json:
         common.emit_json(out_json)
     else:
@@ -105,22 +129,26 @@ def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, 
         click.echo(f"greedy: {'found' if result.found else 'NOT found'} after {result.evaluations} evaluations "
                    f"({result.evaluations_one_by_one} one by one, {result.non_converged} not converged, "
                    f"{result.expansions} expansions, {result.seconds:.3f} s); actuated in order: {', '.join(order) or 'none'}")
+        _echo_verify(checked, robot, num)
         if path:
             click.echo(f"wrote {path}")
     if not result.found:
         raise click.ClickException(f"no policy with heuristic <= 0 within {result.evaluations} evaluations "
                                    f"(best {result.value * 100:+.2f} cm)")
+    _fail_unverified(checked)
 
 
 @search.command()
 @functools.partial(search_options, accuracy="fast")  # 15,000 relaxations; fast's heuristic error <= 0.04 mm
-@click.option("--generations", type=click.IntRange(min=1), required=True, help="Generations (paper: 30 six-rod, 25 twelve-rod).")
-@click.option("--samples", type=click.IntRange(min=1), required=True, help="Samples per generation (paper: 500, 100).")
+@click.option("--generations", type=click.IntRange(min=1), help="Generations (default the paper's: 30 six-rod, 25 twelve-rod).")
+@click.option("--samples", type=click.IntRange(min=1), help="Samples per generation (default the paper's: 500, 100).")
 @click.option("--delta-cm", type=float, default=1.0, show_default=True, help="Half-width of later generations' sampling, cm.")
 @click.option("--seed", type=int, default=1, show_default=True, help="Random seed: a run is reproducible from it.")
 @click.option("--progress/--no-progress", default=None, help="Progress bar on stderr (default: when stderr is a terminal).")
-def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mirror_pairs, out, options,
-         as_json, generations, samples, delta_cm, seed, progress):
+@click.option("--from", "from_policy", metavar="POLICY",
+              help="Search around this policy's actuation from the first generation on (e.g. one that misses on the plant).")
+def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mirror_pairs, out, verify, friction,
+         ramp_s, verify_candidates, options, as_json, generations, samples, delta_cm, seed, progress, from_policy):
     """Multi-generation Monte Carlo: sample around the best actuation so far.
 
     Writes PREFIX.toml (the best policy), PREFIX.csv (per-generation min, mean, std of the
@@ -128,9 +156,14 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
     searches/mgmc-STEP-seedSEED (the folder searches/ is created in the working folder,
     as runs/ is for `tenslab run`).
 
+    With --verify plant the best samples of the last half of the generations are rolled on
+    the plant, and the best of them (by heuristic) that comes to rest where its quasi-static
+    landing says is the policy.
+
     \b
-    Example:
+    Examples:
       tenslab search mgmc --robot twelve-rod --step PD --generations 25 --samples 100 --delta-cm 1 --seed 1
+      tenslab search mgmc --robot six-rod --step CO --base "2 7 9" --seed 1 --verify plant --out P
     """
     import sys
 
@@ -138,8 +171,22 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
     from ..policies.mgmc import plot_stats, write_stats_csv
 
     robot, where = _setup(robot_name, step, base, axis, numbering, neutral_cm)
+    _check_verify(verify, friction, ramp_s)
+    if generations is None or samples is None:
+        if robot.name not in PAPER_MGMC:
+            raise TenslabError(f"--generations and --samples: no default for {robot.name!r} (the paper's are for "
+                               f"{', '.join(PAPER_MGMC)}); give both")
+        generations = generations or PAPER_MGMC[robot.name][0]
+        samples = samples or PAPER_MGMC[robot.name][1]
     if not delta_cm > 0:
         raise TenslabError(f"--delta-cm must be positive, got {delta_cm}")
+    start = None
+    if from_policy is not None:
+        start_pol = common.load_policy_arg(from_policy, robot)
+        start = start_pol.d
+        if where["neutral"] is None:
+            where["neutral"] = start_pol.neutral_d.copy()
+        start_geometry = start_geometry or start_pol.start_geometry
     num = numbering or robot.numbering
     out = out or str(Path("searches") / f"mgmc-{step.lower()}-seed{seed}")
     Path(out).parent.mkdir(parents=True, exist_ok=True)
@@ -150,10 +197,18 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
         update = (lambda j: bar.update(1)) if show else None
         result = run(robot, step, generations=generations, samples=samples, delta=delta_cm / 100.0, seed=seed,
                      start_geometry=start_geometry, mirror_pairs=mirror_pairs, name=Path(out).name, progress=update,
-                     **where, options=options)
-    path = _write_policy(result, out, num, f"tenslab search mgmc --step {step} --generations {generations} --samples "
-                                           f"{samples} --delta-cm {delta_cm:g} --seed {seed}: heuristic "
-                                           f"{result.value * 100:+.2f} cm")
+                     keep_top=4 * verify_candidates if verify else 0, start=start, **where, options=options)
+    style = "mirror_pairs_m" if result.space.mirror_pairs else "lengths_m"
+    checked = _verified(result, result.top, verify, friction, ramp_s, verify_candidates,
+                        f"MGMC {step} step of the {robot.name}: {generations} generations x {samples} samples, "
+                        f"delta {delta_cm:g} cm, seed {seed}, verified on the plant (tenslab search mgmc --verify plant)",
+                        style, Path(out).name)
+    answer = result if checked is None else checked
+    comment = (f"tenslab search mgmc --step {step} --generations {generations} --samples {samples} "
+               f"--delta-cm {delta_cm:g} --seed {seed}" + (f" --from {from_policy}" if from_policy else "") +
+               f": heuristic {answer.value * 100:+.2f} cm") + _verify_comment(checked)
+    found = checked is None or checked.verification.chosen is not None
+    path = _write_policy(answer, out, num, comment) if found else None
     csv_path, png_path = Path(f"{out}.csv"), Path(f"{out}.png")
     write_stats_csv(result, csv_path)
     plot_stats(result, png_path)
@@ -162,12 +217,88 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
     search_info = {"kind": "mgmc", "generations": generations, "samples": samples, "delta_m": delta_cm / 100.0,
                    "seed": seed, "evaluations": result.evaluations, "non_converged": result.non_converged,
                    "mirror_pairs": result.space.mirror_pairs, "seconds": result.seconds, "per_generation": stats}
-    out_json, rep = _report(result, num, options, {
-        "evaluations": result.evaluations, "search": search_info,
-        "output": {"policy": str(path), "csv": str(csv_path), "plot": str(png_path)}})
+    extra = {"evaluations": result.evaluations, "search": search_info,
+             "output": {"policy": str(path) if path else None, "csv": str(csv_path), "plot": str(png_path)}}
+    if checked is not None:
+        extra["verify"] = checked.verification.summary(robot, lambda p: common.nodes_json(robot, p, num))
+    out_json, rep = _report(answer, num, options, extra)
     if as_json:
         common.emit_json(out_json)
     else:
         common.echo_replay(rep, num)
         click.echo(f"MGMC: {result.evaluations} evaluations ({result.non_converged} not converged) in "
-                   f"{result.seconds:.2f} s; wrote {path}, {csv_path}, {png_path}")
+                   f"{result.seconds:.2f} s; wrote {', '.join(str(p) for p in (path, csv_path, png_path) if p)}")
+        _echo_verify(checked, robot, num)
+    _fail_unverified(checked)
+
+
+PAPER_MGMC = {"six-rod": (30, 500), "twelve-rod": (25, 100)}  # generations, samples (PAPER.md "MGMC")
+
+
+@dataclasses.dataclass
+class _Checked:
+    """A search's answer after the plant: the verified policy, its replay and landing."""
+
+    policy: object
+    scored: object
+    landing: object
+    verification: object
+
+    @property
+    def value(self) -> float:
+        return float(self.scored.value[0])
+
+
+def _check_verify(verify, friction, ramp_s):
+    from ..physics.rolling import check_roll_inputs
+    if verify:
+        check_roll_inputs(friction, ramp_s, 0.0)
+
+
+def _verified(result, candidates, verify, friction, ramp_s, count, description, style, name):
+    """The search's candidates rolled on the plant (tenslab.policies.verify), or None without --verify."""
+    if not verify:
+        return None
+    from ..policies.verify import verify_on_plant
+    ds = np.concatenate([result.policy.d[None], candidates]) if candidates is not None and len(candidates) \
+        else result.policy.d[None]
+    v = verify_on_plant(result.space, ds, result.value, friction=friction, ramp_s=ramp_s, count=count)
+    if v.chosen is None:
+        return _Checked(result.policy, result.scored, result.landing, v)
+    policy, scored, landing = result.space.policy(v.chosen.d, name, style, description)
+    return _Checked(policy, scored, landing, v)
+
+
+def _verify_comment(checked) -> str:
+    if checked is None or checked.verification.chosen is None:
+        return ""
+    v = checked.verification
+    r = v.confirm
+    return (f"; verified on the MuJoCo plant (friction {v.friction:g}, ramp {v.ramp_s:g} s): candidate "
+            f"{v.chosen.rank + 1} of {len(v.rolled)} rolled comes to rest on its landing, tips at {r.tip_s} s; gives up "
+            f"{v.gives_up_m * 100:+.2f} cm of heuristic")
+
+
+def _echo_verify(checked, robot, num):
+    if checked is None:
+        return
+    v = checked.verification
+    lab = lambda p: common.nodes_json(robot, p, num)  # noqa: E731
+    landed = sum(bool(c.lands) for c in v.rolled)
+    click.echo(f"verified on the plant (friction {v.friction:g}, ramp {v.ramp_s:g} s): {len(v.rolled)} of "
+               f"{len(v.candidates)} eligible candidates rolled in {v.rounds} round(s), {landed} came to rest on their "
+               f"landing ({v.roll_seconds:.1f} s)")
+    if v.chosen is None:
+        return
+    r = v.confirm
+    click.echo(f"  chosen: candidate {v.chosen.rank + 1} (heuristic {v.chosen.value * 100:+.2f} cm, the search's best "
+               f"{v.unverified_value * 100:+.2f} cm: gives up {v.gives_up_m * 100:+.2f} cm); on the plant "
+               f"{' -> '.join(str(lab(b)) for b in r.bases)}, at rest on {lab(r.rest_base)}, tips at {r.tip_s} s")
+
+
+def _fail_unverified(checked):
+    if checked is not None and checked.verification.chosen is None:
+        v = checked.verification
+        raise click.ClickException(f"none of the {len(v.rolled)} candidates rolled on the plant (friction "
+                                   f"{v.friction:g}, ramp {v.ramp_s:g} s) comes to rest where its quasi-static "
+                                   "landing says; no policy written (try more --verify-candidates or samples)")

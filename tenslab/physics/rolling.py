@@ -212,9 +212,9 @@ class _Track:
         held = self.stance is not None and t - self.since >= STAND_S - 1e-9
         rest = self.stance if held else None
         return Roll(start_base=self.base, bases=self.bases, rest_base=rest,
-                    at_rest=rest is not None and t - self.since >= REST_HOLD_S - (1e-9 if self.stopped else 0.0),
+                    at_rest=bool(rest is not None and t - self.since >= REST_HOLD_S - (1e-9 if self.stopped else 0.0)),
                     final_contact=tuple(int(n) for n in np.flatnonzero(heights < TOUCH_M)),
-                    distance_m=float(np.hypot(travel[0], travel[1])), sim_seconds=t,
+                    distance_m=float(np.hypot(travel[0], travel[1])), sim_seconds=float(t),
                     wall_seconds=wall, max_tension_N=self.max_tension,
                     frame_times=np.array(self.times), frames=np.array(self.frames),
                     tip_s=None if self.tip is None else round(float(self.tip), 4))

@@ -49,6 +49,7 @@ class GreedyResult:
     expansions: int
     seconds: float
     space: SearchSpace
+    hits: np.ndarray | None = None  # [K, E] actuations of the first `collect` children with heuristic <= 0
 
     @property
     def value(self) -> float:
@@ -59,8 +60,12 @@ class GreedyResult:
 def greedy(robot, step: str, *, base=None, axis=None, neutral=None, start_geometry: str | None = None,
            mirror_pairs: bool | None = None, warm_start: bool = True,
            options: SolverOptions | None = None, max_evaluations: int = DEFAULT_MAX_EVALUATIONS,
-           tie_m: float = TIE_M, numbering=None, name: str | None = None) -> GreedyResult:
+           tie_m: float = TIE_M, numbering=None, name: str | None = None, collect: int = 1) -> GreedyResult:
     """Best-first greedy search for a `step` policy (see module docstring).
+
+    collect: go on after the first child with heuristic <= 0 (the answer, unchanged) until
+    `collect` such children are found (in the order the search meets them; they are not
+    expanded further) or the budget runs out, for a verification on the plant (`hits`).
 
     base, axis: node indices; None scores the minimum over the step's candidates (fixed base,
     any side: give base only). neutral: default the robot's d_max. start_geometry: default
@@ -86,9 +91,11 @@ def greedy(robot, step: str, *, base=None, axis=None, neutral=None, start_geomet
     best = (float(root.value[0]), root_mask, root, 0)
     frontier = [(0.0, 0, root_mask, root.batch.positions[0])]
     counter, expansions = 1, 0
+    hits_found = []  # masks with heuristic <= 0, in the order met
     if root.value[0] <= 0.0:
         found = (root_mask, root, 0)
-    while found is None and frontier and space.relaxations < max_evaluations:
+        hits_found.append(root_mask)
+    while (found is None or len(hits_found) < collect) and frontier and space.relaxations < max_evaluations:
         _, _, mask, positions = heapq.heappop(frontier)
         expansions += 1
         children = [u for u in range(n_units) if not mask[u]]
@@ -103,14 +110,18 @@ def greedy(robot, step: str, *, base=None, axis=None, neutral=None, start_geomet
         for m, u in zip(masks, children):
             parents[m.tobytes()] = (mask.tobytes(), u)
         hits = np.flatnonzero(values <= 0.0)
-        one_by_one += int(hits[0]) + 1 if len(hits) else len(values)
+        if found is None:
+            one_by_one += int(hits[0]) + 1 if len(hits) else len(values)
         if len(hits):
-            found = (masks[hits[0]], scored, int(hits[0]))
-            break
+            if found is None:
+                found = (masks[hits[0]], scored, int(hits[0]))
+            hits_found += [masks[h] for h in hits]
+            if len(hits_found) >= collect:
+                break
         i = int(np.argmin(values))
         if values[i] < best[0]:
             best = (float(values[i]), masks[i], scored, i)
-        for i in np.flatnonzero(np.isfinite(values)):
+        for i in np.flatnonzero(np.isfinite(values) & (values > 0.0)):
             heapq.heappush(frontier, (round(float(values[i]) / tie_m), counter, masks[i], scored.batch.positions[i]))
             counter += 1
 
@@ -121,7 +132,8 @@ def greedy(robot, step: str, *, base=None, axis=None, neutral=None, start_geomet
     return GreedyResult(policy=policy, scored=replay, landing=landing, found=found is not None,
                         search_value=float(scored.value[i]), order=_order(parents, mask), evaluations=space.relaxations,
                         evaluations_one_by_one=one_by_one, non_converged=space.non_converged, expansions=expansions,
-                        seconds=time.perf_counter() - t0, space=space)
+                        seconds=time.perf_counter() - t0, space=space,
+                        hits=actuation(np.array(hits_found[:collect])) if collect > 1 and hits_found else None)
 
 
 def _order(parents, mask) -> tuple[int, ...]:

@@ -43,6 +43,7 @@ class MGMCResult:
     seconds: float
     seed: int
     space: SearchSpace
+    top: np.ndarray | None = None  # [K, E] actuations: the best samples of the last generations (keep_top)
 
     @property
     def value(self) -> float:
@@ -52,8 +53,12 @@ class MGMCResult:
 def mgmc(robot, step: str, *, generations: int, samples: int, delta: float, seed: int, base=None, axis=None,
          neutral=None, start_geometry: str | None = None, mirror_pairs: bool | None = None,
          options: SolverOptions | None = None, numbering=None, name: str | None = None,
-         progress=None) -> MGMCResult:
-    """Run MGMC for a `step` policy. delta in m; progress(generation) is called after each one."""
+         progress=None, keep_top: int = 0, top_generations: int | None = None, start=None) -> MGMCResult:
+    """Run MGMC for a `step` policy. delta in m; progress(generation) is called after each one.
+    keep_top: also keep the `keep_top` best samples (heuristic <= 0) of the last
+    `top_generations` generations (default: the last half), for a verification on the plant.
+    start: an actuation [E] to search around from the first generation on (a policy to
+    improve, e.g. one that misses on the plant), as if it were the best sample so far."""
     if generations < 1 or samples < 1:
         raise TenslabError(f"MGMC needs at least one generation and one sample (got {generations} x {samples})")
     if not delta > 0:
@@ -65,7 +70,17 @@ def mgmc(robot, step: str, *, generations: int, samples: int, delta: float, seed
     lo, hi = space.unit_min, space.unit_max
     x_best = space.score(space.neutral[None], count=False).batch.positions[0]
     best_value, best_units = np.inf, None
+    if start is not None:
+        start = np.asarray(start, dtype=float)
+        first = np.array([unit[0] for unit in space.units])
+        if start.shape != (robot.n_edges,) or not np.allclose(space.actuation(start[first][None])[0], start, atol=1e-12):
+            raise TenslabError("MGMC start: the actuation does not fit the search's units (other neutral, or mirror "
+                               "pairs set apart)")
+        scored0 = space.score(start[None], count=False)
+        best_value, best_units, x_best = float(scored0.value[0]), start[first].copy(), scored0.batch.positions[0]
     stats = {column: np.zeros(generations) for column in STAT_COLUMNS}
+    top_from = generations - (max(1, generations // 2) if top_generations is None else max(1, top_generations))
+    top_values, top_units = np.empty(0), np.empty((0, len(lo)))
     for j in range(generations):
         if best_units is None:
             units = rng.uniform(lo, hi, (samples, len(lo)))
@@ -76,6 +91,11 @@ def mgmc(robot, step: str, *, generations: int, samples: int, delta: float, seed
         i = int(np.argmin(value))
         if value[i] < best_value:
             best_value, best_units, x_best = float(value[i]), units[i].copy(), scored.batch.positions[i]
+        if keep_top and j >= top_from:
+            ok = np.isfinite(value) & (value <= 0.0)
+            top_values, top_units = np.concatenate([top_values, value[ok]]), np.concatenate([top_units, units[ok]])
+            order = np.argsort(top_values, kind="stable")[:keep_top]
+            top_values, top_units = top_values[order], top_units[order]
         _record(stats, j, value, best_value, time.perf_counter() - t0)
         if progress is not None:
             progress(j + 1)
@@ -87,7 +107,7 @@ def mgmc(robot, step: str, *, generations: int, samples: int, delta: float, seed
         f"MGMC {step} step of the {robot.name}: {generations} generations x {samples} samples, "
         f"delta {delta * 100:g} cm, seed {seed} (tenslab search mgmc)")
     return MGMCResult(policy, replay, landing, stats, space.relaxations, space.non_converged,
-                      time.perf_counter() - t0, seed, space)
+                      time.perf_counter() - t0, seed, space, space.actuation(top_units) if keep_top else None)
 
 
 def _record(stats, j, value, best_value, seconds):
