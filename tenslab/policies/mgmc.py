@@ -55,8 +55,9 @@ def mgmc(robot, step: str, *, generations: int, samples: int, delta: float, seed
          options: SolverOptions | None = None, numbering=None, name: str | None = None,
          progress=None, keep_top: int = 0, top_generations: int | None = None, start=None) -> MGMCResult:
     """Run MGMC for a `step` policy. delta in m; progress(generation) is called after each one.
-    keep_top: also keep the `keep_top` best samples (heuristic <= 0) of the last
-    `top_generations` generations (default: the last half), for a verification on the plant.
+    keep_top: also keep `keep_top` samples with heuristic <= 0 of the last `top_generations`
+    generations (default: the last half), the best and a spread of the rest (`spread`), for
+    a verification on the plant.
     start: an actuation [E] to search around from the first generation on (a policy to
     improve, e.g. one that misses on the plant), as if it were the best sample so far."""
     if generations < 1 or samples < 1:
@@ -94,7 +95,7 @@ def mgmc(robot, step: str, *, generations: int, samples: int, delta: float, seed
         if keep_top and j >= top_from:
             ok = np.isfinite(value) & (value <= 0.0)
             top_values, top_units = np.concatenate([top_values, value[ok]]), np.concatenate([top_units, units[ok]])
-            order = np.argsort(top_values, kind="stable")[:keep_top]
+            order = np.argsort(top_values, kind="stable")
             top_values, top_units = top_values[order], top_units[order]
         _record(stats, j, value, best_value, time.perf_counter() - t0)
         if progress is not None:
@@ -107,7 +108,19 @@ def mgmc(robot, step: str, *, generations: int, samples: int, delta: float, seed
         f"MGMC {step} step of the {robot.name}: {generations} generations x {samples} samples, "
         f"delta {delta * 100:g} cm, seed {seed} (tenslab search mgmc)")
     return MGMCResult(policy, replay, landing, stats, space.relaxations, space.non_converged,
-                      time.perf_counter() - t0, seed, space, space.actuation(top_units) if keep_top else None)
+                      time.perf_counter() - t0, seed, space,
+                      space.actuation(top_units[spread(len(top_units), keep_top)]) if keep_top else None)
+
+
+def spread(n: int, count: int) -> np.ndarray:
+    """Indices of `count` of n ranked items: the best half of them first, then the rest evenly
+    over the remaining ranks (a search's best samples all tip hard; on the plant the ones that
+    tip more gently may be the ones that stop where they should)."""
+    if n <= count:
+        return np.arange(n)
+    top = count // 2
+    rest = np.unique(np.round(np.linspace(top, n - 1, count - top)).astype(int))
+    return np.concatenate([np.arange(top), rest])
 
 
 def _record(stats, j, value, best_value, seconds):

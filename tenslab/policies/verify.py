@@ -5,7 +5,9 @@ that tips onto its open triangle may roll on over it into the next closed one on
 (docs/rolling.md). `verify_on_plant` takes a search's candidates (greedy: the first
 `count` actuated sets with heuristic <= 0; MGMC: the best samples of its last generations),
 replays each from the start geometry as its file will be, keeps those whose quasi-static
-landing is a polygon of the step's landing type, and rolls them in order of their heuristic
+landing is a polygon of the step's landing type (at most `count`: the best half of them and
+a spread of the rest, `mgmc.spread`, since the hardest-tipping may all roll on past their
+landing), and rolls them in order of their heuristic
 (best first) on the plant, in rounds of `round_size` simulations stepped together on
 MuJoCo's thread pool (`roll_batch`). The answer is the best-ranked candidate that comes to
 rest on its own predicted landing on the plant, confirmed by a full roll as `tenslab
@@ -21,6 +23,7 @@ import time
 import numpy as np
 
 from ..errors import TenslabError
+from .mgmc import spread
 from .stepping import predict_landing
 
 DEFAULT_CANDIDATES = 32  # rolled at most
@@ -50,6 +53,7 @@ class Verification:
     ramp_s: float
     candidates: list[Candidate]  # eligible ones, ranked
     offered: int  # candidates the search handed over (before dropping ineligible ones)
+    eligible: int  # of which tip (heuristic <= 0) onto a polygon of the step's landing type
     chosen: Candidate | None
     confirm: object  # the full Roll of the chosen one (None: none landed)
     unverified_value: float  # the search's own answer's heuristic, m
@@ -69,7 +73,7 @@ class Verification:
     def summary(self, robot, label) -> dict:
         return {
             "on": "plant", "friction": self.friction, "ramp_s": self.ramp_s, "offered": self.offered,
-            "eligible": len(self.candidates), "rolled": len(self.rolled), "rounds": self.rounds,
+            "eligible": self.eligible, "pooled": len(self.candidates), "rolled": len(self.rolled), "rounds": self.rounds,
             "landed": sum(bool(c.lands) for c in self.rolled),
             "found": self.chosen is not None, "chosen_rank": None if self.chosen is None else self.chosen.rank,
             "heuristic_m": None if self.chosen is None else self.chosen.value,
@@ -95,16 +99,16 @@ def verify_on_plant(space, ds, unverified_value: float, *, friction: float, ramp
     scored = space.score(ds, count=False)  # from the start geometry, as the files will be replayed
     values = scored.value
     landing_type = robot.steps[space.step][1]
-    pool = []
+    eligible = []
     for i in np.argsort(values, kind="stable"):
         if not (np.isfinite(values[i]) and values[i] <= 0.0):
             continue
         base, axis = scored.heuristic.base(int(i)), scored.heuristic.axis(int(i))
         landing = predict_landing(robot, scored.batch.positions[i], base)
         if landing.at_rest and robot.polygon_type(landing.rest) == landing_type:
-            pool.append(Candidate(len(pool), ds[i].copy(), float(values[i]), tuple(base), tuple(axis), landing.rest))
-        if len(pool) >= count:
-            break
+            eligible.append((int(i), tuple(base), tuple(axis), landing.rest))
+    pool = [Candidate(rank, ds[i].copy(), float(values[i]), base, axis, rest)
+            for rank, (i, base, axis, rest) in enumerate(eligible[k] for k in spread(len(eligible), count))]
     neutral = plant_neutral(robot, space.neutral, space.start_positions)
     chosen, confirm, rounds, t_roll = None, None, 0, time.perf_counter()
 
@@ -133,6 +137,6 @@ def verify_on_plant(space, ds, unverified_value: float, *, friction: float, ramp
                     break
         if chosen is not None:
             break
-    return Verification(friction=float(friction), ramp_s=float(ramp_s), candidates=pool, offered=len(ds),
+    return Verification(friction=float(friction), ramp_s=float(ramp_s), candidates=pool, offered=len(ds), eligible=len(eligible),
                         chosen=chosen, confirm=confirm, unverified_value=float(unverified_value),
                         seconds=time.perf_counter() - t0, roll_seconds=time.perf_counter() - t_roll, rounds=rounds)
