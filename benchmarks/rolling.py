@@ -108,7 +108,7 @@ def main():
     rows = []
     for name in args.policies:
         rows += rows_for(name, args.frictions, args.ramps)
-        if load_policy(name).robot.name == "twelve-rod" and name.startswith("table"):
+        if load_policy(name).robot.name == "twelve-rod" and name.startswith("table") and not name.endswith("-plant"):
             rows += rows_for(name, args.frictions[-1:], args.ramps[-1:], rod_contact=False)
     print(table(rows))
     wall = np.array([r["wall"] for r in rows])

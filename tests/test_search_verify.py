@@ -97,3 +97,24 @@ def test_plant_verified_variants_land_where_they_say_at_friction_0_8(name, paper
     assert set(pol.landing) == set(original.landing)  # the paper's step, landing as the paper expects
     result = roll(pol, friction=0.8)
     assert result.lands_on(pol.landing), (result.bases, result.rest_base)
+
+
+def test_the_issue_command_writes_a_policy_that_policy_roll_shows_landing_where_it_says(tmp_path):
+    """Issue 21's acceptance, as typed (the paper's 30 x 500 by default; about a minute on 2 shared cores)."""
+    prefix = tmp_path / "P"
+    result = run("search", "mgmc", "--robot", "six-rod", "--step", "CO", "--base", "2 7 9", "--seed", 1,
+                 "--verify", "plant", "--out", prefix, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert "verified on the plant" in result.output and "chosen: candidate" in result.output
+    rolled = run("policy", "roll", f"{prefix}.toml", "--json")
+    assert rolled.exit_code == 0, rolled.output
+    out = json.loads(rolled.output)
+    assert out["lands_as_file"] is True and out["at_rest"]
+    assert sorted(out["rest_base"]) == sorted(out["expected_landing"])
+    assert out["tip_s"] is not None and 0.0 < out["tip_s"] < 5.0  # it tips during the 5 s ramp
+
+
+def test_verify_refuses_bad_roll_settings():
+    result = run("search", "mgmc", "--robot", "six-rod", "--step", "CO", "--generations", 1, "--samples", 2,
+                 "--verify", "plant", "--friction", "-1")
+    assert result.exit_code == 1 and result.output.strip() == "Error: --friction must be >= 0, got -1.0"
