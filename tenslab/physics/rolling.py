@@ -241,7 +241,7 @@ def roll_batch(policies, base=None, friction=DEFAULT_FRICTION, ramp_s=DEFAULT_RA
     for pol in policies[1:]:
         if pol.robot is not first.robot and pol.robot.name != first.robot.name:
             raise TenslabError(f"roll_batch: policies of {first.robot.name!r} and {pol.robot.name!r} in one batch")
-        if not np.array_equal(pol.neutral_d, first.neutral_d) or (base is None and tuple(pol.base) != tuple(first.base)):
+        if not np.array_equal(pol.neutral_d, first.neutral_d) or (base is None and set(pol.base) != set(first.base)):
             raise TenslabError(f"roll_batch: {pol.name!r} starts from another neutral or base than {first.name!r}")
     t0 = time.perf_counter()
     plant, start, options = _dropped(first, base, friction, ramp_s, settle_s, options, neutral_positions, recover_s)
