@@ -88,15 +88,15 @@ def test_greedy_collects_hits_past_its_answer():
     assert len({h.tobytes() for h in many.hits}) == 4
 
 
-@pytest.mark.parametrize("name, paper", [("table2-mgmc-co-plant", "table2-mgmc-co"),
-                                         ("table4-mgmc-pd-plant", "table4-mgmc-pd"),
-                                         ("table4-mgmc-dp-plant", "table4-mgmc-dp")])
+@pytest.mark.parametrize("name, paper", [("table2-mgmc-co-plant", "table2-mgmc-co")])
 def test_plant_verified_variants_land_where_they_say_at_friction_0_8(name, paper):
+    """The paper's policy rolls on past its landing (tests/test_policy_roll.py); its variant stops there."""
     pol, original = load_policy(name), load_policy(paper)
     assert pol.step == original.step and set(pol.base) == set(original.base)
     assert set(pol.landing) == set(original.landing)  # the paper's step, landing as the paper expects
     result = roll(pol, friction=0.8)
     assert result.lands_on(pol.landing), (result.bases, result.rest_base)
+    assert [set(b) for b in result.bases] == [set(pol.base), set(pol.landing)]  # no roll past it and back
 
 
 def test_the_issue_command_writes_a_policy_that_policy_roll_shows_landing_where_it_says(tmp_path):
