@@ -8,7 +8,7 @@ generation's spread around its best), rolled at friction 0.8, 5 s ramp, 4 s sett
 (2,7,9), as `tenslab search ... --verify plant` rolls them. Measured (median of --repeats
 runs after a warm-up):
 
-* raw: mj_step on one plant of the standing robot, steps per second (no readings);
+* raw: mj_step on one plant, the first candidate's roll in one call (no readings, no ramp);
 * one at a time: `roll` of each candidate in turn (one MjData, readings every 10 ms);
 * batch: `roll_batch` of all of them on MuJoCo's thread pool (mujoco.batch.Batch, one MjData
   per simulation), full length, and with stop_at_rest (the screen `--verify` uses: a
@@ -25,10 +25,10 @@ import dataclasses
 import os
 import time
 
+import mujoco
 import numpy as np
 
-from tenslab.physics import Plant, PlantOptions
-from tenslab.physics.rolling import plant_neutral, roll, roll_batch
+from tenslab.physics.rolling import _dropped, plant_neutral, roll, roll_batch
 from tenslab.policies import load_policy
 
 
@@ -63,11 +63,16 @@ def main():
     print(f"cores: {os.cpu_count()}; load average at start {os.getloadavg()[0]:.1f}; batch {args.batch}, "
           f"threads {args.threads or os.cpu_count()}, repeats {args.repeats}")
 
-    plant = Plant(pol.robot, pol.d, PlantOptions(), roll(pol, neutral_positions=neutral, ramp_s=1.0, settle_s=0.5).frames[-1])
-    nraw = 20_000
+    # raw: the first candidate's roll without readings: set down as `roll` sets it, the whole
+    # actuation at once, 19,000 steps (a roll's 9.5 s) in one mj_step call
+    plant, _, _ = _dropped(pol, None, 0.8, 5.0, 4.0, None, neutral, None)
+    start = plant.data.qpos.copy(), plant.data.qvel.copy(), plant.data.time
+    plant.set_actuation(pol.d)
+    nraw = 19_000
 
     def raw():
-        plant.step(nraw * plant.model.opt.timestep)
+        plant.data.qpos[:], plant.data.qvel[:], plant.data.time = start
+        mujoco.mj_step(plant.model, plant.data, nstep=nraw)
     raw()
     t_raw, _ = median_of(raw, args.repeats)
     rate = nraw / t_raw

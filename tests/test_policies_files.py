@@ -12,10 +12,12 @@ from tenslab.policies.replay import replay
 
 NAMED = ["table1-co", "table1-oc", "table1-oo", "table1-pd", "table1-dp",
          "table2-mgmc-co", "table4-mgmc-pd", "table4-mgmc-dp"]
+PLANT_VERIFIED = ["table2-mgmc-co-plant"]  # tests/test_search_verify.py rolls them
 
 
 def test_every_named_policy_is_shipped():
-    assert set(NAMED) | {"neutral-six-rod", "neutral-twelve-rod-16cm", "neutral-twelve-rod-12cm"} == set(shipped_policies())
+    assert set(NAMED) | set(PLANT_VERIFIED) | {"neutral-six-rod", "neutral-twelve-rod-16cm", "neutral-twelve-rod-12cm"} \
+        == set(shipped_policies())
 
 
 @pytest.mark.parametrize("name", shipped_policies())
