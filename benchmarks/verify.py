@@ -41,12 +41,18 @@ def candidates(n: int, seed: int = 1):
             for k in range(n)]
 
 
-def median_of(fn, repeats):
-    times, out = [], None
+CPU = {}  # label -> median CPU seconds of the process (every thread), beside the wall time
+
+
+def median_of(fn, repeats, label=None):
+    times, cpu, out = [], [], None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    if label:
+        CPU[label] = float(np.median(cpu))
     return float(np.median(times)), out
 
 
@@ -80,14 +86,14 @@ def main():
           f"{rate * plant.model.opt.timestep:.1f}x real time)")
 
     single = pols[:args.one_by_one]
-    t_one, rolls_one = median_of(lambda: [roll(p, neutral_positions=neutral) for p in single], args.repeats)
+    t_one, rolls_one = median_of(lambda: [roll(p, neutral_positions=neutral) for p in single], args.repeats, "one")
     steps = rolls_one[0].sim_seconds / plant.model.opt.timestep
     per_roll = t_one / len(single)
     print(f"one at a time: {per_roll:.3f} s a roll ({steps:,.0f} steps: {steps / per_roll:,.0f} steps/s, "
           f"{steps / per_roll / rate:.2f} of raw); {args.batch} rolls would take {per_roll * args.batch:.1f} s")
 
     t_full, rolls_full = median_of(lambda: roll_batch(pols, neutral_positions=neutral, nthread=args.threads),
-                                   args.repeats)
+                                   args.repeats, "full")
     same = all(a.bases == b.bases and a.tip_s == b.tip_s and a.distance_m == b.distance_m
                for a, b in zip(rolls_one, rolls_full))
     print(f"batch, full length: {t_full:.2f} s for {args.batch} rolls ({t_full / args.batch:.3f} s a roll, "
@@ -95,13 +101,15 @@ def main():
           f"the first {len(single)} identical to one at a time: {same}")
 
     t_screen, rolls_screen = median_of(lambda: roll_batch(pols, neutral_positions=neutral, nthread=args.threads,
-                                                          stop_at_rest=True), args.repeats)
+                                                          stop_at_rest=True), args.repeats, "screen")
     sim = sum(r.sim_seconds for r in rolls_screen) / len(rolls_screen)
     agree = sum(a.rest_base is not None and b.rest_base is not None and set(a.rest_base) == set(b.rest_base)
                 and a.at_rest == b.at_rest for a, b in zip(rolls_full, rolls_screen))
     print(f"batch, stop at rest (--verify's screen): {t_screen:.2f} s for {args.batch} rolls ({sim:.1f} s simulated "
           f"a roll against {rolls_full[0].sim_seconds:.1f}; {per_roll * args.batch / t_screen:.2f}x one at a time); "
           f"rest base as the full roll's: {agree} of {args.batch}")
+    print(f"CPU seconds a roll (all threads): one at a time {CPU['one'] / len(single):.3f}, batch full "
+          f"{CPU['full'] / args.batch:.3f}, batch screened {CPU['screen'] / args.batch:.3f}")
     lands = sum(r.lands_on(pol.landing) for r in rolls_full)
     print(f"of the {args.batch} candidates {lands} come to rest on (2,9,11) as the file's landing; "
           f"load average at the end {os.getloadavg()[0]:.1f}")
