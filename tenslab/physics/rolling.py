@@ -267,19 +267,21 @@ def roll_batch(policies, base=None, friction=DEFAULT_FRICTION, ramp_s=DEFAULT_RA
     while len(running):
         for i in running:
             d_now[i] = tracks[i].actuation(t[i], d_now[i])
-            spring[i, :E, 1] = robot.rest_lengths(d_now[i])
+        spring[running, :E, 1] = robot.rest_lengths(d_now[running])
         batch.step(running, nstep=nstep)
-        before = t.copy()
+        before = t[running]
         t[running] = batch.bind("time")[running]
-        for i in running:
-            # MuJoCo resets a state that blew up (its clock too) and carries on: never hand that out
-            if not np.isfinite(qpos[i]).all() or t[i] < before[i] + dt - 1e-9:
-                raise TenslabError(f"the plant blew up at t = {t[i]:.3f} s in simulation {i} ({policies[i].name}; "
-                                   f"time step {options.timestep:g} s too large for {robot.name}?)")
-            x = site_xpos[i, sites]
-            heights = x[:, 2] - robot.rod_radius
-            tension = robot.k_eff * np.maximum(ten_length[i, :E] - spring[i, :E, 1], 0.0)
-            tracks[i].sample(t[i], stance(heights, *tables), float(tension.max()), x.copy(), d_now[i])
+        # MuJoCo resets a state that blew up (its clock too) and carries on: never hand that out
+        bad = ~np.isfinite(qpos[running]).all(axis=1) | (t[running] < before + dt - 1e-9)
+        if bad.any():
+            i = int(running[np.flatnonzero(bad)[0]])
+            raise TenslabError(f"the plant blew up at t = {t[i]:.3f} s in simulation {i} ({policies[i].name}; "
+                               f"time step {options.timestep:g} s too large for {robot.name}?)")
+        x = site_xpos[running][:, sites]  # a copy: frames keep it
+        heights = x[..., 2] - robot.rod_radius
+        tension = (robot.k_eff * np.maximum(ten_length[running, :E] - spring[running, :E, 1], 0.0)).max(axis=1)
+        for k, i in enumerate(running):
+            tracks[i].sample(t[i], stance(heights[k], *tables), float(tension[k]), x[k], d_now[i])
         running = np.array([i for i in running if not tracks[i].done(t[i])], dtype=int)
     wall = (time.perf_counter() - t0) / n
     out = []
