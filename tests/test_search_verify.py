@@ -118,3 +118,17 @@ def test_verify_refuses_bad_roll_settings():
     result = run("search", "mgmc", "--robot", "six-rod", "--step", "CO", "--generations", 1, "--samples", 2,
                  "--verify", "plant", "--friction", "-1")
     assert result.exit_code == 1 and result.output.strip() == "Error: --friction must be >= 0, got -1.0"
+
+
+def test_greedy_verify_plant_returns_a_hit_that_lands_and_says_what_it_gives_up(tmp_path):
+    """Greedy's first answer on (0,8,9) is not the one that stops where it says on the plant."""
+    prefix = tmp_path / "G"
+    result = run("search", "greedy", "--robot", "six-rod", "--step", "CO", "--base", "0 8 9", "--numbering", "fig5",
+                 "--verify", "plant", "--verify-candidates", 4, "--out", prefix, "--json")
+    assert result.exit_code == 0, result.output
+    v = json.loads(result.output)["verify"]
+    assert v["found"] and v["offered"] == 4
+    assert v["gives_up_m"] == pytest.approx(v["heuristic_m"] - v["unverified_heuristic_m"])
+    rolled = json.loads(run("policy", "roll", f"{prefix}.toml", "--json").output)
+    assert rolled["lands_as_file"] is True
+    assert sorted(rolled["rest_base"]) == sorted(v["candidates"][v["chosen_rank"]]["landing"])
