@@ -79,6 +79,10 @@ SECTIONS: dict[str, tuple[Key, ...]] = {
                                  "(\"table3\" is the paper's Table 3, shipped)"),
         Key("reference", "str", None, "a Table-3 style CSV (edge, simulated_cm, measured_cm) shown beside every "
                                       "deformation for comparison (\"table3\": the paper's)"),
+        # 1..MAX_READINGS: 100 readings at the default 0.05 s poll are 5 s a stage, the noise cut 10x
+        Key("readings", "int", 1, "firmware: each stage measured as the mean of this many readings, one a "
+                                  "settle.poll_s apart (their spread goes in the report and the journal)",
+            range=(1, 100, "")),
     ),
     "scene": (
         Key("model", "str", "form-finding", "form-finding: the shape alone; ground: also the base polygon, "

@@ -71,6 +71,8 @@ class Executor:
         self.measured = None  # (lengths, source) of the stage in progress
         self.commanded = None  # last actuation sent, m
         self.settled = None  # did the stage in progress settle (None: not waited for)
+        self.imu = None  # the IMU of the last reading (None: none, or no IMU)
+        self.spread = None  # [E] m: sample standard deviation of the stage's measure.readings (None: one reading)
         self._ramp_s, self._commanded_at = 0.0, clock()
         self.position: dict = {}
         self._link: dict = {}  # the link's counters at the last look
@@ -151,6 +153,7 @@ class Executor:
             return SKIPPED
         self.prediction = self.predictor.predict(msg.stage, msg.policy, msg.d)
         self.measured, self.settled = None, None
+        self.track.reshape(self.prediction.positions)  # the robot changes shape where it stands (runner/track.py)
         self.record(Kind.PREDICTION, unit=msg.unit.key, part=msg.part, policy=msg.policy.name,
                     **self.prediction.record())
         return self.prediction
@@ -244,10 +247,19 @@ class Executor:
 
     def _measure(self, msg: Msg):
         source = self.exp.measure_source
+        self.spread = None
         if source == "firmware":
             if self.robot is not None:
-                while self._read(msg, "measure") is None:
-                    pass  # a failed reading was logged; _read stops the run once retries are used up
+                readings = []
+                for n in range(self.exp.measure_readings):
+                    if n:  # a poll apart, as the settling window's readings
+                        self.sleep(self.exp.settle.poll_s)
+                    while (reading := self._read(msg, "measure")) is None:
+                        pass  # a failed reading was logged; _read stops the run once retries are used up
+                    readings.append(np.asarray(reading.lengths, dtype=float))
+                if len(readings) > 1:  # the stage is their mean; its spread goes with the comparison
+                    self.measured = (np.mean(readings, axis=0), source)
+                    self.spread = np.std(readings, axis=0, ddof=1)
             return
         found = self.exp.measurements.lookup(msg.unit.step, msg.part or None, msg.stage)
         if found is not None:
@@ -256,6 +268,8 @@ class Executor:
                          positions=positions)
 
     def _compare(self, msg: Msg):
+        if msg.stage == "deformation" and self.robot is not None:
+            self._landing(msg)
         if self.measured is None:
             return
         lengths, source = self.measured
@@ -263,7 +277,7 @@ class Executor:
         self.record(Kind.COMPARISON, unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name,
                     source=source, predicted_m=self.prediction.lengths, measured_m=lengths,
                     error_percent=errors, settled=self.settled,
-                    **summary(errors))
+                    **summary(errors), **_averaged(self.spread, self.exp.measure_readings))
 
     def _event(self, msg: Msg):
         self.record(Kind.EVENT, unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name,
@@ -324,6 +338,8 @@ class Executor:
             raise TenslabError(f"the robot reported {lengths.size} edge lengths, the model has {n} edges")
         if phase == "measure":
             self.measured = (lengths, source)
+        if reading.imu is not None:
+            self.imu = reading.imu
         for ground in (*reading.stances, reading.ground):  # stances since the last poll, then the present
             if self.track.update(ground, self.prediction.positions):
                 self._stance(msg)
@@ -338,12 +354,31 @@ class Executor:
                     **_imu_fields(reading.imu))
 
 
+    def _landing(self, msg: Msg) -> None:
+        """After a deformation: where the prediction says it lands, against where the robot stands
+        (its ground contacts, else its IMU; runner/landing.py). Nothing when the robot tells neither."""
+        from .landing import landing_fields
+        fields = landing_fields(self.exp.robot, self.exp.numbering, self.prediction, msg.policy, self.track, self.imu)
+        if fields is not None:
+            self.record(Kind.LANDING, unit=msg.unit.key, stage=msg.stage, part=msg.part, policy=msg.policy.name,
+                        **fields)
+
     def _stance(self, msg: Msg) -> None:
         """A new stance: the nodes now on the floor and where the robot is (runner/track.py)."""
         robot, numbering = self.exp.robot, self.exp.numbering
         self.record(Kind.STANCE, unit=msg.unit.key, stage=msg.stage, part=msg.part, poll=self.poll,
                     nodes=[robot.label(n, numbering) for n in self.track.stances[-1]],
                     centre_m=self.track.centre, travelled_m=self.track.travelled_m, positions_m=self.track.world)
+
+
+def _averaged(spread, readings: int) -> dict:
+    """A comparison's fields for a stage measured as the mean of `readings` readings (none for one):
+    the readings' per-edge sample standard deviation, and the mean's standard error (spread / sqrt(N))."""
+    if spread is None:
+        return {}
+    finite = spread[np.isfinite(spread)]
+    return {"readings": readings, "reading_spread_m": spread, "mean_error_m": spread / np.sqrt(readings),
+            "median_reading_spread_m": float(np.median(finite)) if len(finite) else None}
 
 
 def _imu_fields(imu) -> dict:

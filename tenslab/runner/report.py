@@ -91,6 +91,13 @@ def build_report(manifest: dict, records: list[dict]) -> str:
         if any(res["comparison"] or res["settled"] for _, res in others):
             lines += ["", "| stage | " + " | ".join(_SUMMARY_HEAD) + " |", "|---|" + "---:|" * len(_SUMMARY_HEAD)]
             lines += [f"| {stage} | " + " | ".join(_summary_cells(res)) + " |" for stage, res in others]
+            spreads = [(stage, res["comparison"]) for stage, res in others
+                       if res["comparison"] and res["comparison"].get("median_reading_spread_m") is not None]
+            if spreads:
+                lines += ["", "Spread of the readings averaged (median over the edges, mm): "
+                          + ", ".join(f"{stage} {c['median_reading_spread_m'] * 1000:.2f} ({c['readings']} readings)"
+                                      for stage, c in spreads) + "."]
+    lines += landing_table(records)
     lines += _stances(records)
     if all_errors:
         total = summary(np.concatenate(all_errors))
@@ -99,17 +106,58 @@ def build_report(manifest: dict, records: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def landing_table(records: list[dict]) -> list[str]:
+    """Per deformation, the predicted landing against the stance reached (the `landing` records,
+    runner/landing.py); the last attempt of a step wins."""
+    rows = {(r["unit"], r.get("part", 0)): r for r in of_kind(records, Kind.LANDING)}
+    if not rows:
+        return []
+    poly = lambda nodes: "-" if nodes is None else "(" + ",".join(str(n) for n in nodes) + ")"  # noqa: E731
+    agree = {True: "yes", False: "**NO**", None: "-"}
+    out = ["", "## Landings", "",
+           "| step | policy | predicted landing | reached | agrees |", "|---|---|---|---|---|"]
+    for (unit, _), r in rows.items():
+        predicted = poly(r["predicted"]) + (f" ({r['predicted_by']})" if r["predicted_by"] else "")
+        out.append(f"| {unit} | {r['policy']} | {predicted} | {poly(r['reached'])} ({r['reached_by']}) | "
+                   f"{agree[r['agrees']]} |")
+    wrong = sum(r["agrees"] is False for r in rows.values())
+    out += ["", f"{wrong} of {len(rows)} landings differ from the prediction." if wrong
+            else "Every landing checked is where it was predicted."]
+    out += ["", "Predicted: the plant's roll (dynamic scene), the quasi-static tipping (ground, standing) or the "
+            "policy file's landing (form-finding); reached: the robot's ground contacts, else its IMU."]
+    return out
+
+
 def _stances(records: list[dict]) -> list[str]:
-    """The robot's stances in turn and the distance travelled (the executor's `stance` records)."""
+    """The robot's stances in turn and the distance travelled (the executor's `stance` records):
+    an estimate from rolling kinematics, marked as one; motion capture wins where the run has it."""
     seen = [r for r in records if r["kind"] == Kind.STANCE]
     if not seen:
         return []
     text = " -> ".join("(" + ",".join(str(n) for n in r["nodes"]) + ")" for r in seen)
-    return ["", "## On the floor", "",
-            f"Stances in turn (nodes on the floor, from the robot's ground contacts): {text}; "
-            f"{len(seen) - 1} rolls, ~{seen[-1]['travelled_m'] * 100:.1f} cm travelled (estimate from the ground "
-            "contacts: the centre of mass, horizontal, followed as rigid rolls over the shared nodes of each roll; "
-            "feet that slide are not seen)."]
+    out = ["", "## On the floor", "",
+           f"Stances in turn (nodes on the floor, from the robot's ground contacts): {text}; {len(seen) - 1} rolls.", "",
+           f"Distance travelled: **{seen[-1]['travelled_m'] * 100:.1f} cm, an estimate** from rolling kinematics "
+           "(horizontal travel of the centre of mass: each roll turns the stage's predicted shape about the nodes "
+           "the two stances share; a change of shape on a stance keeps the centre of mass above the same point of "
+           "the floor while the feet slide; runner/track.py). Against the MuJoCo plant's true travel it read "
+           "+3 to +9 % on forward-roll (docs/rolling.md); a single step can be off by more."]
+    mocap = captured_travel(records)
+    if mocap is not None:
+        out += ["", f"Measured by motion capture: **{mocap * 100:.1f} cm** (centre of the captured nodes, "
+                    "first to last capture): this, not the estimate, is the distance travelled."]
+    return out
+
+
+def captured_travel(records: list[dict]) -> float | None:
+    """Travel of the captured nodes' centre from the first capture to the last, m
+    (samples with positions_m, motion capture); None without captures."""
+    frames = [np.asarray(r["positions_m"], dtype=float) for r in records
+              if r["kind"] == Kind.SAMPLE and r.get("positions_m") is not None]
+    if len(frames) < 2:
+        return None
+    a, b = (np.nanmean(f, axis=0) for f in (frames[0], frames[-1]))  # a capture's frame is any: its whole distance
+    return float(np.linalg.norm(b - a))
 
 
 def landings(p: dict) -> list[str]:
@@ -168,6 +216,11 @@ def deformation_table(res, part, edges, start, reference=None, simulated=False) 
         head += [f"measured cm ({c['source']}{', simulated robot' if simulated else ''})", "error %"]
         for e in range(n):
             cells[e] += [_cm(measured[e]), _pct(errors[e])]
+        if c.get("readings"):  # measure.readings: the mean of N readings, with their spread
+            spread = per_edge(c["reading_spread_m"], n)
+            head += [f"spread mm ({c['readings']} readings)"]
+            for e in range(n):
+                cells[e] += ["-" if not np.isfinite(spread[e]) else f"{spread[e] * 1000:.2f}"]
     label = reference_label(reference)
     if reference:  # shown beside, for comparison: e.g. the paper's simulated and measured lengths
         head += [f"{label} simulated cm", f"{label} measured cm"]
@@ -190,6 +243,7 @@ def deformation_table(res, part, edges, start, reference=None, simulated=False) 
     out += ["", "Error % = |measured - predicted| / predicted x 100 (as the paper's Table 3): tenslab's " + _figures(c)]
     if own and own["n_edges"]:
         out += [_own_error(reference, own)]
+    out += averaged_line(c)
     if res["settled"] is not None:
         s = res["settled"]
         out += ["", f"Settled in {s['seconds']:.2f} s." if s["settled"]
@@ -202,6 +256,19 @@ def _own_error(reference, own) -> str:
         return ("The paper's own error (Table 3: its hardware's measured against its simulated lengths, the same "
                 "formula): " + _figures(own))
     return "The reference's own error (its measured against its simulated lengths): " + _figures(own)
+
+
+def averaged_line(c: dict) -> list[str]:
+    """How a stage measured as the mean of measure.readings readings was averaged (none for one)."""
+    if not c or not c.get("readings"):
+        return []
+    median = c.get("median_reading_spread_m")
+    if median is None:
+        return []
+    n = c["readings"]
+    return ["", f"Measured lengths are the mean of {n} readings per edge: their spread (sample standard deviation) "
+                f"is {median * 1000:.2f} mm (median over the edges), so each mean is good to about "
+                f"{median * 1000 / np.sqrt(n):.2f} mm (spread / sqrt({n}))."]
 
 
 def _number(value) -> str:
