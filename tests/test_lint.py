@@ -35,12 +35,13 @@ PACKAGE_LAYERS = [  # lowest first; a unit imports only units of lower layers
     ("__init__", "__main__"),  # the package root: the public API and `python -m tenslab`
 ]
 RUNNER_LAYERS = [  # inside tenslab/runner/, lowest first
-    ("records", "stops", "compare", "shape", "track", "predict", "plan"),
+    ("records", "stops", "compare", "shape", "track", "landing", "predict", "plan"),
     ("store",),
     ("robot", "report", "calibration", "lifecycle"),
     ("protocols", "dashboard"),
     ("executor", "progress"),
     ("session",),
+    ("view",),
     ("__init__",),
 ]
 # Arrows that run up, each with its reason; nothing else may.

@@ -241,9 +241,6 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
     _fail_unverified(checked)
 
 
-PAPER_MGMC = {"six-rod": (30, 500), "twelve-rod": (25, 100)}  # generations, samples (PAPER.md "MGMC")
-
-
 @dataclasses.dataclass
 class _Checked:
     """A search's answer after the plant: the verified policy, its replay and landing."""
@@ -265,10 +262,10 @@ def _check_verify(verify, friction, ramp_s):
 
 
 def _verified(result, candidates, verify, friction, ramp_s, count, description, style, name):
-    """The search's candidates rolled on the plant (tenslab.policies.verify), or None without --verify."""
+    """The search's candidates rolled on the plant (tenslab.physics.verify), or None without --verify."""
     if not verify:
         return None
-    from ..policies.verify import verify_on_plant
+    from ..physics.verify import verify_on_plant
     ds = np.concatenate([result.policy.d[None], candidates]) if candidates is not None and len(candidates) \
         else result.policy.d[None]
     v = verify_on_plant(result.space, ds, result.value, friction=friction, ramp_s=ramp_s, count=count)

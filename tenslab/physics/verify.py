@@ -23,8 +23,8 @@ import time
 import numpy as np
 
 from ..errors import TenslabError
-from .mgmc import spread
-from .stepping import predict_landing
+from ..policies.mgmc import spread
+from ..policies.stepping import predict_landing
 
 DEFAULT_CANDIDATES = 32  # rolled at most
 DEFAULT_ROUND = 16  # simulations stepped together; the rounds stop at the first one with a lander
@@ -88,7 +88,7 @@ class Verification:
 def verify_on_plant(space, ds, unverified_value: float, *, friction: float, ramp_s: float,
                     count: int = DEFAULT_CANDIDATES, round_size: int = DEFAULT_ROUND, nthread: int = 0) -> Verification:
     """Roll the candidate actuations `ds` [K, E] of a search in `space` (module docstring)."""
-    from ..physics.rolling import check_roll_inputs, plant_neutral, roll_batch
+    from .rolling import check_roll_inputs, plant_neutral, roll_batch
 
     check_roll_inputs(friction, ramp_s, 0.0)
     if count < 1 or round_size < 1:
@@ -113,7 +113,7 @@ def verify_on_plant(space, ds, unverified_value: float, *, friction: float, ramp
     chosen, confirm, rounds, t_roll = None, None, 0, time.perf_counter()
 
     def policy_of(c):
-        from .files import Policy
+        from ..policies.files import Policy
         return Policy(name=f"candidate-{c.rank}", robot=robot, d=c.d, neutral=space.neutral.copy(),
                       start_geometry=space.start_geometry, step=space.step, base=c.base, axis=c.axis, landing=c.landing)
 
