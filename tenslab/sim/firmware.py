@@ -1,4 +1,5 @@
-"""The simulated firmware: wire protocol v1 (docs/protocol.md) in front of the physical twin.
+"""The simulated firmware: wire protocol v1 (docs/protocol.md) in front of the robot's `Plant`
+(sim/plant.py: the twin, its hidden parameters and sensors, shared with the native firmwares).
 
 A state machine with an explicit clock: every call passes the time `t` (seconds, any
 origin), so tests can drive it with made-up times and transports with time.monotonic().
@@ -20,12 +21,12 @@ import numpy as np
 from .. import __version__
 from ..drivers import protocol
 from ..drivers.codec import BadFrame, Decoder, encode
-from ..drivers.edges import NOMINAL_COUNTS_PER_REV, NOMINAL_SPOOL_RADIUS_M, ChannelInfo, edge_for
+from ..drivers.edges import NOMINAL_COUNTS_PER_REV, NOMINAL_SPOOL_RADIUS_M, ChannelInfo
 from ..drivers.protocol import Err
 from ..errors import TenslabError
 from .config import SimConfig
 from .motion import Motion
-from .twin import Twin, hidden_parameters
+from .plant import Plant
 
 FIRMWARE = f"tenslab-sim/{__version__}"
 _INTEGER = re.compile(r"-?[0-9]{1,9}\Z")
@@ -86,31 +87,12 @@ class Firmware:
             raise TenslabError(f"robot {robot.name!r} has {robot.n_edges} edges; protocol v1 carries {protocol.MAX_CHANNELS}")
         self.robot, self.config = robot, config
         self.channels = channel_table(robot, config)
-        self.hidden = hidden_parameters(robot, config.seed)
-        self.rng = np.random.default_rng([config.seed, 7])
-        start = robot.geometries.get("neutral_12cm") if robot.edge_kind == "spool" else None
-        twin, where = Twin, {}
-        if config.physics == "mujoco":  # the MuJoCo plant (tenslab.physics), imported only then
-            from .plant_twin import PlantTwin as twin
-            where = {"base": [robot.node(int(n)) for n in config.base.split(",")] if config.base else None}
-        self.twin = twin(robot, self.hidden, self.rng, length_noise_m=config.noise,
-                         current_noise_mA=config.current_noise, start=start, **where)
-        true = [self.hidden.calibration(ch) for ch in self.channels]
-        nominal = [edge_for(ch, limits=(robot.d_min[e], robot.d_max[e])) for e, ch in enumerate(self.channels)]
-        # true d = scale * units + zero (both calibrations are affine in the units)
-        self._scale = np.array([c.metres(1.0) - c.metres(0.0) for c in true])
-        self._zero = np.array([c.metres(0.0) for c in true])
+        # the physical side (twin, hidden parameters, sensors), powered on at its neutral shape
+        self.plant = Plant(robot, config, self.channels, t)
+        self.hidden, self.twin, self.rng = self.plant.hidden, self.plant.twin, self.plant.rng
         self.serial = f"SIM-{robot.name}-{config.seed:04d}"
         self.stats = FirmwareStats()
-        self.motion = Motion([edge.to_units(robot.d_neutral[i]) for i, edge in enumerate(nominal)],
-                             [ch.speed for ch in self.channels], t)
-        # the shape at power-on: relaxing now also compiles the solver before any host is
-        # waiting (a first compile takes seconds, in which the watchdog would see silence);
-        # so does the first IMU reading (it loads scipy's rotations, a second on a busy machine)
-        self.twin.advance(t, self.true_d)
-        self.twin.equilibrium(self.true_d(t))
-        if config.imu:
-            self.twin.imu(self.true_d(t))
+        self.motion = Motion(self.plant.neutral, [ch.speed for ch in self.channels], t)
         self._lo = np.array([ch.lo for ch in self.channels])
         self._hi = np.array([ch.hi for ch in self.channels])
         self.motion_log = collections.deque(maxlen=10_000)  # (t, targets) of every accepted SET / SETALL
@@ -150,7 +132,8 @@ class Firmware:
     def jam(self, channel: int, t: float, jammed: bool = True) -> list[bytes]:
         """Jam (or free) a channel's motor: an injected stall."""
         out = self.advance(t)
-        self.motion.jam(channel, t, jammed)
+        self.plant.jam(channel, jammed)
+        self.motion.jam(channel, t, jammed)  # the simulated motor makes no progress while jammed
         return out
 
     def ms(self, t: float) -> int:
@@ -215,7 +198,7 @@ class Firmware:
     # -- timed behaviour ---------------------------------------------------------------
     def advance(self, t: float) -> list[bytes]:
         """Run the watchdog, stall detection and telemetry up to time t; their frames."""
-        self.twin.advance(t, self.true_d)  # the plant twin moves on its own (dynamics) up to now
+        self.plant.advance(t, self.motion.positions)  # the plant moves on its own (dynamics) up to now
         out = []
         while True:
             armed = math.isfinite(self.last_rx) and "WDOG" not in self.latches
@@ -268,7 +251,7 @@ class Firmware:
 
     def true_d(self, t: float) -> np.ndarray:
         """The actuators' true lengths now, m (what the twin relaxes with)."""
-        return self._zero + self._scale * self.motion.positions(t)
+        return self.plant.true_d(self.motion.positions(t))
 
     def _positions(self, t: float) -> list[str]:
         units = self.motion.positions(t)
@@ -339,22 +322,16 @@ class Firmware:
 
     def _len(self, args, t):
         _count(args, 0)
-        if self.config.sensors == "none":
-            return [f"t={self.ms(t)}", *([protocol.NO_VALUE] * len(self.channels))]
-        lengths = self.twin.sensed_lengths(self.true_d(t))
-        return [f"t={self.ms(t)}", *(str(int(round(v * 1e6))) for v in lengths)]
+        return [f"t={self.ms(t)}", *self.plant.lengths(self.motion.positions(t))]
 
     def _cur(self, args, t):
         _count(args, 0)
-        currents = self.twin.motor_currents(self.true_d(t), self.motion.driven(t), self.motion.jammed(t))
-        return [f"t={self.ms(t)}", *(str(int(round(c))) for c in currents)]
+        currents = self.plant.currents(self.motion.positions(t), self.motion.driven(t), self.motion.jammed(t))
+        return [f"t={self.ms(t)}", *map(str, currents)]
 
     def _imu(self, args, t):
         _count(args, 0)
-        reading = self.twin.imu(self.true_d(t))
-        quaternion = np.round(reading.quaternion * protocol.QUATERNION_SCALE).astype(int)
-        force = np.round(reading.specific_force / protocol.ACCELERATION_UNIT).astype(int)
-        return [f"t={self.ms(t)}", *map(str, quaternion), *map(str, force)]
+        return [f"t={self.ms(t)}", *map(str, self.plant.imu(self.motion.positions(t)))]
 
     def _stat(self, args, t):
         _count(args, 0)
@@ -368,11 +345,8 @@ class Firmware:
         """``gnd=`` (the plant twin only): the nodes touching the floor, a hex mask (node i = bit i,
         the robot file's node order): ground-contact sensors on the rod ends. ``gndh=n:m1,m2,..``:
         the last stances counted (oldest first), the newest being number n since power-on."""
-        ground = getattr(self.twin, "ground", None)
-        if ground is None:
-            return []
-        history = ",".join(protocol.mask_to_hex(m) for m in self.twin.stances) or protocol.NO_VALUE
-        return [f"gnd={protocol.mask_to_hex(ground)}", f"gndh={self.twin.stance_count}:{history}"]
+        ground = self.plant.ground()
+        return [] if ground is None else [f"gnd={ground[0]}", f"gndh={ground[1]}"]
 
     def _ping(self, args, t):
         _count(args, 0)
