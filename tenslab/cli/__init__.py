@@ -22,6 +22,8 @@ from ..errors import TenslabError
 COMMANDS = {
     "calibrate": ("calibrate_cmd:calibrate", "Calibrate springs and actuators (docs/calibration.md)."),
     "estop": ("hardware_cmd:estop", "Emergency stop: every actuator stops and motion is refused until cleared."),
+    "firmware": ("firmware_cmd:firmware",
+                 "The reference firmware: serve it on the simulated robot, check any firmware's conformance."),
     "move": ("hardware_cmd:move",
              "Move edges to lengths in cm (the others stay), e.g. tenslab move --port URL 1-5=25 2-7=22."),
     "policy": ("policy_cmd:policy", "Show, check, predict, map by symmetry and chain policy files."),
