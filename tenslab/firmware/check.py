@@ -203,6 +203,13 @@ class Suite:
         """Send nothing for `seconds`, collecting what the firmware sends."""
         self.wire.pump(seconds)
 
+    def idle(self, seconds: float) -> None:
+        """Wait `seconds` feeding the watchdog (PING every wd/4, as a host does), collecting frames."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.ask("PING")
+            self.wire.pump(min(self.watchdog_s / 4, max(end - time.monotonic(), 0.0)))
+
     # -- running -------------------------------------------------------------------------
     def run(self) -> list[Result]:
         for section, name, needs, check in CHECKS:
@@ -342,7 +349,7 @@ def _rejected(s: Suite, make, reason: str, frame_id: int | None = None) -> str:
     bad = int(s.stat()["bad"])
     since = len(s.wire.events)
     i = s.wire.next_id() if frame_id is None else frame_id
-    answered = s.wire.raw(make(i), i, timeout=0.3)
+    answered = s.wire.raw(make(i), i)
     reports = [str(f) for f in s.wire.badframes(since)]
     counted = int(s.stat()["bad"]) - bad
     if answered is not None or not any(f" BADFRAME {reason}" in r for r in reports) or counted < 1:
@@ -458,8 +465,10 @@ def _repeated_read(s: Suite) -> str:
 def _syntax(s: Suite) -> str:
     wrong = [("HELLO", "x"), ("CHAN",), ("CHAN", "x"), ("SET", "0"), ("SETALL", *["1"] * (s.n - 1)), ("HOLD", "x"),
              ("POS", "x"), ("LEN", "x"), ("CUR", "x"), ("STAT", "x"), ("PING", "now"), ("TELEM",), ("TELEM", "fast"),
-             ("BYE", "x"), ("CLEAR", "ESTOP"), ("CLEAR", "NOPE", "0"), ("CLEAR", "ESTOP", "x"),
-             ("CLEAR", "ESTOP", "-1"), ("CLEAR", "ESTOP", str(protocol.MAX_COUNT + 1))]
+             ("BYE", "x")]
+    if s.may_move:  # (a firmware that got these wrong could clear a stop: never on a robot found stopped)
+        wrong += [("CLEAR", "ESTOP"), ("CLEAR", "NOPE", "0"), ("CLEAR", "ESTOP", "x"), ("CLEAR", "ESTOP", "-1"),
+                  ("CLEAR", "ESTOP", str(protocol.MAX_COUNT + 1))]
     if s.hello.get("imu") == "1":
         wrong.append(("IMU", "x"))
     for verb, *args in wrong:
@@ -508,11 +517,11 @@ def _telemetry(s: Suite) -> str:
     since = len(s.wire.events)
     if not is_ok(s.ask("TELEM", "50")):
         raise Fail("TELEM 50 refused")
-    s.quiet(0.5 / s.timescale)
+    s.idle(0.5 / s.timescale)
     if not is_ok(s.ask("TELEM", "0")):
         raise Fail("TELEM 0 refused")
     tel = [f for _, f in s.wire.events[since:] if f.verb == "TEL"]
-    s.quiet(0.2)
+    s.idle(0.2)
     late = [f for _, f in s.wire.events[since:] if f.verb == "TEL"][len(tel):]
     good = [f for f in tel if len(protocol.split_fields(f.args)[0]) == s.n and "st" in fields(f)]
     if not 5 <= len(good) <= 12 or late:
@@ -650,10 +659,7 @@ def _cache_cleared(s: Suite) -> str:
 @clause("Heartbeat and watchdog", "PING every wd/4 keeps the watchdog quiet", needs="motion")
 def _heartbeat(s: Suite) -> str:
     since = len(s.wire.events)
-    end = time.monotonic() + 1.5 * s.watchdog_s
-    while time.monotonic() < end:
-        s.ask("PING")
-        s.quiet(s.watchdog_s / 4)
+    s.idle(1.5 * s.watchdog_s)
     tripped = [str(f) for _, f in s.wire.events[since:] if f.verb == "EV" and f.args[:1] == ("WDOG",)]
     if tripped or "WDOG" in s.latches():
         raise Fail(f"tripped while fed: {tripped}")
