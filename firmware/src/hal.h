@@ -1,6 +1,6 @@
 /* hal.h: the hardware layer between tenslab's portable firmware core and one board.
  *
- * The core (src/*.c) is plain C99 with no heap, no OS and no floating point; it calls only
+ * The core (the .c files of src/) is plain C99 with no heap, no OS and no floating point; it calls only
  * the functions declared below. A target (src/linux/, src/avr/, ...) implements them and
  * provides "board.h" (on the include path) for the few compile-time facts the core needs.
  *
