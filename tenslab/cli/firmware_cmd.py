@@ -16,6 +16,47 @@ def firmware():
 
 
 @firmware.command()
+@click.option("--target", type=click.Choice(["native", "avr"]), default="native", show_default=True,
+              help="native: the firmware as a Linux process behind a pty; avr: the ATmega2560 image in simavr (issue 20).")
+@common.robot_option(required=False)
+@click.option("--physics", type=click.Choice(["relax", "mujoco"]), default="relax", show_default=True,
+              help="The plant: relax (tenslab's solver, free-floating) or mujoco (standing on the floor, rolling).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Hidden springs, actuator calibration, noise.")
+@click.option("--speed", type=float, default=0.02, show_default=True, metavar="M/S", help="Actuator speed.")
+def serve(target, robot_name, physics, seed, speed):
+    """Run the reference firmware on the simulated robot until Ctrl-C; first line: `port: /dev/pts/N`.
+
+    Builds the firmware for the robot if needed (gcc, make), serves the robot's plant to it
+    over the plant link and relays the firmware's messages on stderr.
+
+    \b
+    Example:
+      tenslab firmware serve --robot six-rod     # then: tenslab firmware check --port /dev/pts/N
+    """
+    import signal
+
+    from ..firmware.serve import Served, wait_until_exit
+    from ..sim import SimConfig
+
+    robot = common.load_robot_arg(robot_name or "six-rod")
+    config = SimConfig(seed=seed, speed=speed, physics=physics)
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C is heard even where SIGINT came ignored
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    served = Served(robot, config, target=target, log=lambda line: click.echo(line, err=True))
+    try:
+        served.start()
+        click.echo(f"port: {served.port}")  # (click.echo flushes: a script waits for this line)
+        click.echo(f"{target} firmware of {robot.name} (seed {seed}, {physics} plant {served.plant.path}); "
+                   f"state {served.state_path}; Ctrl-C ends it", err=True)
+        code = wait_until_exit(served)
+        raise SystemExit(f"the firmware exited on its own (exit {code})")
+    except KeyboardInterrupt:
+        pass
+    finally:
+        served.stop()
+
+
+@firmware.command()
 @click.option("--port", "url", required=True, metavar="URL",
               help="The firmware's port: a device (/dev/ttyACM0), /dev/pts/N, socket://127.0.0.1:7777 or sim://six-rod.")
 @common.json_option
