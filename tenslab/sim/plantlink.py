@@ -198,10 +198,10 @@ class PlantLink:
                     buffer, skipping = b"", True
         except OSError:
             return  # the firmware went away mid-line
-        finally:
-            client.close()
+        finally:  # (released before the close: a firmware that sees the close may reconnect at once)
             self._client = None
             self._hello = False
+            client.close()
 
     def _too_long(self) -> str:
         self.errors += 1
