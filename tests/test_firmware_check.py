@@ -58,3 +58,11 @@ def test_each_firmware_double_fails_the_clause_it_breaks(double, six):
         assert double.clause in failed, [(r.clause, r.name, r.seen) for r in results if r.ok is not True]
         firmware = sim.firmware
         assert not firmware.motion.driven(sim.firmware_time()).any()  # never left moving
+
+
+def test_the_suite_imports_the_drivers_only_never_the_simulator():
+    import subprocess
+    import sys
+    code = ("import sys, tenslab.firmware.check; "
+            "assert not [m for m in sys.modules if m.startswith('tenslab.sim')], 'tenslab.sim imported'")
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).returncode == 0

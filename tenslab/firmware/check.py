@@ -545,6 +545,8 @@ def _reset(s: Suite) -> str:
 @clause("Motion: SET, SETALL, HOLD", "out of range is 4 RANGE (SETALL all-or-nothing); no channel is 5 CHANNEL",
         needs="motion")
 def _ranges(s: Suite) -> str:
+    if s.wait_still()["mv"] != "0":  # (found moving to a target of an earlier session: let it arrive)
+        raise Fail("still moving 10 s after the check began")
     top = int(s.channels[0]["max"])
     seen = s.expect_error(s.ask("SET", "0", str(top + 1)), protocol.Err.RANGE, "SET 0 max+1")
     positions = _positions(s)
@@ -580,6 +582,26 @@ def _move(s: Suite) -> str:
     if not is_ok(s.ask("SETALL", *map(str, _positions(s)))) or not is_ok(s.ask("HOLD")):
         raise Fail("SETALL of the present positions or HOLD refused")
     return f"channel 0 {here} -> {reached} (target {target}); SETALL, HOLD OK"
+
+
+@clause("Motion: SET, SETALL, HOLD", "HOLD stops a moving channel where it is", needs="motion")
+def _hold(s: Suite) -> str:
+    info = s.channels[0]
+    lo, hi = int(info["min"]), int(info["max"])
+    here = _positions(s)[0]
+    step = max(1, (hi - lo) // 20)  # 5 %: a move that takes a while at the channel's speed ...
+    target = here + step if here < (lo + hi) / 2 else here - step
+    s.ask("SET", "0", str(target))
+    s.wire.pump(0.05 / s.timescale)  # ... stopped soon after it began
+    held = s.ask("HOLD")
+    status = s.stat()
+    stopped = _positions(s)[0]
+    s.ask("SET", "0", str(here))  # back to where it was
+    back = s.wait_still()
+    s.ask("HOLD")
+    if not is_ok(held) or status["mv"] != "0" or stopped == target or back["mv"] != "0":
+        raise Fail(f"SET 0 {target} from {here}, HOLD after 50 ms: {describe(held)}, mv={status['mv']}, at {stopped}")
+    return f"SET 0 {here} -> {target}, HOLD after 50 ms: mv=0 at {stopped}; back at {here}"
 
 
 @clause("Latches, emergency stop, CLEAR", "ESTOP latches, counts once, refuses SET with 6 ESTOP; reads and HOLD work",
