@@ -12,7 +12,7 @@ from tenslab.sim import SimConfig, SimRobot
 from tenslab.sim.firmware import Firmware
 from tenslab.sim.server import SimServer
 
-WATCHDOG_S = 0.3  # short, so each double's run of the suite is quick
+WATCHDOG_S = 0.5  # short, so each double's run of the suite is quick (not so short that a loaded machine trips it)
 
 
 class WrongReplyCrc(Firmware):
@@ -40,7 +40,7 @@ class ClearIgnoresCount(Firmware):
 
 
 class LateWatchdog(Firmware):
-    clause = "Heartbeat and watchdog"  # says wd=300 but trips after 450 ms
+    clause = "Heartbeat and watchdog"  # says wd=500 but trips after 750 ms
 
     def __init__(self, robot, config, t=0.0, **kw):
         super().__init__(robot, config.__class__(**{**config.__dict__, "watchdog": config.watchdog * 1.5}), t, **kw)
@@ -128,3 +128,15 @@ def serve(firmware_class, robot, **options):
     sim.firmware = firmware_class(robot, config, sim.firmware_time())
     with SimServer(sim) as server:
         yield server.url, sim
+
+
+class StopPressedDuringCheck(Firmware):
+    """Not a broken rule: a person presses the stop button while the suite runs (just before the
+    suite's second conditional CLEAR arrives). The suite must leave that stop latched."""
+
+    def _clear(self, args, t):
+        valid = len(args) == 2 and args[0] == "ESTOP" and args[1].isdigit() and int(args[1]) <= protocol.MAX_COUNT
+        self.clears = getattr(self, "clears", 0) + valid
+        if valid and self.clears == 2:
+            self._estop([], t)  # the button: latched and counted
+        return super()._clear(args, t)

@@ -36,7 +36,7 @@ def test_check_passes_against_the_simulated_firmware_and_leaves_it_released_and_
 
 
 def test_a_robot_found_stopped_is_left_stopped_and_motion_clauses_are_not_run():
-    url = sim_url(speed=0.05, watchdog=0.3)
+    url = sim_url(speed=0.05, watchdog=0.5)
     with Link.open(url, heartbeat=False) as link:
         link.request("ESTOP")
         estops = link.request("STAT").fields["estops"]
@@ -66,3 +66,16 @@ def test_the_suite_imports_the_drivers_only_never_the_simulator():
     code = ("import sys, tenslab.firmware.check; "
             "assert not [m for m in sys.modules if m.startswith('tenslab.sim')], 'tenslab.sim imported'")
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).returncode == 0
+
+
+def test_a_stop_pressed_during_the_check_is_never_cleared(six):
+    from firmware_doubles import StopPressedDuringCheck
+    with serve(StopPressedDuringCheck, six) as (url, sim):
+        results = check_port(url)
+        firmware = sim.firmware
+        assert "ESTOP" in firmware.latches and firmware.clears >= 2
+        assert not firmware.motion.driven(sim.firmware_time()).any()
+    assert not [r for r in results if r.ok is False]  # not the firmware's fault ...
+    skipped = [r for r in results if r.ok is None]  # ... but nothing moves or clears after it
+    assert skipped and all("did not raise" in r.seen and "left latched" in r.seen for r in skipped)
+    assert skipped[-1].clause == "Heartbeat and watchdog"

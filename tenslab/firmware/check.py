@@ -25,7 +25,8 @@ from ..drivers.codec import BadFrame, Decoder, Frame, crc16, encode
 from ..drivers.ports import open_port
 
 REPLY_TIMEOUT = 1.0  # s of wall clock per reply (a firmware behind a plant link is slower than the sim)
-FLOOD_BYTES = 10_000  # "$" bytes in the flood: under a second at 115200 baud
+FLOOD_BYTES = 4000  # "$" bytes in the flood at most: 0.35 s at 115200 baud, a third of a 1 s watchdog
+FLOOD_BYTES_PER_WD_S = 3000  # fewer for a shorter watchdog: the flood is silence to it
 
 
 class Fail(Exception):
@@ -142,6 +143,7 @@ class Suite:
         self.found: dict = {}  # STAT as the suite found it
         self.may_move = False  # released (or a fresh boot's RESET) and revision 2: motion and latch clauses run
         self.why_not = ""
+        self.estops = 0  # STAT estops as the suite accounts for it: as found, plus the stops it sent itself
 
     # -- helpers -------------------------------------------------------------------------
     @property
@@ -179,16 +181,29 @@ class Suite:
         return f"{what}: {describe(reply)}"
 
     def clear_own(self, names: set[str]) -> Frame:
-        """The conditional clear of latches this suite raised, with the count STAT shows now."""
-        return self.ask("CLEAR", ",".join(sorted(names)), self.stat()["estops"])
+        """The conditional clear of latches this suite raised, with the count of stops it accounts
+        for (never a fresh read: a stop from elsewhere since makes the clear STALE, so it stays)."""
+        return self.ask("CLEAR", ",".join(sorted(names)), str(self.estops))
 
     def release(self) -> None:
-        """Clear what this suite latched (ESTOP, WDOG) so the next clause starts released."""
+        """Clear what this suite latched (ESTOP, WDOG) so the next clause starts released. A FAULT
+        (a real stall) or a stop the suite did not count is left latched, and nothing moves again."""
         latched = self.latches()
-        if latched:
-            reply = self.clear_own(latched)
-            if not is_ok(reply):
-                raise Fail(f"could not clear its own latches {sorted(latched)}: {describe(reply)}")
+        if not latched:
+            return
+        reply = self.clear_own(latched) if latched <= {"ESTOP", "WDOG"} else None
+        if not is_ok(reply):
+            self.may_move = False
+            self.why_not = (f"latched {sorted(latched)} that the suite did not raise (it counted estops={self.estops}; "
+                            f"{describe(reply)}): left latched; a person clears it (tenslab estop --port URL --clear)")
+            raise Fail(self.why_not)
+
+    def released(self) -> None:
+        """release(), or this clause is not run: a latch the suite cannot clear stays."""
+        try:
+            self.release()
+        except Fail as exc:
+            raise NotRun(str(exc)) from None
 
     def wait_still(self, timeout: float = 10.0) -> dict:
         """Poll STAT until nothing moves."""
@@ -222,8 +237,10 @@ class Suite:
     def one(self, clause: str, name: str, needs: str, check) -> None:
         start = time.monotonic()
         try:
-            if needs == "motion" and not self.may_move:
+            if needs in ("motion", "boot") and not self.may_move:
                 raise NotRun(self.why_not)
+            if needs == "motion":
+                self.released()  # each clause starts released (the one before leaves its own latches)
             ok, seen = True, check(self)
         except Fail as exc:
             ok, seen = False, str(exc)
@@ -237,6 +254,11 @@ class Suite:
 
     def finish(self) -> None:
         """Leave the robot held, quiet, and as latched as it was found; end the session (BYE)."""
+        try:
+            if self.may_move:
+                self.release()  # the suite's own last latches (conditional: a stop from elsewhere stays)
+        except (Fail, OSError):
+            pass
         try:
             self.wire.request("HOLD")
             self.wire.request("TELEM", "0")
@@ -321,6 +343,7 @@ def _revision(s: Suite) -> str:
                      "it did not raise; a person clears it (tenslab estop --port URL --clear), then run again")
     else:
         s.may_move = True
+    s.estops = int(status["estops"])
     return f"rev=2; found st={status['st']} latch={status['latch']} estops={status['estops']}"
 
 
@@ -432,22 +455,23 @@ def _length(s: Suite) -> str:
 
 @clause("Frames", "a flood of junk is answered by a rate-limited trickle, every frame counted, suppressed=<n> said")
 def _flood(s: Suite) -> str:
+    size = max(500, min(FLOOD_BYTES, int(FLOOD_BYTES_PER_WD_S * s.watchdog_s)))
     bad = int(s.stat()["bad"])
     since = len(s.wire.events)
     start = time.monotonic()
-    s.wire.send(b"$" * FLOOD_BYTES + b"\n")
-    s.wire.pump(0.2)
+    s.wire.send(b"$" * size + b"\n")
     status = s.stat()  # (answered after the flood: the firmware handles bytes in order)
+    s.wire.pump(0.05)  # the last reports
     elapsed = time.monotonic() - start
     reports = len(s.wire.badframes(since))
     counted = int(status["bad"]) - bad
-    s.wire.pump(0.2)  # a gap: tokens come back
+    s.idle(0.2)  # a gap: tokens come back
     after = len(s.wire.events)
     _rejected(s, lambda i: raw_frame(i, "PING", crc="0000" if crc16(f"{i} PING".encode()) else "0001"), "crc")
     said = [str(f) for f in s.wire.badframes(after) if any(a.startswith("suppressed=") for a in f.args)]
     limit = protocol.BAD_FRAME_REPLIES_PER_S * (1 + elapsed) + 5  # a full bucket, then the rate
-    seen = f"{FLOOD_BYTES} '$' in {elapsed:.2f} s: {reports} reports, bad +{counted}, then {said[:1] or 'no suppressed='}"
-    if not (1 <= reports <= limit and counted >= FLOOD_BYTES * 0.99 and said):
+    seen = f"{size} '$' in {elapsed:.2f} s: {reports} reports, bad +{counted}, then {said[:1] or 'no suppressed='}"
+    if not (1 <= reports <= limit and counted >= size * 0.99 and said):
         raise Fail(seen + f" (allowed at most {limit:.0f} reports, every frame counted)")
     return seen
 
@@ -529,12 +553,14 @@ def _telemetry(s: Suite) -> str:
     return f"{len(good)} TEL in 0.5 s, none after TELEM 0"
 
 
-@clause("Latches, emergency stop, CLEAR", "a fresh boot's RESET is cleared by the conditional CLEAR", needs="motion")
+@clause("Latches, emergency stop, CLEAR", "a fresh boot's RESET is cleared by the conditional CLEAR", needs="boot")
 def _reset(s: Suite) -> str:
     latched = s.latches()
     if not latched:
         return "found released: nothing to acknowledge"
     if latched != {"RESET"}:
+        s.may_move = False
+        s.why_not = f"latched {sorted(latched)} before any motion clause: left latched; a person clears it"
         raise Fail(f"latched {sorted(latched)} before any motion clause (only RESET was expected)")
     reply = s.clear_own({"RESET"})
     if not (is_ok(reply) and fields(reply).get("latch") == protocol.NO_VALUE):
@@ -610,13 +636,13 @@ def _estop(s: Suite) -> str:
     before = int(s.stat()["estops"])
     if not is_ok(s.ask("ESTOP")):
         raise Fail("ESTOP refused")
+    s.estops += 1
     status = s.stat()
     refused = s.ask("SET", "0", s.channels[0]["min"])
     works = all(is_ok(s.ask(v)) for v in ("HOLD", "POS", "PING"))
     if not ("ESTOP" in status["latch"] and status["st"] == "ESTOP" and int(status["estops"]) == before + 1 and works):
         raise Fail(f"after ESTOP: st={status['st']} latch={status['latch']} estops {before} -> {status['estops']}")
     seen = s.expect_error(refused, protocol.Err.ESTOP, "SET while latched")
-    s.release()
     return f"estops {before} -> {status['estops']}; {seen}"
 
 
@@ -625,8 +651,8 @@ def _estop_retry(s: Suite) -> str:
     before = int(s.stat()["estops"])
     i = s.wire.next_id()
     first, second = s.wire.request("ESTOP", frame_id=i), s.wire.request("ESTOP", frame_id=i)
+    s.estops += 1  # one stop, sent twice
     after = int(s.stat()["estops"])
-    s.release()
     if not (is_ok(first) and is_ok(second) and after == before + 1):
         raise Fail(f"{describe(first)}, {describe(second)}; estops {before} -> {after} (expected +1)")
     return f"two OK, estops {before} -> {after}"
@@ -639,8 +665,8 @@ def _typed_estop(s: Suite) -> str:
     i = s.wire.next_id()
     first = s.wire.raw(f"${i} estop  now please\n".encode(), i)
     second = s.wire.raw(f"${i} estop  now please\r\n".encode(), i)  # typed again: a new stop, never the cache
+    s.estops += 2
     status = s.stat()
-    s.release()
     ignored = [fields(r).get("ignored") for r in (first, second) if is_ok(r)]
     if ignored != ["2", "2"] or "ESTOP" not in status["latch"] or int(status["estops"]) != before + 2:
         raise Fail(f"{describe(first)}, {describe(second)}; latch={status['latch']} estops {before} -> {status['estops']}")
@@ -652,11 +678,11 @@ def _typed_estop(s: Suite) -> str:
 def _stale(s: Suite) -> str:
     if not is_ok(s.ask("ESTOP")):
         raise Fail("ESTOP refused")
+    s.estops += 1
     count = int(s.stat()["estops"])
-    reply = s.ask("CLEAR", "ESTOP", str(count - 1))
+    reply = s.ask("CLEAR", "ESTOP", str(s.estops - 1))
     still = s.latches()
-    s.release()
-    seen = s.expect_error(reply, protocol.Err.STALE, f"CLEAR ESTOP {count - 1} (STAT estops={count})")
+    seen = s.expect_error(reply, protocol.Err.STALE, f"CLEAR ESTOP {s.estops - 1} (STAT estops={count})")
     if "ESTOP" not in still or f"estops={count}" not in reply.args:
         raise Fail(f"{seen}; latched after it: {sorted(still)}")
     return seen
@@ -668,10 +694,11 @@ def _cache_cleared(s: Suite) -> str:
     i = s.wire.next_id()
     before = int(s.stat()["estops"])
     s.wire.request("ESTOP", frame_id=i)
+    s.estops += 1
     s.release()
     again = s.wire.request("ESTOP", frame_id=i)
+    s.estops += 1
     status = s.stat()
-    s.release()
     if not is_ok(again) or "ESTOP" not in status["latch"] or int(status["estops"]) != before + 2:
         raise Fail(f"after CLEAR the same ESTOP frame: {describe(again)}, latch={status['latch']}, "
                    f"estops {before} -> {status['estops']} (expected +2)")
@@ -706,9 +733,9 @@ def _watchdog(s: Suite) -> str:
     refused = s.ask("SET", "0", s.channels[0]["min"])
     latched = s.latches()
     s.ask("ESTOP")  # two latches: a clear by name takes only the one it names
+    s.estops += 1
     partial = s.clear_own({"WDOG"})
     left = fields(partial).get("latch") if is_ok(partial) else None
-    s.release()
     late = max(0.1 * wd, 0.05)  # a control period and the line's delay
     if not (0.95 * wd <= after <= wd + late) or "WDOG" not in latched or left != "ESTOP":
         raise Fail(f"{event} after {after:.3f} s of silence (wd {wd:.3f} s, allowed {0.95 * wd:.3f}..{wd + late:.3f}); "
