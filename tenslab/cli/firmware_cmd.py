@@ -53,6 +53,8 @@ def serve(target, robot_name, physics, seed, speed):
     except KeyboardInterrupt:
         pass
     finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not leave the firmware running
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         served.stop()
 
 
