@@ -466,6 +466,18 @@ static int rand_value(char *dst, size_t cap)
     }
 }
 
+/* mostly within channel ch's limits, sometimes just outside or wild */
+static int rand_near(char *dst, size_t cap, unsigned ch)
+{
+    struct fw_chan_cfg c;
+    unsigned r = rnd() % 100;
+    fw_channel((uint8_t)ch, &c);
+    if (r < 85) return snprintf(dst, cap, "%ld", (long)(c.min + (int32_t)(rnd() % (uint32_t)(c.max - c.min + 1))));
+    if (r < 90) return snprintf(dst, cap, "%ld", (long)(c.min - 1 - (int32_t)(rnd() % 3)));
+    if (r < 95) return snprintf(dst, cap, "%ld", (long)(c.max + 1 + (int32_t)(rnd() % 3)));
+    return rand_value(dst, cap);
+}
+
 static void check_targets(void)
 {
     uint8_t i;
@@ -491,12 +503,20 @@ static unsigned long soak(unsigned long frames)
     for (k = 0; k < frames; k++) {
         int n = 0, args, i, len;
         unsigned kind = rnd() % 8;
-        const char *verb = verbs[rnd() % (sizeof verbs / sizeof verbs[0])];
+        unsigned pick = rnd() % 100;
+        const char *verb = pick < 35 ? "SET" : pick < 60 ? "SETALL" : verbs[rnd() % (sizeof verbs / sizeof verbs[0])];
         args = (rnd() % 4 == 0) ? FW_NCH : (int)(rnd() % 4);
+        if (rnd() % 5) args = !strcmp(verb, "SET") ? 2 : !strcmp(verb, "SETALL") ? FW_NCH : args;
         n = snprintf(body, sizeof body, "%u %s", rnd() % 3 ? 1 + rnd() % 65535 : rnd() % 70000, verb);
         for (i = 0; i < args && n < 500; i++) {
             body[n++] = ' ';
-            n += rand_value(body + n, sizeof body - (size_t)n);
+            if (!strcmp(verb, "SET") && args == 2) /* a channel (or not), then a value near its limits */
+                n += i == 0 ? snprintf(body + n, sizeof body - (size_t)n, "%d", (int)(rnd() % 7) - 1)
+                            : rand_near(body + n, sizeof body - (size_t)n, (unsigned)(rnd() % FW_NCH));
+            else if (!strcmp(verb, "SETALL"))
+                n += rand_near(body + n, sizeof body - (size_t)n, (unsigned)i % FW_NCH);
+            else
+                n += rand_value(body + n, sizeof body - (size_t)n);
         }
         len = snprintf(f, sizeof f, "$%s*%04X\n", body, crc16_ccitt((const uint8_t *)body, (uint16_t)n));
         if (len > (int)sizeof f - 1) len = (int)sizeof f - 1;
@@ -531,7 +551,7 @@ static unsigned long soak(unsigned long frames)
         }
         check_targets();
         if (rnd() % 4 == 0) test_step(rnd() % 5);
-        if (rnd() % 50 == 0) { /* keep motion possible: a person clears now and then */
+        if (rnd() % 8 == 0) { /* keep motion possible: a person clears now and then */
             char c[64];
             frame_of(c, sizeof c, 1 + rnd() % 1000, "CLEAR");
             fw_rx((const uint8_t *)c, (uint16_t)strlen(c));
