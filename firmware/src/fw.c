@@ -416,7 +416,7 @@ static void v_hello(void)
     if (!count_is(0)) return;
     cache_clear(); /* a new session never gets an old session's reply */
     reply_ok();
-    tx_P(HAL_PSTR(" proto=1 robot="));
+    tx_P(HAL_PSTR(" proto=1 rev=2 robot=")); /* revision 2: conditional CLEAR, STALE, reply cache */
     tx_P(HAL_PSTR(FW_ROBOT));
     tx_P(HAL_PSTR(" ch="));
     tx_u32(FW_NCH);
@@ -433,7 +433,6 @@ static void v_hello(void)
 #if FW_IMU
     tx_P(HAL_PSTR(" imu=1"));
 #endif
-    tx_P(HAL_PSTR(" rev=2"));
     tx_end();
 }
 
@@ -644,7 +643,7 @@ static uint8_t v_clear(void) /* 1 if it cleared (the cache is then emptied) */
     }
     if (fr.argc != 2) {
         reply_err(2, HAL_PSTR("SYNTAX"));
-        tx_P(HAL_PSTR(" expected-0-or-2-arguments got-"));
+        tx_P(HAL_PSTR(" expected-2-arguments got-")); /* as the Python firmware words it */
         tx_u32(fr.argc);
         tx_end();
         return 0;
@@ -667,9 +666,9 @@ static uint8_t v_clear(void) /* 1 if it cleared (the cache is then emptied) */
             if (!found) {
                 uint8_t i;
                 reply_err(2, HAL_PSTR("SYNTAX"));
-                tx_P(HAL_PSTR(" not-a-latch:"));
-                for (i = 0; i < 16 && fr.argv[0][i]; i++) tx_c(fr.argv[0][i]);
-                tx_P(HAL_PSTR(" latches=ESTOP,WDOG,FAULT,RESET"));
+                tx_P(HAL_PSTR(" not-latches:"));
+                for (i = 0; i < 32 && fr.argv[0][i]; i++) tx_c(fr.argv[0][i]);
+                tx_P(HAL_PSTR(" allowed:ESTOP,WDOG,FAULT,RESET"));
                 tx_end();
                 return 0;
             }
@@ -682,7 +681,7 @@ static uint8_t v_clear(void) /* 1 if it cleared (the cache is then emptied) */
         reply_err(2, HAL_PSTR("SYNTAX"));
         tx_P(HAL_PSTR(" not-a-count:"));
         for (i = 0; i < 16 && fr.argv[1][i]; i++) tx_c(fr.argv[1][i]);
-        tx_P(HAL_PSTR(" range=0..4294967295"));
+        tx_P(HAL_PSTR(" allowed:0..4294967295"));
         tx_end();
         return 0;
     }

@@ -202,8 +202,8 @@ static void test_verbs(void)
     boot(1);
     CHECK_HAS(test_out, "$0 EV BOOT boot=1 fw=");
     r = req(1, "HELLO");
-    CHECK_HAS(r, "OK proto=1 robot=test-rig ch=4 fw=");
-    CHECK_HAS(r, " sn=TEST-0001 boot=1 wd=1000 wdmode=hold maxlen=512 imu=1 rev=2");
+    CHECK_HAS(r, "OK proto=1 rev=2 robot=test-rig ch=4 fw=");
+    CHECK_HAS(r, " sn=TEST-0001 boot=1 wd=1000 wdmode=hold maxlen=512 imu=1");
     CHECK_HAS(req(2, "HELLO x"), "ER 2 SYNTAX expected-0-arguments got-1");
     CHECK(!strcmp(req(3, "CHAN 0"), "OK ch=0 kind=lin unit=um min=200000 max=300000 speed=20000 len=1 edge=1-5"));
     CHECK(!strcmp(req(3, "CHAN 2"),
@@ -365,13 +365,13 @@ static void test_rev2(void)
     CHECK(!strcmp(req(2, "CLEAR ESTOP 0"), "OK latch=-"));
     CHECK(!strcmp(req(3, "ESTOP"), "OK"));
     CHECK(!strcmp(req(4, "CLEAR ESTOP 0"), "ER 12 STALE estops=1 latch=ESTOP"));
-    CHECK(!strcmp(req(5, "CLEAR ESTOP,FOO 1"), "ER 2 SYNTAX not-a-latch:ESTOP,FOO latches=ESTOP,WDOG,FAULT,RESET"));
-    CHECK(!strcmp(req(5, "CLEAR ESTOP, 1"), "ER 2 SYNTAX not-a-latch:ESTOP, latches=ESTOP,WDOG,FAULT,RESET"));
-    CHECK(!strcmp(req(5, "CLEAR - 1"), "ER 2 SYNTAX not-a-latch:- latches=ESTOP,WDOG,FAULT,RESET"));
-    CHECK(!strcmp(req(6, "CLEAR ESTOP -1"), "ER 2 SYNTAX not-a-count:-1 range=0..4294967295"));
-    CHECK(!strcmp(req(6, "CLEAR ESTOP 4294967296"), "ER 2 SYNTAX not-a-count:4294967296 range=0..4294967295"));
-    CHECK(!strcmp(req(6, "CLEAR ESTOP 1 2"), "ER 2 SYNTAX expected-0-or-2-arguments got-3"));
-    CHECK(!strcmp(req(6, "CLEAR ESTOP"), "ER 2 SYNTAX expected-0-or-2-arguments got-1"));
+    CHECK(!strcmp(req(5, "CLEAR ESTOP,FOO 1"), "ER 2 SYNTAX not-latches:ESTOP,FOO allowed:ESTOP,WDOG,FAULT,RESET"));
+    CHECK(!strcmp(req(5, "CLEAR ESTOP, 1"), "ER 2 SYNTAX not-latches:ESTOP, allowed:ESTOP,WDOG,FAULT,RESET"));
+    CHECK(!strcmp(req(5, "CLEAR - 1"), "ER 2 SYNTAX not-latches:- allowed:ESTOP,WDOG,FAULT,RESET"));
+    CHECK(!strcmp(req(6, "CLEAR ESTOP -1"), "ER 2 SYNTAX not-a-count:-1 allowed:0..4294967295"));
+    CHECK(!strcmp(req(6, "CLEAR ESTOP 4294967296"), "ER 2 SYNTAX not-a-count:4294967296 allowed:0..4294967295"));
+    CHECK(!strcmp(req(6, "CLEAR ESTOP 1 2"), "ER 2 SYNTAX expected-2-arguments got-3"));
+    CHECK(!strcmp(req(6, "CLEAR ESTOP"), "ER 2 SYNTAX expected-2-arguments got-1"));
     CHECK(fw_latches() == 1);
     /* partial: WDOG named, ESTOP stays */
     test_step(1000); /* WDOG trips */
