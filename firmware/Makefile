@@ -3,6 +3,7 @@
 #   make native ROBOT_HEADER=path/robot.h BUILD=dir   the Linux target: $(BUILD)/tenslab-fw
 #   make native-asan ...                              the same under ASan+UBSan: $(BUILD)/tenslab-fw-asan
 #   make test                                         unit tests + parser soak under ASan+UBSan
+#   make decoder                                      $(BUILD)/decode_stdin: the frame decoder over stdin
 #   make size ...                                     text/data/bss of the native build
 #
 # ROBOT_HEADER comes from tenslab.firmware.config (python -m tenslab.firmware.build writes one).
@@ -22,7 +23,7 @@ LINUX := src/linux/main.c src/linux/sim.c
 LINUX_H := src/linux/linux.h src/linux/board.h
 HEADER_DEF = -DROBOT_HEADER='"$(abspath $(ROBOT_HEADER))"'
 
-.PHONY: native native-asan test size clean
+.PHONY: native native-asan test decoder size clean
 
 native: $(BUILD)/tenslab-fw
 native-asan: $(BUILD)/tenslab-fw-asan
@@ -40,7 +41,14 @@ $(BUILD)/test_core: $(CORE) $(CORE_H) test/test_core.c test/hal_test.c test/hal_
 	@mkdir -p $(BUILD)
 	$(CC) $(CFLAGS_SAN) -Isrc -Isrc/linux -Itest -DROBOT_HEADER='"robot_test.h"' -o $@ $(CORE) test/hal_test.c test/test_core.c
 
-test: $(BUILD)/test_core
+# the decoder alone over stdin: the Python tests compare it event by event with codec.Decoder
+$(BUILD)/decode_stdin: src/frame.c src/frame.h src/hal.h test/decode_stdin.c Makefile
+	@mkdir -p $(BUILD)
+	$(CC) $(CFLAGS_SAN) -Isrc -Isrc/linux -o $@ src/frame.c test/decode_stdin.c
+
+decoder: $(BUILD)/decode_stdin
+
+test: $(BUILD)/test_core $(BUILD)/decode_stdin
 	ASAN_OPTIONS=abort_on_error=1:detect_leaks=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 $(BUILD)/test_core $(SOAK)
 
 size: $(BUILD)/tenslab-fw

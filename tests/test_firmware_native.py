@@ -5,6 +5,7 @@ sanitized one: every test ends by stopping it with SIGTERM and checking that it 
 with no sanitizer report."""
 
 import os
+import random
 import re
 import signal
 import subprocess
@@ -110,6 +111,52 @@ def test_unit_tests_and_soak_pass_under_sanitizers(tmp_path):
     assert failed == 0 and checks > 150
     assert frames == 100_000 and 0 < intact < frames and moved > 1000  # the soak moved the robot, in range
     assert not SANITIZER_REPORT.search(proc.stderr), proc.stderr
+
+
+def _stream(rng) -> bytes:
+    """Frames, damaged frames, typed lines, junk and over-long lines, back to back."""
+    out = []
+    for _ in range(6000):
+        frame = bytearray(encode(rng.randrange(0, 65536), rng.choice(["PING", "SET", "SETALL", "ESTOP", "HELLO"]),
+                                 *[str(rng.randrange(-5, 400000)) for _ in range(rng.randrange(0, 4))]))
+        r = rng.random()
+        if r < 0.15:
+            frame[rng.randrange(len(frame))] = rng.randrange(256)
+        elif r < 0.25:
+            frame = frame[:rng.randrange(1, len(frame))]
+        elif r < 0.3:
+            frame = frame[:-1]
+        elif r < 0.35:
+            frame = bytearray(b"$%d %s  now\n" % (rng.randrange(1, 99), rng.choice([b"estop", b"ESTOP", b"PING"])))
+        elif r < 0.4:
+            frame = bytearray(rng.choice(b"$*\r\n 0123456789ABCDEF") if rng.random() < 0.5 else rng.randrange(256)
+                              for _ in range(rng.randrange(1, 40)))
+        elif r < 0.42:
+            frame = bytearray(b"$1 X " + b"A" * rng.randrange(500, 520) + b"\n")
+        elif r < 0.45:
+            frame = frame.replace(b"\n", b"\r\n")
+        out.append(bytes(frame))
+    return b"".join(out)
+
+
+def test_decoder_matches_the_python_decoder_event_for_event(tmp_path):
+    """The C decoder and tenslab.drivers.codec, fed one byte at a time (a UART's way), give the
+    same frames and the same rejection reasons in the same order."""
+    subprocess.run(["make", "-C", str(fwbuild.firmware_dir()), "decoder", f"BUILD={tmp_path}"], check=True,
+                   capture_output=True)
+    data = _stream(random.Random(7))
+    decoder, python = Decoder(allow_unchecked=True), []
+    for i in range(len(data)):
+        for item in decoder.feed(data[i:i + 1]):
+            python.append(f"OK {item.id} {item.verb} {len(item.args)} {int(item.checked)}"
+                          if isinstance(item, Frame) else f"BAD {item.reason}")
+    proc = subprocess.run([str(tmp_path / "decode_stdin")], input=data, capture_output=True, timeout=60)
+    assert proc.returncode == 0 and not SANITIZER_REPORT.search(proc.stderr.decode()), proc.stderr
+    c = proc.stdout.decode().splitlines()
+    reasons = {line for line in python if line.startswith("BAD")}
+    assert {"BAD crc", "BAD too-long", "BAD garbage", "BAD interrupted", "BAD charset", "BAD checksum-format",
+            "BAD syntax"} <= reasons
+    assert len(python) > 5000 and c == python
 
 
 def test_driver_handshake_motion_and_readings(firmware):

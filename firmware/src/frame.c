@@ -5,14 +5,15 @@
  * at their end of line (or every 511 bytes without one), a frame whose '*' is followed by
  * more than 4 bytes without an end of line is rejected at once ("checksum-format"), a frame
  * that reaches 512 bytes without an end of line is "too-long" and the rest of its line is
- * skipped (one rejection per line). Nothing here allocates; every index is bounded by
+ * garbage (reported at its end of line, as codec.split does). test_firmware_native.py feeds
+ * the same random stream to both decoders and compares every event. Nothing here allocates; every index is bounded by
  * FRAME_MAX.
  */
 #include "frame.h"
 
 #include "hal.h"
 
-enum { ST_OUTSIDE = 0, ST_FRAME, ST_SKIP };
+enum { ST_OUTSIDE = 0, ST_FRAME };
 
 uint16_t crc16_update(uint16_t crc, uint8_t byte)
 {
@@ -180,16 +181,14 @@ enum frame_event frame_push(struct frame_dec *d, uint8_t c, struct frame *out)
             return bad(out, HAL_PSTR("checksum-format"));
         }
         if (d->len + 1 >= FRAME_MAX) { /* this byte makes 512 without an end of line */
-            d->state = ST_SKIP;
+            d->state = ST_OUTSIDE; /* as codec.split: the rest of the line is garbage */
+            d->gcount = 0;
+            d->glen = 0;
             return bad(out, HAL_PSTR("too-long"));
         }
         if (c == '*' && d->star < 0) d->star = (int16_t)(d->len - 1);
         d->line[d->len - 1] = (char)c;
         d->len++;
-        return FRAME_NONE;
-    case ST_SKIP:
-        if (c == '$') start_frame(d);
-        else if (eol) { d->state = ST_OUTSIDE; d->gcount = 0; d->glen = 0; }
         return FRAME_NONE;
     default: /* outside a frame */
         if (c == '$') {

@@ -23,7 +23,7 @@ struct frame {
 };
 
 struct frame_dec {
-    uint8_t state;      /* outside a frame, in one, or skipping a too-long line */
+    uint8_t state;      /* outside a frame or in one */
     uint16_t len;       /* bytes of the frame so far, '$' included (< FRAME_MAX) */
     int16_t star;       /* index in line[] of the first '*', -1 if none */
     uint16_t gcount;    /* garbage bytes (not CR/LF) not yet reported */

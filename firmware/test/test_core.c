@@ -191,7 +191,8 @@ static void test_crc_and_decoder(void)
     big[0] = '$';
     big[650] = '\0';
     CHECK(feed(&d, big, &f, &why) == FRAME_BAD && !strcmp(why, "too-long"));
-    CHECK(feed(&d, "AAAA\n$1 HELLO*7DF0\n", &f, &why) == FRAME_OK); /* the rest of that line is skipped */
+    CHECK(feed(&d, "AAAA\n", &f, &why) == FRAME_BAD && !strcmp(why, "garbage")); /* the rest of that line */
+    CHECK(feed(&d, "$1 HELLO*7DF0\n", &f, &why) == FRAME_OK);
 }
 
 /* ---- verbs ---------------------------------------------------------------------------------------- */
