@@ -8,7 +8,9 @@ import os
 import random
 import re
 import signal
+import socket
 import subprocess
+import threading
 import time
 
 import pytest
@@ -73,7 +75,7 @@ class Wire:
     def frames(self, seconds):
         end = time.monotonic() + seconds
         while time.monotonic() < end:
-            data = self.serial.read(4096)
+            data = self.serial.read(self.serial.in_waiting or 1)  # what is there, else wait for a byte
             for item in self.decoder.feed(data):
                 assert isinstance(item, Frame), f"the firmware sent a damaged frame: {item}"
                 yield item
@@ -94,6 +96,10 @@ class Wire:
 
     def close(self):
         self.serial.close()
+
+
+def values(frame: Frame) -> tuple:
+    return tuple(a for a in frame.args if "=" not in a)
 
 
 def fields(frame: Frame) -> dict:
@@ -265,6 +271,73 @@ def test_a_jammed_channel_stalls_into_fault(firmware):
     assert (stat["st"], stat["flt"]) == ("FAULT", "4")
     wire.close()
     fw.stop()
+
+
+class StubPlant:
+    """A plant-link server of SPEC's plant link v1 in a thread, for the firmware's client side:
+    it records each request and answers SENSE with lengths of 1000 um more than each position,
+    currents 100+i mA, the `jam` mask it is told, an IMU and ground contacts."""
+
+    def __init__(self, path, n):
+        self.n, self.jam, self.lines = n, 0, []
+        self.server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self.server.bind(str(path))
+        self.server.listen(1)
+        self.path = str(path)
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+
+    def _serve(self):
+        client, _ = self.server.accept()
+        with client, client.makefile("rwb") as f:
+            for raw in f:
+                line = raw.decode().rstrip("\n")
+                self.lines.append((time.monotonic(), line))
+                words = line.split(" ")
+                if words[0] == "HELLO":
+                    reply = f"OK {words[1]} {words[2]} imu=1 gnd=1"
+                elif words[0] == "SENSE":
+                    pos = [int(w) for w in words[3:]]
+                    reply = (f"OK len={','.join(str(p + 1000) for p in pos)} "
+                             f"cur={','.join(str(100 + i) for i in range(self.n))} jam={self.jam:x} "
+                             "imu=1000000,0,0,0,1,2,9810 gnd=482 gndh=3:142,502,482")
+                else:
+                    reply = "OK"
+                f.write(reply.encode() + b"\n")
+                f.flush()
+                if words[0] == "BYE":
+                    return
+
+
+def test_plant_link_client_senses_every_20_ms_and_uses_the_plant(firmware, tmp_path):
+    plant = StubPlant(tmp_path / "plant.sock", 24)
+    fw = firmware("--plant", plant.path)
+    wire = Wire(fw.port)
+    assert fields(wire.request(1, "HELLO"))["ch"] == "24"
+    assert plant.lines[0][1] == "HELLO robot=six-rod ch=24"
+    wire.request(2, "CLEAR")
+    assert wire.request(3, "SET", 5, 250000).verb == "OK"
+    time.sleep(0.3)
+    pos, lengths = values(wire.request(4, "POS")), values(wire.request(5, "LEN"))
+    assert abs(int(lengths[5]) - int(pos[5]) - 1000) <= 400  # the plant's answer to a SENSE of <= 20 ms ago
+    assert int(pos[5]) < 300000 - 4000  # moving at 20 mm/s
+    assert values(wire.request(6, "CUR"))[:3] == ("100", "101", "102")
+    assert values(wire.request(7, "IMU")) == ("1000000", "0", "0", "0", "1", "2", "9810")
+    stat = fields(wire.request(8, "STAT"))
+    assert (stat["gnd"], stat["gndh"]) == ("482", "3:142,502,482")
+    senses = [(t, line.split(" ")) for t, line in plant.lines if line.startswith("SENSE")]
+    gaps = [b[0] - a[0] for a, b in zip(senses, senses[1:])]
+    assert len(senses) > 20 and max(gaps) < 0.020
+    moving = [words for _, words in senses if words[2] == "20"]  # channel 5 in the driven mask
+    assert moving and all(len(words) == 3 + 24 for words in moving)
+    plant.jam = 1 << 5  # the plant jams channel 5: no progress, stall detected
+    wire.request(9, "SET", 5, 200000)
+    event = wire.wait_unsolicited("STALL", 2.0)
+    assert (fields(event)["ch"], fields(event)["flt"]) == ("5", "20")
+    wire.close()
+    fw.stop()
+    plant.thread.join(2)
+    assert plant.lines[-1][1] == "BYE"
 
 
 def test_header_refuses_bad_options_in_one_line():
