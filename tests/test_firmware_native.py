@@ -241,6 +241,23 @@ def test_watchdog_trips_after_one_second_of_silence_and_bye_disarms(firmware):
     fw.stop()
 
 
+def test_watchdog_release_pays_the_spools_out(tmp_path):
+    binary = fwbuild.build("twelve-rod", watchdog_action="release", watchdog_ms=300, sanitize=True)
+    fw = Firmware(binary)
+    wire = Wire(fw.port)
+    hello = fields(wire.request(1, "HELLO"))
+    assert (hello["ch"], hello["wd"], hello["wdmode"]) == ("48", "300", "release")
+    wire.request(2, "CLEAR")
+    before = [int(v) for v in values(wire.request(3, "POS"))]
+    event = wire.wait_unsolicited("WDOG", 2.0)
+    assert fields(event)["action"] == "release"
+    time.sleep(0.5)
+    after = [int(v) for v in values(wire.request(4, "POS"))]
+    assert all(a > b + 300 for a, b in zip(after, before))  # 1304 counts/s unpowered, towards max=5215
+    wire.close()
+    fw.stop()
+
+
 def test_damaged_frames_get_badframe_and_a_typed_estop_stops(firmware):
     fw = firmware()
     wire = Wire(fw.port)

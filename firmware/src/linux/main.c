@@ -49,22 +49,24 @@ uint16_t hal_uart_read(uint8_t *buf, uint16_t max)
 
 void hal_uart_write(const uint8_t *buf, uint16_t n)
 {
-    /* A pty has flow control, a UART has none: if nobody drains the port for 100 ms the
-     * frame is dropped (and counted on stderr) rather than stalling the control loop. */
+    /* A pty has flow control, a UART has none. A host that reads keeps the pty's buffer far
+     * from full; once it is full nobody reads: wait 20 ms for room once, then drop frames
+     * (counted on stderr) without waiting until the port takes bytes again, so the control
+     * loop never stalls behind an unread port (telemetry with no host attached). */
+    static uint8_t congested;
     while (n) {
         ssize_t k = write(pty_master, buf, n);
         if (k > 0) {
             buf += k;
             n = (uint16_t)(n - k);
+            congested = 0;
         } else if (k < 0 && errno == EINTR) {
             continue;
-        } else if (k < 0 && errno == EAGAIN) {
+        } else if (k < 0 && errno == EAGAIN && !congested) {
             struct pollfd p = {pty_master, POLLOUT, 0};
-            if (poll(&p, 1, 100) <= 0) {
-                if (!tx_dropped++) fprintf(stderr, "tenslab-fw: nobody reads the port; dropping output\n");
-                return;
-            }
+            if (poll(&p, 1, 20) <= 0) congested = 1;
         } else {
+            if (!tx_dropped++) fprintf(stderr, "tenslab-fw: nobody reads the port; dropping output\n");
             return;
         }
     }
@@ -207,7 +209,8 @@ int main(int argc, char **argv)
         if (poll(fds, (nfds_t)nfds, 1) < 0 && errno != EINTR) break;
         sim_step();
         if (nfds == 2 && (fds[1].revents & (POLLIN | POLLHUP | POLLERR))) plant_read();
-        while ((n = hal_uart_read(buf, sizeof buf)) > 0) fw_rx(buf, n);
+        for (i = 0; i < 8 && (n = hal_uart_read(buf, sizeof buf)) > 0; i++) /* <= 4 KB a pass: a flood */
+            fw_rx(buf, n);                                                    /* never starves the loop */
         sim_step();
         fw_tick();
         plant_maybe_sense();
