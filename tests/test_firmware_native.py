@@ -187,6 +187,63 @@ def test_driver_handshake_motion_and_readings(firmware):
     fw.stop()
 
 
+def _requests(rng, n_channels, rev2):
+    """Requests whose replies carry no reading: they must be the same bytes from both firmwares."""
+    def value():
+        return rng.choice([str(rng.randrange(190000, 310000)), str(rng.randrange(-3, n_channels + 3)), "x1", "-0",
+                           "1234567890", str(rng.randrange(0, 70000))])
+    for i in range(400):
+        verb = rng.choice(["CHAN", "SET", "SET", "SETALL", "HOLD", "PING", "ESTOP", "CLEAR", "TELEM", "FROB", "BYE"])
+        if verb == "SETALL":
+            args = [str(rng.randrange(198000, 302000)) for _ in range(n_channels + rng.choice([0, 0, 0, -1, 1]))]
+        elif verb == "CLEAR":  # the conditional CLEAR only against a revision-2 Python firmware
+            args = rng.choice([["ESTOP", "0"], ["ESTOP,RESET", "1"], ["WDOG", "x"], ["FOO", "0"], ["RESET"]]) \
+                if rev2 and rng.random() < 0.5 else []
+        else:
+            args = [value() for _ in range(rng.choice([0, 1, 1, 2, 2, 3]))]
+        if verb == "TELEM" and args:
+            args = args[:1] if rng.random() < 0.7 else args  # keep telemetry mostly off: TEL is timed
+            if args == ["0"] or rng.random() < 0.9:
+                args = [rng.choice(["0", "10", "60001", "-5", "x"])] + args[1:]
+        yield 1 + i, verb, args
+
+
+def test_replies_are_the_python_firmwares_byte_for_byte(firmware):
+    """The same requests to the Python firmware (tenslab.sim) and the native one: every reply
+    that carries no reading (CHAN of every channel, motion, refusals, errors, latches) is the
+    same frame, byte for byte."""
+    from tenslab.robots import load_robot
+    from tenslab.sim.config import SimConfig
+    from tenslab.sim.firmware import Firmware as PythonFirmware
+
+    python = PythonFirmware(load_robot("six-rod"), SimConfig(seed=0))
+    fw = firmware()
+    wire = Wire(fw.port)
+    compared = 0
+
+    def both(frame_id, verb, *args):
+        data = encode(frame_id, verb, *args)
+        theirs = [f for f in python.feed(data, 0.0) if f.startswith(b"$%d " % frame_id)]
+        wire.serial.write(data)
+        ours, mine = b"", []
+        end = time.monotonic() + 1.0
+        while not mine and time.monotonic() < end:
+            ours += wire.serial.read(wire.serial.in_waiting or 1)
+            mine = [line + b"\n" for line in ours.split(b"\n") if line.startswith(b"$%d " % frame_id)]
+        assert mine == theirs, (verb, args)
+        return mine
+
+    for ch in range(24):  # one channel table
+        assert both(1000 + ch, "CHAN", ch)[0].startswith(b"$%d OK ch=%d kind=lin unit=um min=200000 " % (1000 + ch, ch))
+    rev2 = b" rev=2 " in python.feed(encode(999, "HELLO"), 0.0)[0]
+    for frame_id, verb, args in _requests(random.Random(3), 24, rev2):
+        both(frame_id, verb, *args)
+        compared += 1
+    assert compared == 400
+    wire.close()
+    fw.stop()
+
+
 def test_estop_conditional_clear_and_stale(firmware):
     fw = firmware()
     with connect(fw.port, "six-rod", timeout=0.5) as driver:
