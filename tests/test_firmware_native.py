@@ -280,6 +280,17 @@ def test_estop_latch_and_count_survive_a_restart(firmware):
     fw.stop()
 
 
+def test_a_damaged_state_file_latches_estop(firmware, tmp_path):
+    (tmp_path / "state").write_text("tenslab-fw-state magic=54534c31 boot=7 estops=3 estop=0 check=1\n")
+    fw = firmware()
+    wire = Wire(fw.port)
+    stat = fields(wire.request(1, "STAT"))
+    assert (stat["latch"], stat["boot"], stat["estops"]) == ("ESTOP,RESET", "1", "0")
+    wire.close()
+    assert "is damaged: ESTOP latched to be safe" in fw.stop()
+    assert "estop=1" in (tmp_path / "state").read_text()
+
+
 def test_watchdog_trips_after_one_second_of_silence_and_bye_disarms(firmware):
     fw = firmware()
     wire = Wire(fw.port)

@@ -293,10 +293,11 @@ static void set_target(uint8_t i, int32_t v)
 
 static void latch_estop(uint8_t count)
 {
+    uint8_t changed = !(latches & L_ESTOP) || count;
     latches |= L_ESTOP;
     hold_all();
     if (count && estops < 0xFFFFFFFFu) estops++;
-    persist();
+    if (changed) persist(); /* a repeat from the cache changes nothing to keep (EEPROM wear) */
 }
 
 /* ---- the reply cache (revision 2) -------------------------------------------------------------- */
@@ -936,11 +937,15 @@ void fw_init(void)
     memset(&p, 0, sizeof p);
     boot = estops = 0;
     latches = L_RESET; /* motion waits until the host has seen the firmware is new */
-    if (hal_persist_load(&p) && p.magic == FW_PERSIST_MAGIC &&
-        p.check == crc16_ccitt((const uint8_t *)&p, (uint16_t)offsetof(struct fw_persist, check))) {
-        boot = p.boot;
-        estops = p.estops;
-        if (p.estop) latches |= L_ESTOP; /* an emergency stop survives a reset */
+    if (hal_persist_load(&p)) {
+        if (p.magic == FW_PERSIST_MAGIC &&
+            p.check == crc16_ccitt((const uint8_t *)&p, (uint16_t)offsetof(struct fw_persist, check))) {
+            boot = p.boot;
+            estops = p.estops;
+            if (p.estop) latches |= L_ESTOP; /* an emergency stop survives a reset */
+        } else {
+            latches |= L_ESTOP; /* a damaged record may have held a stop: fail safe, a person clears */
+        }
     }
     if (boot < 0xFFFFFFFFu) boot++;
     flt = 0;

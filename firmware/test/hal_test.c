@@ -35,6 +35,8 @@ void test_hal_reset(void)
 }
 
 void test_wipe_persist(void) { have_stored = 0; }
+void test_corrupt_persist(void) { stored.estops ^= 4; }
+uint32_t test_persist_saves;
 
 void hal_init(void) {}
 uint32_t hal_ms(void) { return clock_ms; }
@@ -122,6 +124,7 @@ void hal_persist_save(const struct fw_persist *p)
 {
     stored = *p;
     have_stored = 1;
+    test_persist_saves++;
 }
 
 void test_step(uint32_t ms)

@@ -13,6 +13,8 @@ extern uint64_t test_jam;
 void test_out_clear(void);
 void test_hal_reset(void);  /* power off: motors at their start, clock 0 (the persist record stays) */
 void test_wipe_persist(void);
+void test_corrupt_persist(void); /* flip a bit of the stored record */
+extern uint32_t test_persist_saves;
 void test_step(uint32_t ms); /* advance the clock 1 ms at a time: motors, then fw_tick() */
 void test_set_ms(uint32_t ms);
 int32_t test_motor(uint8_t ch);

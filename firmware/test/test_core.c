@@ -303,6 +303,27 @@ static void test_latches(void)
     CHECK(!strcmp(req(4, "CLEAR"), "OK"));
     boot(0);
     CHECK_HAS(req(5, "STAT"), "latch=RESET mv=0 flt=0 boot=3 bad=0 estops=1");
+    CHECK(!strcmp(req(6, "ESTOP"), "OK"));
+    {
+        uint32_t saves = test_persist_saves;
+        CHECK(!strcmp(req(6, "ESTOP"), "OK")); /* the cached repeat: nothing new to store */
+        CHECK(test_persist_saves == saves);
+    }
+    test_corrupt_persist(); /* a damaged record may have held a stop: ESTOP latched, counts afresh */
+    boot(0);
+    CHECK_HAS(req(7, "STAT"), "latch=ESTOP,RESET mv=0 flt=0 boot=1 bad=0 estops=0");
+
+    /* telemetry that falls behind sends one frame, not a backlog */
+    ready();
+    CHECK(!strcmp(req(8, "TELEM 20"), "OK"));
+    test_out_clear();
+    test_set_ms(hal_ms() + 500);
+    fw_tick();
+    CHECK(count_of(test_out, "$0 TEL ") == 1);
+    test_out_clear();
+    test_step(20);
+    CHECK(count_of(test_out, "$0 TEL ") == 1);
+    req(9, "TELEM 0");
 
     /* the watchdog: armed by the first valid frame, hold, EV WDOG, disarmed by BYE */
     ready();

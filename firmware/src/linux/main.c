@@ -88,8 +88,9 @@ uint8_t hal_persist_load(struct fw_persist *p)
                 &estop, &check) == 5;
     fclose(f);
     if (!ok || boot > 0xFFFFFFFFul || estops > 0xFFFFFFFFul || estop > 1 || check > 0xFFFFul) {
-        fprintf(stderr, "tenslab-fw: state file %s is not one of ours; starting afresh\n", state_path);
-        return 0;
+        fprintf(stderr, "tenslab-fw: state file %s is damaged: ESTOP latched to be safe\n", state_path);
+        memset(p, 0, sizeof *p); /* the core finds its check wrong and latches ESTOP */
+        return 1;
     }
     memset(p, 0, sizeof *p);
     p->magic = (uint32_t)magic;
