@@ -280,15 +280,19 @@ def test_estop_latch_and_count_survive_a_restart(firmware):
     fw.stop()
 
 
-def test_a_damaged_state_file_latches_estop(firmware, tmp_path):
-    (tmp_path / "state").write_text("tenslab-fw-state magic=54534c31 boot=7 estops=3 estop=0 check=1\n")
-    fw = firmware()
+@pytest.mark.parametrize("damage", ["check", "garbage"])
+def test_a_damaged_state_file_latches_estop(binary, tmp_path, damage):
+    state = tmp_path / "state"
+    state.write_text("tenslab-fw-state magic=54534c31 boot=7 estops=3 estop=0 check=1\n" if damage == "check"
+                     else "\x00\x13 half a write")
+    fw = Firmware(binary, "--state", state)
     wire = Wire(fw.port)
     stat = fields(wire.request(1, "STAT"))
     assert (stat["latch"], stat["boot"], stat["estops"]) == ("ESTOP,RESET", "1", "0")
     wire.close()
-    assert "is damaged: ESTOP latched to be safe" in fw.stop()
-    assert "estop=1" in (tmp_path / "state").read_text()
+    err = fw.stop()
+    assert ("is damaged: ESTOP latched to be safe" in err) == (damage == "garbage")
+    assert "estop=1" in state.read_text()
 
 
 def test_watchdog_trips_after_one_second_of_silence_and_bye_disarms(firmware):
