@@ -6,8 +6,8 @@
 The firmware's sources are ``firmware/`` next to the ``tenslab`` package (a clone of the
 repository); gcc and make are needed. Each robot header (tenslab.firmware.config) gets its
 own folder under the cache (``$XDG_CACHE_HOME/tenslab/firmware``, else
-``~/.cache/tenslab/firmware``), named by target and the header's hash; make rebuilds there
-when a source changed. An fcntl lock per folder lets concurrent processes (pytest-xdist
+``~/.cache/tenslab/firmware``), named by target and a hash of the header and the clone's
+path; make rebuilds there when a source changed. An fcntl lock per folder lets concurrent processes (pytest-xdist
 workers) build the same robot without racing: the second waits and finds it built.
 """
 
@@ -58,7 +58,9 @@ def build(robot, *, target: str = "native", sanitize: bool = False, cache_dir: s
     text = header(robot, **header_options)
     source = firmware_dir()
     _tools()
-    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
+    # the header and the clone: two clones (worktrees) never share a folder, where make would
+    # take one clone's older sources for up to date against the other's binary
+    digest = hashlib.sha256(f"{source}\n{text}".encode()).hexdigest()[:16]
     folder = Path(cache_dir) if cache_dir is not None else cache_root()
     folder = folder / f"{target}-{digest}"
     try:
