@@ -632,12 +632,13 @@ static void v_estop(uint8_t count)
 
 static uint8_t v_clear(void) /* 1 if it cleared (the cache is then emptied) */
 {
-    uint8_t named = 0;
+    uint8_t named = 0, before;
     uint32_t count;
     if (fr.argc == 0) { /* unconditional: a person's decision */
+        uint8_t had_estop = latches & L_ESTOP;
         latches = 0;
         flt = 0;
-        persist();
+        if (had_estop) persist(); /* nothing else of it is stored (EEPROM wear) */
         reply_ok();
         tx_end();
         return 1;
@@ -653,7 +654,8 @@ static uint8_t v_clear(void) /* 1 if it cleared (the cache is then emptied) */
         char name[8];
         const char *p = fr.argv[0];
         for (;;) {
-            uint8_t k = 0, bit, found = 0;
+            uint16_t k = 0; /* a token may be 500 bytes: never wraps */
+            uint8_t bit, found = 0;
             while (*p && *p != ',') {
                 if (k < sizeof name - 1) name[k] = *p;
                 k++;
@@ -695,9 +697,10 @@ static uint8_t v_clear(void) /* 1 if it cleared (the cache is then emptied) */
         tx_end();
         return 0;
     }
+    before = latches;
     latches &= (uint8_t)~named;
     if (named & L_FAULT) flt = 0;
-    if (named & L_ESTOP) persist();
+    if (named & L_ESTOP & before) persist();
     reply_ok();
     tx_P(HAL_PSTR(" latch="));
     tx_latches(latches);

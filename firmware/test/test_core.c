@@ -383,6 +383,7 @@ static void test_latches(void)
 /* ---- revision 2: conditional CLEAR and the reply cache ---------------------------------------------- */
 static void test_rev2(void)
 {
+    char body[600];
     ready();
     CHECK(!strcmp(req(2, "CLEAR ESTOP 0"), "OK latch=-"));
     CHECK(!strcmp(req(3, "ESTOP"), "OK"));
@@ -392,6 +393,14 @@ static void test_rev2(void)
     CHECK(!strcmp(req(5, "CLEAR - 1"), "ER 2 SYNTAX not-latches:- allowed:ESTOP,WDOG,FAULT,RESET"));
     CHECK(!strcmp(req(6, "CLEAR ESTOP -1"), "ER 2 SYNTAX not-a-count:-1 allowed:0..4294967295"));
     CHECK(!strcmp(req(6, "CLEAR ESTOP 4294967296"), "ER 2 SYNTAX not-a-count:4294967296 allowed:0..4294967295"));
+    {
+        char longname[400];
+        memset(longname, 'A', 256);
+        strcpy(longname + 256, "ESTOP 1");
+        snprintf(body, sizeof body, "CLEAR %s", longname);
+        CHECK(!strncmp(req(6, body), "ER 2 SYNTAX not-latches:AAAA", 28)); /* no wrap-around of a name */
+        CHECK(fw_latches() == 1);
+    }
     CHECK(!strcmp(req(6, "CLEAR ESTOP 1 2"), "ER 2 SYNTAX expected-2-arguments got-3"));
     CHECK(!strcmp(req(6, "CLEAR ESTOP"), "ER 2 SYNTAX expected-2-arguments got-1"));
     CHECK(fw_latches() == 1);
