@@ -293,10 +293,11 @@ static void set_target(uint8_t i, int32_t v)
 
 static void latch_estop(uint8_t count)
 {
+    uint8_t changed = !(latches & L_ESTOP) || count;
     latches |= L_ESTOP;
     hold_all();
     if (count && estops < 0xFFFFFFFFu) estops++;
-    persist();
+    if (changed) persist(); /* a repeat from the cache changes nothing to keep (EEPROM wear) */
 }
 
 /* ---- the reply cache (revision 2) -------------------------------------------------------------- */
@@ -416,7 +417,7 @@ static void v_hello(void)
     if (!count_is(0)) return;
     cache_clear(); /* a new session never gets an old session's reply */
     reply_ok();
-    tx_P(HAL_PSTR(" proto=1 robot="));
+    tx_P(HAL_PSTR(" proto=1 rev=2 robot=")); /* revision 2: conditional CLEAR, STALE, reply cache */
     tx_P(HAL_PSTR(FW_ROBOT));
     tx_P(HAL_PSTR(" ch="));
     tx_u32(FW_NCH);
@@ -433,7 +434,6 @@ static void v_hello(void)
 #if FW_IMU
     tx_P(HAL_PSTR(" imu=1"));
 #endif
-    tx_P(HAL_PSTR(" rev=2"));
     tx_end();
 }
 
@@ -632,19 +632,20 @@ static void v_estop(uint8_t count)
 
 static uint8_t v_clear(void) /* 1 if it cleared (the cache is then emptied) */
 {
-    uint8_t named = 0;
+    uint8_t named = 0, before;
     uint32_t count;
     if (fr.argc == 0) { /* unconditional: a person's decision */
+        uint8_t had_estop = latches & L_ESTOP;
         latches = 0;
         flt = 0;
-        persist();
+        if (had_estop) persist(); /* nothing else of it is stored (EEPROM wear) */
         reply_ok();
         tx_end();
         return 1;
     }
     if (fr.argc != 2) {
         reply_err(2, HAL_PSTR("SYNTAX"));
-        tx_P(HAL_PSTR(" expected-0-or-2-arguments got-"));
+        tx_P(HAL_PSTR(" expected-2-arguments got-")); /* as the Python firmware words it */
         tx_u32(fr.argc);
         tx_end();
         return 0;
@@ -653,7 +654,8 @@ static uint8_t v_clear(void) /* 1 if it cleared (the cache is then emptied) */
         char name[8];
         const char *p = fr.argv[0];
         for (;;) {
-            uint8_t k = 0, bit, found = 0;
+            uint16_t k = 0; /* a token may be 500 bytes: never wraps */
+            uint8_t bit, found = 0;
             while (*p && *p != ',') {
                 if (k < sizeof name - 1) name[k] = *p;
                 k++;
@@ -667,9 +669,9 @@ static uint8_t v_clear(void) /* 1 if it cleared (the cache is then emptied) */
             if (!found) {
                 uint8_t i;
                 reply_err(2, HAL_PSTR("SYNTAX"));
-                tx_P(HAL_PSTR(" not-a-latch:"));
-                for (i = 0; i < 16 && fr.argv[0][i]; i++) tx_c(fr.argv[0][i]);
-                tx_P(HAL_PSTR(" latches=ESTOP,WDOG,FAULT,RESET"));
+                tx_P(HAL_PSTR(" not-latches:"));
+                for (i = 0; i < 32 && fr.argv[0][i]; i++) tx_c(fr.argv[0][i]);
+                tx_P(HAL_PSTR(" allowed:ESTOP,WDOG,FAULT,RESET"));
                 tx_end();
                 return 0;
             }
@@ -682,7 +684,7 @@ static uint8_t v_clear(void) /* 1 if it cleared (the cache is then emptied) */
         reply_err(2, HAL_PSTR("SYNTAX"));
         tx_P(HAL_PSTR(" not-a-count:"));
         for (i = 0; i < 16 && fr.argv[1][i]; i++) tx_c(fr.argv[1][i]);
-        tx_P(HAL_PSTR(" range=0..4294967295"));
+        tx_P(HAL_PSTR(" allowed:0..4294967295"));
         tx_end();
         return 0;
     }
@@ -695,9 +697,10 @@ static uint8_t v_clear(void) /* 1 if it cleared (the cache is then emptied) */
         tx_end();
         return 0;
     }
+    before = latches;
     latches &= (uint8_t)~named;
     if (named & L_FAULT) flt = 0;
-    if (named & L_ESTOP) persist();
+    if (named & L_ESTOP & before) persist();
     reply_ok();
     tx_P(HAL_PSTR(" latch="));
     tx_latches(latches);
@@ -937,11 +940,15 @@ void fw_init(void)
     memset(&p, 0, sizeof p);
     boot = estops = 0;
     latches = L_RESET; /* motion waits until the host has seen the firmware is new */
-    if (hal_persist_load(&p) && p.magic == FW_PERSIST_MAGIC &&
-        p.check == crc16_ccitt((const uint8_t *)&p, (uint16_t)offsetof(struct fw_persist, check))) {
-        boot = p.boot;
-        estops = p.estops;
-        if (p.estop) latches |= L_ESTOP; /* an emergency stop survives a reset */
+    if (hal_persist_load(&p)) {
+        if (p.magic == FW_PERSIST_MAGIC &&
+            p.check == crc16_ccitt((const uint8_t *)&p, (uint16_t)offsetof(struct fw_persist, check))) {
+            boot = p.boot;
+            estops = p.estops;
+            if (p.estop) latches |= L_ESTOP; /* an emergency stop survives a reset */
+        } else {
+            latches |= L_ESTOP; /* a damaged record may have held a stop: fail safe, a person clears */
+        }
     }
     if (boot < 0xFFFFFFFFu) boot++;
     flt = 0;
