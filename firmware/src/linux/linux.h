@@ -13,5 +13,6 @@ int plant_fd(void);              /* the socket, -1 without a plant */
 void plant_read(void);           /* take the plant's replies */
 void plant_maybe_sense(void);    /* SENSE when due (every 10 ms, one in flight) */
 void plant_close(void);          /* BYE */
+int linux_stopping(void);        /* SIGTERM/SIGINT came */
 
 #endif

@@ -30,6 +30,8 @@ static const char *state_path;
 static struct fw_persist ram_state; /* without --state: kept for this process only */
 static uint8_t have_ram_state;
 static volatile sig_atomic_t stopping;
+
+int linux_stopping(void) { return stopping != 0; }
 static unsigned long tx_dropped;
 
 void hal_init(void) { clock_gettime(CLOCK_MONOTONIC, &t_start); }

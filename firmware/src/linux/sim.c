@@ -315,6 +315,7 @@ static void wait_reply(int hello)
     in_flight = 1;
     while (in_flight) {
         struct pollfd p = {plant, POLLIN, 0};
+        if (linux_stopping()) exit(0); /* SIGTERM while the plant is still thinking */
         if (hal_ms() - t0 > HELLO_TIMEOUT_MS) {
             fprintf(stderr, "tenslab-fw: plant link: no reply in %d s\n", HELLO_TIMEOUT_MS / 1000);
             exit(3);
