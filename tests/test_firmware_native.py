@@ -362,13 +362,18 @@ def test_a_jammed_channel_stalls_into_fault(firmware):
     fw.stop()
 
 
+DAMAGED_REPLIES = ["ER plant hiccup", "OK len=1,2 cur=3 jam=0", "OK len=" + ",".join(["99999999999"] * 24) + " cur=" +
+              ",".join(["1"] * 24) + " jam=0", "OK cur=1 jam=zz", "", "OK len=" + "-," * 23 + "- cur=" + "1," * 23 +
+              "1 jam=0 gnd=1"]
+
+
 class StubPlant:
     """A plant-link server of SPEC's plant link v1 in a thread, for the firmware's client side:
     it records each request and answers SENSE with lengths of 1000 um more than each position,
     currents 100+i mA, the `jam` mask it is told, an IMU and ground contacts."""
 
-    def __init__(self, path, n):
-        self.n, self.jam, self.lines = n, 0, []
+    def __init__(self, path, n, damage_every=0):
+        self.n, self.jam, self.lines, self.damage_every, self.senses = n, 0, [], damage_every, 0
         self.server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self.server.bind(str(path))
         self.server.listen(1)
@@ -383,8 +388,12 @@ class StubPlant:
                 line = raw.decode().rstrip("\n")
                 self.lines.append((time.monotonic(), line))
                 words = line.split(" ")
+                if words[0] == "SENSE":
+                    self.senses += 1
                 if words[0] == "HELLO":
                     reply = f"OK {words[1]} {words[2]} imu=1 gnd=1"
+                elif words[0] == "SENSE" and self.damage_every and self.senses % self.damage_every == 0:
+                    reply = DAMAGED_REPLIES[self.senses // self.damage_every % len(DAMAGED_REPLIES)]
                 elif words[0] == "SENSE":
                     pos = [int(w) for w in words[3:]]
                     reply = (f"OK len={','.join(str(p + 1000) for p in pos)} "
@@ -427,6 +436,20 @@ def test_plant_link_client_senses_every_20_ms_and_uses_the_plant(firmware, tmp_p
     fw.stop()
     plant.thread.join(2)
     assert plant.lines[-1][1] == "BYE"
+
+
+def test_malformed_plant_replies_are_skipped(firmware, tmp_path):
+    plant = StubPlant(tmp_path / "plant.sock", 24, damage_every=3)
+    fw = firmware("--plant", plant.path)
+    wire = Wire(fw.port)
+    wire.request(1, "CLEAR")
+    for i in range(20):  # a third of the replies damaged: every reading is still a good one
+        pos, lengths = values(wire.request(2 + 2 * i, "POS")), values(wire.request(3 + 2 * i, "LEN"))
+        assert all(abs(int(ln) - int(p) - 1000) <= 400 for ln, p in zip(lengths, pos))
+        time.sleep(0.02)
+    assert plant.senses > 30
+    wire.close()
+    assert fw.stop().count("malformed SENSE reply") == 1  # said once, not per reply
 
 
 def test_header_refuses_bad_options_in_one_line():
