@@ -23,7 +23,13 @@ def firmware():
               help="The plant: relax (tenslab's solver, free-floating) or mujoco (standing on the floor, rolling).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Hidden springs, actuator calibration, noise.")
 @click.option("--speed", type=float, default=0.02, show_default=True, metavar="M/S", help="Actuator speed.")
-def serve(target, robot_name, physics, seed, speed):
+@click.option("--base", default="", metavar="LABELS",
+              help="With --physics mujoco: the polygon the robot is set down on, node labels (e.g. 2,7,9; "
+                   "default: its first polygon). A run's first policy needs the robot on its base: forward-roll "
+                   "starts on 2,7,9.")
+@click.option("--watchdog", type=float, default=1.0, show_default=True, metavar="S",
+              help="The firmware's watchdog: silence after which it holds (HELLO wd=).")
+def serve(target, robot_name, physics, seed, speed, base, watchdog):
     """Run the reference firmware on the simulated robot until Ctrl-C; first line: `port: /dev/pts/N`.
 
     Builds the firmware for the robot if needed (gcc, make), serves the robot's plant to it
@@ -32,6 +38,8 @@ def serve(target, robot_name, physics, seed, speed):
     \b
     Example:
       tenslab firmware serve --robot six-rod     # then: tenslab firmware check --port /dev/pts/N
+      tenslab firmware serve --physics mujoco --base 2,7,9 --seed 1 --speed 0.1
+                                                 # then: tenslab run forward-roll --port /dev/pts/N
     """
     import signal
 
@@ -39,7 +47,7 @@ def serve(target, robot_name, physics, seed, speed):
     from ..sim import SimConfig
 
     robot = common.load_robot_arg(robot_name or "six-rod")
-    config = SimConfig(seed=seed, speed=speed, physics=physics)
+    config = SimConfig(seed=seed, speed=speed, physics=physics, base=base, watchdog=watchdog)
     signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C is heard even where SIGINT came ignored
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     served = Served(robot, config, target=target, log=lambda line: click.echo(line, err=True))
