@@ -10,6 +10,7 @@ import re
 import signal
 import socket
 import subprocess
+import tempfile
 import threading
 import time
 
@@ -208,7 +209,7 @@ def _requests(rng, n_channels, rev2):
         yield 1 + i, verb, args
 
 
-def test_replies_are_the_python_firmwares_byte_for_byte(firmware):
+def test_replies_are_the_python_firmwares_byte_for_byte(binary):
     """The same requests to the Python firmware (tenslab.sim) and the native one: every reply
     that carries no reading (CHAN of every channel, motion, refusals, errors, latches) is the
     same frame, byte for byte."""
@@ -217,7 +218,11 @@ def test_replies_are_the_python_firmwares_byte_for_byte(firmware):
     from tenslab.sim.firmware import Firmware as PythonFirmware
 
     python = PythonFirmware(load_robot("six-rod"), SimConfig(seed=0))
-    fw = firmware()
+    # its state file in memory where there is a tmpfs: every ESTOP and CLEAR of ESTOP fsyncs it
+    # before the reply, and ~70 fsyncs on a busy disk made this test take half a minute
+    shm = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
+    state = tempfile.TemporaryDirectory(dir=shm)
+    fw = Firmware(binary, "--state", os.path.join(state.name, "state"))
     wire = Wire(fw.port)
     compared = 0
 
@@ -242,6 +247,7 @@ def test_replies_are_the_python_firmwares_byte_for_byte(firmware):
     assert compared == 400
     wire.close()
     fw.stop()
+    state.cleanup()
 
 
 def test_estop_conditional_clear_and_stale(firmware):
