@@ -116,8 +116,44 @@ class PingTakesArguments(Firmware):
         return []
 
 
+class DropsRepeatedReads(Firmware):
+    clause = "Requests and replies"  # a read repeated with its id is taken for a duplicate and not answered
+
+    def _receive(self, item, t, session):
+        if isinstance(item, Frame) and item.verb in ("STAT", "POS", "LEN", "CUR"):
+            seen = (item.id, str(item))
+            if getattr(self, "_last_read", None) == seen:
+                return []
+            self._last_read = seen
+        return super()._receive(item, t, session)
+
+
+class PosMissesAChannel(Firmware):
+    clause = "Readings: POS, LEN, CUR"  # POS leaves the last channel out
+
+    def _pos(self, args, t):
+        return super()._pos(args, t)[:-1]
+
+
+class StatWithoutEstops(Firmware):
+    clause = "Status: STAT"  # STAT lacks the estops= count (revision 2 needs it for the conditional CLEAR)
+
+    def _stat(self, args, t):
+        return [f for f in super()._stat(args, t) if not f.startswith("estops=")]
+
+
+class TelemetryNeverStops(Firmware):
+    clause = "Unsolicited frames (id 0)"  # TELEM 0 answers OK and telemetry goes on
+
+    def _telem(self, args, t):
+        if tuple(args) == ("0",) and self.telemetry_period:
+            return []
+        return super()._telem(args, t)
+
+
 DOUBLES = [WrongReplyCrc, NoReplyCache, ClearIgnoresCount, LateWatchdog, NeverTrips, EstopNeedsChecksum,
-           AcceptsOutOfRange, NoBadframeReport, AcceptsLongLines, FloodsReports, ByeKeepsWatchdog, PingTakesArguments]
+           AcceptsOutOfRange, NoBadframeReport, AcceptsLongLines, FloodsReports, ByeKeepsWatchdog, PingTakesArguments,
+           DropsRepeatedReads, PosMissesAChannel, StatWithoutEstops, TelemetryNeverStops]
 
 
 @contextlib.contextmanager

@@ -166,10 +166,16 @@ class Suite:
         return reply
 
     def stat(self) -> dict:
+        """STAT's fields; a Fail unless it carries every field the clauses read (a firmware that
+        leaves one out fails each clause that needs it, by name, instead of stopping the suite)."""
         reply = self.ask("STAT")
         if not is_ok(reply):
             raise Fail(f"STAT answered {describe(reply)}")
-        return fields(reply)
+        status = fields(reply)
+        missing = [k for k in STAT_FIELDS if k not in status]
+        if missing:
+            raise Fail(f"STAT lacks {', '.join(k + '=' for k in missing)}: {describe(reply)}")
+        return status
 
     def latches(self) -> set[str]:
         latch = self.stat()["latch"]
@@ -246,7 +252,7 @@ class Suite:
             ok, seen = False, str(exc)
         except NotRun as exc:
             ok, seen = None, str(exc)
-        except (OSError, ValueError) as exc:  # the port failed, or a reply could not be parsed
+        except (OSError, ValueError, KeyError, IndexError) as exc:  # the port failed, or a reply could not be parsed
             ok, seen = False, f"{type(exc).__name__}: {exc}"
         result = Result(clause, name, ok, seen, time.monotonic() - start)
         self.results.append(result)
@@ -294,6 +300,7 @@ def summary(results: list[Result], seconds: float) -> str:
 
 # -- the clauses, in the order they run (each returns what it saw, or raises Fail / NotRun) --
 CHECKS: list = []  # (clause, name, needs, function)
+STAT_FIELDS = ("t", "st", "latch", "mv", "flt", "boot", "bad", "estops")  # docs/protocol.md, Status: STAT
 _INT = re.compile(r"-?[0-9]+\Z")
 
 
@@ -528,7 +535,7 @@ def _readings(s: Suite) -> str:
 @clause("Status: STAT", "STAT: st, latch, mv, flt, boot, bad, estops")
 def _stat(s: Suite) -> str:
     status = s.stat()
-    missing = [k for k in ("t", "st", "latch", "mv", "flt", "boot", "bad", "estops") if k not in status]
+    missing = [k for k in STAT_FIELDS if k not in status]
     if missing or status["st"] not in ("ESTOP", "WDOG", "FAULT", "RESET", "MOVING", "READY"):
         raise Fail(f"missing {missing} or st={status.get('st')}")
     return " ".join(f"{k}={status[k]}" for k in ("st", "latch", "boot", "estops"))
