@@ -2,6 +2,7 @@
 it passes the conformance suite, and what it reads is the plant's. Skipped where it cannot be built."""
 
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -22,11 +23,17 @@ pytest.importorskip("tenslab.firmware.build", reason="the native build (tenslab.
 pytestmark = pytest.mark.skipif(not (shutil.which("gcc") and shutil.which("make")), reason="needs gcc and make")
 
 
+SANITIZER_REPORT = re.compile(r"AddressSanitizer|LeakSanitizer|runtime error:|UndefinedBehaviorSanitizer")
+
+
 @pytest.fixture
 def served(six, tmp_path):
+    """The ASan+UBSan build on the plant link: any sanitizer report on its stderr fails the test."""
     lines = []
-    with Served(six, SimConfig(seed=1), state_path=str(tmp_path / "fw.state"), log=lines.append) as served:
+    with Served(six, SimConfig(seed=1), state_path=str(tmp_path / "fw.state"), log=lines.append,
+                sanitize=True) as served:
         yield served, lines
+    assert not [line for line in lines if SANITIZER_REPORT.search(line)], lines
 
 
 def test_the_native_firmware_passes_the_conformance_suite(served):
@@ -37,7 +44,7 @@ def test_the_native_firmware_passes_the_conformance_suite(served):
     assert [r for r in results if r.ok is not True] == [], lines
     assert len(results) >= 25
     assert served.plant.requests > 100 and served.plant.errors == 0  # it sensed the plant all along, correctly
-    note(f"firmware check against the native firmware (six-rod, relax plant, wd 1 s): "
+    note(f"firmware check against the native firmware (ASan+UBSan build; six-rod, relax plant, wd 1 s): "
          f"{len(results)} clauses passed in {seconds:.1f} s; plant link: {served.plant.requests} requests")
 
 

@@ -27,13 +27,13 @@ START_TIMEOUT_S = 20.0  # the firmware's first line comes after its HELLO and fi
 STOP_GRACE_S = 3.0
 
 
-def _native_command(robot, config, plant_path: str, state_path: str) -> list[str]:
+def _native_command(robot, config, plant_path: str, state_path: str, sanitize: bool = False) -> list[str]:
     try:
         from .build import build
     except ImportError:  # tenslab.firmware.build is branch fw-core's
         raise TenslabError("the native firmware build (tenslab.firmware.build) is not part of this tenslab") from None
-    binary = build(robot, seed=config.seed, speed=config.speed, watchdog_ms=round(config.watchdog * 1000),
-                   imu=config.imu, sensors=config.sensors)
+    binary = build(robot, sanitize=sanitize, seed=config.seed, speed=config.speed,
+                   watchdog_ms=round(config.watchdog * 1000), imu=config.imu, sensors=config.sensors)
     return [str(binary), "--plant", plant_path, "--state", state_path]
 
 
@@ -49,11 +49,16 @@ COMMANDS = {"native": _native_command, "avr": _avr_command}
 class Served:
     """The plant link and one firmware process; a context manager."""
 
-    def __init__(self, robot, config=None, *, target: str = "native", state_path: str | None = None, log=None):
+    def __init__(self, robot, config=None, *, target: str = "native", state_path: str | None = None, log=None,
+                 sanitize: bool = False):
         from ..sim import SimConfig
         if target not in COMMANDS:
             raise TenslabError(f"--target {target!r}: known targets are {', '.join(COMMANDS)}")
+        if sanitize and target != "native":
+            raise TenslabError(f"sanitize: only the native target has an ASan+UBSan build, not {target!r}")
         self.robot, self.config, self.target = robot, config or SimConfig(), target
+        self.sanitize = sanitize  # the ASan+UBSan build (tests: a report lands in `log`)
+        self._relay_thread: threading.Thread | None = None
         self.state_path = state_path or default_state_path(robot.name, self.config.seed, target)
         self.log = log or (lambda line: None)
         self.plant = None
@@ -64,11 +69,13 @@ class Served:
         from ..sim.plantlink import PlantLink
         self.plant = PlantLink(self.robot, self.config).start()
         try:
-            argv = COMMANDS[self.target](self.robot, self.config, self.plant.path, self.state_path)
+            extra = {"sanitize": True} if self.sanitize else {}  # (other targets' commands take no such option)
+            argv = COMMANDS[self.target](self.robot, self.config, self.plant.path, self.state_path, **extra)
             self.process = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                             stderr=subprocess.PIPE, text=True, bufsize=1,
                                             start_new_session=True)  # Ctrl-C is ours to pass on
-            threading.Thread(target=self._relay, name="tenslab-fw-stderr", daemon=True).start()
+            self._relay_thread = threading.Thread(target=self._relay, name="tenslab-fw-stderr", daemon=True)
+            self._relay_thread.start()
             self.port = self._first_line()
         except BaseException:
             self.stop()
@@ -101,6 +108,8 @@ class Served:
             except subprocess.TimeoutExpired:
                 self.process.kill()
                 self.process.wait()
+        if self._relay_thread is not None:  # its last words (a sanitizer's exit report) reach `log`
+            self._relay_thread.join(STOP_GRACE_S)
         if self.plant is not None:
             self.plant.stop()
             self.plant = None
