@@ -401,8 +401,8 @@ static void test_rev2(void)
         CHECK(!strncmp(req(6, body), "ER 2 SYNTAX not-latches:AAAA", 28)); /* no wrap-around of a name */
         CHECK(fw_latches() == 1);
     }
-    CHECK(!strcmp(req(6, "CLEAR ESTOP 1 2"), "ER 2 SYNTAX expected-2-arguments got-3"));
-    CHECK(!strcmp(req(6, "CLEAR ESTOP"), "ER 2 SYNTAX expected-2-arguments got-1"));
+    CHECK(!strcmp(req(6, "CLEAR ESTOP 1 2"), "ER 2 SYNTAX expected-0-or-2-arguments got-3"));
+    CHECK(!strcmp(req(6, "CLEAR ESTOP"), "ER 2 SYNTAX expected-0-or-2-arguments got-1"));
     CHECK(fw_latches() == 1);
     /* partial: WDOG named, ESTOP stays */
     test_step(1000); /* WDOG trips */
