@@ -46,6 +46,8 @@ def serve(target, robot_name, physics, seed, speed, base, watchdog):
     from ..firmware.serve import Served, wait_until_exit
     from ..sim import SimConfig
 
+    if base and physics != "mujoco":
+        raise click.UsageError("--base: only with --physics mujoco (the relax twin floats: it stands on nothing)")
     robot = common.load_robot_arg(robot_name or "six-rod")
     config = SimConfig(seed=seed, speed=speed, physics=physics, base=base, watchdog=watchdog)
     signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C is heard even where SIGINT came ignored
