@@ -60,7 +60,9 @@ def test_the_native_firmware_reads_the_edge_lengths_of_the_plant(served):
 
 def test_serve_prints_the_port_first_and_ends_on_ctrl_c(tmp_path):
     env = {**os.environ, "TENSLAB_STATE_DIR": str(tmp_path)}
-    proc = subprocess.Popen([sys.executable, "-m", "tenslab.cli", "firmware", "serve", "--robot", "six-rod"],
+    # (the options of tests/test_firmware_native_e2e.py: one build of one header serves both)
+    proc = subprocess.Popen([sys.executable, "-m", "tenslab.cli", "firmware", "serve", "--robot", "six-rod",
+                             "--seed", "1", "--speed", "0.1", "--watchdog", "5"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         first = proc.stdout.readline().strip()
@@ -72,7 +74,7 @@ def test_serve_prints_the_port_first_and_ends_on_ctrl_c(tmp_path):
             assert any(line.startswith(b"$1 OK") for line in lines), lines
         proc.send_signal(signal.SIGINT)
         assert proc.wait(10) == 0
-        assert list(tmp_path.glob("fw-native-six-rod-0000.state"))  # the firmware kept its state there
+        assert list(tmp_path.glob("fw-native-six-rod-0001.state"))  # the firmware kept its state there
     finally:
         if proc.poll() is None:
             proc.kill()

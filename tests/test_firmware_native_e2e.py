@@ -151,7 +151,7 @@ def test_estop_stops_a_run_on_the_native_firmware(serve, tmp_path):
     child = subprocess.Popen(_tenslab("run", exp, "--runs-dir", runs, "-q"), stdout=subprocess.DEVNULL,
                              stderr=subprocess.PIPE, text=True, env={**os.environ, "TENSLAB_TRACE": "1"})
     try:
-        _until_samples(child, 10)
+        _until_samples(child, 4)  # the run is under way, reading the robot
         assert owner.find_owner(port)["pid"] == child.pid  # the run holds the port: the stop goes through it
         started = time.monotonic()
         result = CliRunner().invoke(main, ["estop", "--port", port])
@@ -185,7 +185,7 @@ def test_calibrate_against_the_native_firmware(serve, tmp_path):
     out = tmp_path / "cal.toml"
     start = time.monotonic()
     result = CliRunner().invoke(main, ["calibrate", "--port", port, "--robot", "six-rod", "--out", str(out),
-                                       "--random", "3", "--holdout-random", "2", "--repeats", "2",
+                                       "--random", "3", "--holdout-random", "2", "--repeats", "4",
                                        "--ramp-speed", "100", "--settle", "0.1", "--dir", str(tmp_path / "sessions")])
     seconds = time.monotonic() - start
     assert result.exit_code == 0, result.output
