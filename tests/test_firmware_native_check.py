@@ -1,6 +1,7 @@
 """The native C firmware (fw-core's build) behind its pty, on tenslab's plant (`tenslab firmware serve`):
 it passes the conformance suite, and what it reads is the plant's. Skipped where it cannot be built."""
 
+import json
 import os
 import re
 import shutil
@@ -15,7 +16,6 @@ import serial
 from conftest import note
 
 from tenslab.drivers import Link
-from tenslab.firmware.check import check_port
 from tenslab.firmware.serve import Served
 from tenslab.sim import SimConfig
 
@@ -37,15 +37,20 @@ def served(six, tmp_path):
 
 
 def test_the_native_firmware_passes_the_conformance_suite(served):
+    """`tenslab firmware check --port PORT` (its own process, as a lab runs it) passes every clause."""
     served, lines = served
     start = time.monotonic()
-    results = check_port(served.port)
+    done = subprocess.run([sys.executable, "-m", "tenslab.cli", "firmware", "check", "--port", served.port, "--json"],
+                          capture_output=True, text=True, timeout=300)
     seconds = time.monotonic() - start
-    assert [r for r in results if r.ok is not True] == [], lines
-    assert len(results) >= 25
+    assert done.returncode == 0, done.stderr[-3000:] + "\n".join(lines)
+    results = json.loads(done.stdout)
+    assert [r for r in results if r["ok"] is not True] == []
+    assert len(results) >= 25 and len({r["clause"] for r in results}) >= 10
     assert served.plant.requests > 100 and served.plant.errors == 0  # it sensed the plant all along, correctly
-    note(f"firmware check against the native firmware (ASan+UBSan build; six-rod, relax plant, wd 1 s): "
-         f"{len(results)} clauses passed in {seconds:.1f} s; plant link: {served.plant.requests} requests")
+    note(f"tenslab firmware check against the native firmware (ASan+UBSan build; six-rod, relax plant, wd 1 s): "
+         f"{len(results)} clauses passed in {seconds:.1f} s (the command, start to end); "
+         f"plant link: {served.plant.requests} requests")
 
 
 def test_the_native_firmware_reads_the_edge_lengths_of_the_plant(served):
