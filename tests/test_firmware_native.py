@@ -54,8 +54,8 @@ class Firmware:
 def firmware(binary, tmp_path):
     started = []
 
-    def start(*args):
-        fw = Firmware(binary, "--state", tmp_path / "state", *args)
+    def start(*args, state=None, using=None):  # (every one started is stopped, whatever the test did)
+        fw = Firmware(using or binary, "--state", state or tmp_path / "state", *args)
         started.append(fw)
         return fw
 
@@ -209,7 +209,15 @@ def _requests(rng, n_channels, rev2):
         yield 1 + i, verb, args
 
 
-def test_replies_are_the_python_firmwares_byte_for_byte(binary):
+@pytest.fixture
+def memory_dir():
+    """A folder on tmpfs where there is one (else the usual temporary folder), removed after the test."""
+    shm = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
+    with tempfile.TemporaryDirectory(dir=shm) as folder:
+        yield folder
+
+
+def test_replies_are_the_python_firmwares_byte_for_byte(firmware, memory_dir):
     """The same requests to the Python firmware (tenslab.sim) and the native one: every reply
     that carries no reading (CHAN of every channel, motion, refusals, errors, latches) is the
     same frame, byte for byte."""
@@ -220,9 +228,7 @@ def test_replies_are_the_python_firmwares_byte_for_byte(binary):
     python = PythonFirmware(load_robot("six-rod"), SimConfig(seed=0))
     # its state file in memory where there is a tmpfs: every ESTOP and CLEAR of ESTOP fsyncs it
     # before the reply, and ~70 fsyncs on a busy disk made this test take half a minute
-    shm = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
-    state = tempfile.TemporaryDirectory(dir=shm)
-    fw = Firmware(binary, "--state", os.path.join(state.name, "state"))
+    fw = firmware(state=os.path.join(memory_dir, "state"))
     wire = Wire(fw.port)
     compared = 0
 
@@ -247,7 +253,6 @@ def test_replies_are_the_python_firmwares_byte_for_byte(binary):
     assert compared == 400
     wire.close()
     fw.stop()
-    state.cleanup()
 
 
 def test_estop_conditional_clear_and_stale(firmware):
@@ -287,11 +292,11 @@ def test_estop_latch_and_count_survive_a_restart(firmware):
 
 
 @pytest.mark.parametrize("damage", ["check", "garbage"])
-def test_a_damaged_state_file_latches_estop(binary, tmp_path, damage):
+def test_a_damaged_state_file_latches_estop(firmware, tmp_path, damage):
     state = tmp_path / "state"
     state.write_text("tenslab-fw-state magic=54534c31 boot=7 estops=3 estop=0 check=1\n" if damage == "check"
                      else "\x00\x13 half a write")
-    fw = Firmware(binary, "--state", state)
+    fw = firmware(state=state)
     wire = Wire(fw.port)
     stat = fields(wire.request(1, "STAT"))
     assert (stat["latch"], stat["boot"], stat["estops"]) == ("ESTOP,RESET", "1", "0")
@@ -319,9 +324,8 @@ def test_watchdog_trips_after_one_second_of_silence_and_bye_disarms(firmware):
     fw.stop()
 
 
-def test_watchdog_release_pays_the_spools_out(tmp_path):
-    binary = fwbuild.build("twelve-rod", watchdog_action="release", watchdog_ms=300, sanitize=True)
-    fw = Firmware(binary)
+def test_watchdog_release_pays_the_spools_out(firmware):
+    fw = firmware(using=fwbuild.build("twelve-rod", watchdog_action="release", watchdog_ms=300, sanitize=True))
     wire = Wire(fw.port)
     hello = fields(wire.request(1, "HELLO"))
     assert (hello["ch"], hello["wd"], hello["wdmode"]) == ("48", "300", "release")
