@@ -1,4 +1,4 @@
-"""The robot's physical side, shared by every firmware: the plant (docs/firmware.md, "The plant link").
+"""The robot's physical side, shared by every firmware: the plant (docs/firmware.md, "The plant link v1").
 
 A `Plant` is what a firmware senses and drives: the twin (relax or MuJoCo, sim/twin.py and
 sim/plant_twin.py) with its hidden springs and actuator calibration from the seed, the map
