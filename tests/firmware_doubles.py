@@ -53,7 +53,7 @@ class NeverTrips(LateWatchdog):
     clause = "Heartbeat and watchdog"
 
     def __init__(self, robot, config, t=0.0, **kw):
-        Firmware.__init__(self, robot, config.__class__(**{**config.__dict__, "watchdog": 1e6}), t, **kw)
+        Firmware.__init__(self, robot, config.__class__(**{**config.__dict__, "watchdog": 3600.0}), t, **kw)
 
 
 class EstopNeedsChecksum(Firmware):

@@ -123,7 +123,7 @@ def test_forward_roll_on_the_mujoco_plant_through_the_native_firmware(serve, tmp
     assert manifest["status"] == "completed" and manifest["firmware"]["firmware"] == NATIVE
     report = (folder / "report.md").read_text()
     rolled = re.search(r"Stances in turn \(nodes on the floor, from the robot's ground contacts\): (.*?); "
-                       r"(\d+) rolls, ([0-9.]+) cm travelled", report)
+                       r"(\d+) rolls\.\s+Distance travelled: \*\*([0-9.]+) cm, an estimate\*\*", report)
     assert rolled, report[-1500:]
     stances, rolls, cm = rolled.group(1).split(" -> "), int(rolled.group(2)), float(rolled.group(3))
     assert stances[0] == "(2,7,9)" and len(stances) == rolls + 1

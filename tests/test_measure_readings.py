@@ -59,8 +59,8 @@ def test_the_mean_of_n_readings_scatters_one_over_sqrt_n_as_much(tmp_path):
 
 
 @pytest.mark.parametrize("value, words", [
-    (0, "key 'measure.readings': must be >= 1 and <= 100, got 0"),
-    (101, "key 'measure.readings': must be <= 100 and >= 1, got 101"),
+    (0, "key 'measure.readings': 0 is outside the physical range 1 .. 100"),
+    (101, "key 'measure.readings': 101 is outside the physical range 1 .. 100"),
     (2.5, "key 'measure.readings': expected an integer, got 2.5"),
 ])
 def test_readings_out_of_range_is_one_line_naming_the_key(tmp_path, value, words):

@@ -95,5 +95,6 @@ def test_the_hosts_distance_is_marked_as_an_estimate(table3_run):
     stances = [{"kind": Kind.STANCE, "nodes": [2, 7, 9], "travelled_m": 0.0},
                {"kind": Kind.STANCE, "nodes": [2, 9, 11], "travelled_m": 0.2034}]
     report = build_report(table3_run.run.manifest, table3_run.run.records() + stances)
+    assert "(2,7,9) -> (2,9,11); 1 rolls." in report
     line = next(line for line in report.splitlines() if "travelled" in line)
-    assert "1 rolls, ~20.3 cm travelled (estimate from the ground contacts" in line
+    assert line.startswith("Distance travelled: **20.3 cm, an estimate** from rolling kinematics"), line

@@ -117,7 +117,7 @@ def test_the_issue_command_writes_a_policy_that_policy_roll_shows_landing_where_
 def test_verify_refuses_bad_roll_settings():
     result = run("search", "mgmc", "--robot", "six-rod", "--step", "CO", "--generations", 1, "--samples", 2,
                  "--verify", "plant", "--friction", "-1")
-    assert result.exit_code == 1 and result.output.strip() == "Error: --friction must be >= 0, got -1.0"
+    assert result.exit_code == 1 and result.output.strip() == "Error: --friction -1.0 is outside the physical range 0 .. 10"
 
 
 def test_greedy_verify_plant_returns_a_hit_that_lands_and_says_what_it_gives_up(tmp_path):

@@ -15,7 +15,8 @@ once the stage has settled, read from the robot itself:
 What the prediction says (`predicted_by`): in the dynamic scene, where the plant's roll comes
 to rest ("plant"); in the ground and standing scenes, the quasi-static landing's last
 polygon when it comes to rest ("quasi-static"); otherwise (form-finding) the policy file's
-`landing` ("file"). `agrees` is None when either side is unknown.
+`landing` ("file"), checked only against ground contacts (below). `agrees` is None when
+either side is unknown.
 """
 
 from __future__ import annotations
@@ -76,7 +77,11 @@ def landing_fields(robot, numbering, prediction, policy, track, imu) -> dict | N
     """A `landing` record's fields (but unit/stage/part/policy), or None when the robot told nothing."""
     predicted, by = predicted_landing(prediction, policy, robot, numbering)
     nodes, how = reached(robot, track, prediction.positions, imu)
-    if nodes is None:
+    if nodes is None or (by == "file" and how == "imu"):
+        # The form-finding scene models no floor: the file's landing is checked only against
+        # feet the robot reports down. Its IMU alone names the face down of the predicted
+        # shape turned by the IMU's frame, and the relax twin's IMU stands the shape on the
+        # robot's first polygon whatever the run's base (sim/twin.py): no landing to check.
         return None
     names = [robot.label(int(n), numbering) for n in nodes]
     predicted_nodes = None if predicted is None else [robot.node(int(n), numbering) for n in predicted]

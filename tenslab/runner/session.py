@@ -164,7 +164,10 @@ def _execute(run: RunFolder, experiment, done, options, spawn, progress, robot_f
     parts = {"board": None, "report": ""}
     life = Lifecycle(run, Kind.RUN_END, port=experiment.port, resumed=resumed, done=sorted(done), what="run")
 
+    note = getattr(progress, "note", None) or (lambda text: None)  # what it is doing, said at once
+
     def body(life):
+        note(f"run folder {run.path}; opening the recording")
         board = parts["board"] = Dashboard(run.path / "recording.rrd", experiment.robot, experiment.numbering,
                                            experiment.scene, recording_id=run.path.name, spawn=spawn)
         for r in previous:  # a resumed run's recording starts with everything the journal already holds
@@ -173,10 +176,12 @@ def _execute(run: RunFolder, experiment, done, options, spawn, progress, robot_f
         executor = Executor(experiment, _predictor(experiment, options), run, sinks=sinks, attempt=life.attempt,
                             stop=life.stop)
         if experiment.port is not None and len(done) < len(experiment.units):  # else: nothing to move
+            note(f"connecting to the robot on {experiment.port}")
             _connect(experiment, robot_factory or DriverRobot.open, executor, run, resumed, life)
             _preflight(experiment, life.robot, done)
         executor.record(Kind.RUN_START, attempt=life.attempt, resumed=resumed, done=sorted(done),
                         port=experiment.port, firmware=life.robot.info if life.robot else None)
+        note("predicting the first step (the solver's compiled kernel loads on first use)")
         executor.run(plan(experiment, done))
 
     def finish(life, status, reason):
