@@ -121,8 +121,10 @@ class Model:
         solver_terms: relax()'s other keywords (scene=, k_eff=, l0_sum=, dt=, ...)."""
         d = self.true_actuation(d) if commanded else d
         if physics == "mujoco":
-            from .physics.statics import rest_shape
-            return rest_shape(self.physical, d, x0, tol=self.options.tol)
+            from .physics.statics import rest_shape, statics_options
+            scene = solver_terms.get("scene")  # the plant models rod contact itself: on when the scene asks for it
+            options = statics_options(self.physical, rod_contact=bool(getattr(scene, "rod_contact", False)))
+            return rest_shape(self.physical, d, x0, options, tol=self.options.tol)
         if physics != "relax":
             from .errors import InvalidValue
             raise InvalidValue(f"physics {physics!r} is not one of relax, mujoco")

@@ -181,13 +181,77 @@ def _project_positions(x, rods, rod_length, ground):
                 x[i, 2] = 0.0
 
 
+@njit(cache=True, inline="always", fastmath=FAST)
+def _closest_params(ax, ay, az, ux, uy, uz, bx, by, bz, vx, vy, vz):
+    """Parameters (s, t) in [0, 1] of the closest points a + s u and b + t v of two segments
+    (Ericson, Real-Time Collision Detection 5.1.9)."""
+    rx, ry, rz = ax - bx, ay - by, az - bz
+    a = ux * ux + uy * uy + uz * uz
+    e = vx * vx + vy * vy + vz * vz
+    f = vx * rx + vy * ry + vz * rz
+    c = ux * rx + uy * ry + uz * rz
+    b = ux * vx + uy * vy + uz * vz
+    denom = a * e - b * b
+    s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > 1e-18 * a * e else 0.0
+    t = (b * s + f) / e
+    if t < 0.0:
+        t = 0.0
+        s = min(max(-c / a, 0.0), 1.0)
+    elif t > 1.0:
+        t = 1.0
+        s = min(max((b - c) / a, 0.0), 1.0)
+    return s, t
+
+
+@njit(cache=True, inline="always", fastmath=FAST)
+def _rod_contact_forces(x, rods, pairs, contact_k, gap, forces):
+    """Rod-rod contact: two rods' axes closer than `gap` push apart with contact_k x the overlap,
+    at their closest points, shared between each rod's ends by where along it that point is."""
+    for q in range(pairs.shape[0]):
+        r1, r2 = pairs[q, 0], pairs[q, 1]
+        a0, a1, b0, b1 = rods[r1, 0], rods[r1, 1], rods[r2, 0], rods[r2, 1]
+        ux, uy, uz = x[a1, 0] - x[a0, 0], x[a1, 1] - x[a0, 1], x[a1, 2] - x[a0, 2]
+        vx, vy, vz = x[b1, 0] - x[b0, 0], x[b1, 1] - x[b0, 1], x[b1, 2] - x[b0, 2]
+        s, t = _closest_params(x[a0, 0], x[a0, 1], x[a0, 2], ux, uy, uz, x[b0, 0], x[b0, 1], x[b0, 2], vx, vy, vz)
+        dx = x[a0, 0] + s * ux - x[b0, 0] - t * vx
+        dy = x[a0, 1] + s * uy - x[b0, 1] - t * vy
+        dz = x[a0, 2] + s * uz - x[b0, 2] - t * vz
+        dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if dist >= gap or dist <= 0.0:
+            continue
+        push = contact_k * (gap - dist) / dist  # along d, from rod 2 towards rod 1
+        fx, fy, fz = push * dx, push * dy, push * dz
+        forces[a0, 0] += (1.0 - s) * fx
+        forces[a0, 1] += (1.0 - s) * fy
+        forces[a0, 2] += (1.0 - s) * fz
+        forces[a1, 0] += s * fx
+        forces[a1, 1] += s * fy
+        forces[a1, 2] += s * fz
+        forces[b0, 0] -= (1.0 - t) * fx
+        forces[b0, 1] -= (1.0 - t) * fy
+        forces[b0, 2] -= (1.0 - t) * fz
+        forces[b1, 0] -= t * fx
+        forces[b1, 1] -= t * fy
+        forces[b1, 2] -= t * fz
+
+
 @njit(cache=True, fastmath=FAST)
 def relax_one(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground):
+    """Relax positions `x` [n_nodes, 3] in place (no rod contact); see `_relax_core`."""
+    return _relax_core(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground,
+                       np.zeros((0, 2), np.int64), 0.0, 0.0)
+
+
+@njit(cache=True, inline="always", fastmath=FAST)
+def _relax_core(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground,
+                pairs, contact_k, gap):
     """Relax positions `x` [n_nodes, 3] in place.
 
     Returns (status, iterations, kinetic-energy resets, final max residual force in N).
     `blowup` is the distance from the start's centroid beyond which the run counts as
     diverged; `load` [3] is a constant force on every node; `ground` adds z >= 0 contact.
+    pairs [P, 2]: rod indices whose rods may touch (rod contact): rods closer than `gap` (two
+    radii, axis to axis) are pushed apart by a penalty spring of stiffness `contact_k` (N/m).
     """
     n = x.shape[0]
     v = np.zeros_like(x)
@@ -204,6 +268,7 @@ def relax_one(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blow
     fresh = True  # velocities were just zeroed: next update is eq 5's half step
     resets = 0
     _edge_forces(x, edges, k, rest, load, forces)
+    _rod_contact_forces(x, rods, pairs, contact_k, gap, forces)
     residual = _constrain(x, forces, rods, ground, contact, True, axes)
     for it in range(max_iter):
         if not math.isfinite(residual):
@@ -245,6 +310,7 @@ def relax_one(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blow
             if not d2 < blowup * blowup:  # also catches NaN
                 return DIVERGED if math.isfinite(d2) else NOT_FINITE, it + 1, resets, residual
         _edge_forces(x, edges, k, rest, load, forces)
+        _rod_contact_forces(x, rods, pairs, contact_k, gap, forces)
         residual = _constrain(x, forces, rods, ground, contact, True, axes)
     return MAX_ITER, max_iter, resets, residual
 
@@ -280,6 +346,35 @@ def relax_serial(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, b
     for b in range(x.shape[0]):
         _solve_sample(b, x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground,
                       status, iterations, resets, residual)
+
+
+@njit(cache=True, inline="always", fastmath=FAST)
+def _solve_contact_sample(b, x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground,
+                          pairs, contact_k, gap, status, iterations, resets, residual):
+    s, it, nr, res = _relax_core(x[b], rods, edges, k[b], rest[b], rod_length, mass, dt[b], tol, max_iter, blowup,
+                                 load, ground, pairs, contact_k, gap)
+    status[b] = s
+    iterations[b] = it
+    resets[b] = nr
+    residual[b] = res
+
+
+@njit(cache=True, parallel=True, fastmath=FAST)
+def relax_contact_many(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground,
+                       pairs, contact_k, gap, status, iterations, resets, residual):
+    """A batch with rod contact over the machine's cores (one sample per thread)."""
+    for b in prange(x.shape[0]):
+        _solve_contact_sample(b, x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground,
+                              pairs, contact_k, gap, status, iterations, resets, residual)
+
+
+@njit(cache=True, fastmath=FAST)
+def relax_contact_serial(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground,
+                         pairs, contact_k, gap, status, iterations, resets, residual):
+    """A batch with rod contact on one core."""
+    for b in range(x.shape[0]):
+        _solve_contact_sample(b, x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground,
+                              pairs, contact_k, gap, status, iterations, resets, residual)
 
 
 PARALLEL_FROM = 64  # batch size from which `relax_lanes` (`relax_many` with a ground) is used (benchmarks/issue13.py)

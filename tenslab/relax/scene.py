@@ -6,6 +6,11 @@
   it, never cross it, and leave it when nothing pushes them down).
 * ``gravity=True``: the weight of every node (the robot's mass shared equally), along -z.
   Without a ground the robot falls: the solver reports that as diverged.
+* ``rod_contact=True``: rods are capsules of the robot file's `rod_radius` that cannot pass
+  through each other: two rods whose axes come closer than two radii are pushed apart by a
+  stiff penalty spring (CONTACT_K_PER_K_EFF x the robot's stiffest edge) at their closest
+  points. Off by default: the six-rod's closest rods are 83 mm apart; the twelve-rod's pass
+  through each other in some shapes (docs/rolling.md). Not with mirror_half.
 * ``mirror_half=True``: solve only the mirror-symmetric subspace of a robot with a mirror
   map (one node of each pair; the other is its image in the plane x = 0). The actuation
   and the start must be mirror-symmetric; the result equals the full solve.
@@ -26,16 +31,66 @@ from ..errors import TenslabError
 GRAVITY = 9.81  # m/s^2
 
 
+CONTACT_K_PER_K_EFF = 1000.0  # rod contact's penalty stiffness, per N/m of the stiffest edge's k_eff
+
+
 @dataclasses.dataclass(frozen=True)
 class Scene:
     gravity: bool = False
     ground: bool = False
     mirror_half: bool = False
+    rod_contact: bool = False
+
+    def __post_init__(self):
+        if self.rod_contact and self.mirror_half:
+            raise TenslabError("scene: rod_contact with mirror_half is not supported (solve the full model)")
 
     @property
     def name(self) -> str:
-        terms = [t for t in ("gravity", "ground", "mirror_half") if getattr(self, t)]
+        terms = [t for t in ("gravity", "ground", "mirror_half", "rod_contact") if getattr(self, t)]
         return "+".join(terms) or "form-finding"
+
+
+@functools.lru_cache(maxsize=32)
+def rod_pairs(robot) -> np.ndarray:
+    """[P, 2] every pair of rods that share no node (those that may touch), read-only."""
+    rods = robot.rods
+    pairs = [(i, j) for i in range(len(rods)) for j in range(i + 1, len(rods)) if not set(rods[i]) & set(rods[j])]
+    out = np.array(pairs, np.int64).reshape(-1, 2)
+    return out
+
+
+def rod_gaps(robot, positions) -> np.ndarray:
+    """[..., P] surface-to-surface distance of every rod pair of `rod_pairs` (axis distance minus
+    two radii, m): negative where the rods overlap (pass through each other)."""
+    x = np.asarray(positions, dtype=float)
+    pairs, rods = rod_pairs(robot), robot.rods
+    a0, a1 = x[..., rods[pairs[:, 0], 0], :], x[..., rods[pairs[:, 0], 1], :]
+    b0, b1 = x[..., rods[pairs[:, 1], 0], :], x[..., rods[pairs[:, 1], 1], :]
+    return _segment_distance(a0, a1 - a0, b0, b1 - b0) - 2.0 * robot.rod_radius
+
+
+def closest_rod_gap(robot, positions) -> tuple[float, tuple[int, int]]:
+    """(smallest surface-to-surface rod distance in m, the two rods' indices) of one shape [N, 3]."""
+    gaps = rod_gaps(robot, positions)
+    k = int(np.argmin(gaps))
+    return float(gaps[k]), tuple(int(r) for r in rod_pairs(robot)[k])
+
+
+def _segment_distance(a, u, b, v) -> np.ndarray:
+    """Distance between segments a + s u and b + t v (s, t in [0, 1]), vectorised (as the kernel's)."""
+    r = a - b
+    aa, ee = np.sum(u * u, -1), np.sum(v * v, -1)
+    f, c, bb = np.sum(v * r, -1), np.sum(u * r, -1), np.sum(u * v, -1)
+    denom = aa * ee - bb * bb
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(denom > 1e-18 * aa * ee, np.clip((bb * f - c * ee) / denom, 0.0, 1.0), 0.0)
+        t = (bb * s + f) / ee
+        low, high = t < 0.0, t > 1.0
+        s = np.where(low, np.clip(-c / aa, 0.0, 1.0), np.where(high, np.clip((bb - c) / aa, 0.0, 1.0), s))
+        t = np.clip(t, 0.0, 1.0)
+    d = a + s[..., None] * u - b - t[..., None] * v
+    return np.linalg.norm(d, axis=-1)
 
 
 FORM_FINDING = Scene()

@@ -25,24 +25,24 @@ from ..errors import InvalidValue
 from . import kernel
 from .kernel import CONVERGED, DIVERGED, MAX_ITER, NOT_FINITE
 from .options import DEFAULT_MAX_ITER, DEFAULT_TOL, SolverOptions  # noqa: F401 (re-exported: physics/statics.py)
-from .scene import FORM_FINDING, GRAVITY, Scene, check_mirror_symmetric, tables, unfold
+from .scene import CONTACT_K_PER_K_EFF, FORM_FINDING, GRAVITY, Scene, check_mirror_symmetric, rod_pairs, tables, unfold
 
 DT_SAFETY = 0.9  # fraction of the stability bound used by the automatic time step
 
 STATUS_NAMES = {CONVERGED: "converged", MAX_ITER: "max_iter", DIVERGED: "diverged", NOT_FINITE: "not_finite"}
 
 
-def stable_time_step(robot, k_eff=None, mass=None) -> float:
+def stable_time_step(robot, k_eff=None, mass=None, extra_k: float = 0.0) -> float:
     """Upper bound on a stable explicit time step: 2 / omega_max.
 
     Each taut edge's stiffness matrix has norm <= k_eff (axial k_eff, transverse T/L < k_eff),
     so by Gershgorin omega_max^2 <= max_i 2 * sum_{e at i} k_eff / m. The rods are
     constraints and only lower the spectrum (interlacing), so the bound holds for the
-    constrained system too.
+    constrained system too. extra_k: stiffness (N/m) added at every node (rod contact's).
     """
     k_eff = robot.k_eff if k_eff is None else np.asarray(k_eff, float)
     mass = robot.node_mass if mass is None else mass
-    node_k = k_eff @ _incidence(robot)  # [..., n_nodes]: sum of k_eff over each node's edges
+    node_k = k_eff @ _incidence(robot) + extra_k  # [..., n_nodes]: sum of k_eff over each node's edges
     omega2 = 2.0 * node_k.max(axis=-1) / mass
     return 2.0 / np.sqrt(omega2)
 
@@ -294,9 +294,13 @@ def relax(robot, d, x0=None, *, options: SolverOptions | None = None, tol: float
     # what comes from the robot was checked once (_own); only the caller's is checked here
     _check_inputs(d, None if k_eff is None else k, rest, None if rod_length is None else rods_len,
                   x0 is None or np.isfinite(start).all(), robot)
-    bound = own.bound.repeat(n_batch) if k_eff is None else stable_time_step(robot, k)
+    contact = _contact_terms(robot, k) if scene.rod_contact else None
+    if contact is not None:  # a stiff contact spring at a rod end lowers the stable step (stable_time_step)
+        bound = stable_time_step(robot, k, extra_k=2.0 * contact[1])
+    else:
+        bound = own.bound.repeat(n_batch) if k_eff is None else stable_time_step(robot, k)
     if dt is None:
-        step = own.step.repeat(n_batch) if k_eff is None else DT_SAFETY * bound
+        step = own.step.repeat(n_batch) if k_eff is None and contact is None else DT_SAFETY * bound
     else:
         step = _per_sample(dt, (n_batch,), "dt", copy=True)
         if not (np.isfinite(step).all() and (step > 0).all()):
@@ -318,7 +322,8 @@ def relax(robot, d, x0=None, *, options: SolverOptions | None = None, tol: float
     residual = np.empty(n_batch, np.float64)
     t0 = time.perf_counter()
     _run_kernel(xs, rods_t, edges_t, ks, rests, rods_len, own.node_mass, step, tol, max_iter, blowup,
-                own.gravity_load if scene.gravity else own.no_load, scene.ground, status, iterations, resets, residual)
+                own.gravity_load if scene.gravity else own.no_load, scene.ground, status, iterations, resets, residual,
+                contact=contact)
     seconds = time.perf_counter() - t0
     if scene.mirror_half:
         x = unfold(robot, xs)
@@ -345,18 +350,28 @@ def _tol_and_budget(options, tol, max_iter) -> tuple[float, int]:
     return float(options.tol), int(options.max_iter)
 
 
-def _run_kernel(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground, *out):
+def _contact_terms(robot, k) -> tuple[np.ndarray, float, float]:
+    """Rod contact's kernel arguments: (rod pairs that may touch, penalty stiffness N/m, gap m)."""
+    return (rod_pairs(robot).copy(), CONTACT_K_PER_K_EFF * float(np.max(k)), 2.0 * float(robot.rod_radius))
+
+
+def _run_kernel(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground, *out,
+                contact=None):
     """The batch on the kernel that is fastest at its size (benchmarks/issue13.py measures the switch)."""
     n_batch = len(x)
     args = (x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load)
-    if n_batch < kernel.PARALLEL_FROM:
+    if contact is not None:  # per sample (the contacts branch per pair and sample), serial or one per thread
+        serial = n_batch < kernel.PARALLEL_FROM
+        run = kernel.relax_contact_serial if serial else kernel.relax_contact_many
+        args = (*args, ground, *contact, *out)
+    elif n_batch < kernel.PARALLEL_FROM:
         run, args = kernel.relax_serial, (*args, ground, *out)
     elif ground:  # the contact active set branches per node and sample: one sample per thread
         run, args = kernel.relax_many, (*args, ground, *out)
     else:
         run, args = kernel.relax_lanes, (*args, *out, kernel.chunk_lanes(n_batch, numba.get_num_threads()))
     _announce_compile(run, args)
-    if run is kernel.relax_serial:
+    if run in (kernel.relax_serial, kernel.relax_contact_serial):
         run(*args)
         return
     with _PARALLEL:  # one parallel region at a time (see _PARALLEL)
