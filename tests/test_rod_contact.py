@@ -29,7 +29,20 @@ def test_relax_with_rod_contact_keeps_the_twelve_rods_rods_apart_and_without_the
     assert off["rod_contact"] is False and off["closest_rod_gap_m"] < -0.015  # ~2 cm through each other
     assert len(on["closest_rods"]) == 2 and all(len(r) == 2 for r in on["closest_rods"])
     plain = json.loads(run("relax", "--policy", "table4-mgmc-pd", "--json").output)
-    assert "closest_rod_gap_m" not in plain  # without either flag: as before
+    assert plain["rod_contact"] is True  # without either flag: the twelve-rod needs it
+    assert plain["closest_rod_gap_m"] == pytest.approx(on["closest_rod_gap_m"], abs=1e-12)
+    six = json.loads(run("relax", "--policy", "table2-mgmc-co", "--json").output)
+    assert six["rod_contact"] is False and six["closest_rod_gap_m"] > 0.05  # the six-rod's rods stay apart
+
+
+def test_the_twelve_rod_needs_rod_contact_and_the_six_rod_does_not():
+    from tenslab.robots import load_robot
+    from tenslab.relax.scene import FORM_FINDING, needs_rod_contact, with_rod_contact
+    six, twelve = load_robot("six-rod"), load_robot("twelve-rod")
+    assert needs_rod_contact(twelve) and not needs_rod_contact(six)
+    assert with_rod_contact(FORM_FINDING, twelve).rod_contact
+    assert not with_rod_contact(FORM_FINDING, twelve, False).rod_contact
+    assert not with_rod_contact(Scene(mirror_half=True), twelve).rod_contact  # the half-model has none
 
 
 def test_the_six_rods_shape_is_the_same_with_rod_contact():
@@ -90,3 +103,26 @@ def test_rod_gaps_are_surface_distances_of_the_rods_axes():
 def test_rod_contact_and_the_half_model_do_not_mix():
     with pytest.raises(TenslabError, match="rod_contact with mirror_half"):
         Scene(rod_contact=True, mirror_half=True)
+
+
+def test_the_fits_derivatives_with_rod_contact_match_finite_differences():
+    """calibration/sensitivity.py's implicit derivatives with the contact penalty's force and curvature
+    (closest points moving along) against central differences of the solver's own relaxations: agree
+    to 1e-6 (measured 1.3e-8); leaving the contact out is off by more than 1 (the rods' 18 contacts)."""
+    from tenslab.calibration.sensitivity import sensitivities
+    pol = load_policy("table4-mgmc-pd")
+    robot, scene = pol.robot, Scene(rod_contact=True)
+    base = relax(robot, pol.d, pol.start_positions, scene=scene, tol=1e-10, max_iter=2_000_000)
+    assert base.converged.all() and (rod_gaps(robot, base.positions) < 0).sum() >= 5  # rods pressed together
+    rest = (pol.d + robot.l0_sum)[None]
+    with_contact = sensitivities(robot, base.positions, robot.k_eff, rest, rod_contact=True)[0]
+    without = sensitivities(robot, base.positions, robot.k_eff, rest)[0]
+    h = 1e-5
+    for e in (5, 40):
+        step = np.zeros(robot.n_edges)
+        step[e] = h
+        plus, minus = (relax(robot, pol.d + sign * step, base.positions, scene=scene, tol=1e-10, max_iter=2_000_000)
+                       for sign in (1, -1))
+        fd = (plus.lengths[0] - minus.lengths[0]) / (2 * h)
+        assert np.abs(fd - with_contact[0, :, e]).max() < 1e-6
+        assert np.abs(fd - without[0, :, e]).max() > 1.0

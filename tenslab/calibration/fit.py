@@ -45,7 +45,7 @@ from ..errors import TenslabError
 from ..policies.polygons import polygon_stood_on
 from ..relax import relax
 from ..relax.options import CALIBRATION_PRESET, SolverOptions
-from ..relax.scene import FORM_FINDING, GRAVITY, Scene, place_on
+from ..relax.scene import FORM_FINDING, GRAVITY, Scene, place_on, with_rod_contact
 from .sensitivity import sensitivities
 
 if TYPE_CHECKING:
@@ -79,19 +79,22 @@ class Stance:
 
     name: str = "free"
     bases: tuple[tuple[int, ...], ...] | None = None
+    rod_contact: bool | None = None  # None: as the robot needs it (relax/scene.py needs_rod_contact)
 
     @property
     def standing(self) -> bool:
         return self.name == "standing"
 
-    @property
-    def scene(self) -> Scene:
-        return Scene(gravity=True, ground=True) if self.standing else FORM_FINDING
+    def scene(self, robot) -> Scene:
+        """The solver's scene: standing or free, with rod contact where the robot needs it (the
+        twelve-rod: a real robot's rods cannot pass through each other, relax/scene.py)."""
+        return with_rod_contact(Scene(gravity=True, ground=True) if self.standing else FORM_FINDING, robot,
+                                self.rod_contact)
 
     def subset(self, pick: np.ndarray) -> "Stance":
         if self.bases is None:
             return self
-        return Stance(self.name, tuple(b for b, keep in zip(self.bases, pick) if keep))
+        return Stance(self.name, tuple(b for b, keep in zip(self.bases, pick) if keep), self.rod_contact)
 
     def load(self, robot):
         """The force on every node (its share of the rods' weight), or None."""
@@ -104,9 +107,10 @@ class Stance:
     def relax(self, robot, d, x0=None, options=None, **springs):
         """Every pose relaxed as it is held; a standing pose starts from its free shape set on its base."""
         if self.standing and x0 is None:
-            free = relax(robot, d, options=options, **springs)
+            free = relax(robot, d, options=options, scene=with_rod_contact(FORM_FINDING, robot, self.rod_contact),
+                         **springs)
             x0 = np.stack([place_on(x, base) for x, base in zip(free.positions, self.bases)])
-        return relax(robot, d, x0, options=options, scene=self.scene, **springs)
+        return relax(robot, d, x0, options=options, scene=self.scene(robot), **springs)
 
 
 def check_scene(scene: str) -> str:
@@ -278,7 +282,8 @@ class EdgeModel:
         k = self.k_prior * np.exp(p["logk"])
         dl_rest, dl_logk, dt_rest, dt_logk = sensitivities(self.robot, base.positions, k, self.d + self.rest(p),
                                                            self.stance.load(self.robot),
-                                                           self.stance.contact(base.positions))
+                                                           self.stance.contact(base.positions),
+                                                           self.stance.scene(self.robot).rod_contact)
         lever = (self.d - self.d_ref)[:, None, :]  # gain g_e moves pose b's rest of edge e by d_be - d_ref_e
         scale = np.exp(p["tgain"])[None, :, None]  # tension readings: exp(a) * T + b
         d_len = np.concatenate([dl_rest, dl_logk, dl_rest * lever, np.zeros_like(dl_rest), np.zeros_like(dl_rest)], -1)
@@ -553,7 +558,7 @@ def choose_gauge(tension_edges: np.ndarray, prior: Prior, fit_tension_conversion
 
 def fit_recording(rec, prior: Prior | None = None, *, gains: bool | None = None,
                   fit_tension_conversion: bool = True, options: SolverOptions | None = None,
-                  scene: str | None = None) -> InRobotFit:
+                  scene: str | None = None, rod_contact: bool | None = None) -> InRobotFit:
     """Fit every identifiable edge parameter of a recording (see module docstring).
 
     gains: fit an actuator gain per edge (default: on spool robots, whose spool radius is
@@ -562,10 +567,12 @@ def fit_recording(rec, prior: Prior | None = None, *, gains: bool | None = None,
     options: SolverOptions of every relaxation (default SOLVER, the precise preset: the exact
     Jacobian assumes precise equilibria). scene: the forward model's stance (`choose_stance`:
     free, standing, or auto: standing when the recording has the poses' ground contacts).
+    rod_contact: the forward model keeps the rods apart (default None: where the robot needs it,
+    the twelve-rod; relax/scene.py).
     """
     t0 = time.perf_counter()
     robot = rec.robot
-    stance = choose_stance(rec, scene)
+    stance = dataclasses.replace(choose_stance(rec, scene), rod_contact=rod_contact)
     rec, stance, left_out = standing_poses(rec, stance)
     check_recording(rec)
     prior = nominal_prior(robot) if prior is None else prior

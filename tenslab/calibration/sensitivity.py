@@ -20,6 +20,12 @@ contact set does not change the equilibrium is still a smooth function of theta,
 same system holds with C's rows beside G's; gravity and the floor are linear in x, so they
 add no curvature, only the multipliers change (the rods now carry part of the weight).
 What is left singular are the motions the floor allows: sliding and turning about z.
+
+With rod contact (the twelve-rod, relax/scene.py) two overlapping rods are pushed apart by the
+solver's penalty spring U = k_c/2 (2r - D)^2, D = |p| the distance between their closest points
+p = sum_k w_k x_k (weights 1-s, s, -(1-t), -t on the two rods' ends): its force F = k_c (2r - D)
+enters the stationarity (so the rods' multipliers) and its curvature k_c grad D grad D^T -
+F hess D the Hessian, hess D with the closest points moving along (s, t re-minimised).
 """
 
 from __future__ import annotations
@@ -40,12 +46,58 @@ def _scatter_pairs(matrix, first, second, blocks):
         np.add.at(matrix, (slice(None), a, b), sign * blocks)
 
 
-def sensitivities(robot, positions, k_eff, rest, load=None, contact=None):
+def _rod_contact_terms(robot, x, hess, grad):
+    """Add the rod contact penalty's force to grad [B, N, 3] and its curvature to hess (module docstring)."""
+    from ..relax.scene import closest_points, rod_pairs
+    from ..relax.solver import contact_stiffness
+    pairs, rods = rod_pairs(robot), robot.rods
+    if len(pairs) == 0:
+        return
+    k_c, gap = contact_stiffness(robot), 2.0 * float(robot.rod_radius)
+    ends = np.concatenate([rods[pairs[:, 0]], rods[pairs[:, 1]]], axis=1)  # [P, 4] nodes a0, a1, b0, b1
+    a0, b0 = x[:, ends[:, 0]], x[:, ends[:, 2]]
+    u, v = x[:, ends[:, 1]] - a0, x[:, ends[:, 3]] - b0
+    s, t, p = closest_points(a0, u, b0, v)
+    dist = np.linalg.norm(p, axis=-1)
+    for b, q in zip(*np.nonzero((dist < gap) & (dist > 0.0))):
+        hess_d, n, w = _distance_hessian(p[b, q], dist[b, q], u[b, q], v[b, q], s[b, q], t[b, q])
+        force = k_c * (gap - dist[b, q])
+        grad_d = (w[:, None] * n).reshape(12)
+        block = (k_c * np.outer(grad_d, grad_d) - force * hess_d).reshape(4, 3, 4, 3)
+        for kk, node_k in enumerate(ends[q]):
+            grad[b, node_k] -= w[kk] * force * n  # the penalty's gradient: minus its force on the node
+            for ll, node_l in enumerate(ends[q]):
+                hess[b, node_k, node_l] += block[kk, :, ll, :]
+
+
+def _distance_hessian(p, dist, u, v, s, t):
+    """(12x12 Hessian of the segments' distance D(x) = min over s, t of |p(x, s, t)| in the four ends
+    a0, a1, b0, b1, the unit normal n, the weights w) at closest points (s, t): the fixed-(s, t)
+    curvature minus what moving s, t along with x takes off (for each of s, t strictly inside)."""
+    n = p / dist
+    proj = np.eye(3) - np.outer(n, n)
+    w = np.array([1.0 - s, s, t - 1.0, -t])
+    jx = np.kron(w[None, :], np.eye(3))  # dp/dx [3, 12]
+    jsig = np.stack([u, -v], axis=1)  # dp/d(s, t) [3, 2]
+    mixed = np.zeros((12, 2))  # n . d2p/(dx ds), n . d2p/(dx dt): p = ... + s (a1 - a0) - t (b1 - b0)
+    mixed[0:3, 0], mixed[3:6, 0], mixed[6:9, 1], mixed[9:12, 1] = -n, n, n, -n
+    d_xx = jx.T @ proj @ jx / dist
+    d_xs = jx.T @ proj @ jsig / dist + mixed
+    d_ss = jsig.T @ proj @ jsig / dist
+    inside = np.array([0.0 < s < 1.0, 0.0 < t < 1.0])
+    if inside.any():
+        d_xs, d_ss = d_xs[:, inside], d_ss[np.ix_(inside, inside)]
+        d_xx = d_xx - d_xs @ np.linalg.pinv(d_ss) @ d_xs.T
+    return d_xx, n, w
+
+
+def sensitivities(robot, positions, k_eff, rest, load=None, contact=None, rod_contact=False):
     """d lengths and d tensions with respect to each edge's rest length and ln k.
 
     positions [B, N, 3] equilibria; k_eff, rest [B, E] the springs they were relaxed with (rest:
     the slack length, d + l0_sum). load [3]: the force on every node (gravity), contact [B, N]
-    bool: the nodes held on the floor (both None: free-floating).
+    bool: the nodes held on the floor (both None: free-floating). rod_contact: the equilibria
+    were relaxed with the scene's rod contact.
     Returns (dL_drest, dL_dlogk, dT_drest, dT_dlogk), each [B, E_measured, E_parameter].
     """
     x = np.asarray(positions, float)
@@ -68,6 +120,8 @@ def sensitivities(robot, positions, k_eff, rest, load=None, contact=None):
     np.add.at(grad, (slice(None), i), -tension[..., None] * n)
     if load is not None:
         grad = grad - np.asarray(load, float)  # the load's potential is -f_load . x
+    if rod_contact:
+        _rod_contact_terms(robot, x, hess, grad)
     ra, rb = robot.rods[:, 0], robot.rods[:, 1]
     e = x[:, rb] - x[:, ra]
     rod_len = np.linalg.norm(e, axis=-1)

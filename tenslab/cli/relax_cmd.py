@@ -29,13 +29,14 @@ from . import common
                    "predict for the true lengths the calibration says they give (zero offsets, gains).")
 @click.option("--physics", default="relax", show_default=True, metavar="relax|mujoco",
               help="relax: tenslab's solver (PAPER.md eqs 3-14); mujoco: the MuJoCo plant's damped rest shape "
-                   "in zero gravity, no floor, no rod contact (the same model from another engine, "
+                   "in zero gravity, no floor, rod contact as --rod-contact says (the same model from another engine, "
                    "docs/solver-accuracy.md).")
 @click.option("--rod-contact/--no-rod-contact", default=None,
               help="Rods as capsules of the robot file's rod radius that cannot pass through each other (the "
-                   "solver's rod contact scene term; on the plant, MuJoCo's). Either flag also reports the "
-                   "closest pair of rods, surface to surface (closest_rod_gap_m; negative: they overlap). "
-                   "Default: off, without the report.")
+                   "solver's rod contact scene term; on the plant, MuJoCo's). Default: as the robot needs it, on "
+                   "where two rods overlap in its file's geometries or its neutral shape (the twelve-rod), off "
+                   "elsewhere (the six-rod). The closest pair of rods is reported, surface to surface "
+                   "(closest_rod_gap_m; negative: they pass through each other).")
 @common.numbering_option
 @common.accuracy_options
 @common.json_option
@@ -53,7 +54,7 @@ def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, 
     """
     from ..model import Model
     from ..relax.energy import actuation_energies, energies
-    from ..relax.scene import Scene, closest_rod_gap
+    from ..relax.scene import FORM_FINDING, closest_rod_gap, with_rod_contact
 
     if physics not in ("relax", "mujoco"):
         raise TenslabError(f"--physics {physics!r} is not one of relax, mujoco")
@@ -62,10 +63,11 @@ def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, 
     if nominal_driver and not calibration_path:
         raise TenslabError("--nominal-driver needs --calibration")
     model = Model.load(robot, calibration=calibration_path, options=options)
-    terms = {} if rod_contact is None else {"scene": Scene(rod_contact=rod_contact)}
-    batch = model.relax(d, x0, commanded=nominal_driver, physics=physics, **terms)
-    neutral = model.relax(neutral_d, x0, commanded=nominal_driver, physics=physics, **terms)
+    scene = with_rod_contact(FORM_FINDING, model.physical, rod_contact)
+    batch = model.relax(d, x0, commanded=nominal_driver, physics=physics, scene=scene)
+    neutral = model.relax(neutral_d, x0, commanded=nominal_driver, physics=physics, scene=scene)
     robot = model.physical
+    gap, pair = closest_rod_gap(robot, batch[0].positions)
     result = batch[0]
     energy = {k: float(v[0]) for k, v in energies(batch).items()}
     actuation = {k: float(v[0]) for k, v in actuation_energies(batch, neutral).items()}
@@ -77,21 +79,17 @@ def relax(robot_name, policy, lengths, more_lengths, compare, calibration_path, 
                "energy_J": energy, "actuation_energy_J": actuation, "solver": common.solver_json(result)}
         if model.calibration is not None:  # the calibration's identity (issue 11: no longer a robot-name suffix)
             out["calibration"] = model.manifest_entry(calibration_path)
-        if rod_contact is not None:
-            gap, pair = closest_rod_gap(robot, result.positions)
-            out.update(rod_contact=rod_contact, closest_rod_gap_m=gap,
-                       closest_rods=[common.nodes_json(robot, robot.rods[r], numbering) for r in pair])
+        out.update(rod_contact=scene.rod_contact, closest_rod_gap_m=gap,
+                   closest_rods=[common.nodes_json(robot, robot.rods[r], numbering) for r in pair])
         if comparison:
             for name, row in comparison.items():
                 out["edges"][name].update(_compare_fields(row, result.lengths[robot.parse_edge(name, numbering)]))
         common.emit_json(out)
     else:
         _print_table(robot, result, numbering, label, comparison, energy, actuation, model.manifest_entry())
-        if rod_contact is not None:
-            gap, pair = closest_rod_gap(robot, result.positions)
-            rods = " and ".join("-".join(str(n) for n in common.nodes_json(robot, robot.rods[r], numbering)) for r in pair)
-            click.echo(f"rod contact {'on' if rod_contact else 'off'}: closest rods {rods}, "
-                       f"{gap * 1000:.2f} mm apart surface to surface" + (" (they overlap)" if gap < 0 else ""))
+        rods = " and ".join("-".join(str(n) for n in common.nodes_json(robot, robot.rods[r], numbering)) for r in pair)
+        click.echo(f"rod contact {'on' if scene.rod_contact else 'off'}: closest rods {rods}, "
+                   f"{gap * 1000:.2f} mm apart surface to surface" + (" (they overlap)" if gap < 0 else ""))
     if not result.converged:
         raise SystemExit(1)
 

@@ -9,8 +9,10 @@
 * ``rod_contact=True``: rods are capsules of the robot file's `rod_radius` that cannot pass
   through each other: two rods whose axes come closer than two radii are pushed apart by a
   stiff penalty spring (CONTACT_K_PER_K_EFF x the robot's stiffest edge) at their closest
-  points. Off by default: the six-rod's closest rods are 83 mm apart; the twelve-rod's pass
-  through each other in some shapes (docs/rolling.md). Not with mirror_half.
+  points. Off in relax()'s default scene (the paper's model, Tables 1-4); `with_rod_contact`
+  turns it on where the robot needs it (`needs_rod_contact`: the twelve-rod, whose rods pass
+  through each other without it) and the calibration fit, the simulated robot and `tenslab
+  relax` use that; the six-rod's rods stay 63 mm apart or more. Not with mirror_half.
 * ``mirror_half=True``: solve only the mirror-symmetric subspace of a robot with a mirror
   map (one node of each pair; the other is its image in the plane x = 0). The actuation
   and the start must be mirror-symmetric; the result equals the full solve.
@@ -57,6 +59,7 @@ def rod_pairs(robot) -> np.ndarray:
     rods = robot.rods
     pairs = [(i, j) for i in range(len(rods)) for j in range(i + 1, len(rods)) if not set(rods[i]) & set(rods[j])]
     out = np.array(pairs, np.int64).reshape(-1, 2)
+    out.flags.writeable = False  # cached: shared by every caller
     return out
 
 
@@ -79,6 +82,11 @@ def closest_rod_gap(robot, positions) -> tuple[float, tuple[int, int]]:
 
 def _segment_distance(a, u, b, v) -> np.ndarray:
     """Distance between segments a + s u and b + t v (s, t in [0, 1]), vectorised (as the kernel's)."""
+    return np.linalg.norm(closest_points(a, u, b, v)[2], axis=-1)
+
+
+def closest_points(a, u, b, v):
+    """(s, t, a + s u - b - t v) at the closest points of segments a + s u and b + t v (Ericson 5.1.9)."""
     r = a - b
     aa, ee = np.sum(u * u, -1), np.sum(v * v, -1)
     f, c, bb = np.sum(v * r, -1), np.sum(u * r, -1), np.sum(u * v, -1)
@@ -89,11 +97,37 @@ def _segment_distance(a, u, b, v) -> np.ndarray:
         low, high = t < 0.0, t > 1.0
         s = np.where(low, np.clip(-c / aa, 0.0, 1.0), np.where(high, np.clip((bb - c) / aa, 0.0, 1.0), s))
         t = np.clip(t, 0.0, 1.0)
-    d = a + s[..., None] * u - b - t[..., None] * v
-    return np.linalg.norm(d, axis=-1)
+    return s, t, a + s[..., None] * u - b - t[..., None] * v
 
 
 FORM_FINDING = Scene()
+
+
+@functools.lru_cache(maxsize=32)
+def needs_rod_contact(robot) -> bool:
+    """Whether a scene of this robot should keep its rods apart (rod_contact): True when two rods
+    that share no node overlap (surface gap < 0, the robot file's rod radius) in one of the robot
+    file's geometries or in its neutral shape relaxed without rod contact. The twelve-rod: its
+    `regular` and `neutral_12cm` geometries have rods crossing exactly (gap -20 mm); the
+    six-rod's closest rods are 142 mm apart in its geometry and neutral shape, 63 mm in its
+    shipped policies' shapes (table1-co; 83 mm axis to axis): off."""
+    if len(rod_pairs(robot)) == 0:
+        return False
+    shapes = list(robot.geometries.values())
+    from .solver import relax  # solver imports this module
+    neutral = relax(robot, robot.d_neutral, robot.initial_positions)
+    if neutral.converged.all():
+        shapes.append(neutral.positions[0])
+    return any(float(rod_gaps(robot, x).min()) < 0.0 for x in shapes)
+
+
+def with_rod_contact(scene: Scene, robot, rod_contact: bool | None = None) -> Scene:
+    """`scene` with rod contact on or off: `rod_contact`, or None for the robot's need
+    (needs_rod_contact); never with mirror_half (the half-model has no rod contact)."""
+    on = needs_rod_contact(robot) if rod_contact is None else bool(rod_contact)
+    if scene.mirror_half:
+        return scene
+    return dataclasses.replace(scene, rod_contact=on)
 
 
 def tables(robot, scene: Scene):

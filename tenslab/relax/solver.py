@@ -294,7 +294,7 @@ def relax(robot, d, x0=None, *, options: SolverOptions | None = None, tol: float
     # what comes from the robot was checked once (_own); only the caller's is checked here
     _check_inputs(d, None if k_eff is None else k, rest, None if rod_length is None else rods_len,
                   x0 is None or np.isfinite(start).all(), robot)
-    contact = _contact_terms(robot, k) if scene.rod_contact else None
+    contact = _contact_terms(robot) if scene.rod_contact else None
     if contact is not None:  # a stiff contact spring at a rod end lowers the stable step (stable_time_step)
         bound = stable_time_step(robot, k, extra_k=2.0 * contact[1])
     else:
@@ -350,9 +350,15 @@ def _tol_and_budget(options, tol, max_iter) -> tuple[float, int]:
     return float(options.tol), int(options.max_iter)
 
 
-def _contact_terms(robot, k) -> tuple[np.ndarray, float, float]:
+def _contact_terms(robot) -> tuple[np.ndarray, float, float]:
     """Rod contact's kernel arguments: (rod pairs that may touch, penalty stiffness N/m, gap m)."""
-    return (rod_pairs(robot).copy(), CONTACT_K_PER_K_EFF * float(np.max(k)), 2.0 * float(robot.rod_radius))
+    return rod_pairs(robot).copy(), contact_stiffness(robot), 2.0 * float(robot.rod_radius)
+
+
+def contact_stiffness(robot) -> float:
+    """Rod contact's penalty stiffness (N/m): CONTACT_K_PER_K_EFF x the robot file's stiffest edge
+    (the nominal springs, so that a sample's result does not depend on the others' k_eff)."""
+    return CONTACT_K_PER_K_EFF * float(np.max(robot.k_eff))
 
 
 def _run_kernel(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, blowup, load, ground, *out,

@@ -30,6 +30,7 @@ from ..drivers.edges import (
     SpoolCalibration,
 )
 from ..relax import relax
+from ..relax.scene import FORM_FINDING, with_rod_contact
 
 K_REL = 0.05
 L0_ABS = 0.002
@@ -93,6 +94,8 @@ class Twin:
                  length_noise_m: float = 1e-3, current_noise_mA: float = 2.0, start=None):
         self.robot, self.hidden, self.rng = robot, hidden, rng
         self.true_robot = robot.with_springs(hidden.spring_k, hidden.spring_l0, name_suffix=" (true springs)")
+        # the simulated robot's rods cannot pass through each other where the robot's would (the twelve-rod)
+        self.scene = with_rod_contact(FORM_FINDING, robot)
         self.length_noise_m, self.current_noise_mA = length_noise_m, current_noise_mA
         self._x = robot.initial_positions if start is None else start
         self._d: np.ndarray | None = None
@@ -107,7 +110,7 @@ class Twin:
         """The RelaxResult for true lengths d_true (cached while d_true does not change)."""
         d_true = np.asarray(d_true, float)
         if self._d is None or not np.array_equal(d_true, self._d):
-            result = relax(self.true_robot, d_true, self._x)[0]
+            result = relax(self.true_robot, d_true, self._x, scene=self.scene)[0]
             self.relaxations += 1
             if result.converged:
                 self._x = result.positions  # warm start the next relaxation
