@@ -204,12 +204,20 @@ def _closest_params(ax, ay, az, ux, uy, uz, bx, by, bz, vx, vy, vz):
 
 
 @njit(cache=True, inline="always", fastmath=FAST)
-def _rod_contact_forces(x, rods, pairs, contact_k, gap, forces):
+def _rod_contact_forces(x, rods, rod_length, pairs, contact_k, gap, forces):
     """Rod-rod contact: two rods' axes closer than `gap` push apart with contact_k x the overlap,
-    at their closest points, shared between each rod's ends by where along it that point is."""
+    at their closest points, shared between each rod's ends by where along it that point is.
+    Pairs whose midpoints are further apart than half their lengths plus `gap` cannot touch and
+    are skipped before the closest points (most pairs, most of the cost)."""
     for q in range(pairs.shape[0]):
         r1, r2 = pairs[q, 0], pairs[q, 1]
         a0, a1, b0, b1 = rods[r1, 0], rods[r1, 1], rods[r2, 0], rods[r2, 1]
+        mx = 0.5 * (x[a0, 0] + x[a1, 0] - x[b0, 0] - x[b1, 0])
+        my = 0.5 * (x[a0, 1] + x[a1, 1] - x[b0, 1] - x[b1, 1])
+        mz = 0.5 * (x[a0, 2] + x[a1, 2] - x[b0, 2] - x[b1, 2])
+        reach = 0.5 * (rod_length[r1] + rod_length[r2]) * 1.001 + gap  # 0.1 %: rods within the solver's tolerance
+        if mx * mx + my * my + mz * mz > reach * reach:
+            continue
         ux, uy, uz = x[a1, 0] - x[a0, 0], x[a1, 1] - x[a0, 1], x[a1, 2] - x[a0, 2]
         vx, vy, vz = x[b1, 0] - x[b0, 0], x[b1, 1] - x[b0, 1], x[b1, 2] - x[b0, 2]
         s, t = _closest_params(x[a0, 0], x[a0, 1], x[a0, 2], ux, uy, uz, x[b0, 0], x[b0, 1], x[b0, 2], vx, vy, vz)
@@ -268,7 +276,7 @@ def _relax_core(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, bl
     fresh = True  # velocities were just zeroed: next update is eq 5's half step
     resets = 0
     _edge_forces(x, edges, k, rest, load, forces)
-    _rod_contact_forces(x, rods, pairs, contact_k, gap, forces)
+    _rod_contact_forces(x, rods, rod_length, pairs, contact_k, gap, forces)
     residual = _constrain(x, forces, rods, ground, contact, True, axes)
     for it in range(max_iter):
         if not math.isfinite(residual):
@@ -310,7 +318,7 @@ def _relax_core(x, rods, edges, k, rest, rod_length, mass, dt, tol, max_iter, bl
             if not d2 < blowup * blowup:  # also catches NaN
                 return DIVERGED if math.isfinite(d2) else NOT_FINITE, it + 1, resets, residual
         _edge_forces(x, edges, k, rest, load, forces)
-        _rod_contact_forces(x, rods, pairs, contact_k, gap, forces)
+        _rod_contact_forces(x, rods, rod_length, pairs, contact_k, gap, forces)
         residual = _constrain(x, forces, rods, ground, contact, True, axes)
     return MAX_ITER, max_iter, resets, residual
 
