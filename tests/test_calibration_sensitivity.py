@@ -71,7 +71,7 @@ def test_standing_sensitivities_match_central_differences():
         rest[p, :, :, p] += np.array([h, -h])[:, None]
         stiff[n_edge + p, :, :, p] *= np.exp(np.array([h, -h]))[:, None]
     many = relax(robot, np.tile(d, (4 * n_edge, 1)), np.tile(base.positions, (4 * n_edge, 1, 1)), options=options,
-                 scene=stance.scene, k_eff=stiff.reshape(-1, n_edge), l0_sum=rest.reshape(-1, n_edge))
+                 scene=stance.scene(robot), k_eff=stiff.reshape(-1, n_edge), l0_sum=rest.reshape(-1, n_edge))
     assert many.converged.all()
     lengths = many.lengths.reshape(2 * n_edge, 2, len(d), n_edge)
     central = ((lengths[:, 0] - lengths[:, 1]) / (2 * h)).transpose(1, 2, 0)  # [pose, edge, parameter]

@@ -127,6 +127,7 @@ def in_robot_document(fit, meta: dict | None = None) -> dict:
                          + ", through the relaxation solver; standard errors from the exact Jacobian, "
                            "scaled by sqrt(chi2/dof) when above 1",
                "scene": fit.stance.name,  # free-floating, or standing on the floor (each pose on its base)
+               "rod_contact": fit.stance.scene(robot).rod_contact,  # the forward model kept the rods apart
                **({"poses_left_out": fit.left_out} if fit.left_out else {}),
                "n_poses_fit": fit.n_poses["fit"], "n_poses_holdout": fit.n_poses["holdout"],
                "n_readings_per_pose": fit.n_readings, "length_sigma_m": fit.data_fit.length_sigma,
