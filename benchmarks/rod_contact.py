@@ -11,6 +11,11 @@
    gravity (every twelve-rod shipped policy), and standing on the floor under gravity (Table 4
    PD and DP on their bases): the largest edge-length difference with and without the
    solver's rod contact.
+4. With `--recording REC.csv` (a twelve-rod session on the plant, e.g. `tenslab calibrate --port
+   "sim://twelve-rod?seed=3&physics=mujoco&timescale=20" --robot twelve-rod --random 6
+   --holdout-random 3 --repeats 16 --ramp-speed 4 --out cal.toml`, which writes cal.data.csv):
+   its nominal rms error with and without rod contact in the fit's forward model, and the
+   standing fit with rod contact (held out: nominal -> calibrated). Slow: ~20 min on 2 loaded cores.
 """
 
 from __future__ import annotations
@@ -97,12 +102,46 @@ def statics():
         print(f"  {name:24s} " + ", ".join(row) + f" (plant converged {plant.converged})")
 
 
+def calibration(path):
+    import dataclasses
+    import time
+
+    from tenslab.calibration.fit import choose_stance, fit_recording, nominal_prior, rms_error, standing_poses
+    from tenslab.calibration.record import load_recording
+    from tenslab.robots import load_robot
+
+    robot = load_robot("twelve-rod")
+    rec = load_recording(path, robot)
+    kept, stance, left_out = standing_poses(rec, choose_stance(rec, None))
+    nominal = nominal_prior(robot)
+    for on in (False, True):
+        held = dataclasses.replace(stance, rod_contact=on)
+        row = []
+        for which in ("fit", "holdout"):
+            pick = kept.select(which)
+            rms = rms_error(robot, kept.d[pick], kept.mean_lengths[pick], nominal.k_eff, nominal.l0_sum,
+                            stance=held.subset(pick))
+            row.append(f"{which} {rms * 1e3:.2f} mm ({pick.sum()} poses)")
+        print(f"nominal springs, rod contact {'on ' if on else 'off'}: " + ", ".join(row))
+    t0 = time.perf_counter()
+    fit = fit_recording(rec, rod_contact=True)
+    held = fit.rms["holdout"]
+    print(f"standing fit with rod contact ({time.perf_counter() - t0:.0f} s, {fit.nfev} evaluations, "
+          f"{len(left_out)} poses left out): chi2/dof {fit.ident.chi2_per_dof:.2f}, held out "
+          f"{held['nominal'] * 1e3:.2f} -> {held['calibrated'] * 1e3:.2f} mm "
+          f"({held['nominal'] / held['calibrated']:.1f}x)")
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--only", choices=("gaps", "cost", "statics"))
+    parser.add_argument("--recording", help="a twelve-rod recording on the plant: re-fit it (item 4 above)")
     args = parser.parse_args()
+    if args.recording:
+        calibration(args.recording)
+        return
     if args.only in (None, "gaps"):
         gaps()
     if args.only in (None, "statics"):

@@ -126,3 +126,26 @@ def test_the_fits_derivatives_with_rod_contact_match_finite_differences():
         fd = (plus.lengths[0] - minus.lengths[0]) / (2 * h)
         assert np.abs(fd - with_contact[0, :, e]).max() < 1e-6
         assert np.abs(fd - without[0, :, e]).max() > 1.0
+
+
+def test_the_twelve_rod_standing_under_its_weight_is_the_plants_with_rod_contact():
+    """Gravity and a frictionless floor, on Table 4 PD's base: the solver's standing solve with rod
+    contact against the MuJoCo plant's damped rest (capsules, its own contact): within 0.2 mm on
+    every edge (measured 0.030 mm); without the solver's rod contact 31 mm off."""
+    from tenslab.physics.statics import rest_shape, statics_options
+    from tenslab.relax.scene import place_on
+    pol = load_policy("table4-mgmc-pd")
+    robot = pol.robot
+    free = relax(robot, pol.d, robot.initial_positions, scene=Scene(rod_contact=True), tol=1e-9, max_iter=2_000_000)
+    start = place_on(free.positions[0], pol.base)
+    lift = np.array([0.0, 0.0, robot.rod_radius])  # the plant's nodes are capsule ends: a radius above the floor
+    plant = rest_shape(robot, pol.d, start + lift,
+                       statics_options(robot, gravity=True, floor=True, rod_contact=True), tol=1e-6)[0]
+    assert plant.converged, plant.message
+    lengths = {}
+    for on in (True, False):
+        standing = relax(robot, pol.d, start, scene=Scene(gravity=True, ground=True, rod_contact=on), tol=1e-9,
+                         max_iter=2_000_000)[0]
+        assert standing.converged
+        lengths[on] = np.abs(standing.lengths - plant.lengths).max()
+    assert lengths[True] < 2e-4 and lengths[False] > 0.02
