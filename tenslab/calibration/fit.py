@@ -69,6 +69,7 @@ ROBUST_SCALE = 3.0  # soft-L1 loss: residuals beyond ~3 standard errors count le
 MAX_ROUNDS = 4
 SCENES = ("free", "standing")  # the fit's forward model: free-floating, or standing on the floor
 AUTO_SCENE = "auto"  # standing when the recording has ground contacts, else free
+MIN_REST_M = 1e-3  # the smallest slack length (d + l0_sum) a fit's trial step gives the solver (EdgeModel.rest)
 ON_FLOOR_M = 1e-9  # a relaxed node this close to the ground (the solver puts them at z = 0) is held by it
 
 
@@ -254,8 +255,11 @@ class EdgeModel:
         self.options, self.x, self.stance = options or SOLVER, None, stance
 
     def rest(self, p: dict) -> np.ndarray:
-        """The solver's l0_sum per pose: slack length minus d."""
-        return p["rest"] + p["gain"] * (self.d - self.d_ref)
+        """The solver's l0_sum per pose: slack length minus d, the slack length held at MIN_REST_M
+        or more. A trust-region trial step far from the data can ask for a slack length <= 0,
+        which the solver refuses (InvalidValue): held there the step only scores badly and the
+        trust region shrinks, where the fit used to stop with the solver's error."""
+        return np.maximum(p["rest"] + p["gain"] * (self.d - self.d_ref), MIN_REST_M - self.d)
 
     def solve(self, raw):
         p = split(raw, self.robot.n_edges)
