@@ -30,7 +30,7 @@ from ..drivers.edges import (
     SpoolCalibration,
 )
 from ..relax import relax
-from ..relax.scene import FORM_FINDING, with_rod_contact
+from ..relax.scene import FORM_FINDING, rod_gaps, with_rod_contact
 
 K_REL = 0.05
 L0_ABS = 0.002
@@ -96,6 +96,8 @@ class Twin:
         self.true_robot = robot.with_springs(hidden.spring_k, hidden.spring_l0, name_suffix=" (true springs)")
         # the simulated robot's rods cannot pass through each other where the robot's would (the twelve-rod)
         self.scene = with_rod_contact(FORM_FINDING, robot)
+        if self.scene.rod_contact and start is not None and rod_gaps(robot, start).min() < 0.0:
+            start = None  # rods through each other (the twelve-rod's neutral_12cm): contact cannot undo that
         self.length_noise_m, self.current_noise_mA = length_noise_m, current_noise_mA
         self._x = robot.initial_positions if start is None else start
         self._d: np.ndarray | None = None
