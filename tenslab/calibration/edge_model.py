@@ -20,6 +20,7 @@ from .stance import Stance
 # The relaxations' options unless the caller chooses (tenslab calibrate --accuracy): tight
 # (1e-9 N), because the exact Jacobian assumes precise equilibria.
 SOLVER = SolverOptions.preset(CALIBRATION_PRESET)
+MIN_REST_M = 1e-3  # the smallest slack length (d + l0_sum) a fit's trial step gives the solver (EdgeModel.rest)
 
 
 class EdgeModel:
@@ -30,8 +31,11 @@ class EdgeModel:
         self.options, self.x, self.stance = options or SOLVER, None, stance
 
     def rest(self, p: dict) -> np.ndarray:
-        """The solver's l0_sum per pose: slack length minus d."""
-        return p["rest"] + p["gain"] * (self.d - self.d_ref)
+        """The solver's l0_sum per pose: slack length minus d, the slack length held at MIN_REST_M
+        or more. A trust-region trial step far from the data can ask for a slack length <= 0,
+        which the solver refuses (InvalidValue): held there the step only scores badly and the
+        trust region shrinks, where the fit used to stop with the solver's error."""
+        return np.maximum(p["rest"] + p["gain"] * (self.d - self.d_ref), MIN_REST_M - self.d)
 
     def solve(self, raw):
         p = split(raw, self.robot.n_edges)
@@ -58,7 +62,8 @@ class EdgeModel:
         k = self.k_prior * np.exp(p["logk"])
         dl_rest, dl_logk, dt_rest, dt_logk = sensitivities(self.robot, base.positions, k, self.d + self.rest(p),
                                                            self.stance.load(self.robot),
-                                                           self.stance.contact(base.positions))
+                                                           self.stance.contact(base.positions),
+                                                           self.stance.scene(self.robot).rod_contact)
         lever = (self.d - self.d_ref)[:, None, :]  # gain g_e moves pose b's rest of edge e by d_be - d_ref_e
         scale = np.exp(p["tgain"])[None, :, None]  # tension readings: exp(a) * T + b
         d_len = np.concatenate([dl_rest, dl_logk, dl_rest * lever, np.zeros_like(dl_rest), np.zeros_like(dl_rest)], -1)

@@ -158,7 +158,7 @@ class InRobotFit:
 
 def fit_recording(rec, prior: Prior | None = None, *, gains: bool | None = None,
                   fit_tension_conversion: bool = True, options: SolverOptions | None = None,
-                  scene: str | None = None) -> InRobotFit:
+                  scene: str | None = None, rod_contact: bool | None = None) -> InRobotFit:
     """Fit every identifiable edge parameter of a recording (see module docstring).
 
     gains: fit an actuator gain per edge (default: on spool robots, whose spool radius is
@@ -167,10 +167,12 @@ def fit_recording(rec, prior: Prior | None = None, *, gains: bool | None = None,
     options: SolverOptions of every relaxation (default SOLVER, the precise preset: the exact
     Jacobian assumes precise equilibria). scene: the forward model's stance (`choose_stance`:
     free, standing, or auto: standing when the recording has the poses' ground contacts).
+    rod_contact: the forward model keeps the rods apart (default None: where the robot needs it,
+    the twelve-rod; relax/scene.py).
     """
     t0 = time.perf_counter()
     robot = rec.robot
-    stance = choose_stance(rec, scene)
+    stance = dataclasses.replace(choose_stance(rec, scene), rod_contact=rod_contact)
     rec, stance, left_out = standing_poses(rec, stance)
     check_recording(rec)
     prior = nominal_prior(robot) if prior is None else prior

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..policies.polygons import polygon_stood_on
 from ..relax import relax
-from ..relax.scene import FORM_FINDING, GRAVITY, Scene, place_on
+from ..relax.scene import FORM_FINDING, GRAVITY, Scene, place_on, with_rod_contact
 from .fit_errors import InRobotFitError
 
 SCENES = ("free", "standing")  # the fit's forward model: free-floating, or standing on the floor
@@ -32,19 +32,22 @@ class Stance:
 
     name: str = "free"
     bases: tuple[tuple[int, ...], ...] | None = None
+    rod_contact: bool | None = None  # None: as the robot needs it (relax/scene.py needs_rod_contact)
 
     @property
     def standing(self) -> bool:
         return self.name == "standing"
 
-    @property
-    def scene(self) -> Scene:
-        return Scene(gravity=True, ground=True) if self.standing else FORM_FINDING
+    def scene(self, robot) -> Scene:
+        """The solver's scene: standing or free, with rod contact where the robot needs it (the
+        twelve-rod: a real robot's rods cannot pass through each other, relax/scene.py)."""
+        return with_rod_contact(Scene(gravity=True, ground=True) if self.standing else FORM_FINDING, robot,
+                                self.rod_contact)
 
     def subset(self, pick: np.ndarray) -> "Stance":
         if self.bases is None:
             return self
-        return Stance(self.name, tuple(b for b, keep in zip(self.bases, pick) if keep))
+        return Stance(self.name, tuple(b for b, keep in zip(self.bases, pick) if keep), self.rod_contact)
 
     def load(self, robot):
         """The force on every node (its share of the rods' weight), or None."""
@@ -57,9 +60,10 @@ class Stance:
     def relax(self, robot, d, x0=None, options=None, **springs):
         """Every pose relaxed as it is held; a standing pose starts from its free shape set on its base."""
         if self.standing and x0 is None:
-            free = relax(robot, d, options=options, **springs)
+            free = relax(robot, d, options=options, scene=with_rod_contact(FORM_FINDING, robot, self.rod_contact),
+                         **springs)
             x0 = np.stack([place_on(x, base) for x, base in zip(free.positions, self.bases)])
-        return relax(robot, d, x0, options=options, scene=self.scene, **springs)
+        return relax(robot, d, x0, options=options, scene=self.scene(robot), **springs)
 
 
 def check_scene(scene: str) -> str:
