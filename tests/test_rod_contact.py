@@ -36,8 +36,8 @@ def test_relax_with_rod_contact_keeps_the_twelve_rods_rods_apart_and_without_the
 
 
 def test_the_twelve_rod_needs_rod_contact_and_the_six_rod_does_not():
-    from tenslab.robots import load_robot
     from tenslab.relax.scene import FORM_FINDING, needs_rod_contact, with_rod_contact
+    from tenslab.robots import load_robot
     six, twelve = load_robot("six-rod"), load_robot("twelve-rod")
     assert needs_rod_contact(twelve) and not needs_rod_contact(six)
     assert with_rod_contact(FORM_FINDING, twelve).rod_contact
