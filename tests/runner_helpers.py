@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import re
 import textwrap
 from pathlib import Path
 
@@ -98,3 +99,29 @@ def report_rows(report: str) -> dict[str, list[float]]:
                 break
             rows[cells[0]] = [float(c) if c not in ("-", "") else np.nan for c in cells[1:]]
     return rows
+
+
+def until_samples(child, n):
+    """Read a `tenslab run` child's stderr (TENSLAB_TRACE on) until its journal has n samples:
+    the run is under way, reading the robot. AssertionError with what it said if it ends first."""
+    seen, said = 0, []
+    for line in child.stderr:
+        if re.match(r"tenslab-trace: journal seq=\d+ kind=sample", line):
+            seen += 1
+            if seen >= n:
+                return
+        elif not line.startswith("tenslab-trace"):
+            said.append(line.strip())
+    raise AssertionError(f"the run ended early (exit {child.wait()}): {' | '.join(said)[-500:]}")
+
+
+class At:
+    """A progress sink that calls `action` once, at the first settle sample of `stage`."""
+
+    def __init__(self, stage, action):
+        self.stage, self.action, self.fired = stage, action, False
+
+    def handle(self, r):
+        if not self.fired and r["kind"] == "sample" and r.get("stage") == self.stage and r.get("phase") == "settle":
+            self.fired = True
+            self.action()

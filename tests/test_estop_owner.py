@@ -6,7 +6,6 @@ robot in this process (so its latch is watched every millisecond)."""
 
 import json
 import os
-import re
 import signal
 import socket
 import subprocess
@@ -17,7 +16,7 @@ import time
 
 import pytest
 from click.testing import CliRunner
-from runner_helpers import experiment_text, write_experiment
+from runner_helpers import experiment_text, until_samples, write_experiment
 
 import tenslab.sim
 from tenslab import portowner as owner
@@ -50,17 +49,6 @@ def _run(runs, *args):
     return _tenslab("run", *args, "--runs-dir", str(runs), "-q", stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
 
 
-def _until_samples(child, n):
-    seen, said = 0, []
-    for line in child.stderr:
-        if re.match(r"tenslab-trace: journal seq=\d+ kind=sample", line):
-            seen += 1
-            if seen >= n:
-                return
-        elif not line.startswith("tenslab-trace"):
-            said.append(line.strip())
-    raise AssertionError(f"the child ended early (exit {child.wait()}): {' | '.join(said)[-500:]}")
-
 
 def _person_estop(*args, timeout=30):
     """`tenslab estop ...` as a person runs it: a new process; (exit code, stdout + stderr, seconds)."""
@@ -90,7 +78,7 @@ def test_estop_sim_six_rod_stops_the_default_run(tmp_path, runtime):
     runs = tmp_path / "runs"
     child = _run(runs)
     try:
-        _until_samples(child, 2)
+        until_samples(child, 2)
         code, said, seconds = _person_estop("--port", "sim://six-rod")
         assert code == 0 and "emergency stop latched; state ESTOP" in said and f"process {child.pid}" in said, said
         assert _ended(child) != 0  # the run stopped: never completed behind a reported stop
@@ -135,7 +123,7 @@ def test_sim_sigkill_then_a_persons_estop_then_resume_is_refused_and_nothing_mov
     url = "sim://six-rod?seed=5&speed=0.2&watchdog=5"
     runs = tmp_path / "runs"
     child = _run(runs, str(write_experiment(tmp_path, experiment_text(url, SLOW))))
-    _until_samples(child, 3)
+    until_samples(child, 3)
     child.kill()
     _ended(child)
     code, said, _ = _person_estop("--port", "sim://six-rod")  # nobody holds it: its stored state is stopped
@@ -172,7 +160,7 @@ def _served_run(tmp_path):
 def test_a_frozen_owner_of_a_served_robot_is_gone_around_within_3_s(tmp_path, runtime):
     sim, server, runs, child = _served_run(tmp_path)
     try:
-        _until_samples(child, 5)
+        until_samples(child, 5)
         os.kill(child.pid, signal.SIGSTOP)
         started = time.monotonic()
         latched = []
@@ -210,7 +198,7 @@ def test_a_frozen_owner_of_a_sim_robot_gets_the_stop_from_its_stored_state(tmp_p
     runs = tmp_path / "runs"
     child = _run(runs, str(write_experiment(tmp_path, experiment_text(url, SLOW))))
     try:
-        _until_samples(child, 5)
+        until_samples(child, 5)
         os.kill(child.pid, signal.SIGSTOP)
         code, said, _ = _person_estop("--port", "sim://six-rod?seed=8")
         assert code == 1 and "NOT stopped" in said and "waits in the simulated robot's stored state" in said, said

@@ -5,7 +5,6 @@ control socket. Prints how long after the command the firmware latched (not asse
 
 import json
 import os
-import re
 import subprocess
 import sys
 import threading
@@ -13,7 +12,7 @@ import time
 
 import pytest
 from click.testing import CliRunner
-from runner_helpers import experiment_text, write_experiment
+from runner_helpers import experiment_text, until_samples, write_experiment
 
 from tenslab import portowner as owner
 from tenslab.cli import main
@@ -29,17 +28,6 @@ def _child(exp_path, runs):
     return subprocess.Popen([sys.executable, "-m", "tenslab.cli", "run", str(exp_path), "--runs-dir", str(runs), "-q"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
 
-
-def _until_samples(child, n):
-    seen, said = 0, []
-    for line in child.stderr:
-        if re.match(r"tenslab-trace: journal seq=\d+ kind=sample", line):
-            seen += 1
-            if seen >= n:
-                return
-        elif not line.startswith("tenslab-trace"):
-            said.append(line.strip())
-    raise AssertionError(f"the child ended early (exit {child.wait()}): {' | '.join(said)[-500:]}")
 
 
 class LatchWatch:
@@ -71,7 +59,7 @@ def _estop_run(tmp_path, url, sim=None):
     runs = tmp_path / "runs"
     child = _child(write_experiment(tmp_path, experiment_text(url, SLOW)), runs)
     try:
-        _until_samples(child, 10)
+        until_samples(child, 10)
         assert owner.find_owner(url)["pid"] == child.pid  # the run holds the port
         watch = LatchWatch(sim) if sim is not None else None
         started_wall, started = time.time(), time.monotonic()

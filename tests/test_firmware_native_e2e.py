@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from conftest import note
-from runner_helpers import experiment_text, write_experiment
+from runner_helpers import experiment_text, until_samples, write_experiment
 from test_calibration_sim import true_rest_at
 
 from tenslab import portowner as owner
@@ -132,17 +132,6 @@ def test_forward_roll_on_the_mujoco_plant_through_the_native_firmware(serve, tmp
     assert rolls >= 3 and cm > 50  # three COC steps: it rolled forward over the floor, stance by stance
 
 
-def _until_samples(child, n):
-    seen, said = 0, []
-    for line in child.stderr:
-        if re.match(r"tenslab-trace: journal seq=\d+ kind=sample", line):
-            seen += 1
-            if seen >= n:
-                return
-        elif not line.startswith("tenslab-trace"):
-            said.append(line.strip())
-    raise AssertionError(f"the run ended early (exit {child.wait()}): {' | '.join(said)[-500:]}")
-
 
 def test_estop_stops_a_run_on_the_native_firmware(serve, tmp_path):
     port = serve(*SERVE)
@@ -151,7 +140,7 @@ def test_estop_stops_a_run_on_the_native_firmware(serve, tmp_path):
     child = subprocess.Popen(_tenslab("run", exp, "--runs-dir", runs, "-q"), stdout=subprocess.DEVNULL,
                              stderr=subprocess.PIPE, text=True, env={**os.environ, "TENSLAB_TRACE": "1"})
     try:
-        _until_samples(child, 4)  # the run is under way, reading the robot
+        until_samples(child, 4)  # the run is under way, reading the robot
         assert owner.find_owner(port)["pid"] == child.pid  # the run holds the port: the stop goes through it
         started = time.monotonic()
         result = CliRunner().invoke(main, ["estop", "--port", port])

@@ -8,7 +8,7 @@ import time
 import pytest
 from _drivers_support import fresh_sims, sim_url  # noqa: F401 (fixture)
 from click.testing import CliRunner
-from runner_helpers import experiment_text, write_experiment
+from runner_helpers import At, experiment_text, write_experiment
 
 import tenslab.sim
 from tenslab.calibration.schedule import build_schedule
@@ -244,7 +244,7 @@ def test_a_stop_during_a_resumes_check_survives_and_the_resume_says_so(tmp_path,
     exp = load_experiment(write_experiment(tmp_path, experiment_text(server.url, retries=0)))
     # the run's own stop (a cable pulled): the one case a resume clears an ESTOP
     out = session.start(exp, runs_dir=tmp_path / "runs",
-                        progress=_At("deformation", lambda: sim.unplug(4.0)))
+                        progress=At("deformation", lambda: sim.unplug(4.0)))
     assert out.status == "failed" and "ESTOP" in sim.firmware.latches
     own = firmware.stats.estops
     while sim.clock() < sim._unplugged_until:  # the cable back in
@@ -333,14 +333,6 @@ def _trip_the_watchdog(driver) -> None:
     assert "WDOG" in driver.status().latches
 
 
-class _At:
-    def __init__(self, stage, action):
-        self.stage, self.action, self.fired = stage, action, False
-
-    def handle(self, r):
-        if not self.fired and r["kind"] == "sample" and r.get("stage") == self.stage and r.get("phase") == "settle":
-            self.fired = True
-            self.action()
 
 
 # -- a firmware without revision 2: tenslab clears nothing on its own --------------------------------

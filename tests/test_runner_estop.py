@@ -7,7 +7,7 @@ import json
 import pytest
 import serial
 from click.testing import CliRunner
-from runner_helpers import experiment_text, write_experiment
+from runner_helpers import At, experiment_text, write_experiment
 
 from tenslab.cli import main
 from tenslab.drivers.codec import encode
@@ -32,16 +32,6 @@ def operator_estop(url):
         assert b"$1 OK" in port.read_until(b"\n")
 
 
-class At:
-    """A sink that calls `action` once, at the first settle sample of `stage`."""
-
-    def __init__(self, stage, action):
-        self.stage, self.action, self.fired = stage, action, False
-
-    def handle(self, r):
-        if not self.fired and r["kind"] == "sample" and r.get("stage") == self.stage and r.get("phase") == "settle":
-            self.fired = True
-            self.action()
 
 
 def latches(records):
