@@ -50,7 +50,7 @@
 #include "board.h"
 #include "fw.h" /* FW_ROBOT, FW_NCH, FW_CHANNELS: the robot header the image was built with */
 
-static const struct fw_chan_cfg h_channels[FW_NCH] = FW_CHANNELS;
+static const struct fw_chan_cfg h_channels[FW_NCH] = { FW_CHANNELS };
 uint64_t h_driven_mask(void);
 
 DEFINE_FIFO(uint16_t, uart_fifo); /* the accessors of avr_uart.h's input FIFO */
@@ -262,6 +262,11 @@ static void standin_sense(void)
     for (int i = 0; i < nch; i++) {
         s.len[i] = (int32_t)lround(unit_to_um(&ch[i]));
         s.cur[i] = fabs(ch[i].vel) > 0.01 * ch[i].def.speed ? 150 : 40;
+    }
+    if (FW_IMU) { /* at rest, level: the identity quaternion, 1 g up */
+        s.have_imu = 1;
+        s.imu[0] = 1000000;
+        s.imu[6] = 9810;
     }
     send_sense(&s);
 }
@@ -536,6 +541,26 @@ static void motors_step(double dt)
     }
 }
 
+static avr_cycle_count_t probe_last, probe_max, probe_n;
+static avr_cycle_count_t probe_rise, probe_high, probe_high_max, probe_highs;
+static void probe_pin(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    (void)irq; (void)param;
+    if (probe_last && avr->cycle - probe_last > probe_max)
+        probe_max = avr->cycle - probe_last;
+    probe_last = avr->cycle;
+    probe_n++;
+    if (value) {
+        probe_rise = avr->cycle;
+    } else if (probe_rise) { /* a high pulse: how long the probed code ran */
+        avr_cycle_count_t d = avr->cycle - probe_rise;
+        probe_high += d;
+        probe_highs++;
+        if (d > probe_high_max)
+            probe_high_max = d;
+    }
+}
+
 static int has_spool;
 static avr_cycle_count_t tick_1ms(struct avr_t *a, avr_cycle_count_t when, void *param)
 {
@@ -620,7 +645,7 @@ static void no_sleep(avr_t *a, avr_cycle_count_t howLong) { (void)a; (void)howLo
 int main(int argc, char **argv)
 {
     const char *elf = NULL, *plant = NULL, *robot = FW_ROBOT;
-    int fast = 0;
+    int fast = 0, probe = 0;
     for (int i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "--plant") && i + 1 < argc)
             plant = argv[++i];
@@ -628,6 +653,8 @@ int main(int argc, char **argv)
             state_path = argv[++i];
         else if (!strcmp(argv[i], "--robot") && i + 1 < argc)
             robot = argv[++i];
+        else if (!strcmp(argv[i], "--probe"))
+            probe = 1;
         else if (!strcmp(argv[i], "--fast"))
             fast = 1;
         else if (argv[i][0] != '-' && !elf)
@@ -692,6 +719,8 @@ int main(int argc, char **argv)
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(PIN_LATCH_PORT), PIN_LATCH_BIT), latch_pin, NULL);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_OUT_TRIGGER), adc_trigger, NULL);
     avr_cycle_timer_register(avr, avr->frequency / 1000, tick_1ms, NULL);
+    if (probe)
+        avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 6), probe_pin, NULL);
 
     open_pty();
     signal(SIGINT, on_signal);
@@ -732,6 +761,12 @@ int main(int argc, char **argv)
         }
     }
     ee_save(0);
+    if (probe)
+        fprintf(stderr, "probe: %llu main-loop passes, longest %.3f ms\n", (unsigned long long)probe_n,
+                probe_max * 1000.0 / avr->frequency);
+    if (probe && probe_highs)
+        fprintf(stderr, "probe: %llu high pulses, mean %.3f ms, longest %.3f ms\n", (unsigned long long)probe_highs,
+                probe_high * 1000.0 / avr->frequency / probe_highs, probe_high_max * 1000.0 / avr->frequency);
     if (plant_fd >= 0) {
         fcntl(plant_fd, F_SETFL, fcntl(plant_fd, F_GETFL) & ~O_NONBLOCK);
         plant_send("BYE\n");

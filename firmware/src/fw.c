@@ -39,6 +39,10 @@ struct chan_state {
     int32_t ref_pos;  /* stall detection: position at the last progress ... */
     uint32_t ref_ms;  /* ... and when */
     uint16_t rem;     /* ramp remainder, units/1000 */
+    uint16_t db;      /* dead band, band of full duty and least progress (units): computed once */
+    uint16_t band;    /* at boot, a 32-bit division costs ~650 cycles on an AVR and fw_tick */
+    uint16_t least;   /* would do three a channel every ms */
+    uint16_t spd_q, spd_r; /* speed = 1000 spd_q + spd_r (the ramp's units per ms and remainder) */
     uint8_t driving;  /* the motor is powered towards the setpoint */
     uint8_t released; /* watchdog release: unpowered (spools pay out) */
 };
@@ -71,9 +75,13 @@ void fw_channel(uint8_t ch, struct fw_chan_cfg *out)
 {
     const uint8_t *p = (const uint8_t *)&chan_cfg[ch < FW_NCH ? ch : 0];
     uint8_t *q = (uint8_t *)out;
+#ifdef HAL_PGM_COPY
+    HAL_PGM_COPY(q, p, sizeof *out); /* AVR: memcpy_P, ~4x faster than a byte loop (fw_tick copies 24 a pass) */
+#else
     uint16_t i;
     for (i = 0; i < sizeof *out; i++)
         q[i] = HAL_PGM_BYTE(p + i);
+#endif
 }
 
 int32_t fw_target(uint8_t ch) { return ch < FW_NCH ? chan[ch].target : 0; }
@@ -217,7 +225,24 @@ static void tx_latches(uint8_t set)
     if (!any) tx_c('-');
 }
 
-static int32_t dead_band(const struct fw_chan_cfg *c) { return c->speed / 400 > 1 ? c->speed / 400 : 1; }
+static int32_t dead_band(const struct fw_chan_cfg *c)
+{
+    int32_t d = c->speed / 400 > 1 ? c->speed / 400 : 1;
+#ifdef HAL_DEAD_BAND /* a position sensor coarser than the speed's dead band (AVR: a 10-bit pot) */
+    if (HAL_DEAD_BAND(c) > d) d = HAL_DEAD_BAND(c);
+#endif
+    return d;
+}
+
+static void chan_consts(struct chan_state *s, const struct fw_chan_cfg *c)
+{
+    int32_t band = c->speed / (1000 / P_BAND_MS), least = c->speed / 100;
+    s->db = (uint16_t)dead_band(c);
+    s->band = (uint16_t)(band < 1 ? 1 : band);
+    s->least = (uint16_t)(least > 1 ? least : 1);
+    s->spd_q = (uint16_t)(c->speed / 1000);
+    s->spd_r = (uint16_t)(c->speed % 1000);
+}
 
 static int32_t position(uint8_t i, const struct fw_chan_cfg *c)
 {
@@ -233,7 +258,7 @@ static uint64_t moving_mask(void)
         int32_t d;
         fw_channel(i, &c);
         d = chan[i].target - position(i, &c);
-        if (chan[i].setpoint != chan[i].target || d > dead_band(&c) || -d > dead_band(&c))
+        if (chan[i].setpoint != chan[i].target || d > chan[i].db || -d > chan[i].db)
             m |= (uint64_t)1 << i;
     }
     return m;
@@ -843,7 +868,7 @@ void fw_tick(void)
         int32_t pos, err, db, band;
         fw_channel(i, &c);
         pos = position(i, &c);
-        db = dead_band(&c);
+        db = s->db;
         if (s->released) { /* unpowered: the string pays out; nothing to control */
             hal_stop(i, 1);
             s->driving = 0;
@@ -852,17 +877,20 @@ void fw_tick(void)
             continue;
         }
         if (s->setpoint != s->target) { /* the speed limit: the setpoint ramps at `speed` */
-            uint32_t acc = (uint32_t)c.speed * dt + s->rem, step = acc / 1000u;
+            /* step = (speed * dt + rem) / 1000, rem = its remainder, as speed = 1000 q + r:
+             * no division in the usual tick (dt of a few ms) */
+            uint32_t acc = (uint32_t)s->spd_r * dt + s->rem, step = (uint32_t)s->spd_q * dt;
             int32_t gap = s->target - s->setpoint;
-            s->rem = (uint16_t)(acc % 1000u);
+            if (acc >= 2000u) { uint32_t k = acc / 1000u; step += k; acc -= k * 1000u; }
+            else if (acc >= 1000u) { step += 1u; acc -= 1000u; }
+            s->rem = (uint16_t)acc;
             if ((gap >= 0 ? (uint32_t)gap : (uint32_t)-gap) <= step) { s->setpoint = s->target; s->rem = 0; }
             else s->setpoint += gap > 0 ? (int32_t)step : -(int32_t)step;
         }
         err = s->setpoint - pos;
         if (err > db || -err > db) { /* proportional with a dead band and a least duty */
             uint32_t a = (uint32_t)(err > 0 ? err : -err), pwm;
-            band = c.speed / (1000 / P_BAND_MS);
-            if (band < 1) band = 1;
+            band = s->band;
             pwm = a >= (uint32_t)band ? 255u : (uint32_t)(a * 255u / (uint32_t)band);
             if (pwm < PWM_MIN) pwm = PWM_MIN;
             hal_drive(i, (uint8_t)pwm, err > 0);
@@ -870,7 +898,7 @@ void fw_tick(void)
             s->driving = 1;
             /* stall: driven for FW_STALL_MS without progress of 1/100 s of travel */
             {
-                int32_t moved = pos - s->ref_pos, least = c.speed / 100 > 1 ? c.speed / 100 : 1;
+                int32_t moved = pos - s->ref_pos, least = s->least;
                 if (moved >= least || -moved >= least) { s->ref_pos = pos; s->ref_ms = now_ms; }
                 else if (now_ms - s->ref_ms >= FW_STALL_MS) {
                     stalled |= (uint64_t)1 << i;
@@ -955,6 +983,7 @@ void fw_init(void)
     for (i = 0; i < FW_NCH; i++) {
         fw_channel(i, &c);
         memset(&chan[i], 0, sizeof chan[i]);
+        chan_consts(&chan[i], &c);
     }
     hold_all();
     persist();

@@ -26,6 +26,9 @@
  * HAL_PGM          attribute that puts a const table/string in program memory (AVR: PROGMEM)
  * HAL_PGM_BYTE(p)  read one byte of such data (AVR: pgm_read_byte(p))
  * HAL_PSTR(s)      a string literal kept in program memory (AVR: PSTR(s))
+ * HAL_PGM_COPY(d, s, n)  optional: copy n bytes of such data to RAM (AVR: memcpy_P)
+ * HAL_DEAD_BAND(c)  optional: the least dead band (units) of channel config *c the board's
+ *                  position sensor allows (AVR: 0.7 of a 10-bit pot's step); default speed/400
  * HAL_FW_NAME      the fw= field of HELLO, e.g. "tenslab-c/0.1.0+avr"
  */
 #ifndef HAL_PGM

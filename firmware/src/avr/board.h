@@ -35,8 +35,12 @@
 #define HAL_PGM PROGMEM
 #define HAL_PGM_BYTE(p) pgm_read_byte(p)
 #define HAL_PSTR(s) PSTR(s)
+#define HAL_PGM_COPY(d, s, n) memcpy_P((d), (s), (n))
 #endif
 #define HAL_FW_NAME "tenslab-c/0.1.0+avr"
+/* A 10-bit pot over a ~110 mm stroke reads in steps of ~107 um: the core's dead band (speed/400,
+ * 50 um at 20 mm/s) would hunt between two steps; 0.7 steps always holds one reading. */
+#define HAL_DEAD_BAND(c) ((c)->kind == FW_LIN ? ((c)->max - (c)->min + 2 * POT_MARGIN_UM) / 1460 + 1 : 0)
 
 #define BOARD_F_CPU 16000000UL
 #define BOARD_HOST_BAUD 115200UL

@@ -192,11 +192,11 @@ ISR(TIMER0_COMPA_vect)
 {
     ms_now++;
     pwm_slot = (uint8_t)((pwm_slot + 1) & 7);
-    uint8_t a = 0, c = 0, l = 0;
-    for (uint8_t b = 0; b < 8; b++) {
-        if (b < AVR_NCH && duty[b] > pwm_slot) a |= (uint8_t)(1 << b);
-        if (b + 8 < AVR_NCH && duty[b + 8] > pwm_slot) c |= (uint8_t)(1 << b);
-        if (b + 16 < AVR_NCH && duty[b + 16] > pwm_slot) l |= (uint8_t)(1 << b);
+    uint8_t a = 0, c = 0, l = 0, m = 1;
+    for (uint8_t b = 0; b < 8; b++, m = (uint8_t)(m << 1)) {
+        if (b < AVR_NCH && duty[b] > pwm_slot) a |= m;
+        if (b + 8 < AVR_NCH && duty[b + 8] > pwm_slot) c |= m;
+        if (b + 16 < AVR_NCH && duty[b + 16] > pwm_slot) l |= m;
     }
     PORTA = a;
     PORTC = c;
@@ -223,8 +223,9 @@ ISR(ADC_vect)
 }
 
 /* each lin channel's potentiometer: position at 0 V and the span to 5 V (um) */
-static int32_t pot_lo[AVR_NCH], pot_span[AVR_NCH];
-static uint32_t spool_mask;
+static int32_t pot_lo[AVR_NCH];
+static uint32_t pot_k[AVR_NCH]; /* span * 1024 / 1023; span < 2^22 um keeps a * k in 32 bits */
+static uint8_t is_spool[AVR_NCH]; /* a byte each: `mask & (1UL << ch)` is a shift loop on an AVR */
 
 /* ---- hal.h ----------------------------------------------------------------------------- */
 void hal_init(void)
@@ -265,9 +266,8 @@ void hal_init(void)
         fw_channel(i, &c);
         s_len[i] = HAL_NO_VALUE;
         pot_lo[i] = c.min - POT_MARGIN_UM;
-        pot_span[i] = c.max - c.min + 2 * POT_MARGIN_UM;
-        if (c.kind == FW_SPOOL)
-            spool_mask |= 1UL << i;
+        pot_k[i] = (uint32_t)(((uint64_t)(c.max - c.min + 2 * POT_MARGIN_UM) * 1024u + 511u) / 1023u);
+        is_spool[i] = c.kind == FW_SPOOL;
     }
     sr_dirty = 1;
 }
@@ -304,21 +304,23 @@ void hal_uart_write(const uint8_t *buf, uint16_t n)
 
 int32_t hal_position(uint8_t ch)
 {
-    if (spool_mask & (1UL << ch)) {
+    if (is_spool[ch]) {
         int32_t v;
         ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { v = s_enc[ch]; }
         return v;
     }
     uint16_t a;
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { a = adc_val[ch]; }
-    int32_t lo = pot_lo[ch], span = pot_span[ch];
-    /* nearest um of a/1023 of the span; span < 2^21 so the product fits */
-    return lo + (int32_t)(((int64_t)a * span + 511) / 1023);
+    /* lo + a/1023 of the span, as (a * span*1024/1023) >> 10: a 32-bit multiply and a shift
+     * (a 64-bit division here cost ~5000 cycles a call, 24 channels twice a tick) */
+    return pot_lo[ch] + (int32_t)(((uint32_t)a * pot_k[ch] + 512u) >> 10);
 }
+
+static const uint8_t bit_mask[8] = {1, 2, 4, 8, 16, 32, 64, 128};
 
 static void set_bit(uint8_t *bytes, uint8_t i, uint8_t v)
 {
-    uint8_t m = (uint8_t)(1 << (i & 7));
+    uint8_t m = bit_mask[i & 7];
     uint8_t old = bytes[i >> 3];
     uint8_t now = v ? (uint8_t)(old | m) : (uint8_t)(old & ~m);
     if (now != old) {
@@ -422,9 +424,22 @@ int main(void)
     static uint8_t buf[32];
     hal_init();
     fw_init();
+#ifdef HAL_LOOP_PROBE /* toggles D12 (PB6) every pass: the harness's --probe reports the longest */
+    DDRB |= _BV(PB6);
+#endif
+    uint32_t ticked = hal_ms();
     for (;;) {
         uint16_t n = hal_uart_read(buf, sizeof buf);
         fw_rx(buf, n);
-        fw_tick();
+        /* the control period is the clock's 1 ms: a second tick in the same ms would only
+         * repeat the work (24 channels) while the RX ring fills */
+        uint32_t now = hal_ms();
+        if (now != ticked) {
+            ticked = now;
+            fw_tick();
+        }
+#ifdef HAL_LOOP_PROBE
+        PINB = _BV(PB6);
+#endif
     }
 }
