@@ -3,7 +3,9 @@
 #   make native ROBOT_HEADER=path/robot.h BUILD=dir   the Linux target: $(BUILD)/tenslab-fw
 #   make native-asan ...                              the same under ASan+UBSan: $(BUILD)/tenslab-fw-asan
 #   make test                                         unit tests + parser soak under ASan+UBSan
-#   make size ...                                     text/data/bss of the native build
+#   make size ...                                     text/data/bss of the native build, and avr-size
+#                                                     of the ATmega2560 image when avr-gcc is installed
+#   make avr / simavr-harness ...                     the ATmega2560 image and its simavr harness (avr.mk)
 #
 # ROBOT_HEADER comes from tenslab.firmware.config (python -m tenslab.firmware.build writes one).
 
@@ -23,6 +25,8 @@ LINUX_H := src/linux/linux.h src/linux/board.h
 HEADER_DEF = -DROBOT_HEADER='"$(abspath $(ROBOT_HEADER))"'
 
 .PHONY: native native-asan test size clean
+
+include avr.mk
 
 native: $(BUILD)/tenslab-fw
 native-asan: $(BUILD)/tenslab-fw-asan
@@ -45,6 +49,7 @@ test: $(BUILD)/test_core
 
 size: $(BUILD)/tenslab-fw
 	size $(BUILD)/tenslab-fw
+	@if command -v $(AVR_CC) >/dev/null; then $(MAKE) --no-print-directory size-avr; fi
 
 clean:
 	rm -rf $(BUILD)
