@@ -32,6 +32,9 @@
 #include "fw.h"
 
 #define AVR_NCH FW_NCH
+#if FW_NCH > 24
+#error "the ATmega2560 carrier (board.h) drives at most 24 channels: 24 EN pins, 24 pots on 3 x 8 mux inputs"
+#endif
 
 /* ---- UART0: the host ------------------------------------------------------------------ */
 #define RX_RING 64  /* power of two */
