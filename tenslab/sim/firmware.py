@@ -1,4 +1,5 @@
-"""The simulated firmware: wire protocol v1 (docs/protocol.md) in front of the physical twin.
+"""The simulated firmware: wire protocol v1 (docs/protocol.md) in front of the robot's `Plant`
+(sim/plant.py: the twin, its hidden parameters and sensors, shared with the native firmwares).
 
 A state machine with an explicit clock: every call passes the time `t` (seconds, any
 origin), so tests can drive it with made-up times and transports with time.monotonic().
@@ -19,13 +20,13 @@ import numpy as np
 
 from .. import __version__
 from ..drivers import protocol
-from ..drivers.codec import BadFrame, Decoder, encode
-from ..drivers.edges import NOMINAL_COUNTS_PER_REV, NOMINAL_SPOOL_RADIUS_M, ChannelInfo, edge_for
+from ..drivers.codec import BadFrame, Decoder, crc16, encode
+from ..drivers.edges import NOMINAL_COUNTS_PER_REV, NOMINAL_SPOOL_RADIUS_M, ChannelInfo
 from ..drivers.protocol import Err
 from ..errors import TenslabError
 from .config import SimConfig
 from .motion import Motion
-from .twin import Twin, hidden_parameters
+from .plant import Plant
 
 FIRMWARE = f"tenslab-sim/{__version__}"
 _INTEGER = re.compile(r"-?[0-9]{1,9}\Z")
@@ -39,12 +40,14 @@ class _Refused(Exception):
 
 class Session:
     """One host connection's end of the line: its own decoder (frames of two hosts never mix),
-    whether it owns motion, and the line a person is typing in lenient mode."""
+    whether it owns motion, the line a person is typing in lenient mode, and the reply cache
+    (revision 2: a retried command is answered again, not carried out twice)."""
 
     def __init__(self, *, observer: bool = False):
         self.decoder = Decoder(allow_unchecked=True)
         self.observer = observer
         self.typed = bytearray()
+        self.replies: collections.OrderedDict = collections.OrderedDict()  # (id, body CRC) -> reply bytes
 
 
 @dataclasses.dataclass
@@ -86,31 +89,12 @@ class Firmware:
             raise TenslabError(f"robot {robot.name!r} has {robot.n_edges} edges; protocol v1 carries {protocol.MAX_CHANNELS}")
         self.robot, self.config = robot, config
         self.channels = channel_table(robot, config)
-        self.hidden = hidden_parameters(robot, config.seed)
-        self.rng = np.random.default_rng([config.seed, 7])
-        start = robot.geometries.get("neutral_12cm") if robot.edge_kind == "spool" else None
-        twin, where = Twin, {}
-        if config.physics == "mujoco":  # the MuJoCo plant (tenslab.physics), imported only then
-            from .plant_twin import PlantTwin as twin
-            where = {"base": [robot.node(int(n)) for n in config.base.split(",")] if config.base else None}
-        self.twin = twin(robot, self.hidden, self.rng, length_noise_m=config.noise,
-                         current_noise_mA=config.current_noise, start=start, **where)
-        true = [self.hidden.calibration(ch) for ch in self.channels]
-        nominal = [edge_for(ch, limits=(robot.d_min[e], robot.d_max[e])) for e, ch in enumerate(self.channels)]
-        # true d = scale * units + zero (both calibrations are affine in the units)
-        self._scale = np.array([c.metres(1.0) - c.metres(0.0) for c in true])
-        self._zero = np.array([c.metres(0.0) for c in true])
+        # the physical side (twin, hidden parameters, sensors), powered on at its neutral shape
+        self.plant = Plant(robot, config, self.channels, t)
+        self.hidden, self.twin, self.rng = self.plant.hidden, self.plant.twin, self.plant.rng
         self.serial = f"SIM-{robot.name}-{config.seed:04d}"
         self.stats = FirmwareStats()
-        self.motion = Motion([edge.to_units(robot.d_neutral[i]) for i, edge in enumerate(nominal)],
-                             [ch.speed for ch in self.channels], t)
-        # the shape at power-on: relaxing now also compiles the solver before any host is
-        # waiting (a first compile takes seconds, in which the watchdog would see silence);
-        # so does the first IMU reading (it loads scipy's rotations, a second on a busy machine)
-        self.twin.advance(t, self.true_d)
-        self.twin.equilibrium(self.true_d(t))
-        if config.imu:
-            self.twin.imu(self.true_d(t))
+        self.motion = Motion(self.plant.neutral, [ch.speed for ch in self.channels], t)
         self._lo = np.array([ch.lo for ch in self.channels])
         self._hi = np.array([ch.hi for ch in self.channels])
         self.motion_log = collections.deque(maxlen=10_000)  # (t, targets) of every accepted SET / SETALL
@@ -150,7 +134,8 @@ class Firmware:
     def jam(self, channel: int, t: float, jammed: bool = True) -> list[bytes]:
         """Jam (or free) a channel's motor: an injected stall."""
         out = self.advance(t)
-        self.motion.jam(channel, t, jammed)
+        self.plant.jam(channel, jammed)
+        self.motion.jam(channel, t, jammed)  # the simulated motor makes no progress while jammed
         return out
 
     def ms(self, t: float) -> int:
@@ -180,6 +165,33 @@ class Firmware:
             self.last_rx = t  # only the host that owns motion feeds the watchdog
         if item.id == protocol.UNSOLICITED_ID:
             return [encode(0, "ER", int(Err.SYNTAX), Err.SYNTAX.name, "id-0-is-the-firmware's")]
+        key = _cache_key(item)
+        if key in session.replies:
+            return [self._replay(item, t, session.replies[key])]
+        reply = self._answer(item, t, session)
+        if key is not None:
+            self._remember(session, key, item.verb, reply)
+        return [reply]
+
+    def _replay(self, item, t: float, reply: bytes) -> bytes:
+        """A repeated copy (same id, same body CRC) of a cached command: its reply again, nothing
+        carried out again, except that a repeated ESTOP still stops and latches (not counted)."""
+        if item.verb == "ESTOP":
+            self.latches.add("ESTOP")
+            self.motion.hold(t)
+        return reply
+
+    @staticmethod
+    def _remember(session: Session, key, verb: str, reply: bytes) -> None:
+        """Keep the reply of a state-changing command; a successful CLEAR starts the cache afresh
+        (then holds only itself), so no reply from before a clear is ever replayed after it."""
+        if verb == "CLEAR" and reply.split(b" ", 2)[1][:2] == b"OK":
+            session.replies.clear()
+        session.replies[key] = reply
+        while len(session.replies) > protocol.REPLY_CACHE:
+            session.replies.popitem(last=False)
+
+    def _answer(self, item, t: float, session: Session) -> bytes:
         handler = self._handlers.get(item.verb)
         try:
             if handler is None:
@@ -187,13 +199,13 @@ class Firmware:
             if session.observer and item.verb not in protocol.OBSERVER:
                 raise _Refused(Err.BUSY, "another-connection-owns-motion", "allowed:" + ",".join(sorted(protocol.OBSERVER)))
             if session.observer and item.verb == "BYE":
-                return [encode(item.id, "OK")]  # an observer leaving: the owner's watchdog stays armed
-            return [encode(item.id, "OK", *handler(list(item.args), t))]
+                return encode(item.id, "OK")  # an observer leaving: the owner's watchdog stays armed
+            return encode(item.id, "OK", *handler(list(item.args), t))
         except _Refused as refusal:
-            return [encode(item.id, "ER", int(refusal.code), refusal.code.name, *refusal.detail)]
+            return encode(item.id, "ER", int(refusal.code), refusal.code.name, *refusal.detail)
         except Exception as exc:  # noqa: BLE001 (a firmware bug answers INTERNAL; the robot keeps serving)
             self.stats.internal_errors += 1
-            return [encode(item.id, "ER", int(Err.INTERNAL), Err.INTERNAL.name, type(exc).__name__)]
+            return encode(item.id, "ER", int(Err.INTERNAL), Err.INTERNAL.name, type(exc).__name__)
 
     def _bad(self, reason: str, t: float) -> list[bytes]:
         """Report a rejected frame, at most BAD_FRAME_REPLIES_PER_S a second (a token bucket):
@@ -215,7 +227,7 @@ class Firmware:
     # -- timed behaviour ---------------------------------------------------------------
     def advance(self, t: float) -> list[bytes]:
         """Run the watchdog, stall detection and telemetry up to time t; their frames."""
-        self.twin.advance(t, self.true_d)  # the plant twin moves on its own (dynamics) up to now
+        self.plant.advance(t, self.motion.positions)  # the plant moves on its own (dynamics) up to now
         out = []
         while True:
             armed = math.isfinite(self.last_rx) and "WDOG" not in self.latches
@@ -268,7 +280,7 @@ class Firmware:
 
     def true_d(self, t: float) -> np.ndarray:
         """The actuators' true lengths now, m (what the twin relaxes with)."""
-        return self._zero + self._scale * self.motion.positions(t)
+        return self.plant.true_d(self.motion.positions(t))
 
     def _positions(self, t: float) -> list[str]:
         units = self.motion.positions(t)
@@ -279,7 +291,8 @@ class Firmware:
     # -- commands (each returns the OK reply's arguments or raises _Refused) -------------
     def _hello(self, args, t):
         _count(args, 0)
-        return [f"proto={protocol.PROTOCOL_VERSION}", f"robot={self.robot.name}", f"ch={len(self.channels)}",
+        return [f"proto={protocol.PROTOCOL_VERSION}", f"rev={protocol.REVISION}", f"robot={self.robot.name}",
+                f"ch={len(self.channels)}",
                 f"fw={FIRMWARE}", f"sn={self.serial}", f"boot={self.boot}",
                 f"wd={round(self.config.watchdog * 1000)}", f"wdmode={self.config.watchdog_action}",
                 f"maxlen={protocol.MAX_FRAME}", *(["imu=1"] if self.config.imu else []), *self._timescale_field()]
@@ -339,27 +352,23 @@ class Firmware:
 
     def _len(self, args, t):
         _count(args, 0)
-        if self.config.sensors == "none":
-            return [f"t={self.ms(t)}", *([protocol.NO_VALUE] * len(self.channels))]
-        lengths = self.twin.sensed_lengths(self.true_d(t))
-        return [f"t={self.ms(t)}", *(str(int(round(v * 1e6))) for v in lengths)]
+        return [f"t={self.ms(t)}", *self.plant.lengths(self.motion.positions(t))]
 
     def _cur(self, args, t):
         _count(args, 0)
-        currents = self.twin.motor_currents(self.true_d(t), self.motion.driven(t), self.motion.jammed(t))
-        return [f"t={self.ms(t)}", *(str(int(round(c))) for c in currents)]
+        currents = self.plant.currents(self.motion.positions(t), self.motion.driven(t), self.motion.jammed(t))
+        return [f"t={self.ms(t)}", *map(str, currents)]
 
     def _imu(self, args, t):
         _count(args, 0)
-        reading = self.twin.imu(self.true_d(t))
-        quaternion = np.round(reading.quaternion * protocol.QUATERNION_SCALE).astype(int)
-        force = np.round(reading.specific_force / protocol.ACCELERATION_UNIT).astype(int)
-        return [f"t={self.ms(t)}", *map(str, quaternion), *map(str, force)]
+        return [f"t={self.ms(t)}", *map(str, self.plant.imu(self.motion.positions(t)))]
+
+    def _latched(self) -> str:
+        return ",".join(latch for latch in protocol.LATCHES if latch in self.latches) or protocol.NO_VALUE
 
     def _stat(self, args, t):
         _count(args, 0)
-        latched = ",".join(latch for latch in protocol.LATCHES if latch in self.latches) or protocol.NO_VALUE
-        return [f"t={self.ms(t)}", f"st={self._state(t)}", f"latch={latched}",
+        return [f"t={self.ms(t)}", f"st={self._state(t)}", f"latch={self._latched()}",
                 f"mv={protocol.mask_to_hex(self.motion.driven(t))}", f"flt={protocol.mask_to_hex(self.faults)}",
                 f"boot={self.boot}", f"bad={self.stats.bad_frames}", f"estops={self.stats.estops}",
                 *self._ground_field()]
@@ -368,11 +377,8 @@ class Firmware:
         """``gnd=`` (the plant twin only): the nodes touching the floor, a hex mask (node i = bit i,
         the robot file's node order): ground-contact sensors on the rod ends. ``gndh=n:m1,m2,..``:
         the last stances counted (oldest first), the newest being number n since power-on."""
-        ground = getattr(self.twin, "ground", None)
-        if ground is None:
-            return []
-        history = ",".join(protocol.mask_to_hex(m) for m in self.twin.stances) or protocol.NO_VALUE
-        return [f"gnd={protocol.mask_to_hex(ground)}", f"gndh={self.twin.stance_count}:{history}"]
+        ground = self.plant.ground()
+        return [] if ground is None else [f"gnd={ground[0]}", f"gndh={ground[1]}"]
 
     def _ping(self, args, t):
         _count(args, 0)
@@ -394,10 +400,21 @@ class Firmware:
         return []
 
     def _clear(self, args, t):
-        _count(args, 0)
-        self.latches.clear()
-        self.faults[:] = False
-        return []
+        """`CLEAR`: every latch (a person's decision). `CLEAR <latches> <estops>` (revision 2):
+        a compare-and-clear, atomic here, so a stop that came after the host read STAT (the
+        count moved) is never cleared by a host acting on what it read."""
+        if not args:
+            self.latches.clear()
+            self.faults[:] = False
+            return []
+        _count(args, 2)
+        names, seen = _latch_names(args[0]), _counter(args[1])
+        if seen != self.stats.estops:
+            raise _Refused(Err.STALE, f"estops={self.stats.estops}", f"latch={self._latched()}")
+        self.latches -= names
+        if "FAULT" in names:
+            self.faults[:] = False
+        return [f"latch={self._latched()}"]
 
     def _telem(self, args, t):
         _count(args, 1)
@@ -432,6 +449,27 @@ def _edited(typed: bytearray, data: bytes) -> bytes:
         out += typed
         typed.clear()
     return bytes(out)
+
+
+def _cache_key(item):
+    """(id, body CRC) of a checked state-changing frame, the reply cache's key; None for reads
+    and for frames typed without a checksum (a person's `$1 ESTOP` twice is two stops)."""
+    if not item.checked or item.verb not in protocol.CHANGES_STATE:
+        return None
+    return item.id, crc16(str(item).encode("ascii"))
+
+
+def _latch_names(text: str) -> set[str]:
+    names = text.split(",")
+    if not all(name in protocol.LATCHES for name in names):
+        raise _Refused(Err.SYNTAX, f"not-latches:{text[:32]}", "allowed:" + ",".join(protocol.LATCHES))
+    return set(names)
+
+
+def _counter(text: str) -> int:
+    if not (text.isascii() and text.isdigit() and len(text) <= 10 and int(text) <= protocol.MAX_COUNT):
+        raise _Refused(Err.SYNTAX, f"not-a-count:{text[:16]}", f"allowed:0..{protocol.MAX_COUNT}")
+    return int(text)
 
 
 def _count(args, n: int) -> None:
