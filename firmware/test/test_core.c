@@ -202,8 +202,8 @@ static void test_verbs(void)
     boot(1);
     CHECK_HAS(test_out, "$0 EV BOOT boot=1 fw=");
     r = req(1, "HELLO");
-    CHECK_HAS(r, "OK proto=1 robot=test-rig ch=4 fw=");
-    CHECK_HAS(r, " sn=TEST-0001 boot=1 wd=1000 wdmode=hold maxlen=512 imu=1 rev=2");
+    CHECK_HAS(r, "OK proto=1 rev=2 robot=test-rig ch=4 fw=");
+    CHECK_HAS(r, " sn=TEST-0001 boot=1 wd=1000 wdmode=hold maxlen=512 imu=1");
     CHECK_HAS(req(2, "HELLO x"), "ER 2 SYNTAX expected-0-arguments got-1");
     CHECK(!strcmp(req(3, "CHAN 0"), "OK ch=0 kind=lin unit=um min=200000 max=300000 speed=20000 len=1 edge=1-5"));
     CHECK(!strcmp(req(3, "CHAN 2"),
@@ -365,13 +365,13 @@ static void test_rev2(void)
     CHECK(!strcmp(req(2, "CLEAR ESTOP 0"), "OK latch=-"));
     CHECK(!strcmp(req(3, "ESTOP"), "OK"));
     CHECK(!strcmp(req(4, "CLEAR ESTOP 0"), "ER 12 STALE estops=1 latch=ESTOP"));
-    CHECK(!strcmp(req(5, "CLEAR ESTOP,FOO 1"), "ER 2 SYNTAX not-a-latch:ESTOP,FOO latches=ESTOP,WDOG,FAULT,RESET"));
-    CHECK(!strcmp(req(5, "CLEAR ESTOP, 1"), "ER 2 SYNTAX not-a-latch:ESTOP, latches=ESTOP,WDOG,FAULT,RESET"));
-    CHECK(!strcmp(req(5, "CLEAR - 1"), "ER 2 SYNTAX not-a-latch:- latches=ESTOP,WDOG,FAULT,RESET"));
-    CHECK(!strcmp(req(6, "CLEAR ESTOP -1"), "ER 2 SYNTAX not-a-count:-1 range=0..4294967295"));
-    CHECK(!strcmp(req(6, "CLEAR ESTOP 4294967296"), "ER 2 SYNTAX not-a-count:4294967296 range=0..4294967295"));
-    CHECK(!strcmp(req(6, "CLEAR ESTOP 1 2"), "ER 2 SYNTAX expected-0-or-2-arguments got-3"));
-    CHECK(!strcmp(req(6, "CLEAR ESTOP"), "ER 2 SYNTAX expected-0-or-2-arguments got-1"));
+    CHECK(!strcmp(req(5, "CLEAR ESTOP,FOO 1"), "ER 2 SYNTAX not-latches:ESTOP,FOO allowed:ESTOP,WDOG,FAULT,RESET"));
+    CHECK(!strcmp(req(5, "CLEAR ESTOP, 1"), "ER 2 SYNTAX not-latches:ESTOP, allowed:ESTOP,WDOG,FAULT,RESET"));
+    CHECK(!strcmp(req(5, "CLEAR - 1"), "ER 2 SYNTAX not-latches:- allowed:ESTOP,WDOG,FAULT,RESET"));
+    CHECK(!strcmp(req(6, "CLEAR ESTOP -1"), "ER 2 SYNTAX not-a-count:-1 allowed:0..4294967295"));
+    CHECK(!strcmp(req(6, "CLEAR ESTOP 4294967296"), "ER 2 SYNTAX not-a-count:4294967296 allowed:0..4294967295"));
+    CHECK(!strcmp(req(6, "CLEAR ESTOP 1 2"), "ER 2 SYNTAX expected-2-arguments got-3"));
+    CHECK(!strcmp(req(6, "CLEAR ESTOP"), "ER 2 SYNTAX expected-2-arguments got-1"));
     CHECK(fw_latches() == 1);
     /* partial: WDOG named, ESTOP stays */
     test_step(1000); /* WDOG trips */
@@ -466,6 +466,18 @@ static int rand_value(char *dst, size_t cap)
     }
 }
 
+/* mostly within channel ch's limits, sometimes just outside or wild */
+static int rand_near(char *dst, size_t cap, unsigned ch)
+{
+    struct fw_chan_cfg c;
+    unsigned r = rnd() % 100;
+    fw_channel((uint8_t)ch, &c);
+    if (r < 85) return snprintf(dst, cap, "%ld", (long)(c.min + (int32_t)(rnd() % (uint32_t)(c.max - c.min + 1))));
+    if (r < 90) return snprintf(dst, cap, "%ld", (long)(c.min - 1 - (int32_t)(rnd() % 3)));
+    if (r < 95) return snprintf(dst, cap, "%ld", (long)(c.max + 1 + (int32_t)(rnd() % 3)));
+    return rand_value(dst, cap);
+}
+
 static void check_targets(void)
 {
     uint8_t i;
@@ -491,12 +503,20 @@ static unsigned long soak(unsigned long frames)
     for (k = 0; k < frames; k++) {
         int n = 0, args, i, len;
         unsigned kind = rnd() % 8;
-        const char *verb = verbs[rnd() % (sizeof verbs / sizeof verbs[0])];
+        unsigned pick = rnd() % 100;
+        const char *verb = pick < 35 ? "SET" : pick < 60 ? "SETALL" : verbs[rnd() % (sizeof verbs / sizeof verbs[0])];
         args = (rnd() % 4 == 0) ? FW_NCH : (int)(rnd() % 4);
+        if (rnd() % 5) args = !strcmp(verb, "SET") ? 2 : !strcmp(verb, "SETALL") ? FW_NCH : args;
         n = snprintf(body, sizeof body, "%u %s", rnd() % 3 ? 1 + rnd() % 65535 : rnd() % 70000, verb);
         for (i = 0; i < args && n < 500; i++) {
             body[n++] = ' ';
-            n += rand_value(body + n, sizeof body - (size_t)n);
+            if (!strcmp(verb, "SET") && args == 2) /* a channel (or not), then a value near its limits */
+                n += i == 0 ? snprintf(body + n, sizeof body - (size_t)n, "%d", (int)(rnd() % 7) - 1)
+                            : rand_near(body + n, sizeof body - (size_t)n, (unsigned)(rnd() % FW_NCH));
+            else if (!strcmp(verb, "SETALL"))
+                n += rand_near(body + n, sizeof body - (size_t)n, (unsigned)i % FW_NCH);
+            else
+                n += rand_value(body + n, sizeof body - (size_t)n);
         }
         len = snprintf(f, sizeof f, "$%s*%04X\n", body, crc16_ccitt((const uint8_t *)body, (uint16_t)n));
         if (len > (int)sizeof f - 1) len = (int)sizeof f - 1;
@@ -531,7 +551,7 @@ static unsigned long soak(unsigned long frames)
         }
         check_targets();
         if (rnd() % 4 == 0) test_step(rnd() % 5);
-        if (rnd() % 50 == 0) { /* keep motion possible: a person clears now and then */
+        if (rnd() % 8 == 0) { /* keep motion possible: a person clears now and then */
             char c[64];
             frame_of(c, sizeof c, 1 + rnd() % 1000, "CLEAR");
             fw_rx((const uint8_t *)c, (uint16_t)strlen(c));
