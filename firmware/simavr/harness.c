@@ -369,7 +369,7 @@ static int parse_list(const char *v, int32_t *out, int max)
 {
     int k = 0;
     while (*v && *v != ' ' && k < max) {
-        if (*v == '-') {
+        if (*v == '-' && !(v[1] >= '0' && v[1] <= '9')) { /* "-": no sensor */
             out[k++] = (int32_t)0xFFFFFFFF;
             v++;
         } else {
