@@ -22,6 +22,11 @@
 #define CACHE_N 4
 #define CACHE_REPLY 96
 #define BAD_RATE 50            /* BADFRAME reports a second (token bucket, docs/protocol.md) */
+#ifdef HAL_BAD_BURST           /* the bucket's size: a board whose TX ring is small sends fewer at once */
+#define BAD_BURST HAL_BAD_BURST
+#else
+#define BAD_BURST BAD_RATE
+#endif
 #define BAD_TOKEN 1000u        /* one report in the bucket's milli-units */
 #define TEL_MIN 20u
 #define TEL_MAX 60000u
@@ -761,7 +766,7 @@ static void bad_frame(const char *reason_P)
     uint32_t add;
     if (bad < 0xFFFFFFFFu) bad++;
     add = (now_ms - tok_ms) > 1000u ? 1000u * BAD_RATE : (now_ms - tok_ms) * BAD_RATE;
-    tokens = tokens + add > BAD_TOKEN * BAD_RATE ? BAD_TOKEN * BAD_RATE : tokens + add;
+    tokens = tokens + add > BAD_TOKEN * BAD_BURST ? BAD_TOKEN * BAD_BURST : tokens + add;
     tok_ms = now_ms;
     if (tokens < BAD_TOKEN) {
         if (suppressed < 0xFFFFFFFFu) suppressed++;
@@ -975,7 +980,7 @@ void fw_init(void)
     bad = 0;
     wd_armed = 0;
     tel_period = 0;
-    tokens = BAD_TOKEN * BAD_RATE;
+    tokens = BAD_TOKEN * BAD_BURST;
     suppressed = 0;
     cache_clear();
     cache_next = 0;

@@ -29,6 +29,8 @@
  * HAL_PGM_COPY(d, s, n)  optional: copy n bytes of such data to RAM (AVR: memcpy_P)
  * HAL_DEAD_BAND(c)  optional: the least dead band (units) of channel config *c the board's
  *                  position sensor allows (AVR: 0.7 of a 10-bit pot's step); default speed/400
+ * HAL_BAD_BURST    optional: the BADFRAME reports' token bucket size (default 50, one second's
+ *                  worth); a board that blocks on a small TX ring sends fewer at once (AVR: 4)
  * HAL_FW_NAME      the fw= field of HELLO, e.g. "tenslab-c/0.1.0+avr"
  */
 #ifndef HAL_PGM

@@ -1,7 +1,9 @@
-"""Build the C reference firmware's native target for a robot, cached and locked.
+"""Build the C reference firmware for a robot, cached and locked.
 
     path = build("six-rod")                  # .../tenslab/firmware/native-<hash>/tenslab-fw
     path = build("six-rod", sanitize=True)   # the same under ASan+UBSan (tenslab-fw-asan)
+    path = build("six-rod", target="avr")    # .../avr-<hash>/tenslab-avr-harness, beside tenslab-fw.elf
+                                             # (the ATmega2560 image, avr-gcc) and tenslab-fw.hex
 
 The firmware's sources are ``firmware/`` next to the ``tenslab`` package (a clone of the
 repository); gcc and make are needed. Each robot header (tenslab.firmware.config) gets its
@@ -24,8 +26,12 @@ from pathlib import Path
 from ..errors import TenslabError
 from .config import header
 
-TARGETS = ("native",)
+TARGETS = ("native", "avr")
 BINARY = {False: "tenslab-fw", True: "tenslab-fw-asan"}
+AVR_HARNESS, AVR_ELF = "tenslab-avr-harness", "tenslab-fw.elf"
+# what the avr target needs beyond make and gcc: the program on PATH, or the file, and its package
+_AVR_TOOLS = (("avr-gcc", "gcc-avr"), ("avr-objcopy", "binutils-avr"), ("avr-size", "binutils-avr"))
+_AVR_FILES = (("/usr/lib/avr/include/avr/io.h", "avr-libc"), ("/usr/include/simavr/sim_avr.h", "libsimavr-dev"))
 
 
 def firmware_dir() -> Path:
@@ -49,6 +55,21 @@ def _tools() -> None:
                                "e.g. apt-get install build-essential)")
 
 
+def avr_missing() -> str | None:
+    """What the avr target lacks on this machine (a sentence naming the Debian packages), or None."""
+    missing = sorted({pkg for tool, pkg in _AVR_TOOLS if shutil.which(tool) is None}
+                     | {pkg for path, pkg in _AVR_FILES if not os.path.isfile(path)})
+    if shutil.which("avr-gcc") and "avr-libc" in missing:  # avr-libc elsewhere: ask the compiler
+        probe = subprocess.run(["avr-gcc", "-mmcu=atmega2560", "-E", "-x", "c", "-", "-o", os.devnull],
+                               input="#include <avr/io.h>\n", capture_output=True, text=True)
+        if probe.returncode == 0:
+            missing.remove("avr-libc")
+    if not missing:
+        return None
+    return ("the avr target needs " + ", ".join(missing) + " (apt-get install gcc-avr avr-libc binutils-avr "
+            "simavr libsimavr-dev)")
+
+
 def build(robot, *, target: str = "native", sanitize: bool = False, cache_dir: str | Path | None = None,
           **header_options) -> Path:
     """The firmware binary for `robot` (a Robot or name), built if needed; header_options go to
@@ -58,6 +79,12 @@ def build(robot, *, target: str = "native", sanitize: bool = False, cache_dir: s
     text = header(robot, **header_options)
     source = firmware_dir()
     _tools()
+    if target == "avr":
+        if sanitize:
+            raise TenslabError("firmware target avr: no sanitizer build (the image runs in simavr)")
+        missing = avr_missing()
+        if missing:
+            raise TenslabError(missing)
     digest = hashlib.sha256(text.encode()).hexdigest()[:16]
     folder = Path(cache_dir) if cache_dir is not None else cache_root()
     folder = folder / f"{target}-{digest}"
@@ -73,27 +100,30 @@ def build(robot, *, target: str = "native", sanitize: bool = False, cache_dir: s
             tmp.write_text(text)
             tmp.replace(robot_h)
         goal = "native-asan" if sanitize else "native"
-        proc = subprocess.run(["make", "-C", str(source), goal, f"ROBOT_HEADER={robot_h}", f"BUILD={folder}"],
+        goals = ["avr", "simavr-harness"] if target == "avr" else [goal]
+        goal = " ".join(goals)
+        proc = subprocess.run(["make", "-C", str(source), *goals, f"ROBOT_HEADER={robot_h}", f"BUILD={folder}"],
                               capture_output=True, text=True)
         if proc.returncode:
             lines = (proc.stderr or proc.stdout).strip().splitlines() or ["(no output)"]
             raise TenslabError(f"firmware build failed (make {goal} in {source}, exit {proc.returncode}): {lines[-1]}")
-    binary = folder / BINARY[sanitize]
-    if not binary.is_file():
+    binary = folder / (AVR_HARNESS if target == "avr" else BINARY[sanitize])
+    if not binary.is_file() or (target == "avr" and not (folder / AVR_ELF).is_file()):
         raise TenslabError(f"firmware build left no {binary}")
     return binary
 
 
 def main(argv=None) -> int:
-    """python -m tenslab.firmware.build ROBOT [--asan]: build and print the binary's path."""
+    """python -m tenslab.firmware.build ROBOT [--asan | --avr]: build and print the binary's path
+    (--avr: the simavr harness; the ELF and HEX are beside it)."""
     args = list(sys.argv[1:] if argv is None else argv)
-    sanitize = "--asan" in args
-    args = [a for a in args if a != "--asan"]
+    sanitize, avr = "--asan" in args, "--avr" in args
+    args = [a for a in args if a not in ("--asan", "--avr")]
     if len(args) != 1:
-        print("usage: python -m tenslab.firmware.build ROBOT [--asan]", file=sys.stderr)
+        print("usage: python -m tenslab.firmware.build ROBOT [--asan | --avr]", file=sys.stderr)
         return 2
     try:
-        print(build(args[0], sanitize=sanitize))
+        print(build(args[0], sanitize=sanitize, target="avr" if avr else "native"))
     except TenslabError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -25,7 +25,9 @@ from ..drivers.codec import BadFrame, Decoder, Frame, crc16, encode
 from ..drivers.ports import open_port
 
 REPLY_TIMEOUT = 1.0  # s of wall clock per reply (a firmware behind a plant link is slower than the sim)
-FLOOD_BYTES = 10_000  # "$" bytes in the flood: under a second at 115200 baud
+FLOOD_BYTES = 5_000  # "$" bytes in the flood: 0.43 s at 115200 baud (0.48 s in simavr, which counts 11 bits a byte),
+# well inside the watchdog's 1 s of no valid frame (10 000 came within 5 % of it on the AVR image)
+WIRE_S_PER_BYTE = 11 / 115200  # the slowest wire the suite allows for: 115200 baud, counted as simavr does
 
 
 class Fail(Exception):
@@ -437,7 +439,12 @@ def _flood(s: Suite) -> str:
     start = time.monotonic()
     s.wire.send(b"$" * FLOOD_BYTES + b"\n")
     s.wire.pump(0.2)
-    status = s.stat()  # (answered after the flood: the firmware handles bytes in order)
+    # answered after the flood (the firmware handles bytes in order): on a real wire that is
+    # after the flood's own wire time, which the host's write() does not wait for
+    reply = s.wire.request("STAT", timeout=s.wire.timeout + FLOOD_BYTES * WIRE_S_PER_BYTE)
+    if not is_ok(reply):
+        raise Fail(f"STAT after the flood answered {describe(reply)}")
+    status = fields(reply)
     elapsed = time.monotonic() - start
     reports = len(s.wire.badframes(since))
     counted = int(status["bad"]) - bad

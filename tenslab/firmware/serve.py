@@ -8,9 +8,10 @@ folder; the firmware process gets `--plant PATH --state PATH` and prints `port: 
 as its first stdout line. Its stderr lines go to `log` as they come. Closing ends the
 firmware (SIGTERM, then SIGKILL after a grace period), then the plant.
 
-Targets: `native` (firmware/src/linux, built by tenslab.firmware.build); `avr` is the
-ATmega2560 image in simavr (issue 20, branch fw-avr): it plugs in as one more entry of
-COMMANDS, a function giving the process's command line for the same plant link and state.
+Targets: `native` (firmware/src/linux, built by tenslab.firmware.build); `avr`, the
+ATmega2560 image (firmware/src/avr) run in simavr by firmware/simavr's harness, on the same
+plant link and state (its EEPROM). Each is an entry of COMMANDS: a function giving the
+process's command line.
 """
 
 from __future__ import annotations
@@ -38,9 +39,12 @@ def _native_command(robot, config, plant_path: str, state_path: str) -> list[str
 
 
 def _avr_command(robot, config, plant_path: str, state_path: str) -> list[str]:
-    # the hook of issue 20: the simavr harness, started with the same --plant and --state
-    raise TenslabError("--target avr: the ATmega2560 image in simavr is issue 20 (branch fw-avr); "
-                       "this tenslab serves --target native only")
+    """The ATmega2560 image in simavr: the harness (firmware/simavr) loads the ELF, runs it at
+    real time behind its own pty and is the plant link's client, EEPROM kept in the state file."""
+    from .build import AVR_ELF, build
+    harness = build(robot, target="avr", seed=config.seed, speed=config.speed,
+                    watchdog_ms=round(config.watchdog * 1000), imu=config.imu, sensors=config.sensors)
+    return [str(harness), "--plant", plant_path, "--state", state_path, str(harness.parent / AVR_ELF)]
 
 
 COMMANDS = {"native": _native_command, "avr": _avr_command}

@@ -38,6 +38,10 @@
 #define HAL_PGM_COPY(d, s, n) memcpy_P((d), (s), (n))
 #endif
 #define HAL_FW_NAME "tenslab-c/0.1.0+avr"
+/* BADFRAME reports come at 50 a second (the rate) but at most 4 at once: a burst of 50
+ * (~1.5 kB) takes 130 ms to leave at 115200 baud, the main loop waiting on the 256-byte TX
+ * ring while a flood overran the 64-byte RX ring. 4 x ~35 bytes fit the TX ring. */
+#define HAL_BAD_BURST 4
 /* A 10-bit pot over a ~110 mm stroke reads in steps of ~107 um: the core's dead band (speed/400,
  * 50 um at 20 mm/s) would hunt between two steps; 0.7 steps always holds one reading. */
 #define HAL_DEAD_BAND(c) ((c)->kind == FW_LIN ? ((c)->max - (c)->min + 2 * POT_MARGIN_UM) / 1460 + 1 : 0)

@@ -421,10 +421,13 @@ void hal_persist_save(const struct fw_persist *p)
         PORTB &= (uint8_t)~_BV(PB7);
 }
 
+#define TICK_MS 2
+#define TICK_MAX_MS 8
+
 /* ---- the target's main ---------------------------------------------------------------------- */
 int main(void)
 {
-    static uint8_t buf[32];
+    static uint8_t buf[RX_RING];
     hal_init();
     fw_init();
 #ifdef HAL_LOOP_PROBE /* toggles D12 (PB6) every pass: the harness's --probe reports the longest */
@@ -434,10 +437,13 @@ int main(void)
     for (;;) {
         uint16_t n = hal_uart_read(buf, sizeof buf);
         fw_rx(buf, n);
-        /* the control period is the clock's 1 ms: a second tick in the same ms would only
-         * repeat the work (24 channels) while the RX ring fills */
-        uint32_t now = hal_ms();
-        if (now != ticked) {
+        /* The control period: 2 ms, stretched to at most 8 ms while the RX ring is half full.
+         * fw_tick costs ~1.5 ms for 24 channels (measured in simavr), a byte of input up to
+         * 40 us (a flood of '$'), and the wire brings one every 87 us: ticking every 1 ms
+         * under a flood would overrun the 64-byte ring; input goes first. */
+        uint32_t now = hal_ms(), since = now - ticked;
+        uint8_t queued = (uint8_t)((rx_head - rx_tail) & (RX_RING - 1));
+        if (since >= TICK_MS && (queued < RX_RING / 2 || since >= TICK_MAX_MS)) {
             ticked = now;
             fw_tick();
         }
