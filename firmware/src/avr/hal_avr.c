@@ -423,6 +423,7 @@ void hal_persist_save(const struct fw_persist *p)
 
 #define TICK_MS 2
 #define TICK_MAX_MS 8
+#define TICK_QUEUE 16
 
 /* ---- the target's main ---------------------------------------------------------------------- */
 int main(void)
@@ -437,13 +438,14 @@ int main(void)
     for (;;) {
         uint16_t n = hal_uart_read(buf, sizeof buf);
         fw_rx(buf, n);
-        /* The control period: 2 ms, stretched to at most 8 ms while the RX ring is half full.
-         * fw_tick costs ~1.5 ms for 24 channels (measured in simavr), a byte of input up to
-         * 40 us (a flood of '$'), and the wire brings one every 87 us: ticking every 1 ms
-         * under a flood would overrun the 64-byte ring; input goes first. */
+        /* The control period: 2 ms, stretched to at most 8 ms while input waits. Measured in
+         * simavr (24 channels): fw_tick 1.4 ms idle, up to 3.1 ms with every channel driven
+         * (~33 bytes of wire at 115200); a byte of input costs up to 40 us (a flood of '$')
+         * and the wire brings one every 87 us. A tick starts only with fewer than
+         * TICK_QUEUE bytes waiting, so the ring (64) holds what comes during it (16 + 33). */
         uint32_t now = hal_ms(), since = now - ticked;
         uint8_t queued = (uint8_t)((rx_head - rx_tail) & (RX_RING - 1));
-        if (since >= TICK_MS && (queued < RX_RING / 2 || since >= TICK_MAX_MS)) {
+        if (since >= TICK_MS && (queued < TICK_QUEUE || since >= TICK_MAX_MS)) {
             ticked = now;
             fw_tick();
         }
