@@ -48,6 +48,8 @@ struct chan_state {
     uint16_t band;    /* at boot, a 32-bit division costs ~650 cycles on an AVR and fw_tick */
     uint16_t least;   /* would do three a channel every ms */
     uint16_t spd_q, spd_r; /* speed = 1000 spd_q + spd_r (the ramp's units per ms and remainder) */
+    uint32_t duty_k;  /* 255 * 65536 / band: duty = a * 255 / band as a multiply and a shift */
+    int32_t lag_max;  /* set_target: a setpoint this far from the actuator restarts from it */
     uint8_t driving;  /* the motor is powered towards the setpoint */
     uint8_t released; /* watchdog release: unpowered (spools pay out) */
 };
@@ -244,6 +246,8 @@ static void chan_consts(struct chan_state *s, const struct fw_chan_cfg *c)
     int32_t band = c->speed / (1000 / P_BAND_MS), least = c->speed / 100;
     s->db = (uint16_t)dead_band(c);
     s->band = (uint16_t)(band < 1 ? 1 : band);
+    s->duty_k = (255uL << 16) / s->band; /* a < band keeps a * duty_k below 255 * 65536 */
+    s->lag_max = 2 * (c->speed / 20 + 1);
     s->least = (uint16_t)(least > 1 ? least : 1);
     s->spd_q = (uint16_t)(c->speed / 1000);
     s->spd_r = (uint16_t)(c->speed % 1000);
@@ -313,7 +317,7 @@ static void set_target(uint8_t i, int32_t v)
     p = position(i, &c);
     lag = chan[i].setpoint - p;
     /* a setpoint far from the actuator (it was held back) restarts from where it stands */
-    if (chan[i].released || lag > 2 * (c.speed / 20 + 1) || -lag > 2 * (c.speed / 20 + 1)) {
+    if (chan[i].released || lag > chan[i].lag_max || -lag > chan[i].lag_max) {
         chan[i].setpoint = p;
         chan[i].rem = 0;
     }
@@ -895,7 +899,7 @@ void fw_tick(void)
         if (err > db || -err > db) { /* proportional with a dead band and a least duty */
             uint32_t a = (uint32_t)(err > 0 ? err : -err), pwm;
             band = s->band;
-            pwm = a >= (uint32_t)band ? 255u : (uint32_t)(a * 255u / (uint32_t)band);
+            pwm = a >= (uint32_t)band ? 255u : (uint32_t)((a * s->duty_k) >> 16);
             if (pwm < PWM_MIN) pwm = PWM_MIN;
             hal_drive(i, (uint8_t)pwm, err > 0);
             if (!s->driving) { s->ref_pos = pos; s->ref_ms = now_ms; }
