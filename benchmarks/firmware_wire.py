@@ -1,6 +1,7 @@
 """Wire time of the runner's readings against a firmware (issue 20 item 4): each reading verb,
-RobotDriver.measure() (the runner's measurement cycle: POS, LEN, CUR, STAT and IMU), the
-runner's settle poll, and command latency (a SETALL of 24 values, the ramp's unit).
+RobotDriver.measure() (POS, LEN, CUR, STAT and IMU: the runner's measure-phase reading,
+DriverRobot.read), the runner's settle poll (DriverRobot.poll: LEN and STAT), and command
+latency (a SETALL of 24 values, the ramp's unit).
 
     python benchmarks/firmware_wire.py [--target avr|native|sim] [--runs 5] [--samples 20] [--port URL]
 
@@ -48,7 +49,8 @@ def measure_port(url: str, runs: int, samples: int, robot) -> dict[str, list[flo
         "STAT": lambda: link.request("STAT"),
         "IMU": lambda: link.request("IMU"),
         "measure()": driver.measure,
-        "runner poll": runner.read,
+        "runner read": runner.read,
+        "settle poll": runner.poll,
         "SETALL (24)": lambda: driver.set_all(d),
     }
     medians: dict[str, list[float]] = {k: [] for k in cases}

@@ -14,12 +14,15 @@
 
 enum { ST_OUTSIDE = 0, ST_FRAME, ST_SKIP };
 
+/* Four bits at a time from a 16-entry table (32 bytes): a quarter of the bitwise loop's work,
+ * which on an AVR was ~1 ms of CRC per 190-byte reply. */
+static const uint16_t crc_nibble[16] = {0x0000u, 0x1021u, 0x2042u, 0x3063u, 0x4084u, 0x50A5u, 0x60C6u, 0x70E7u,
+                                        0x8108u, 0x9129u, 0xA14Au, 0xB16Bu, 0xC18Cu, 0xD1ADu, 0xE1CEu, 0xF1EFu};
+
 uint16_t crc16_update(uint16_t crc, uint8_t byte)
 {
-    uint8_t i;
-    crc ^= (uint16_t)byte << 8;
-    for (i = 0; i < 8; i++)
-        crc = (crc & 0x8000u) ? (uint16_t)((crc << 1) ^ 0x1021u) : (uint16_t)(crc << 1);
+    crc = (uint16_t)((crc << 4) ^ crc_nibble[((crc >> 12) ^ (byte >> 4)) & 0x0Fu]);
+    crc = (uint16_t)((crc << 4) ^ crc_nibble[((crc >> 12) ^ byte) & 0x0Fu]);
     return crc;
 }
 

@@ -153,12 +153,19 @@ static void tx_P(const char *p)
     uint8_t c;
     while ((c = HAL_PGM_BYTE(p++)) != 0) tx_c((char)c);
 }
+/* Decimal by subtracting powers of ten: on an AVR a 32-bit division is ~650 cycles, and a
+ * 24-value POS or LEN reply took ~140 of them (~6 ms at 16 MHz). */
+static const uint32_t pow10_u32[9] = {1000000000u, 100000000u, 10000000u, 1000000u, 100000u,
+                                      10000u, 1000u, 100u, 10u};
 static void tx_u32(uint32_t v)
 {
-    char d[10];
-    uint8_t n = 0;
-    do { d[n++] = (char)('0' + v % 10u); v /= 10u; } while (v);
-    while (n) tx_c(d[--n]);
+    uint8_t i, started = 0;
+    for (i = 0; i < 9; i++) {
+        char c = '0';
+        while (v >= pow10_u32[i]) { v -= pow10_u32[i]; c++; }
+        if (c != '0' || started) { tx_c(c); started = 1; }
+    }
+    tx_c((char)('0' + v));
 }
 static void tx_i32(int32_t v)
 {

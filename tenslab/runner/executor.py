@@ -299,7 +299,10 @@ class Executor:
         self.poll += 1
         poll = self.poll
         try:
-            reading = self._attempt(msg, f"read ({phase})", self.robot.read, poll=poll, retry=False)
+            # a settle poll reads only what settling needs where the robot offers it (poll():
+            # LEN and STAT, to fit poll_s at 115200 baud); the measure phase reads everything
+            read = getattr(self.robot, "poll", self.robot.read) if phase == "settle" else self.robot.read
+            reading = self._attempt(msg, f"read ({phase})", read, poll=poll, retry=False)
         except _Retry:
             return None
         self._sample(msg, phase, reading, "firmware", poll)

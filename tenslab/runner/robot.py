@@ -135,6 +135,17 @@ class DriverRobot:
                        moving=bool(m.status.moving.any()), ground=m.status.ground, imu=m.imu,
                        stances=self._new_stances(m.status.stances))
 
+    def poll(self) -> Reading:
+        """A settle poll: edge lengths and the status only (LEN, STAT; no positions, currents
+        or IMU), so a poll fits the experiment's poll_s at 115200 baud; the measure phase
+        reads everything (read())."""
+        from ..drivers import DriverError
+        lengths, status = self.driver.settle_reading()
+        if status.latches or status.faults.any():
+            raise DriverError(self.driver.latch_message(status))
+        return Reading(lengths=lengths, moving=bool(status.moving.any()), ground=status.ground,
+                       stances=self._new_stances(status.stances))
+
     def _new_stances(self, history) -> tuple[tuple[int, ...], ...]:
         """The stances counted since the last reading (STAT gndh=): none at the first reading, or
         after a firmware reset (its count starts again); the most the firmware still lists."""
