@@ -602,7 +602,8 @@ static void ee_save(int force)
     if (!state_path)
         return;
     avr_eeprom_desc_t d = {.ee = NULL, .offset = 0, .size = EE_SIZE};
-    if (avr_ioctl(avr, AVR_IOCTL_EEPROM_GET, &d) != 0 || !d.ee)
+    avr_ioctl(avr, AVR_IOCTL_EEPROM_GET, &d); /* simavr 1.6 answers -1 even when it did it: look at d.ee */
+    if (!d.ee)
         return;
     if (!force && memcmp(d.ee, ee_saved, EE_SIZE) == 0)
         return;

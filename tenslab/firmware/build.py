@@ -18,6 +18,7 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -29,6 +30,7 @@ from .config import header
 TARGETS = ("native", "avr")
 BINARY = {False: "tenslab-fw", True: "tenslab-fw-asan"}
 AVR_HARNESS, AVR_ELF = "tenslab-avr-harness", "tenslab-fw.elf"
+AVR_MAX_CHANNELS = 24  # the ATmega2560 carrier (firmware/src/avr/board.h): 24 EN pins, 24 pot inputs
 # what the avr target needs beyond make and gcc: the program on PATH, or the file, and its package
 _AVR_TOOLS = (("avr-gcc", "gcc-avr"), ("avr-objcopy", "binutils-avr"), ("avr-size", "binutils-avr"))
 _AVR_FILES = (("/usr/lib/avr/include/avr/io.h", "avr-libc"), ("/usr/include/simavr/sim_avr.h", "libsimavr-dev"))
@@ -85,6 +87,11 @@ def build(robot, *, target: str = "native", sanitize: bool = False, cache_dir: s
         missing = avr_missing()
         if missing:
             raise TenslabError(missing)
+        n = int(re.search(r"#define FW_NCH (\d+)", text).group(1))
+        if n > AVR_MAX_CHANNELS:
+            name = getattr(robot, "name", robot)
+            raise TenslabError(f"firmware target avr: robot {name} has {n} channels; the ATmega2560 board "
+                               f"(firmware/src/avr/board.h) drives at most {AVR_MAX_CHANNELS}")
     digest = hashlib.sha256(text.encode()).hexdigest()[:16]
     folder = Path(cache_dir) if cache_dir is not None else cache_root()
     folder = folder / f"{target}-{digest}"

@@ -1,0 +1,152 @@
+"""The reference firmware's ATmega2560 image (firmware/src/avr) in simavr (firmware/simavr's
+harness), at real wire time behind the harness's own pty: it builds and fits the board, answers
+tenslab's driver over real pyserial, keeps ESTOP in its EEPROM, passes the conformance suite,
+and runs the paper's Table 3 within its 5.25 % max error on the relax plant. Skipped, saying
+which Debian packages are missing, where avr-gcc, avr-libc or simavr are not installed."""
+
+import re
+import signal
+import statistics
+import subprocess
+import time
+
+import numpy as np
+import pytest
+from conftest import note
+
+from tenslab.drivers import connect
+from tenslab.errors import TenslabError
+from tenslab.firmware import build as fwbuild
+from tenslab.robots import load_robot
+from tenslab.sim import SimConfig
+
+MISSING = fwbuild.avr_missing()
+pytestmark = pytest.mark.skipif(MISSING is not None, reason=f"ATmega2560 image not testable here: {MISSING}")
+
+RAM_BYTES, FLASH_BYTES = 8192, 256 * 1024
+
+
+@pytest.fixture(scope="module")
+def harness():
+    return fwbuild.build("six-rod", target="avr")
+
+
+class Harness:
+    """The simavr harness with the stand-in plant (each edge's length is its actuator's)."""
+
+    def __init__(self, harness, state):
+        self.proc = subprocess.Popen([str(harness), "--state", str(state), str(harness.parent / fwbuild.AVR_ELF)],
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        first = self.proc.stdout.readline()
+        match = re.fullmatch(r"port: (/dev/pts/\d+)\n", first)
+        assert match, f"first line {first!r}"
+        self.port = match.group(1)
+
+    def stop(self) -> None:
+        self.proc.send_signal(signal.SIGTERM)
+        _, err = self.proc.communicate(timeout=10)
+        assert self.proc.returncode == 0, err
+
+
+@pytest.fixture
+def avr(harness, tmp_path):
+    started = []
+
+    def start():
+        h = Harness(harness, tmp_path / "eeprom")
+        started.append(h)
+        return h
+
+    yield start
+    for h in started:
+        if h.proc.poll() is None:
+            h.stop()
+
+
+def test_the_image_builds_for_the_atmega2560_and_leaves_half_its_ram_free(harness):
+    elf = harness.parent / fwbuild.AVR_ELF
+    out = subprocess.run(["avr-size", str(elf)], capture_output=True, text=True, check=True).stdout
+    text, data, bss = (int(v) for v in out.splitlines()[1].split()[:3])
+    flash, ram = text + data, data + bss
+    assert ram <= RAM_BYTES // 2, f"RAM used {ram} of {RAM_BYTES}: less than half free"
+    assert flash <= FLASH_BYTES
+    assert (harness.parent / "tenslab-fw.hex").read_text().startswith(":")  # what avrdude flashes
+    note(f"ATmega2560 image (six-rod): flash {flash} of {FLASH_BYTES} bytes, RAM {ram} of {RAM_BYTES} "
+         f"({RAM_BYTES - ram} free, {100 * (RAM_BYTES - ram) / RAM_BYTES:.1f} %)")
+
+
+def test_a_robot_of_more_than_24_channels_is_refused_for_the_board():
+    with pytest.raises(TenslabError, match="twelve-rod has 48 channels; .* drives at most 24"):
+        fwbuild.build("twelve-rod", target="avr")
+
+
+def test_the_harness_answers_hello_through_the_driver_and_estop_survives_a_restart(avr):
+    h = avr()
+    start = time.monotonic()
+    with connect(h.port, load_robot("six-rod")) as robot:
+        seconds = time.monotonic() - start
+        hello = robot.link.hello
+        assert hello["fw"].endswith("+avr") and hello["rev"] == "2" and hello["ch"] == "24"
+        m = robot.measure()
+        assert np.allclose(m.edge_lengths, m.units * 1e-6, atol=2e-4)  # the stand-in plant: an edge is its actuator
+        robot.link.request("ESTOP")  # (an ER reply raises FirmwareError)
+        status = robot.status()
+        assert "ESTOP" in status.latches and status.estops == 1
+    h.stop()
+    h = avr()  # the same EEPROM file: a reset keeps the stop and its count
+    with connect(h.port, load_robot("six-rod")) as robot:
+        status = robot.status()
+        assert "ESTOP" in status.latches and status.estops == 1 and status.boot == 2
+    note(f"AVR image behind the harness's pty: HELLO ... connected in {seconds:.2f} s; ESTOP kept over a restart")
+
+
+def test_a_settle_poll_fits_the_runners_50_ms_at_115200_baud(avr):
+    from tenslab.runner.robot import DriverRobot
+    h = avr()
+    with connect(h.port, load_robot("six-rod")) as driver:
+        runner = DriverRobot(driver)
+        polls, reads = [], []
+        for _ in range(10):
+            start = time.perf_counter()
+            runner.poll()
+            polls.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            runner.read()
+            reads.append(time.perf_counter() - start)
+    poll, read = statistics.median(polls), statistics.median(reads)
+    note(f"AVR image at 115200 baud: settle poll (LEN, STAT) {poll * 1000:.1f} ms median, "
+         f"full reading (POS, LEN, CUR, STAT, IMU) {read * 1000:.1f} ms")
+    assert poll < 0.050 < read  # the full reading cannot fit 50 ms of 115200 baud; the poll does
+
+
+@pytest.fixture(scope="module")
+def served(harness, tmp_path_factory):
+    from tenslab.firmware.serve import Served
+    state = tmp_path_factory.mktemp("avr-served") / "state"
+    with Served(load_robot("six-rod"), SimConfig(), target="avr", state_path=str(state)) as s:
+        yield s
+
+
+def test_the_conformance_suite_passes_against_the_image(served):
+    from tenslab.firmware.check import check_port
+    start = time.monotonic()
+    results = check_port(served.port)
+    seconds = time.monotonic() - start
+    failed = [(r.clause, r.name, r.seen) for r in results if r.ok is not True]
+    assert len(results) >= 25 and not failed, failed
+    note(f"firmware check against the AVR image: {len(results)} clauses passed in {seconds:.1f} s")
+
+
+def test_table3_runs_on_the_image_within_the_papers_max_error(served, tmp_path):
+    from click.testing import CliRunner
+
+    from tenslab.cli import main
+    start = time.monotonic()
+    result = CliRunner().invoke(main, ["run", "--port", served.port, "--runs-dir", str(tmp_path), "-q"])
+    seconds = time.monotonic() - start
+    assert result.exit_code == 0, result.output
+    found = re.search(r"Error % over every deformation measured: max ([0-9.]+)", result.output)
+    assert found, result.output
+    assert float(found.group(1)) <= 5.25
+    assert "status: **completed**" in result.output
+    note(f"Table 3 on the AVR image (relax plant): max error {found.group(1)} % in {seconds:.1f} s")
