@@ -5,9 +5,12 @@ sanitized one: every test ends by stopping it with SIGTERM and checking that it 
 with no sanitizer report."""
 
 import os
+import random
 import re
 import signal
+import socket
 import subprocess
+import threading
 import time
 
 import pytest
@@ -72,7 +75,7 @@ class Wire:
     def frames(self, seconds):
         end = time.monotonic() + seconds
         while time.monotonic() < end:
-            data = self.serial.read(4096)
+            data = self.serial.read(self.serial.in_waiting or 1)  # what is there, else wait for a byte
             for item in self.decoder.feed(data):
                 assert isinstance(item, Frame), f"the firmware sent a damaged frame: {item}"
                 yield item
@@ -95,6 +98,10 @@ class Wire:
         self.serial.close()
 
 
+def values(frame: Frame) -> tuple:
+    return tuple(a for a in frame.args if "=" not in a)
+
+
 def fields(frame: Frame) -> dict:
     return dict(a.split("=", 1) for a in frame.args if "=" in a)
 
@@ -110,6 +117,52 @@ def test_unit_tests_and_soak_pass_under_sanitizers(tmp_path):
     assert failed == 0 and checks > 150
     assert frames == 100_000 and 0 < intact < frames and moved > 1000  # the soak moved the robot, in range
     assert not SANITIZER_REPORT.search(proc.stderr), proc.stderr
+
+
+def _stream(rng) -> bytes:
+    """Frames, damaged frames, typed lines, junk and over-long lines, back to back."""
+    out = []
+    for _ in range(6000):
+        frame = bytearray(encode(rng.randrange(0, 65536), rng.choice(["PING", "SET", "SETALL", "ESTOP", "HELLO"]),
+                                 *[str(rng.randrange(-5, 400000)) for _ in range(rng.randrange(0, 4))]))
+        r = rng.random()
+        if r < 0.15:
+            frame[rng.randrange(len(frame))] = rng.randrange(256)
+        elif r < 0.25:
+            frame = frame[:rng.randrange(1, len(frame))]
+        elif r < 0.3:
+            frame = frame[:-1]
+        elif r < 0.35:
+            frame = bytearray(b"$%d %s  now\n" % (rng.randrange(1, 99), rng.choice([b"estop", b"ESTOP", b"PING"])))
+        elif r < 0.4:
+            frame = bytearray(rng.choice(b"$*\r\n 0123456789ABCDEF") if rng.random() < 0.5 else rng.randrange(256)
+                              for _ in range(rng.randrange(1, 40)))
+        elif r < 0.42:
+            frame = bytearray(b"$1 X " + b"A" * rng.randrange(500, 520) + b"\n")
+        elif r < 0.45:
+            frame = frame.replace(b"\n", b"\r\n")
+        out.append(bytes(frame))
+    return b"".join(out)
+
+
+def test_decoder_matches_the_python_decoder_event_for_event(tmp_path):
+    """The C decoder and tenslab.drivers.codec, fed one byte at a time (a UART's way), give the
+    same frames and the same rejection reasons in the same order."""
+    subprocess.run(["make", "-C", str(fwbuild.firmware_dir()), "decoder", f"BUILD={tmp_path}"], check=True,
+                   capture_output=True)
+    data = _stream(random.Random(7))
+    decoder, python = Decoder(allow_unchecked=True), []
+    for i in range(len(data)):
+        for item in decoder.feed(data[i:i + 1]):
+            python.append(f"OK {item.id} {item.verb} {len(item.args)} {int(item.checked)}"
+                          if isinstance(item, Frame) else f"BAD {item.reason}")
+    proc = subprocess.run([str(tmp_path / "decode_stdin")], input=data, capture_output=True, timeout=60)
+    assert proc.returncode == 0 and not SANITIZER_REPORT.search(proc.stderr.decode()), proc.stderr
+    c = proc.stdout.decode().splitlines()
+    reasons = {line for line in python if line.startswith("BAD")}
+    assert {"BAD crc", "BAD too-long", "BAD garbage", "BAD interrupted", "BAD charset", "BAD checksum-format",
+            "BAD syntax"} <= reasons
+    assert len(python) > 5000 and c == python
 
 
 def test_driver_handshake_motion_and_readings(firmware):
@@ -131,6 +184,63 @@ def test_driver_handshake_motion_and_readings(firmware):
         with pytest.raises(FirmwareError) as refused:
             driver.link.request("SET", 3, 350000)
         assert refused.value.code == 4 and "max=300000" in refused.value.detail
+    fw.stop()
+
+
+def _requests(rng, n_channels, rev2):
+    """Requests whose replies carry no reading: they must be the same bytes from both firmwares."""
+    def value():
+        return rng.choice([str(rng.randrange(190000, 310000)), str(rng.randrange(-3, n_channels + 3)), "x1", "-0",
+                           "1234567890", str(rng.randrange(0, 70000))])
+    for i in range(400):
+        verb = rng.choice(["CHAN", "SET", "SET", "SETALL", "HOLD", "PING", "ESTOP", "CLEAR", "TELEM", "FROB", "BYE"])
+        if verb == "SETALL":
+            args = [str(rng.randrange(198000, 302000)) for _ in range(n_channels + rng.choice([0, 0, 0, -1, 1]))]
+        elif verb == "CLEAR":  # the conditional CLEAR only against a revision-2 Python firmware
+            args = rng.choice([["ESTOP", "0"], ["ESTOP,RESET", "1"], ["WDOG", "x"], ["FOO", "0"], ["RESET"]]) \
+                if rev2 and rng.random() < 0.5 else []
+        else:
+            args = [value() for _ in range(rng.choice([0, 1, 1, 2, 2, 3]))]
+        if verb == "TELEM" and args:
+            args = args[:1] if rng.random() < 0.7 else args  # keep telemetry mostly off: TEL is timed
+            if args == ["0"] or rng.random() < 0.9:
+                args = [rng.choice(["0", "10", "60001", "-5", "x"])] + args[1:]
+        yield 1 + i, verb, args
+
+
+def test_replies_are_the_python_firmwares_byte_for_byte(firmware):
+    """The same requests to the Python firmware (tenslab.sim) and the native one: every reply
+    that carries no reading (CHAN of every channel, motion, refusals, errors, latches) is the
+    same frame, byte for byte."""
+    from tenslab.robots import load_robot
+    from tenslab.sim.config import SimConfig
+    from tenslab.sim.firmware import Firmware as PythonFirmware
+
+    python = PythonFirmware(load_robot("six-rod"), SimConfig(seed=0))
+    fw = firmware()
+    wire = Wire(fw.port)
+    compared = 0
+
+    def both(frame_id, verb, *args):
+        data = encode(frame_id, verb, *args)
+        theirs = [f for f in python.feed(data, 0.0) if f.startswith(b"$%d " % frame_id)]
+        wire.serial.write(data)
+        ours, mine = b"", []
+        end = time.monotonic() + 1.0
+        while not mine and time.monotonic() < end:
+            ours += wire.serial.read(wire.serial.in_waiting or 1)
+            mine = [line + b"\n" for line in ours.split(b"\n") if line.startswith(b"$%d " % frame_id)]
+        assert mine == theirs, (verb, args)
+        return mine
+
+    for ch in range(24):  # one channel table
+        assert both(1000 + ch, "CHAN", ch)[0].startswith(b"$%d OK ch=%d kind=lin unit=um min=200000 " % (1000 + ch, ch))
+    rev2 = b" rev=2 " in python.feed(encode(999, "HELLO"), 0.0)[0]
+    for frame_id, verb, args in _requests(random.Random(3), 24, rev2):
+        both(frame_id, verb, *args)
+        compared += 1
+    assert compared == 400
+    wire.close()
     fw.stop()
 
 
@@ -170,6 +280,21 @@ def test_estop_latch_and_count_survive_a_restart(firmware):
     fw.stop()
 
 
+@pytest.mark.parametrize("damage", ["check", "garbage"])
+def test_a_damaged_state_file_latches_estop(binary, tmp_path, damage):
+    state = tmp_path / "state"
+    state.write_text("tenslab-fw-state magic=54534c31 boot=7 estops=3 estop=0 check=1\n" if damage == "check"
+                     else "\x00\x13 half a write")
+    fw = Firmware(binary, "--state", state)
+    wire = Wire(fw.port)
+    stat = fields(wire.request(1, "STAT"))
+    assert (stat["latch"], stat["boot"], stat["estops"]) == ("ESTOP,RESET", "1", "0")
+    wire.close()
+    err = fw.stop()
+    assert ("is damaged: ESTOP latched to be safe" in err) == (damage == "garbage")
+    assert "estop=1" in state.read_text()
+
+
 def test_watchdog_trips_after_one_second_of_silence_and_bye_disarms(firmware):
     fw = firmware()
     wire = Wire(fw.port)
@@ -184,6 +309,23 @@ def test_watchdog_trips_after_one_second_of_silence_and_bye_disarms(firmware):
     assert wire.request(4, "BYE").verb == "OK"
     assert not [f for f in wire.frames(1.5) if f.args[:1] == ("WDOG",)]
     assert fields(wire.request(5, "STAT"))["latch"] == "-"
+    wire.close()
+    fw.stop()
+
+
+def test_watchdog_release_pays_the_spools_out(tmp_path):
+    binary = fwbuild.build("twelve-rod", watchdog_action="release", watchdog_ms=300, sanitize=True)
+    fw = Firmware(binary)
+    wire = Wire(fw.port)
+    hello = fields(wire.request(1, "HELLO"))
+    assert (hello["ch"], hello["wd"], hello["wdmode"]) == ("48", "300", "release")
+    wire.request(2, "CLEAR")
+    before = [int(v) for v in values(wire.request(3, "POS"))]
+    event = wire.wait_unsolicited("WDOG", 2.0)
+    assert fields(event)["action"] == "release"
+    time.sleep(0.5)
+    after = [int(v) for v in values(wire.request(4, "POS"))]
+    assert all(a > b + 300 for a, b in zip(after, before))  # 1304 counts/s unpowered, towards max=5215
     wire.close()
     fw.stop()
 
@@ -218,6 +360,73 @@ def test_a_jammed_channel_stalls_into_fault(firmware):
     assert (stat["st"], stat["flt"]) == ("FAULT", "4")
     wire.close()
     fw.stop()
+
+
+class StubPlant:
+    """A plant-link server of SPEC's plant link v1 in a thread, for the firmware's client side:
+    it records each request and answers SENSE with lengths of 1000 um more than each position,
+    currents 100+i mA, the `jam` mask it is told, an IMU and ground contacts."""
+
+    def __init__(self, path, n):
+        self.n, self.jam, self.lines = n, 0, []
+        self.server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self.server.bind(str(path))
+        self.server.listen(1)
+        self.path = str(path)
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+
+    def _serve(self):
+        client, _ = self.server.accept()
+        with client, client.makefile("rwb") as f:
+            for raw in f:
+                line = raw.decode().rstrip("\n")
+                self.lines.append((time.monotonic(), line))
+                words = line.split(" ")
+                if words[0] == "HELLO":
+                    reply = f"OK {words[1]} {words[2]} imu=1 gnd=1"
+                elif words[0] == "SENSE":
+                    pos = [int(w) for w in words[3:]]
+                    reply = (f"OK len={','.join(str(p + 1000) for p in pos)} "
+                             f"cur={','.join(str(100 + i) for i in range(self.n))} jam={self.jam:x} "
+                             "imu=1000000,0,0,0,1,2,9810 gnd=482 gndh=3:142,502,482")
+                else:
+                    reply = "OK"
+                f.write(reply.encode() + b"\n")
+                f.flush()
+                if words[0] == "BYE":
+                    return
+
+
+def test_plant_link_client_senses_every_20_ms_and_uses_the_plant(firmware, tmp_path):
+    plant = StubPlant(tmp_path / "plant.sock", 24)
+    fw = firmware("--plant", plant.path)
+    wire = Wire(fw.port)
+    assert fields(wire.request(1, "HELLO"))["ch"] == "24"
+    assert plant.lines[0][1] == "HELLO robot=six-rod ch=24"
+    wire.request(2, "CLEAR")
+    assert wire.request(3, "SET", 5, 250000).verb == "OK"
+    time.sleep(0.3)
+    pos, lengths = values(wire.request(4, "POS")), values(wire.request(5, "LEN"))
+    assert abs(int(lengths[5]) - int(pos[5]) - 1000) <= 400  # the plant's answer to a SENSE of <= 20 ms ago
+    assert int(pos[5]) < 300000 - 4000  # moving at 20 mm/s
+    assert values(wire.request(6, "CUR"))[:3] == ("100", "101", "102")
+    assert values(wire.request(7, "IMU")) == ("1000000", "0", "0", "0", "1", "2", "9810")
+    stat = fields(wire.request(8, "STAT"))
+    assert (stat["gnd"], stat["gndh"]) == ("482", "3:142,502,482")
+    senses = [(t, line.split(" ")) for t, line in plant.lines if line.startswith("SENSE")]
+    gaps = [b[0] - a[0] for a, b in zip(senses, senses[1:])]
+    assert len(senses) > 20 and max(gaps) < 0.020
+    moving = [words for _, words in senses if words[2] == "20"]  # channel 5 in the driven mask
+    assert moving and all(len(words) == 3 + 24 for words in moving)
+    plant.jam = 1 << 5  # the plant jams channel 5: no progress, stall detected
+    wire.request(9, "SET", 5, 200000)
+    event = wire.wait_unsolicited("STALL", 2.0)
+    assert (fields(event)["ch"], fields(event)["flt"]) == ("5", "20")
+    wire.close()
+    fw.stop()
+    plant.thread.join(2)
+    assert plant.lines[-1][1] == "BYE"
 
 
 def test_header_refuses_bad_options_in_one_line():

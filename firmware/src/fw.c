@@ -334,10 +334,11 @@ static void set_target(uint8_t i, int32_t v)
 
 static void latch_estop(uint8_t count)
 {
+    uint8_t changed = !(latches & L_ESTOP) || count;
     latches |= L_ESTOP;
     hold_all();
     if (count && estops < 0xFFFFFFFFu) estops++;
-    persist();
+    if (changed) persist(); /* a repeat from the cache changes nothing to keep (EEPROM wear) */
 }
 
 /* ---- the reply cache (revision 2) -------------------------------------------------------------- */
@@ -672,12 +673,13 @@ static void v_estop(uint8_t count)
 
 static uint8_t v_clear(void) /* 1 if it cleared (the cache is then emptied) */
 {
-    uint8_t named = 0;
+    uint8_t named = 0, before;
     uint32_t count;
     if (fr.argc == 0) { /* unconditional: a person's decision */
+        uint8_t had_estop = latches & L_ESTOP;
         latches = 0;
         flt = 0;
-        persist();
+        if (had_estop) persist(); /* nothing else of it is stored (EEPROM wear) */
         reply_ok();
         tx_end();
         return 1;
@@ -693,7 +695,8 @@ static uint8_t v_clear(void) /* 1 if it cleared (the cache is then emptied) */
         char name[8];
         const char *p = fr.argv[0];
         for (;;) {
-            uint8_t k = 0, bit, found = 0;
+            uint16_t k = 0; /* a token may be 500 bytes: never wraps */
+            uint8_t bit, found = 0;
             while (*p && *p != ',') {
                 if (k < sizeof name - 1) name[k] = *p;
                 k++;
@@ -735,9 +738,10 @@ static uint8_t v_clear(void) /* 1 if it cleared (the cache is then emptied) */
         tx_end();
         return 0;
     }
+    before = latches;
     latches &= (uint8_t)~named;
     if (named & L_FAULT) flt = 0;
-    if (named & L_ESTOP) persist();
+    if (named & L_ESTOP & before) persist();
     reply_ok();
     tx_P(HAL_PSTR(" latch="));
     tx_latches(latches);
@@ -980,11 +984,15 @@ void fw_init(void)
     memset(&p, 0, sizeof p);
     boot = estops = 0;
     latches = L_RESET; /* motion waits until the host has seen the firmware is new */
-    if (hal_persist_load(&p) && p.magic == FW_PERSIST_MAGIC &&
-        p.check == crc16_ccitt((const uint8_t *)&p, (uint16_t)offsetof(struct fw_persist, check))) {
-        boot = p.boot;
-        estops = p.estops;
-        if (p.estop) latches |= L_ESTOP; /* an emergency stop survives a reset */
+    if (hal_persist_load(&p)) {
+        if (p.magic == FW_PERSIST_MAGIC &&
+            p.check == crc16_ccitt((const uint8_t *)&p, (uint16_t)offsetof(struct fw_persist, check))) {
+            boot = p.boot;
+            estops = p.estops;
+            if (p.estop) latches |= L_ESTOP; /* an emergency stop survives a reset */
+        } else {
+            latches |= L_ESTOP; /* a damaged record may have held a stop: fail safe, a person clears */
+        }
     }
     if (boot < 0xFFFFFFFFu) boot++;
     flt = 0;

@@ -191,7 +191,8 @@ static void test_crc_and_decoder(void)
     big[0] = '$';
     big[650] = '\0';
     CHECK(feed(&d, big, &f, &why) == FRAME_BAD && !strcmp(why, "too-long"));
-    CHECK(feed(&d, "AAAA\n$1 HELLO*7DF0\n", &f, &why) == FRAME_OK); /* the rest of that line is skipped */
+    CHECK(feed(&d, "AAAA\n", &f, &why) == FRAME_BAD && !strcmp(why, "garbage")); /* the rest of that line */
+    CHECK(feed(&d, "$1 HELLO*7DF0\n", &f, &why) == FRAME_OK);
 }
 
 /* ---- verbs ---------------------------------------------------------------------------------------- */
@@ -302,6 +303,27 @@ static void test_latches(void)
     CHECK(!strcmp(req(4, "CLEAR"), "OK"));
     boot(0);
     CHECK_HAS(req(5, "STAT"), "latch=RESET mv=0 flt=0 boot=3 bad=0 estops=1");
+    CHECK(!strcmp(req(6, "ESTOP"), "OK"));
+    {
+        uint32_t saves = test_persist_saves;
+        CHECK(!strcmp(req(6, "ESTOP"), "OK")); /* the cached repeat: nothing new to store */
+        CHECK(test_persist_saves == saves);
+    }
+    test_corrupt_persist(); /* a damaged record may have held a stop: ESTOP latched, counts afresh */
+    boot(0);
+    CHECK_HAS(req(7, "STAT"), "latch=ESTOP,RESET mv=0 flt=0 boot=1 bad=0 estops=0");
+
+    /* telemetry that falls behind sends one frame, not a backlog */
+    ready();
+    CHECK(!strcmp(req(8, "TELEM 20"), "OK"));
+    test_out_clear();
+    test_set_ms(hal_ms() + 500);
+    fw_tick();
+    CHECK(count_of(test_out, "$0 TEL ") == 1);
+    test_out_clear();
+    test_step(20);
+    CHECK(count_of(test_out, "$0 TEL ") == 1);
+    req(9, "TELEM 0");
 
     /* the watchdog: armed by the first valid frame, hold, EV WDOG, disarmed by BYE */
     ready();
@@ -361,6 +383,7 @@ static void test_latches(void)
 /* ---- revision 2: conditional CLEAR and the reply cache ---------------------------------------------- */
 static void test_rev2(void)
 {
+    char body[600];
     ready();
     CHECK(!strcmp(req(2, "CLEAR ESTOP 0"), "OK latch=-"));
     CHECK(!strcmp(req(3, "ESTOP"), "OK"));
@@ -370,6 +393,14 @@ static void test_rev2(void)
     CHECK(!strcmp(req(5, "CLEAR - 1"), "ER 2 SYNTAX not-latches:- allowed:ESTOP,WDOG,FAULT,RESET"));
     CHECK(!strcmp(req(6, "CLEAR ESTOP -1"), "ER 2 SYNTAX not-a-count:-1 allowed:0..4294967295"));
     CHECK(!strcmp(req(6, "CLEAR ESTOP 4294967296"), "ER 2 SYNTAX not-a-count:4294967296 allowed:0..4294967295"));
+    {
+        char longname[400];
+        memset(longname, 'A', 256);
+        strcpy(longname + 256, "ESTOP 1");
+        snprintf(body, sizeof body, "CLEAR %s", longname);
+        CHECK(!strncmp(req(6, body), "ER 2 SYNTAX not-latches:AAAA", 28)); /* no wrap-around of a name */
+        CHECK(fw_latches() == 1);
+    }
     CHECK(!strcmp(req(6, "CLEAR ESTOP 1 2"), "ER 2 SYNTAX expected-2-arguments got-3"));
     CHECK(!strcmp(req(6, "CLEAR ESTOP"), "ER 2 SYNTAX expected-2-arguments got-1"));
     CHECK(fw_latches() == 1);

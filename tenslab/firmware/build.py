@@ -8,8 +8,8 @@
 The firmware's sources are ``firmware/`` next to the ``tenslab`` package (a clone of the
 repository); gcc and make are needed. Each robot header (tenslab.firmware.config) gets its
 own folder under the cache (``$XDG_CACHE_HOME/tenslab/firmware``, else
-``~/.cache/tenslab/firmware``), named by target and the header's hash; make rebuilds there
-when a source changed. An fcntl lock per folder lets concurrent processes (pytest-xdist
+``~/.cache/tenslab/firmware``), named by target and a hash of the header and the clone's
+path; make rebuilds there when a source changed. An fcntl lock per folder lets concurrent processes (pytest-xdist
 workers) build the same robot without racing: the second waits and finds it built.
 """
 
@@ -92,7 +92,9 @@ def build(robot, *, target: str = "native", sanitize: bool = False, cache_dir: s
             name = getattr(robot, "name", robot)
             raise TenslabError(f"firmware target avr: robot {name} has {n} channels; the ATmega2560 board "
                                f"(firmware/src/avr/board.h) drives at most {AVR_MAX_CHANNELS}")
-    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
+    # the header and the clone: two clones (worktrees) never share a folder, where make would
+    # take one clone's older sources for up to date against the other's binary
+    digest = hashlib.sha256(f"{source}\n{text}".encode()).hexdigest()[:16]
     folder = Path(cache_dir) if cache_dir is not None else cache_root()
     folder = folder / f"{target}-{digest}"
     try:
