@@ -18,7 +18,8 @@
  *   EEPROM              --state PATH: loaded before reset, written back when it changes and at exit.
  *
  * Pacing: simulated time follows CLOCK_MONOTONIC (avr->cycle against the wall clock); --fast
- * runs unpaced (tests of the image only).
+ * runs unpaced (tests of the image only). How well it kept up goes to stderr as a `pacing`
+ * line: at exit for the run, on SIGUSR1 for the time since the last SIGUSR1.
  */
 #define _GNU_SOURCE
 #include <errno.h>
@@ -625,6 +626,32 @@ static void ee_save(int force)
 /* ---- main ------------------------------------------------------------------------------------ */
 static void on_signal(int sig) { (void)sig; stopping = 1; }
 
+/* ---- pacing: how well simulated time kept to the wall clock ---------------------------------
+ * On a busy machine the harness can be descheduled: simulated time then falls behind and
+ * catches up running unpaced, so wire and watchdog times seen from the host stretch and
+ * squeeze. What it measured goes to stderr (tests judge timing results by it): at exit for
+ * the whole run, on SIGUSR1 for the window since the last SIGUSR1, and a warning as soon as
+ * it is more than LAG_WARN_S behind (at most every 10 s). */
+#define LAG_LATE_S 0.005
+#define LAG_WARN_S 0.050
+static volatile sig_atomic_t pacing_wanted;
+static void on_usr1(int sig) { (void)sig; pacing_wanted = 1; }
+
+struct pacing {
+    double wall0, sim0; /* where the window began */
+    double worst;       /* the largest lag seen, s */
+    double late;        /* wall time spent more than LAG_LATE_S behind, s */
+};
+
+static void pacing_report(const char *what, const struct pacing *p, double wall, double sim)
+{
+    double w = wall - p->wall0, t = sim - p->sim0;
+    fprintf(stderr, "pacing %s: simulated %.3f s in %.3f s of wall time (simulated/wall %.4f); "
+            "more than %.0f ms behind for %.3f s, at worst %.1f ms behind\n",
+            what, t, w, w > 0 ? t / w : 1.0, LAG_LATE_S * 1000, p->late, p->worst * 1000);
+    fflush(stderr);
+}
+
 static void open_pty(void)
 {
     char name[256];
@@ -641,7 +668,10 @@ static void open_pty(void)
     fflush(stdout);
 }
 
-static void no_sleep(avr_t *a, avr_cycle_count_t howLong) { (void)a; (void)howLong; }
+/* the AVR asleep (its main loop has nothing to do): simavr skips to the next event; the
+ * pacing loop does the waiting. Counted: the share of cycles asleep is the AVR's idle time. */
+static avr_cycle_count_t asleep_cycles;
+static void no_sleep(avr_t *a, avr_cycle_count_t howLong) { (void)a; asleep_cycles += howLong; }
 
 int main(int argc, char **argv)
 {
@@ -727,6 +757,7 @@ int main(int argc, char **argv)
     signal(SIGINT, on_signal);
     signal(SIGTERM, on_signal);
     signal(SIGHUP, on_signal);
+    signal(SIGUSR1, on_usr1);
     signal(SIGPIPE, SIG_IGN);
 
     const double t0 = now_s();
@@ -734,6 +765,8 @@ int main(int argc, char **argv)
     double last_save = t0;
     avr_cycle_count_t next_feed = 0;
     const avr_cycle_count_t chunk = avr->frequency / 5000; /* 200 us of AVR time per step */
+    struct pacing total = {0, 0, 0, 0}, window = total;
+    double last_wall = t0, last_warn = t0 - 10;
     while (!stopping) {
         poll_pty();
         poll_plant();
@@ -749,12 +782,33 @@ int main(int argc, char **argv)
             }
         }
         double now = now_s();
+        double sim = (double)(avr->cycle - c0) / avr->frequency;
         if (!fast) {
-            double ahead = (double)(avr->cycle - c0) / avr->frequency - (now - t0);
+            double ahead = sim - (now - t0);
             if (ahead > 0.0002) {
                 struct timespec ts = {0, (long)(ahead * 1e9)};
                 nanosleep(&ts, NULL);
             }
+            double behind = -ahead;
+            struct pacing *ps[2] = {&total, &window};
+            for (int k = 0; k < 2; k++) {
+                if (behind > ps[k]->worst)
+                    ps[k]->worst = behind;
+                if (behind > LAG_LATE_S)
+                    ps[k]->late += now - last_wall;
+            }
+            if (behind > LAG_WARN_S && now - last_warn >= 10) {
+                fprintf(stderr, "tenslab-avr-harness: %.0f ms behind real time (the machine is busy): "
+                        "wire and watchdog times seen from the host are stretched\n", behind * 1000);
+                fflush(stderr);
+                last_warn = now;
+            }
+        }
+        last_wall = now;
+        if (pacing_wanted) {
+            pacing_wanted = 0;
+            pacing_report("window", &window, now - t0, sim);
+            window = (struct pacing){now - t0, sim, 0, 0};
         }
         if (now - last_save > 0.2) {
             ee_save(0);
@@ -762,6 +816,8 @@ int main(int argc, char **argv)
         }
     }
     ee_save(0);
+    pacing_report("run", &total, now_s() - t0, (double)(avr->cycle - c0) / avr->frequency);
+    fprintf(stderr, "AVR asleep %.1f %% of its cycles\n", 100.0 * asleep_cycles / (double)(avr->cycle - c0 + 1));
     if (probe)
         fprintf(stderr, "probe: %llu main-loop passes, longest %.3f ms\n", (unsigned long long)probe_n,
                 probe_max * 1000.0 / avr->frequency);

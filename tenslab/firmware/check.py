@@ -28,6 +28,7 @@ REPLY_TIMEOUT = 1.0  # s of wall clock per reply (a firmware behind a plant link
 FLOOD_BYTES = 4000  # "$" bytes in the flood at most: 0.35 s at 115200 baud (0.38 s in simavr, which counts
 # 11 bits a byte), a third of a 1 s watchdog
 FLOOD_BYTES_PER_WD_S = 3000  # fewer for a shorter watchdog: the flood is silence to it
+HOLD_REST_S = 0.5  # s a channel may take to come to rest after HOLD (a motor coasts; its loop settles)
 WIRE_S_PER_BYTE = 11 / 115200  # the slowest wire the suite allows for: 115200 baud, counted as simavr does
 
 
@@ -627,14 +628,21 @@ def _hold(s: Suite) -> str:
     s.ask("SET", "0", str(target))
     s.wire.pump(0.05 / s.timescale)  # ... stopped soon after it began
     held = s.ask("HOLD")
-    status = s.stat()
+    # a real motor coasts a little after HOLD (and its loop may bring it back to where HOLD
+    # found it): it must come to rest within HOLD_REST_S, short of the target, and stay there
+    status = s.wait_still(HOLD_REST_S / s.timescale)
     stopped = _positions(s)[0]
+    s.quiet(0.1 / s.timescale)
+    later = _positions(s)[0]
     s.ask("SET", "0", str(here))  # back to where it was
     back = s.wait_still()
     s.ask("HOLD")
-    if not is_ok(held) or status["mv"] != "0" or stopped == target or back["mv"] != "0":
-        raise Fail(f"SET 0 {target} from {here}, HOLD after 50 ms: {describe(held)}, mv={status['mv']}, at {stopped}")
-    return f"SET 0 {here} -> {target}, HOLD after 50 ms: mv=0 at {stopped}; back at {here}"
+    short = abs(target - stopped) > step // 20  # it did not carry on to the target
+    stays = abs(later - stopped) <= step // 10
+    if not is_ok(held) or status["mv"] != "0" or not short or not stays or back["mv"] != "0":
+        raise Fail(f"SET 0 {target} from {here}, HOLD after 50 ms: {describe(held)}, mv={status['mv']} "
+                   f"at {stopped}, 0.1 s later at {later}")
+    return f"SET 0 {here} -> {target}, HOLD after 50 ms: mv=0 at {stopped} (0.1 s later {later}); back at {here}"
 
 
 @clause("Latches, emergency stop, CLEAR", "ESTOP latches, counts once, refuses SET with 6 ESTOP; reads and HOLD work",

@@ -24,6 +24,7 @@
 #include <avr/eeprom.h>
 #include <avr/interrupt.h>
 #include <avr/io.h>
+#include <avr/sleep.h>
 #include <string.h>
 #include <util/atomic.h>
 
@@ -431,6 +432,7 @@ int main(void)
     static uint8_t buf[RX_RING];
     hal_init();
     fw_init();
+    set_sleep_mode(SLEEP_MODE_IDLE);
 #ifdef HAL_LOOP_PROBE /* toggles D12 (PB6) every pass: the harness's --probe reports the longest */
     DDRB |= _BV(PB6);
 #endif
@@ -452,5 +454,18 @@ int main(void)
 #ifdef HAL_LOOP_PROBE
         PINB = _BV(PB6);
 #endif
+        /* Nothing to do until an interrupt: sleep (IDLE keeps the UARTs, Timer0 and the ADC
+         * running; the ADC's ISR wakes it every 104 us at least). Checked with interrupts off,
+         * then sei + sleep: the instruction after sei runs before any interrupt, so a byte that
+         * comes after the check still ends the sleep. On the board it saves power; in simavr
+         * a sleeping AVR costs no simulation, so the harness keeps real time on a busy machine. */
+        cli();
+        if (rx_head == rx_tail && !sb_ready && (uint32_t)(hal_ms() - ticked) < TICK_MS) {
+            sleep_enable();
+            sei();
+            sleep_cpu();
+            sleep_disable();
+        }
+        sei();
     }
 }
