@@ -8,6 +8,7 @@ import re
 import signal
 import statistics
 import subprocess
+import threading
 import time
 
 import numpy as np
@@ -24,6 +25,77 @@ MISSING = fwbuild.avr_missing()
 pytestmark = pytest.mark.skipif(MISSING is not None, reason=f"ATmega2560 image not testable here: {MISSING}")
 
 RAM_BYTES, FLASH_BYTES = 8192, 256 * 1024
+# Timing results count only while simavr kept real time: on a busy machine the harness is
+# descheduled, falls behind and catches up unpaced, stretching wire and watchdog times. A
+# timing check that fails while the harness reports a worst lag above LAG_OK_S is run again
+# (at most TRIES times), saying so; one that fails while it kept time fails.
+LAG_OK_S = 0.020
+TRIES = 3
+PACING = re.compile(r"pacing (\w+): simulated ([0-9.]+) s in ([0-9.]+) s of wall time \(simulated/wall ([0-9.]+)\); "
+                    r"more than 5 ms behind for ([0-9.]+) s, at worst ([0-9.]+) ms behind")
+
+
+class Pacing:
+    """How well the harness kept real time over a window (its `pacing` stderr line)."""
+
+    def __init__(self, line: str):
+        m = PACING.search(line)
+        assert m, f"not a pacing line: {line!r}"
+        self.simulated, self.wall, self.ratio = float(m.group(2)), float(m.group(3)), float(m.group(4))
+        self.late_s, self.worst_s = float(m.group(5)), float(m.group(6)) / 1000
+
+    @property
+    def kept_time(self) -> bool:
+        return self.worst_s <= LAG_OK_S
+
+    def __str__(self):
+        return (f"simulated/wall {self.ratio:.4f} over {self.wall:.1f} s, worst lag {self.worst_s * 1000:.0f} ms, "
+                f"{self.late_s:.2f} s more than 5 ms behind")
+
+
+class Stderr:
+    """The harness's stderr lines, collected as they come; pacing() asks for a window's report."""
+
+    def __init__(self):
+        self.lines: list[str] = []
+        self.cond = threading.Condition()
+
+    def add(self, line: str) -> None:
+        with self.cond:
+            self.lines.append(line.rstrip("\n"))
+            self.cond.notify_all()
+
+    def follow(self, stream) -> None:
+        threading.Thread(target=lambda: [self.add(line) for line in stream], daemon=True).start()
+
+    def pacing(self, pid: int, timeout: float = 5.0) -> Pacing:
+        """The window since the last call (SIGUSR1 to the harness)."""
+        with self.cond:
+            start = len(self.lines)
+            signal_sent = subprocess.run(["kill", "-USR1", str(pid)]).returncode == 0
+            assert signal_sent
+            end = time.monotonic() + timeout
+            while True:
+                for line in self.lines[start:]:
+                    if line.startswith("pacing window"):
+                        return Pacing(line)
+                left = end - time.monotonic()
+                assert left > 0, f"no pacing line from the harness in {timeout} s: {self.lines[start:]}"
+                self.cond.wait(left)
+
+
+def paced(pid: int, err: Stderr, attempt, what: str):
+    """attempt() -> (ok, result, text) run until ok, or TRIES times while the harness fell
+    behind real time; the last result, its pacing and how many tries it took."""
+    err.pacing(pid)  # a window from here
+    for k in range(1, TRIES + 1):
+        ok, result, text = attempt()
+        pacing = err.pacing(pid)
+        if ok:
+            return result, pacing, k
+        if pacing.kept_time or k == TRIES:
+            pytest.fail(f"{what}: {text} (try {k} of {TRIES}; the harness {pacing})")
+        note(f"{what}: failed while the harness fell behind real time ({pacing}): {text}; trying again")
 
 
 @pytest.fixture(scope="module")
@@ -41,11 +113,16 @@ class Harness:
         match = re.fullmatch(r"port: (/dev/pts/\d+)\n", first)
         assert match, f"first line {first!r}"
         self.port = match.group(1)
+        self.err = Stderr()
+        self.err.follow(self.proc.stderr)
 
-    def stop(self) -> None:
+    def stop(self) -> Pacing:
+        """SIGTERM; the whole run's pacing."""
         self.proc.send_signal(signal.SIGTERM)
-        _, err = self.proc.communicate(timeout=10)
-        assert self.proc.returncode == 0, err
+        self.proc.wait(timeout=10)
+        time.sleep(0.1)  # the last lines
+        assert self.proc.returncode == 0, self.err.lines
+        return Pacing(next(line for line in self.err.lines if line.startswith("pacing run")))
 
 
 @pytest.fixture
@@ -101,22 +178,30 @@ def test_the_harness_answers_hello_through_the_driver_and_estop_survives_a_resta
 
 
 def test_a_settle_poll_fits_the_runners_50_ms_at_115200_baud(avr):
+    """The runner's default poll_s (50 ms) holds for its settle poll (LEN, STAT) against the
+    image at 115200 baud; its full reading (measure(): POS, LEN, CUR, STAT, IMU) cannot."""
+    from tenslab.experiments.schema import SECTIONS
     from tenslab.runner.robot import DriverRobot
+    poll_s = next(k.default for k in SECTIONS["settle"] if k.name == "poll_s")
     h = avr()
     with connect(h.port, load_robot("six-rod")) as driver:
         runner = DriverRobot(driver)
-        polls, reads = [], []
-        for _ in range(10):
-            start = time.perf_counter()
-            runner.poll()
-            polls.append(time.perf_counter() - start)
-            start = time.perf_counter()
-            runner.read()
-            reads.append(time.perf_counter() - start)
-    poll, read = statistics.median(polls), statistics.median(reads)
-    note(f"AVR image at 115200 baud: settle poll (LEN, STAT) {poll * 1000:.1f} ms median, "
-         f"full reading (POS, LEN, CUR, STAT, IMU) {read * 1000:.1f} ms")
-    assert poll < 0.050 < read  # the full reading cannot fit 50 ms of 115200 baud; the poll does
+
+        def attempt():
+            polls, reads = [], []
+            for _ in range(10):
+                start = time.perf_counter()
+                runner.poll()
+                polls.append(time.perf_counter() - start)
+                start = time.perf_counter()
+                runner.read()
+                reads.append(time.perf_counter() - start)
+            poll, read = statistics.median(polls), statistics.median(reads)
+            return poll < poll_s < read, (poll, read), f"settle poll {poll * 1000:.1f} ms, full reading {read * 1000:.1f} ms"
+
+        (poll, read), pacing, tries = paced(h.proc.pid, h.err, attempt, "settle poll against the AVR image")
+    note(f"AVR image at 115200 baud: settle poll (LEN, STAT) {poll * 1000:.1f} ms median, full reading (POS, LEN, "
+         f"CUR, STAT, IMU) {read * 1000:.1f} ms (poll_s {poll_s * 1000:.0f} ms; try {tries}; harness {pacing})")
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@
  *   potentiometers      at each ADC conversion start, ADC0..2 are given the millivolts of the
  *                       channel the 74HC4051 select lines (PK0..2) pick.
  *   sensor board        UART1 frames (SB_SENSE, SB_ENC of board.h) at 1 Mbaud.
- *   plant               --plant PATH: the plant link v1 client (HELLO, SENSE every 10 ms of AVR
+ *   plant               --plant PATH: the plant link v1 client (HELLO, SENSE every 20 ms of AVR
  *                       time, BYE); without it a stand-in plant reports the actuator lengths.
  *   EEPROM              --state PATH: loaded before reset, written back when it changes and at exit.
  *
@@ -563,6 +563,7 @@ static void probe_pin(struct avr_irq_t *irq, uint32_t value, void *param)
 }
 
 static int has_spool;
+#define SENSE_MS 20
 static avr_cycle_count_t tick_1ms(struct avr_t *a, avr_cycle_count_t when, void *param)
 {
     (void)param;
@@ -570,7 +571,9 @@ static avr_cycle_count_t tick_1ms(struct avr_t *a, avr_cycle_count_t when, void 
     uint64_t t = sim_ms();
     if (has_spool && t % 2 == 0)
         send_enc();
-    if (t - last_sense_ms >= 10 || last_sense_ms == 0) {
+    /* every 20 ms (the plant link's slowest): at 10 ms the sensor board's frames (~180 bytes at
+     * 1 Mbaud, an RX interrupt a byte, a CRC a frame) took a fifth of the AVR's idle cycles */
+    if (t - last_sense_ms >= SENSE_MS || last_sense_ms == 0) {
         if (plant_fd < 0) {
             standin_sense();
             last_sense_ms = t ? t : 1;

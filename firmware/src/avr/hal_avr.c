@@ -28,6 +28,7 @@
 #include <string.h>
 #include <util/atomic.h>
 
+#include "frame.h"
 #include "hal.h"
 #include "board.h"
 #include "fw.h"
@@ -100,14 +101,11 @@ static uint8_t s_have_imu, s_have_gnd;
 static struct hal_ground s_gnd;
 static uint16_t sb_bad;
 
-static uint16_t crc16(uint16_t crc, const volatile uint8_t *p, uint8_t n)
+/* the core's CRC-16/CCITT-FALSE (four bits at a time): a bit-at-a-time one over each 180-byte
+ * sensor frame (100 a second) was a fifth of the AVR's idle cycles */
+static uint16_t crc16(const volatile uint8_t *p, uint8_t n)
 {
-    while (n--) {
-        crc ^= (uint16_t)(*p++) << 8;
-        for (uint8_t i = 0; i < 8; i++)
-            crc = (crc & 0x8000) ? (uint16_t)((crc << 1) ^ 0x1021) : (uint16_t)(crc << 1);
-    }
-    return crc;
+    return crc16_ccitt((const uint8_t *)p, n); /* (the ISR leaves sb_buf alone while sb_ready) */
 }
 
 static uint32_t get32(const volatile uint8_t *p)
@@ -121,7 +119,7 @@ static void sb_take(void)
         return;
     uint8_t len = sb_buf[1];
     const volatile uint8_t *p = sb_buf + 2;
-    uint16_t crc = crc16(0xFFFF, sb_buf, (uint8_t)(len + 2));
+    uint16_t crc = crc16(sb_buf, (uint8_t)(len + 2));
     if (crc != (uint16_t)(p[len] | (p[len + 1] << 8))) {
         sb_bad++;
     } else if (sb_buf[0] == SB_ENC && len == 1 + 4 * AVR_NCH && p[0] == AVR_NCH) {
@@ -388,7 +386,7 @@ static uint8_t slot_ok(uint8_t i, struct fw_persist *p, uint8_t *seq)
     eeprom_read_block(p, EE_SLOT(i), sizeof *p);
     *seq = eeprom_read_byte(EE_SLOT(i) + sizeof *p);
     return p->magic == FW_PERSIST_MAGIC &&
-           crc16(0xFFFF, (const volatile uint8_t *)p, (uint8_t)offsetof(struct fw_persist, check)) == p->check;
+           crc16((const volatile uint8_t *)p, (uint8_t)offsetof(struct fw_persist, check)) == p->check;
 }
 
 uint8_t hal_persist_load(struct fw_persist *p)
@@ -441,7 +439,7 @@ int main(void)
         uint16_t n = hal_uart_read(buf, sizeof buf);
         fw_rx(buf, n);
         /* The control period: 2 ms, stretched to at most 8 ms while input waits. Measured in
-         * simavr (24 channels): fw_tick 1.4 ms idle, up to 3.1 ms with every channel driven
+         * simavr (24 channels): fw_tick 1.1 ms idle, up to 3.1 ms with every channel driven
          * (~33 bytes of wire at 115200); a byte of input costs up to 40 us (a flood of '$')
          * and the wire brings one every 87 us. A tick starts only with fewer than
          * TICK_QUEUE bytes waiting, so the ring (64) holds what comes during it (16 + 33). */
@@ -455,16 +453,18 @@ int main(void)
         PINB = _BV(PB6);
 #endif
         /* Nothing to do until an interrupt: sleep (IDLE keeps the UARTs, Timer0 and the ADC
-         * running; the ADC's ISR wakes it every 104 us at least). Checked with interrupts off,
-         * then sei + sleep: the instruction after sei runs before any interrupt, so a byte that
-         * comes after the check still ends the sleep. On the board it saves power; in simavr
-         * a sleeping AVR costs no simulation, so the harness keeps real time on a busy machine. */
+         * running), and straight back to sleep after an interrupt that left nothing to do (the
+         * ADC's, every 104 us). Checked with interrupts off, then sei + sleep: the instruction
+         * after sei runs before any interrupt, so a byte that comes after the check still ends
+         * the sleep. On the board it saves power; in simavr a sleeping AVR costs no simulation,
+         * so the harness keeps real time on a busy machine. */
         cli();
-        if (rx_head == rx_tail && !sb_ready && (uint32_t)(hal_ms() - ticked) < TICK_MS) {
+        while (rx_head == rx_tail && !sb_ready && (uint16_t)((uint16_t)ms_now - (uint16_t)ticked) < TICK_MS) {
             sleep_enable();
             sei();
             sleep_cpu();
             sleep_disable();
+            cli();
         }
         sei();
     }
