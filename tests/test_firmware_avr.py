@@ -235,3 +235,67 @@ def test_table3_runs_on_the_image_within_the_papers_max_error(served, tmp_path):
     assert float(found.group(1)) <= 5.25
     assert "status: **completed**" in result.output
     note(f"Table 3 on the AVR image (relax plant): max error {found.group(1)} % in {seconds:.1f} s")
+
+
+ARDUINO_AVR = "/usr/share/arduino/hardware/arduino/avr"  # Debian's arduino-core-avr: the IDE's own core
+IDE_FLAGS = ["-Os", "-w", "-flto", "-fno-fat-lto-objects", "-ffunction-sections", "-fdata-sections", "-mmcu=atmega2560",
+             "-DF_CPU=16000000L", "-DARDUINO=10807", "-DARDUINO_AVR_MEGA2560", "-DARDUINO_ARCH_AVR"]
+
+
+def test_the_arduino_sketch_builds_as_the_ide_builds_it_and_runs_in_the_harness(harness, tmp_path):
+    """`tenslab firmware sketch` writes a folder the Arduino IDE builds: compiled here with the
+    IDE's flags, the .ino as C++ with Arduino.h before it, and linked against the Arduino core
+    (Debian's arduino-core-avr, where installed) as the IDE links it; the image answers HELLO."""
+    import os
+    from pathlib import Path
+
+    from click.testing import CliRunner
+
+    from tenslab.cli import main
+    result = CliRunner().invoke(main, ["firmware", "sketch", "--robot", "six-rod", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    ino = Path(result.output.strip())
+    folder = ino.parent
+    assert ino.name == "tenslab_fw.ino" and folder.name == "tenslab_fw"
+    build = tmp_path / "build"
+    build.mkdir()
+    core = Path(ARDUINO_AVR) / "cores" / "arduino"
+    include = [f"-I{core}", f"-I{Path(ARDUINO_AVR) / 'variants' / 'mega'}"] if core.is_dir() else []
+    objects = []
+
+    def cc(compiler, source, extra=()):
+        out = build / (source.name + ".o")
+        subprocess.run([compiler, "-c", *IDE_FLAGS, *extra, *include, f"-I{folder}", "-o", str(out), str(source)],
+                       check=True, capture_output=True, text=True)
+        return str(out)
+
+    for c in sorted(folder.glob("*.c")):  # (the folder alone: the IDE builds a copy of it elsewhere)
+        objects.append(cc("avr-gcc", c, ["-std=gnu11"]))
+    if core.is_dir():
+        cpp = build / "tenslab_fw.ino.cpp"  # what the IDE's builder makes of the .ino
+        cpp.write_text("#include <Arduino.h>\n#line 1 \"tenslab_fw.ino\"\n" + ino.read_text())
+        objects.append(cc("avr-g++", cpp, ["-std=gnu++11", "-fno-exceptions", "-fno-threadsafe-statics"]))
+        core_objects = [cc("avr-gcc", f, ["-std=gnu11"]) for f in sorted(core.glob("*.c"))]
+        # (Debian's core 1.8.7 expects the IDE's avr-gcc 7, whose float.h gives C++ DECIMAL_DIG: 9 for
+        # the AVR's 32-bit double)
+        core_objects += [cc("avr-g++", f, ["-std=gnu++11", "-fno-exceptions", "-fno-threadsafe-statics", "-DDECIMAL_DIG=9"])
+                         for f in sorted(core.glob("*.cpp"))]
+        subprocess.run(["avr-gcc-ar", "rcs", str(build / "core.a"), *core_objects], check=True)
+    elf = build / "tenslab_fw.ino.elf"
+    subprocess.run(["avr-gcc", "-w", "-Os", "-flto", "-fuse-linker-plugin", "-Wl,--gc-sections", "-mmcu=atmega2560",
+                    "-o", str(elf), *objects, *([str(build / "core.a")] if core.is_dir() else []), "-lm"],
+                   check=True, capture_output=True, text=True)
+    symbols = subprocess.run(["avr-nm", str(elf)], capture_output=True, text=True, check=True).stdout
+    assert not re.search(r" (setup|loop|millis|_ZN14HardwareSerial\w*)$", symbols, re.M)  # none of the core linked
+    proc = subprocess.Popen([str(harness), str(elf)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        port = re.fullmatch(r"port: (/dev/pts/\d+)\n", proc.stdout.readline()).group(1)
+        with connect(port, load_robot("six-rod")) as robot:
+            assert robot.link.hello["fw"].endswith("+avr") and robot.link.hello["robot"] == "six-rod"
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=10)
+    size = subprocess.run(["avr-size", str(elf)], capture_output=True, text=True, check=True).stdout.splitlines()[1]
+    text, data, bss = (int(v) for v in size.split()[:3])
+    note(f"Arduino sketch built with the IDE's flags ({'linked with arduino-core-avr' if core.is_dir() else 'no Arduino core installed: linked alone'}): "
+         f"flash {text + data}, RAM {data + bss} bytes; HELLO answered in the harness")

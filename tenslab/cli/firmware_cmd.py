@@ -1,5 +1,6 @@
 """`tenslab firmware serve` (the reference firmware behind a pty, on tenslab's plant) and
-`tenslab firmware check` (the conformance suite, against any firmware on any port)."""
+`tenslab firmware check` (the conformance suite, against any firmware on any port) and `tenslab
+firmware sketch` (the ATmega2560 firmware as an Arduino-IDE sketch)."""
 
 from __future__ import annotations
 
@@ -85,3 +86,28 @@ def check(url, as_json):
     failed = any(r.ok is False for r in results)
     not_run = any(r.ok is None for r in results)
     raise SystemExit(1 if failed else 2 if not_run else 0)
+
+
+@firmware.command()
+@common.robot_option(required=False)
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=".", show_default=True,
+              help="Where the sketch folder tenslab_fw/ is written.")
+@click.option("--watchdog-ms", type=int, default=1000, show_default=True, help="The firmware's watchdog.")
+@click.option("--watchdog-action", type=click.Choice(["hold", "release"]), default="hold", show_default=True,
+              help="What the watchdog does to the motors (release: spools pay out).")
+def sketch(robot_name, out_dir, watchdog_ms, watchdog_action):
+    """Write the ATmega2560 firmware for a robot as an Arduino-IDE sketch (Arduino Mega 2560).
+
+    Open tenslab_fw/tenslab_fw.ino in the Arduino IDE, pick the board "Arduino Mega or Mega
+    2560" and Upload; or flash the HEX of `python -m tenslab.firmware.build ROBOT --avr` with
+    avrdude (docs/firmware.md, "The ATmega2560 build").
+
+    \b
+    Example:
+      tenslab firmware sketch --robot six-rod --out ~/Arduino
+    """
+    from ..firmware.sketch import write_sketch
+
+    robot = common.load_robot_arg(robot_name or "six-rod")
+    folder = write_sketch(robot, out_dir, watchdog_ms=watchdog_ms, watchdog_action=watchdog_action)
+    click.echo(str(folder / "tenslab_fw.ino"))
