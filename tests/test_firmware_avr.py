@@ -208,34 +208,43 @@ def test_a_settle_poll_fits_the_runners_50_ms_at_115200_baud(avr):
 def served(harness, tmp_path_factory):
     from tenslab.firmware.serve import Served
     state = tmp_path_factory.mktemp("avr-served") / "state"
-    with Served(load_robot("six-rod"), SimConfig(), target="avr", state_path=str(state)) as s:
+    err = Stderr()
+    with Served(load_robot("six-rod"), SimConfig(), target="avr", state_path=str(state), log=err.add) as s:
+        s.err = err
         yield s
 
 
 def test_the_conformance_suite_passes_against_the_image(served):
     from tenslab.firmware.check import check_port
-    start = time.monotonic()
-    results = check_port(served.port)
-    seconds = time.monotonic() - start
-    failed = [(r.clause, r.name, r.seen) for r in results if r.ok is not True]
-    assert len(results) >= 25 and not failed, failed
-    note(f"firmware check against the AVR image: {len(results)} clauses passed in {seconds:.1f} s")
+
+    def attempt():
+        start = time.monotonic()
+        results = check_port(served.port)
+        seconds = time.monotonic() - start
+        failed = [(r.clause, r.name, r.seen) for r in results if r.ok is not True]
+        return len(results) >= 25 and not failed, (len(results), seconds), f"{len(results)} clauses, failed: {failed}"
+
+    (n, seconds), pacing, tries = paced(served.process.pid, served.err, attempt, "firmware check against the AVR image")
+    note(f"firmware check against the AVR image: {n} clauses passed in {seconds:.1f} s (try {tries}; harness {pacing})")
 
 
 def test_table3_runs_on_the_image_within_the_papers_max_error(served, tmp_path):
     from click.testing import CliRunner
 
     from tenslab.cli import main
+    served.err.pacing(served.process.pid)  # a window from here
     start = time.monotonic()
     result = CliRunner().invoke(main, ["run", "--port", served.port, "--runs-dir", str(tmp_path), "-q"])
     seconds = time.monotonic() - start
-    assert result.exit_code == 0, result.output
+    pacing = served.err.pacing(served.process.pid)
+    assert result.exit_code == 0, f"{result.output} (harness {pacing})"
     found = re.search(r"Error % over every deformation measured: max ([0-9.]+)", result.output)
     assert found, result.output
     assert float(found.group(1)) <= 5.25
     assert "status: **completed**" in result.output
-    note(f"Table 3 on the AVR image (relax plant): max error {found.group(1)} % in {seconds:.1f} s")
-
+    faults = re.search(r"(\d+) faults?", result.output)
+    note(f"Table 3 on the AVR image (relax plant): max error {found.group(1)} % in {seconds:.1f} s "
+         f"({faults.group(0) if faults else 'no faults line'}; harness {pacing})")
 
 ARDUINO_AVR = "/usr/share/arduino/hardware/arduino/avr"  # Debian's arduino-core-avr: the IDE's own core
 IDE_FLAGS = ["-Os", "-w", "-flto", "-fno-fat-lto-objects", "-ffunction-sections", "-fdata-sections", "-mmcu=atmega2560",

@@ -18,8 +18,10 @@
  *   EEPROM              --state PATH: loaded before reset, written back when it changes and at exit.
  *
  * Pacing: simulated time follows CLOCK_MONOTONIC (avr->cycle against the wall clock); --fast
- * runs unpaced (tests of the image only). How well it kept up goes to stderr as a `pacing`
- * line: at exit for the run, on SIGUSR1 for the time since the last SIGUSR1.
+ * runs unpaced (tests of the image only). A lag of up to 20 ms is caught up; a longer one (the
+ * harness descheduled on a busy machine) is dropped, so host-side intervals are stretched,
+ * never squeezed. How well it kept up goes to stderr as a `pacing` line: at exit for the run,
+ * on SIGUSR1 for the time since the last SIGUSR1.
  */
 #define _GNU_SOURCE
 #include <errno.h>
@@ -637,6 +639,7 @@ static void on_signal(int sig) { (void)sig; stopping = 1; }
  * it is more than LAG_WARN_S behind (at most every 10 s). */
 #define LAG_LATE_S 0.005
 #define LAG_WARN_S 0.050
+#define LAG_CATCHUP_S 0.020
 static volatile sig_atomic_t pacing_wanted;
 static void on_usr1(int sig) { (void)sig; pacing_wanted = 1; }
 
@@ -763,7 +766,9 @@ int main(int argc, char **argv)
     signal(SIGUSR1, on_usr1);
     signal(SIGPIPE, SIG_IGN);
 
-    const double t0 = now_s();
+    double t0 = now_s(); /* the wall time simulated time 0 stands for (moved on where a lag is dropped) */
+    const double start = t0;
+    double dropped = 0;
     const avr_cycle_count_t c0 = avr->cycle;
     double last_save = t0;
     avr_cycle_count_t next_feed = 0;
@@ -802,16 +807,25 @@ int main(int argc, char **argv)
             }
             if (behind > LAG_WARN_S && now - last_warn >= 10) {
                 fprintf(stderr, "tenslab-avr-harness: %.0f ms behind real time (the machine is busy): "
-                        "wire and watchdog times seen from the host are stretched\n", behind * 1000);
+                        "simulated time dropped back, wire and watchdog times seen from the host stretch\n",
+                        behind * 1000);
                 fflush(stderr);
                 last_warn = now;
+            }
+            /* Catching a long lag up would run the AVR unpaced: a second of its time in a fraction
+             * of the host's, so a host's heartbeats would look a second apart and trip its
+             * watchdog. A lag beyond LAG_CATCHUP_S is dropped instead: the simulated clock
+             * falls behind the wall, which stretches what the host sees but never squeezes it. */
+            if (behind > LAG_CATCHUP_S) {
+                t0 += behind - LAG_CATCHUP_S;
+                dropped += behind - LAG_CATCHUP_S;
             }
         }
         last_wall = now;
         if (pacing_wanted) {
             pacing_wanted = 0;
-            pacing_report("window", &window, now - t0, sim);
-            window = (struct pacing){now - t0, sim, 0, 0};
+            pacing_report("window", &window, now - start, sim);
+            window = (struct pacing){now - start, sim, 0, 0};
         }
         if (now - last_save > 0.2) {
             ee_save(0);
@@ -819,7 +833,9 @@ int main(int argc, char **argv)
         }
     }
     ee_save(0);
-    pacing_report("run", &total, now_s() - t0, (double)(avr->cycle - c0) / avr->frequency);
+    pacing_report("run", &total, now_s() - start, (double)(avr->cycle - c0) / avr->frequency);
+    if (dropped > 0)
+        fprintf(stderr, "pacing: %.3f s of lag dropped (not caught up)\n", dropped);
     fprintf(stderr, "AVR asleep %.1f %% of its cycles\n", 100.0 * asleep_cycles / (double)(avr->cycle - c0 + 1));
     if (probe)
         fprintf(stderr, "probe: %llu main-loop passes, longest %.3f ms\n", (unsigned long long)probe_n,
