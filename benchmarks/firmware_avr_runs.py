@@ -51,7 +51,7 @@ class Pacing:
 
 def serve(config, folder, name):
     pacing = Pacing()
-    served = Served(load_robot("six-rod"), config, target="avr", state_path=os.path.join(folder, name + ".state"),
+    served = Served(load_robot("six-rod"), config, target=os.environ.get("T","avr"), state_path=os.path.join(folder, name + ".state"),
                     log=pacing.add).start()
     pacing.window(served.process.pid)
     return served, pacing
