@@ -702,7 +702,7 @@ static uint8_t v_clear(void) /* 1 if it cleared (the cache is then emptied) */
     }
     if (fr.argc != 2) {
         reply_err(2, HAL_PSTR("SYNTAX"));
-        tx_P(HAL_PSTR(" expected-2-arguments got-")); /* as the Python firmware words it */
+        tx_P(HAL_PSTR(" expected-0-or-2-arguments got-")); /* as the Python firmware words it */
         tx_u32(fr.argc);
         tx_end();
         return 0;

@@ -169,7 +169,11 @@ class Firmware:
         if key in session.replies:
             return [self._replay(item, t, session.replies[key])]
         reply = self._answer(item, t, session)
-        if key is not None:
+        if item.verb in ("HELLO", "BYE"):
+            # a host's session starts or ends: ids start again with the next one, so a SET of
+            # the next session must never be taken for a twin of this one's (one serial line)
+            session.replies.clear()
+        elif key is not None:
             self._remember(session, key, item.verb, reply)
         return [reply]
 
@@ -407,7 +411,8 @@ class Firmware:
             self.latches.clear()
             self.faults[:] = False
             return []
-        _count(args, 2)
+        if len(args) != 2:
+            raise _Refused(Err.SYNTAX, "expected-0-or-2-arguments", f"got-{len(args)}")
         names, seen = _latch_names(args[0]), _counter(args[1])
         if seen != self.stats.estops:
             raise _Refused(Err.STALE, f"estops={self.stats.estops}", f"latch={self._latched()}")
