@@ -3,10 +3,12 @@
 
     python benchmarks/firmware_avr_runs.py [--only roll,estop,calibrate] [--repeats N]
 
-  roll       tenslab run forward-roll on the MuJoCo plant (seed 1, actuators at 0.1 m/s)
-  estop      tenslab estop while a command ramps, the latch and count read back, then
-             tenslab estop --clear (a person's unconditional clear)
-  calibrate  tenslab calibrate --robot six-rod on the relax plant (--repeats readings a pose)
+  roll       tenslab run forward-roll on the MuJoCo plant (seed 1, actuators at 0.1 m/s, set down
+             on the first policy's base 2,7,9 as the runner does for sim://)
+  estop      tenslab estop during a Table 3 run (another process, holding the port), the latch
+             read back, then tenslab estop --clear (a person's unconditional clear)
+  calibrate  tenslab calibrate --robot six-rod on the relax plant (seed 1, 0.1 m/s; the short
+             schedule of tests/test_firmware_native_e2e.py, --repeats readings a pose)
 
 Prints each command's exit status, wall time and outcome, and how well simavr kept real
 time meanwhile (the harness's pacing line), with the core count and load average.
@@ -64,7 +66,7 @@ def invoke(args):
 
 
 def roll(folder):
-    served, pacing = serve(SimConfig(seed=1, speed=0.1, physics="mujoco"), folder, "roll")
+    served, pacing = serve(SimConfig(seed=1, speed=0.1, physics="mujoco", base="2,7,9"), folder, "roll")
     try:
         result, seconds = invoke(["run", "forward-roll", "--port", served.port, "--runs-dir", folder, "-q"])
         window = pacing.window(served.process.pid)
@@ -74,8 +76,8 @@ def roll(folder):
     print(f"forward-roll, MuJoCo plant, AVR image: exit {result.exit_code}, status "
           f"{status.group(1) if status else '?'}, {seconds:.1f} s; simavr {window}")
     for line in result.output.splitlines():
-        if re.search(r"stand|base|landed|error %|Error %|skip", line, re.I):
-            print("   ", line.strip()[:160])
+        if re.search(r"Stances in turn|Error % over|status:", line):
+            print("   ", line.strip()[:240])
 
 
 def estop(folder):
@@ -109,24 +111,29 @@ def estop(folder):
 
 
 def calibrate(folder, repeats):
-    served, pacing = serve(SimConfig(seed=2), folder, "calibrate")
+    from tenslab.calibration.files import load_calibration
+    served, pacing = serve(SimConfig(seed=1, speed=0.1), folder, "calibrate")
     out = os.path.join(folder, "cal.toml")
     try:
         result, seconds = invoke(["calibrate", "--port", served.port, "--robot", "six-rod", "--out", out,
-                                  "--dir", os.path.join(folder, "calibrations"), "--repeats", str(repeats)])
+                                  "--random", "3", "--holdout-random", "2", "--repeats", str(repeats),
+                                  "--ramp-speed", "100", "--settle", "0.1", "--dir", os.path.join(folder, "calibrations")])
         window = pacing.window(served.process.pid)
     finally:
         served.stop()
-    print(f"tenslab calibrate (relax plant, seed 2, {repeats} readings a pose): exit {result.exit_code}, "
-          f"{seconds:.1f} s, {'wrote ' + out if os.path.exists(out) else 'no file'}; simavr {window}")
-    for line in result.output.strip().splitlines()[-8:]:
-        print("   ", line.strip()[:160])
+    fit = load_calibration(out).doc["fit"] if result.exit_code == 0 else None
+    print(f"tenslab calibrate (relax plant, seed 1, short schedule, {repeats} readings a pose): exit {result.exit_code}, "
+          f"{seconds:.1f} s" + (f", held-out rms {fit['rms_holdout_nominal_m'] * 1e3:.2f} mm nominal -> "
+                                f"{fit['rms_holdout_calibrated_m'] * 1e3:.2f} mm calibrated" if fit else "")
+          + f"; simavr {window}")
+    if not fit:
+        print(result.output[-1500:])
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--only", default="roll,estop,calibrate")
-    parser.add_argument("--repeats", type=int, default=8)
+    parser.add_argument("--repeats", type=int, default=4)
     args = parser.parse_args(argv)
     print(f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}")
     with tempfile.TemporaryDirectory(prefix="tenslab-avr-runs-") as folder:
