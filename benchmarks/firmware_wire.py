@@ -7,15 +7,16 @@ latency (a SETALL of 24 values, the ramp's unit).
 
 --target serves the six-rod's firmware on the relax plant (tenslab firmware serve) for the run;
 --port measures a firmware already serving. Prints the median of each run and the median of
-the runs' medians (ms), the core count and the load average: the AVR image's times are wire
-times (simavr times the UART at 115200 baud, 11 bits a byte), the native and sim:// ones are
-the host's own.
+the runs' medians (ms), the core count and the load average, and for the AVR image how well
+simavr kept real time meanwhile (the harness's pacing line): its times are wire times (simavr
+times the UART at 115200 baud, 11 bits a byte), the native and sim:// ones are the host's own.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import signal
 import statistics
 import sys
 import time
@@ -71,7 +72,7 @@ def main(argv=None) -> int:
     parser.add_argument("--samples", type=int, default=20)
     args = parser.parse_args(argv)
     robot = load_robot("six-rod")
-    served = None
+    served, said = None, []
     if args.port:
         url, what = args.port, args.port
     elif args.target == "sim":
@@ -79,14 +80,22 @@ def main(argv=None) -> int:
     else:
         from tenslab.firmware.serve import Served
         from tenslab.sim import SimConfig
-        served = Served(robot, SimConfig(), target=args.target,
+        served = Served(robot, SimConfig(), target=args.target, log=said.append,
                         state_path=os.path.join("/tmp", f"tenslab-wire-{args.target}-{os.getpid()}.state")).start()
         url, what = served.port, f"{args.target} firmware ({served.port})"
     try:
+        if served is not None and args.target == "avr":
+            os.kill(served.process.pid, signal.SIGUSR1)  # the harness's pacing window starts here
         medians = measure_port(url, args.runs, args.samples, robot)
+        if served is not None and args.target == "avr":
+            os.kill(served.process.pid, signal.SIGUSR1)
+            time.sleep(0.5)
     finally:
         if served is not None:
             served.stop()
+    pacing = [line for line in said if line.startswith("pacing window")]
+    if pacing:  # how well simavr kept real time while it was measured
+        print("simavr " + pacing[-1].removeprefix("pacing window: "))
     print(f"{what}: six-rod, {args.runs} runs x {args.samples} samples; {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.2f}")
     print(f"{'reading':<14} {'median ms':>10}   per-run medians")

@@ -759,12 +759,12 @@ int main(int argc, char **argv)
     if (probe)
         avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 6), probe_pin, NULL);
 
-    open_pty();
-    signal(SIGINT, on_signal);
+    signal(SIGINT, on_signal); /* (before the port line: a signal may follow it at once) */
     signal(SIGTERM, on_signal);
     signal(SIGHUP, on_signal);
     signal(SIGUSR1, on_usr1);
     signal(SIGPIPE, SIG_IGN);
+    open_pty();
 
     double t0 = now_s(); /* the wall time simulated time 0 stands for (moved on where a lag is dropped) */
     const double start = t0;
