@@ -102,10 +102,11 @@ def check(url, as_json):
 @common.robot_option(required=False)
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=".", show_default=True,
               help="Where the sketch folder tenslab_fw/ is written.")
-@click.option("--watchdog-ms", type=int, default=1000, show_default=True, help="The firmware's watchdog.")
+@click.option("--watchdog", type=float, default=1.0, show_default=True, metavar="S",
+              help="The firmware's watchdog: silence after which it holds (HELLO wd=).")
 @click.option("--watchdog-action", type=click.Choice(["hold", "release"]), default="hold", show_default=True,
               help="What the watchdog does to the motors (release: spools pay out).")
-def sketch(robot_name, out_dir, watchdog_ms, watchdog_action):
+def sketch(robot_name, out_dir, watchdog, watchdog_action):
     """Write the ATmega2560 firmware for a robot as an Arduino-IDE sketch (Arduino Mega 2560).
 
     Open tenslab_fw/tenslab_fw.ino in the Arduino IDE, pick the board "Arduino Mega or Mega
@@ -119,5 +120,5 @@ def sketch(robot_name, out_dir, watchdog_ms, watchdog_action):
     from ..firmware.sketch import write_sketch
 
     robot = common.load_robot_arg(robot_name or "six-rod")
-    folder = write_sketch(robot, out_dir, watchdog_ms=watchdog_ms, watchdog_action=watchdog_action)
+    folder = write_sketch(robot, out_dir, watchdog_ms=round(watchdog * 1000), watchdog_action=watchdog_action)
     click.echo(str(folder / "tenslab_fw.ino"))
