@@ -77,6 +77,10 @@ def _worst_lag_ms(said: str) -> int:
     return max((int(m) for m in BEHIND.findall(said)), default=0)
 
 
+def _lag_said(lag: int) -> str:
+    return f"simavr warned it fell {lag} ms behind real time" if lag else "no lag warning from simavr"
+
+
 def test_forward_roll_on_the_mujoco_plant_through_the_avr_image(serve, tmp_path):
     for attempt in (1, 2):
         # set down on the first policy's base, as the runner does for sim:// (2,7,9: forward-roll.toml's first CO)
@@ -89,7 +93,7 @@ def test_forward_roll_on_the_mujoco_plant_through_the_avr_image(serve, tmp_path)
         if done.returncode == 0 or attempt == 2 or not lag:
             break
         note(f"forward-roll on the AVR image failed while simavr fell {lag} ms behind real time; once more")
-    assert done.returncode == 0, (done.stderr[-2000:], f"simavr at worst {lag} ms behind")
+    assert done.returncode == 0, (done.stderr[-2000:], _lag_said(lag))
     folder, manifest = _folder(runs)
     assert manifest["status"] == "completed" and manifest["firmware"]["firmware"] == AVR
     report = (folder / "report.md").read_text()
@@ -99,7 +103,7 @@ def test_forward_roll_on_the_mujoco_plant_through_the_avr_image(serve, tmp_path)
     stances, rolls, cm = rolled.group(1).split(" -> "), int(rolled.group(2)), float(rolled.group(3))
     assert stances[0] == "(2,7,9)" and len(stances) == rolls + 1
     note(f"tenslab run forward-roll on the AVR image (MuJoCo plant, seed 1): {seconds:.1f} s, {rolls} rolls, "
-         f"{cm:.1f} cm, max error {_summary_max(report):.2f} % (simavr at worst {lag} ms behind)")
+         f"{cm:.1f} cm, max error {_summary_max(report):.2f} % ({_lag_said(lag)})")
     assert rolls >= 3 and cm > 50  # three COC steps: it rolled forward over the floor, stance by stance
 
 
@@ -135,4 +139,4 @@ def test_estop_stops_a_run_on_the_avr_image(serve, tmp_path):
     assert np.abs(first - later).max() <= 110  # still: at most one step of its 10-bit potentiometer (~107 um)
     assert (refused.value.code, refused.value.name) == (6, "ESTOP")
     note(f"tenslab estop --port on the AVR image: returned after {answered * 1000:.0f} ms "
-         f"(simavr at worst {_worst_lag_ms(said())} ms behind)")
+         f"({_lag_said(_worst_lag_ms(said()))})")
