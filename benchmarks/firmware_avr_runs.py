@@ -1,7 +1,7 @@
 """The lab's commands against the ATmega2560 image in simavr (issue 20 item 3), each through
 `tenslab firmware serve --target avr`'s port as a lab would run them:
 
-    python benchmarks/firmware_avr_runs.py [--only roll,estop,calibrate] [--repeats N]
+    python benchmarks/firmware_avr_runs.py [--only roll,estop,calibrate] [--repeats N] [--target avr|native]
 
   roll       tenslab run forward-roll on the MuJoCo plant (seed 1, actuators at 0.1 m/s, set down
              on the first policy's base 2,7,9 as the runner does for sim://)
@@ -51,9 +51,12 @@ class Pacing:
             return found[0].removeprefix("pacing window: ") if found else "(no pacing line)"
 
 
+TARGET = ["avr"]  # --target: the native build for comparison
+
+
 def serve(config, folder, name):
     pacing = Pacing()
-    served = Served(load_robot("six-rod"), config, target=os.environ.get("T","avr"), state_path=os.path.join(folder, name + ".state"),
+    served = Served(load_robot("six-rod"), config, target=TARGET[0], state_path=os.path.join(folder, name + ".state"),
                     log=pacing.add).start()
     pacing.window(served.process.pid)
     return served, pacing
@@ -134,7 +137,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--only", default="roll,estop,calibrate")
     parser.add_argument("--repeats", type=int, default=4)
+    parser.add_argument("--target", choices=["avr", "native"], default="avr")
     args = parser.parse_args(argv)
+    TARGET[0] = args.target
     print(f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}")
     with tempfile.TemporaryDirectory(prefix="tenslab-avr-runs-") as folder:
         for what in args.only.split(","):
