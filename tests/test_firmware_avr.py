@@ -4,6 +4,7 @@ tenslab's driver over real pyserial, keeps ESTOP in its EEPROM, passes the confo
 and runs the paper's Table 3 within its 5.25 % max error on the relax plant. Skipped, saying
 which Debian packages are missing, where avr-gcc, avr-libc or simavr are not installed."""
 
+import os
 import re
 import signal
 import statistics
@@ -72,8 +73,7 @@ class Stderr:
         """The window since the last call (SIGUSR1 to the harness)."""
         with self.cond:
             start = len(self.lines)
-            signal_sent = subprocess.run(["kill", "-USR1", str(pid)]).returncode == 0
-            assert signal_sent
+            os.kill(pid, signal.SIGUSR1)
             end = time.monotonic() + timeout
             while True:
                 for line in self.lines[start:]:
@@ -255,7 +255,6 @@ def test_the_arduino_sketch_builds_as_the_ide_builds_it_and_runs_in_the_harness(
     """`tenslab firmware sketch` writes a folder the Arduino IDE builds: compiled here with the
     IDE's flags, the .ino as C++ with Arduino.h before it, and linked against the Arduino core
     (Debian's arduino-core-avr, where installed) as the IDE links it; the image answers HELLO."""
-    import os
     from pathlib import Path
 
     from click.testing import CliRunner
@@ -306,5 +305,6 @@ def test_the_arduino_sketch_builds_as_the_ide_builds_it_and_runs_in_the_harness(
         proc.communicate(timeout=10)
     size = subprocess.run(["avr-size", str(elf)], capture_output=True, text=True, check=True).stdout.splitlines()[1]
     text, data, bss = (int(v) for v in size.split()[:3])
-    note(f"Arduino sketch built with the IDE's flags ({'linked with arduino-core-avr' if core.is_dir() else 'no Arduino core installed: linked alone'}): "
-         f"flash {text + data}, RAM {data + bss} bytes; HELLO answered in the harness")
+    linked = "linked with arduino-core-avr" if core.is_dir() else "no Arduino core installed: linked alone"
+    note(f"Arduino sketch built with the IDE's flags ({linked}): flash {text + data}, RAM {data + bss} bytes; "
+         f"HELLO answered in the harness")
