@@ -215,17 +215,25 @@ def served(harness, tmp_path_factory):
 
 
 def test_the_conformance_suite_passes_against_the_image(served):
-    from tenslab.firmware.check import check_port
+    """`tenslab firmware check --port PORT` (its own process, as a lab runs it) passes every clause."""
+    import json
+    import sys
 
     def attempt():
         start = time.monotonic()
-        results = check_port(served.port)
+        done = subprocess.run([sys.executable, "-m", "tenslab.cli", "firmware", "check", "--port", served.port, "--json"],
+                              capture_output=True, text=True, timeout=300)
         seconds = time.monotonic() - start
-        failed = [(r.clause, r.name, r.seen) for r in results if r.ok is not True]
-        return len(results) >= 25 and not failed, (len(results), seconds), f"{len(results)} clauses, failed: {failed}"
+        results = json.loads(done.stdout) if done.stdout.strip() else []
+        failed = [(r["clause"], r["name"], r["seen"]) for r in results if r["ok"] is not True]
+        ok = done.returncode == 0 and len(results) >= 25 and not failed
+        return ok, (len(results), seconds), f"exit {done.returncode}, {len(results)} clauses, not passed: {failed}" + (
+            "" if results else f"; {done.stderr[-1500:]}")
 
     (n, seconds), pacing, tries = paced(served.process.pid, served.err, attempt, "firmware check against the AVR image")
-    note(f"firmware check against the AVR image: {n} clauses passed in {seconds:.1f} s (try {tries}; harness {pacing})")
+    assert served.plant.requests > 100 and served.plant.errors == 0  # it sensed the plant all along, correctly
+    note(f"tenslab firmware check --port against the AVR image: {n} clauses passed in {seconds:.1f} s (the command, "
+         f"start to end; try {tries}; harness {pacing}); plant link: {served.plant.requests} requests")
 
 
 def test_table3_runs_on_the_image_within_the_papers_max_error(served, tmp_path):
