@@ -1,7 +1,8 @@
 """The ATmega2560 image in the loop, end to end (issue 20, item 3): `tenslab firmware serve
 --target avr` (the image in simavr at 115200 baud of wire time, on tenslab's plant) in one
 process, and tenslab's own commands against its port in others, as a lab would type them:
-`tenslab run forward-roll` on the MuJoCo plant, `tenslab estop --port` stopping a run. (Table 3
+`tenslab run forward-roll` on the MuJoCo plant, `tenslab estop --port` stopping a run, `tenslab
+calibrate --port`. (Table 3
 and the conformance suite against the image: tests/test_firmware_avr.py.) Skipped, naming the
 Debian packages, where avr-gcc, avr-libc or simavr are missing.
 
@@ -19,12 +20,16 @@ import pytest
 from click.testing import CliRunner
 from conftest import note
 from runner_helpers import experiment_text, write_experiment
+from test_calibration_sim import true_rest_at
 from test_firmware_native_e2e import _folder, _run, _summary_max, _tenslab, _until_samples
 
 from tenslab import portowner as owner
+from tenslab import sim
+from tenslab.calibration.files import load_calibration
 from tenslab.cli import main
 from tenslab.drivers import FirmwareError, Link
 from tenslab.firmware import build as fwbuild
+from tenslab.robots import load_robot
 
 MISSING = fwbuild.avr_missing()
 pytestmark = pytest.mark.skipif(MISSING is not None, reason=f"ATmega2560 image not testable here: {MISSING}")
@@ -139,3 +144,30 @@ def test_estop_stops_a_run_on_the_avr_image(serve, tmp_path):
     assert (refused.value.code, refused.value.name) == (6, "ESTOP")
     note(f"tenslab estop --port on the AVR image: returned after {answered * 1000:.0f} ms "
          f"({_lag_said(_worst_lag_ms(said()))})")
+
+
+def test_calibrate_against_the_avr_image(serve, tmp_path):
+    # the short schedule of the native build's test (3 random poses, 2 held out, 4 readings a pose)
+    seed = 1
+    port, said = serve(*SERVE)
+    out = tmp_path / "cal.toml"
+    start = time.monotonic()
+    result = CliRunner().invoke(main, ["calibrate", "--port", port, "--robot", "six-rod", "--out", str(out),
+                                       "--random", "3", "--holdout-random", "2", "--repeats", "4",
+                                       "--ramp-speed", "100", "--settle", "0.1", "--dir", str(tmp_path / "sessions")])
+    seconds = time.monotonic() - start
+    assert result.exit_code == 0, (result.output[-2000:], _lag_said(_worst_lag_ms(said())))
+    cal = load_calibration(out)
+    assert cal.header["firmware_version"] == AVR and cal.header["firmware_serial"] == f"SIM-six-rod-{seed:04d}"
+    robot = load_robot("six-rod")  # the plant's truth: the same seed's hidden springs and actuator calibration
+    hidden = sim.hidden_parameters(robot, seed)
+    channels = sim.channel_table(robot, sim.SimConfig(seed=seed))
+    entries = [cal.doc["edges"][n] for n in robot.edge_names()]
+    d_ref = np.array([e["d_ref_m"] for e in entries])
+    err = (np.array([e["rest_m"] for e in entries]) - true_rest_at(robot, hidden, channels, d_ref)) * 1e3
+    fit = cal.doc["fit"]
+    note(f"tenslab calibrate --port on the AVR image (relax plant, seed {seed}, short schedule): {seconds:.1f} s, "
+         f"rest error max {np.abs(err).max():.2f} mm; held-out rms {fit['rms_holdout_nominal_m'] * 1e3:.2f} -> "
+         f"{fit['rms_holdout_calibrated_m'] * 1e3:.2f} mm ({_lag_said(_worst_lag_ms(said()))})")
+    assert fit["rms_holdout_calibrated_m"] < fit["rms_holdout_nominal_m"] / 1.5
+    assert np.abs(err).max() < 3.0
