@@ -69,7 +69,7 @@ def avr_missing() -> str | None:
     if not missing:
         return None
     return ("the avr target needs " + ", ".join(missing) + " (apt-get install gcc-avr avr-libc binutils-avr "
-            "simavr libsimavr-dev)")
+            "simavr libsimavr-dev libsimavrparts1 pkg-config)")
 
 
 def build(robot, *, target: str = "native", sanitize: bool = False, cache_dir: str | Path | None = None,
