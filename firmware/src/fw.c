@@ -22,6 +22,11 @@
 #define CACHE_N 4
 #define CACHE_REPLY 96
 #define BAD_RATE 50            /* BADFRAME reports a second (token bucket, docs/protocol.md) */
+#ifdef HAL_BAD_BURST           /* the bucket's size: a board whose TX ring is small sends fewer at once */
+#define BAD_BURST HAL_BAD_BURST
+#else
+#define BAD_BURST BAD_RATE
+#endif
 #define BAD_TOKEN 1000u        /* one report in the bucket's milli-units */
 #define TEL_MIN 20u
 #define TEL_MAX 60000u
@@ -39,6 +44,12 @@ struct chan_state {
     int32_t ref_pos;  /* stall detection: position at the last progress ... */
     uint32_t ref_ms;  /* ... and when */
     uint16_t rem;     /* ramp remainder, units/1000 */
+    uint16_t db;      /* dead band, band of full duty and least progress (units): computed once */
+    uint16_t band;    /* at boot, a 32-bit division costs ~650 cycles on an AVR and fw_tick */
+    uint16_t least;   /* would do three a channel every ms */
+    uint16_t spd_q, spd_r; /* speed = 1000 spd_q + spd_r (the ramp's units per ms and remainder) */
+    uint32_t duty_k;  /* 255 * 65536 / band: duty = a * 255 / band as a multiply and a shift */
+    int32_t lag_max;  /* set_target: a setpoint this far from the actuator restarts from it */
     uint8_t driving;  /* the motor is powered towards the setpoint */
     uint8_t released; /* watchdog release: unpowered (spools pay out) */
 };
@@ -71,9 +82,13 @@ void fw_channel(uint8_t ch, struct fw_chan_cfg *out)
 {
     const uint8_t *p = (const uint8_t *)&chan_cfg[ch < FW_NCH ? ch : 0];
     uint8_t *q = (uint8_t *)out;
+#ifdef HAL_PGM_COPY
+    HAL_PGM_COPY(q, p, sizeof *out); /* AVR: memcpy_P, ~4x faster than a byte loop (fw_tick copies 24 a pass) */
+#else
     uint16_t i;
     for (i = 0; i < sizeof *out; i++)
         q[i] = HAL_PGM_BYTE(p + i);
+#endif
 }
 
 int32_t fw_target(uint8_t ch) { return ch < FW_NCH ? chan[ch].target : 0; }
@@ -138,12 +153,19 @@ static void tx_P(const char *p)
     uint8_t c;
     while ((c = HAL_PGM_BYTE(p++)) != 0) tx_c((char)c);
 }
+/* Decimal by subtracting powers of ten: on an AVR a 32-bit division is ~650 cycles, and a
+ * 24-value POS or LEN reply took ~140 of them (~6 ms at 16 MHz). */
+static const uint32_t pow10_u32[9] = {1000000000u, 100000000u, 10000000u, 1000000u, 100000u,
+                                      10000u, 1000u, 100u, 10u};
 static void tx_u32(uint32_t v)
 {
-    char d[10];
-    uint8_t n = 0;
-    do { d[n++] = (char)('0' + v % 10u); v /= 10u; } while (v);
-    while (n) tx_c(d[--n]);
+    uint8_t i, started = 0;
+    for (i = 0; i < 9; i++) {
+        char c = '0';
+        while (v >= pow10_u32[i]) { v -= pow10_u32[i]; c++; }
+        if (c != '0' || started) { tx_c(c); started = 1; }
+    }
+    tx_c((char)('0' + v));
 }
 static void tx_i32(int32_t v)
 {
@@ -217,7 +239,42 @@ static void tx_latches(uint8_t set)
     if (!any) tx_c('-');
 }
 
-static int32_t dead_band(const struct fw_chan_cfg *c) { return c->speed / 400 > 1 ? c->speed / 400 : 1; }
+static int32_t dead_band(const struct fw_chan_cfg *c)
+{
+    int32_t d = c->speed / 400 > 1 ? c->speed / 400 : 1;
+#ifdef HAL_DEAD_BAND /* a position sensor coarser than the speed's dead band (AVR: a 10-bit pot) */
+    if (HAL_DEAD_BAND(c) > d) d = HAL_DEAD_BAND(c);
+#endif
+    return d;
+}
+
+static void chan_consts(struct chan_state *s, const struct fw_chan_cfg *c)
+{
+    int32_t band = c->speed / (1000 / P_BAND_MS), least = c->speed / 100;
+    s->db = (uint16_t)dead_band(c);
+    s->band = (uint16_t)(band < 1 ? 1 : band);
+    s->duty_k = (255uL << 16) / s->band; /* a < band keeps a * duty_k below 255 * 65536 */
+    s->lag_max = 2 * (c->speed / 20 + 1);
+    s->least = (uint16_t)(least > 1 ? least : 1);
+    s->spd_q = (uint16_t)(c->speed / 1000);
+    s->spd_r = (uint16_t)(c->speed % 1000);
+}
+
+/* Channel ch's min and max alone (the entry's first two fields, all position() reads): the
+ * tick and the moving mask copy these 8 bytes from flash instead of the whole entry, which on
+ * the ATmega2560 was ~0.3 ms of each tick's 1.4 ms (24 channels). */
+static void fw_limits(uint8_t ch, struct fw_chan_cfg *out)
+{
+    const uint8_t *p = (const uint8_t *)&chan_cfg[ch < FW_NCH ? ch : 0];
+    uint8_t *q = (uint8_t *)out;
+#ifdef HAL_PGM_COPY
+    HAL_PGM_COPY(q, p, 2 * sizeof(int32_t));
+#else
+    uint8_t i;
+    for (i = 0; i < 2 * sizeof(int32_t); i++)
+        q[i] = HAL_PGM_BYTE(p + i);
+#endif
+}
 
 static int32_t position(uint8_t i, const struct fw_chan_cfg *c)
 {
@@ -226,15 +283,15 @@ static int32_t position(uint8_t i, const struct fw_chan_cfg *c)
 
 static uint64_t moving_mask(void)
 {
-    uint64_t m = 0;
+    uint64_t m = 0, bit = 1; /* (a 64-bit shift by a variable count is a library call on an AVR) */
     uint8_t i;
     struct fw_chan_cfg c;
-    for (i = 0; i < FW_NCH; i++) {
+    for (i = 0; i < FW_NCH; i++, bit <<= 1) {
         int32_t d;
-        fw_channel(i, &c);
+        fw_limits(i, &c);
         d = chan[i].target - position(i, &c);
-        if (chan[i].setpoint != chan[i].target || d > dead_band(&c) || -d > dead_band(&c))
-            m |= (uint64_t)1 << i;
+        if (chan[i].setpoint != chan[i].target || d > chan[i].db || -d > chan[i].db)
+            m |= bit;
     }
     return m;
 }
@@ -265,7 +322,7 @@ static void hold_all(void)
     uint8_t i;
     struct fw_chan_cfg c;
     for (i = 0; i < FW_NCH; i++) {
-        fw_channel(i, &c);
+        fw_limits(i, &c);
         chan[i].target = chan[i].setpoint = position(i, &c);
         chan[i].rem = 0;
         chan[i].released = 0;
@@ -283,7 +340,7 @@ static void set_target(uint8_t i, int32_t v)
     p = position(i, &c);
     lag = chan[i].setpoint - p;
     /* a setpoint far from the actuator (it was held back) restarts from where it stands */
-    if (chan[i].released || lag > 2 * (c.speed / 20 + 1) || -lag > 2 * (c.speed / 20 + 1)) {
+    if (chan[i].released || lag > chan[i].lag_max || -lag > chan[i].lag_max) {
         chan[i].setpoint = p;
         chan[i].rem = 0;
     }
@@ -740,7 +797,7 @@ static void bad_frame(const char *reason_P)
     uint32_t add;
     if (bad < 0xFFFFFFFFu) bad++;
     add = (now_ms - tok_ms) > 1000u ? 1000u * BAD_RATE : (now_ms - tok_ms) * BAD_RATE;
-    tokens = tokens + add > BAD_TOKEN * BAD_RATE ? BAD_TOKEN * BAD_RATE : tokens + add;
+    tokens = tokens + add > BAD_TOKEN * BAD_BURST ? BAD_TOKEN * BAD_BURST : tokens + add;
     tok_ms = now_ms;
     if (tokens < BAD_TOKEN) {
         if (suppressed < 0xFFFFFFFFu) suppressed++;
@@ -844,9 +901,9 @@ void fw_tick(void)
     for (i = 0; i < FW_NCH; i++) {
         struct chan_state *s = &chan[i];
         int32_t pos, err, db, band;
-        fw_channel(i, &c);
+        fw_limits(i, &c);
         pos = position(i, &c);
-        db = dead_band(&c);
+        db = s->db;
         if (s->released) { /* unpowered: the string pays out; nothing to control */
             hal_stop(i, 1);
             s->driving = 0;
@@ -855,25 +912,28 @@ void fw_tick(void)
             continue;
         }
         if (s->setpoint != s->target) { /* the speed limit: the setpoint ramps at `speed` */
-            uint32_t acc = (uint32_t)c.speed * dt + s->rem, step = acc / 1000u;
+            /* step = (speed * dt + rem) / 1000, rem = its remainder, as speed = 1000 q + r:
+             * no division in the usual tick (dt of a few ms) */
+            uint32_t acc = (uint32_t)s->spd_r * dt + s->rem, step = (uint32_t)s->spd_q * dt;
             int32_t gap = s->target - s->setpoint;
-            s->rem = (uint16_t)(acc % 1000u);
+            if (acc >= 2000u) { uint32_t k = acc / 1000u; step += k; acc -= k * 1000u; }
+            else if (acc >= 1000u) { step += 1u; acc -= 1000u; }
+            s->rem = (uint16_t)acc;
             if ((gap >= 0 ? (uint32_t)gap : (uint32_t)-gap) <= step) { s->setpoint = s->target; s->rem = 0; }
             else s->setpoint += gap > 0 ? (int32_t)step : -(int32_t)step;
         }
         err = s->setpoint - pos;
         if (err > db || -err > db) { /* proportional with a dead band and a least duty */
             uint32_t a = (uint32_t)(err > 0 ? err : -err), pwm;
-            band = c.speed / (1000 / P_BAND_MS);
-            if (band < 1) band = 1;
-            pwm = a >= (uint32_t)band ? 255u : (uint32_t)(a * 255u / (uint32_t)band);
+            band = s->band;
+            pwm = a >= (uint32_t)band ? 255u : (uint32_t)((a * s->duty_k) >> 16);
             if (pwm < PWM_MIN) pwm = PWM_MIN;
             hal_drive(i, (uint8_t)pwm, err > 0);
             if (!s->driving) { s->ref_pos = pos; s->ref_ms = now_ms; }
             s->driving = 1;
             /* stall: driven for FW_STALL_MS without progress of 1/100 s of travel */
             {
-                int32_t moved = pos - s->ref_pos, least = c.speed / 100 > 1 ? c.speed / 100 : 1;
+                int32_t moved = pos - s->ref_pos, least = s->least;
                 if (moved >= least || -moved >= least) { s->ref_pos = pos; s->ref_ms = now_ms; }
                 else if (now_ms - s->ref_ms >= FW_STALL_MS) {
                     stalled |= (uint64_t)1 << i;
@@ -955,13 +1015,14 @@ void fw_init(void)
     bad = 0;
     wd_armed = 0;
     tel_period = 0;
-    tokens = BAD_TOKEN * BAD_RATE;
+    tokens = BAD_TOKEN * BAD_BURST;
     suppressed = 0;
     cache_clear();
     cache_next = 0;
     for (i = 0; i < FW_NCH; i++) {
         fw_channel(i, &c);
         memset(&chan[i], 0, sizeof chan[i]);
+        chan_consts(&chan[i], &c);
     }
     hold_all();
     persist();
