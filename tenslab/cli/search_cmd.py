@@ -202,7 +202,7 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
     checked = _verified(result, result.top, verify, friction, ramp_s, verify_candidates,
                         f"MGMC {step} step of the {robot.name}: {generations} generations x {samples} samples, "
                         f"delta {delta_cm:g} cm, seed {seed}, verified on the plant (tenslab search mgmc --verify plant)",
-                        style, Path(out).name)
+                        style, Path(out).name, gentle=True)
     answer = result if checked is None else checked
     comment = (f"tenslab search mgmc --step {step} --generations {generations} --samples {samples} "
                f"--delta-cm {delta_cm:g} --seed {seed}" + (f" --from {from_policy}" if from_policy else "") +
@@ -255,14 +255,16 @@ def _check_verify(verify, friction, ramp_s):
         check_roll_inputs(friction, ramp_s, 0.0)
 
 
-def _verified(result, candidates, verify, friction, ramp_s, count, description, style, name):
-    """The search's candidates rolled on the plant (tenslab.policies.verify), or None without --verify."""
+def _verified(result, candidates, verify, friction, ramp_s, count, description, style, name, gentle=False):
+    """The search's candidates rolled on the plant (tenslab.policies.verify), or None without --verify.
+    gentle: also its answer part of the way from the neutral (not for greedy: its units are all or nothing)."""
     if not verify:
         return None
-    from ..policies.verify import verify_on_plant
+    from ..policies.verify import gentler, verify_on_plant
     ds = np.concatenate([result.policy.d[None], candidates]) if candidates is not None and len(candidates) \
         else result.policy.d[None]
-    v = verify_on_plant(result.space, ds, result.value, friction=friction, ramp_s=ramp_s, count=count)
+    v = verify_on_plant(result.space, ds, result.value, friction=friction, ramp_s=ramp_s, count=count,
+                        extra=gentler(result.space, result.policy.d) if gentle else None)
     if v.chosen is None:
         return _Checked(result.policy, result.scored, result.landing, v)
     policy, scored, landing = result.space.policy(v.chosen.d, name, style, description)

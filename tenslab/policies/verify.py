@@ -7,7 +7,8 @@ that tips onto its open triangle may roll on over it into the next closed one on
 replays each from the start geometry as its file will be, keeps those whose quasi-static
 landing is a polygon of the step's landing type (at most `count`: the best half of them and
 a spread of the rest, `mgmc.spread`, since the hardest-tipping may all roll on past their
-landing), and rolls them in order of their heuristic
+landing; for MGMC also its answer taken 90 % to 50 % of the way from the neutral, `gentler`),
+and rolls them in order of their heuristic
 (best first) on the plant, in rounds of `round_size` simulations stepped together on
 MuJoCo's thread pool (`roll_batch`). The answer is the best-ranked candidate that comes to
 rest on its own predicted landing on the plant, confirmed by a full roll as `tenslab
@@ -85,9 +86,23 @@ class Verification:
                             else label(c.roll.rest_base), "lands": c.lands} for c in self.candidates]}
 
 
+GENTLER = (0.9, 0.8, 0.7, 0.6, 0.5)  # shares of the answer's actuation off the neutral (`gentler`)
+
+
+def gentler(space, d, shares=GENTLER) -> np.ndarray:
+    """The actuation `d` taken part of the way from the neutral, [len(shares), E]: the same
+    step tipping less hard. A search's samples all lie near its best, and the best ones may
+    all roll on past their landing on the plant; the twelve-rod's Table 4 PD policy at half
+    its actuation off the neutral stops on (2,8,21,23), as its file says (docs/rolling.md)."""
+    d = np.asarray(d, dtype=float)
+    return np.array([space.neutral + s * (d - space.neutral) for s in shares])
+
+
 def verify_on_plant(space, ds, unverified_value: float, *, friction: float, ramp_s: float,
-                    count: int = DEFAULT_CANDIDATES, round_size: int = DEFAULT_ROUND, nthread: int = 0) -> Verification:
-    """Roll the candidate actuations `ds` [K, E] of a search in `space` (module docstring)."""
+                    count: int = DEFAULT_CANDIDATES, round_size: int = DEFAULT_ROUND, nthread: int = 0,
+                    extra=None) -> Verification:
+    """Roll the candidate actuations `ds` [K, E] of a search in `space` (module docstring);
+    `extra` [M, E] (e.g. `gentler`) are pooled whenever eligible, beyond the `count`."""
     from ..physics.rolling import check_roll_inputs, plant_neutral, roll_batch
 
     check_roll_inputs(friction, ramp_s, 0.0)
@@ -96,6 +111,9 @@ def verify_on_plant(space, ds, unverified_value: float, *, friction: float, ramp
     t0 = time.perf_counter()
     robot = space.robot
     ds = np.unique(np.atleast_2d(np.asarray(ds, dtype=float)), axis=0)
+    n_search = len(ds)
+    if extra is not None and len(extra):
+        ds = np.concatenate([ds, np.atleast_2d(np.asarray(extra, dtype=float))])
     scored = space.score(ds, count=False)  # from the start geometry, as the files will be replayed
     values = scored.value
     landing_type = robot.steps[space.step][1]
@@ -107,8 +125,11 @@ def verify_on_plant(space, ds, unverified_value: float, *, friction: float, ramp
         landing = predict_landing(robot, scored.batch.positions[i], base)
         if landing.at_rest and robot.polygon_type(landing.rest) == landing_type:
             eligible.append((int(i), tuple(base), tuple(axis), landing.rest))
+    searched = [e for e in eligible if e[0] < n_search]
+    picked = [searched[k] for k in spread(len(searched), count)] + [e for e in eligible if e[0] >= n_search]
+    picked.sort(key=lambda e: (values[e[0]], e[0]))
     pool = [Candidate(rank, ds[i].copy(), float(values[i]), base, axis, rest)
-            for rank, (i, base, axis, rest) in enumerate(eligible[k] for k in spread(len(eligible), count))]
+            for rank, (i, base, axis, rest) in enumerate(picked)]
     neutral = plant_neutral(robot, space.neutral, space.start_positions)
     chosen, confirm, rounds, t_roll = None, None, 0, time.perf_counter()
 
@@ -137,6 +158,6 @@ def verify_on_plant(space, ds, unverified_value: float, *, friction: float, ramp
                     break
         if chosen is not None:
             break
-    return Verification(friction=float(friction), ramp_s=float(ramp_s), candidates=pool, offered=len(ds), eligible=len(eligible),
+    return Verification(friction=float(friction), ramp_s=float(ramp_s), candidates=pool, offered=n_search, eligible=len(eligible),
                         chosen=chosen, confirm=confirm, unverified_value=float(unverified_value),
                         seconds=time.perf_counter() - t0, roll_seconds=time.perf_counter() - t_roll, rounds=rounds)
