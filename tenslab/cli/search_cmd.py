@@ -278,7 +278,7 @@ def _verify_comment(checked) -> str:
     r = v.confirm
     return (f"; verified on the MuJoCo plant (friction {v.friction:g}, ramp {v.ramp_s:g} s): candidate "
             f"{v.chosen.rank + 1} of {len(v.rolled)} rolled comes to rest on its landing, tips at {r.tip_s} s; gives up "
-            f"{(v.gives_up_m + 0.0) * 100:+.2f} cm of heuristic")
+            f"{round(v.gives_up_m * 100, 2) + 0.0:+.2f} cm of heuristic")
 
 
 def _echo_verify(checked, robot, num):
@@ -294,7 +294,7 @@ def _echo_verify(checked, robot, num):
         return
     r = v.confirm
     click.echo(f"  chosen: candidate {v.chosen.rank + 1} (heuristic {v.chosen.value * 100:+.2f} cm, the search's best "
-               f"{v.unverified_value * 100:+.2f} cm: gives up {(v.gives_up_m + 0.0) * 100:+.2f} cm); on the plant "
+               f"{v.unverified_value * 100:+.2f} cm: gives up {round(v.gives_up_m * 100, 2) + 0.0:+.2f} cm); on the plant "
                f"{' -> '.join(str(lab(b)) for b in r.bases)}, at rest on {lab(r.rest_base)}, tips at {r.tip_s} s")
 
 
