@@ -78,3 +78,31 @@ def test_csv_and_plot(six, tmp_path):
     assert float(rows[-1]["best_so_far_m"]) == pytest.approx(result.value, abs=1e-7)
     plot_stats(result, tmp_path / "s.png")
     assert (tmp_path / "s.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_rod_contact_scores_shapes_whose_rods_do_not_pass_through_each_other(twelve):
+    """--rod-contact: the twelve-rod's Table 4 DP shape has its rods crossing in the paper's model
+    (mirror half, no contact); with rod contact the full model keeps them apart, and the
+    heuristic changes with the shape."""
+    from tenslab.policies.space import search_space
+    from tenslab.relax.scene import rod_gaps
+
+    pol = load_policy("table4-mgmc-dp", twelve)
+    paper = search_space(twelve, "DP", base=pol.base, axis=pol.axis, neutral=pol.neutral_d)
+    touching = search_space(twelve, "DP", base=pol.base, axis=pol.axis, neutral=pol.neutral_d, rod_contact=True)
+    assert not paper.rod_contact and paper.scene.mirror_half and not paper.scene.rod_contact
+    assert touching.scene.rod_contact and not touching.scene.mirror_half
+    a, b = paper.score(pol.d[None]), touching.score(pol.d[None])
+    assert a.batch.converged.all() and b.batch.converged.all()
+    assert rod_gaps(twelve, a.batch.positions[0]).min() < -0.01  # rods 1 cm or more into each other
+    assert rod_gaps(twelve, b.batch.positions[0]).min() > -0.001  # the contact's penalty: under 1 mm
+    assert abs(float(a.value[0]) - float(b.value[0])) > 0.005
+
+
+def test_mgmc_with_rod_contact_keeps_its_rods_apart(twelve):
+    pol = load_policy("table4-mgmc-dp", twelve)
+    result = mgmc(twelve, "DP", generations=1, samples=4, delta=0.01, seed=1, base=pol.base, axis=pol.axis,
+                  neutral=pol.neutral_d, start=pol.d, rod_contact=True)
+    from tenslab.relax.scene import rod_gaps
+    assert result.space.rod_contact
+    assert rod_gaps(twelve, result.scored.batch.positions[0]).min() > -0.001

@@ -39,6 +39,10 @@ def search_options(f, accuracy="balanced"):
         click.option("--start-geometry", metavar="NAME", help="Robot geometry the relaxations start from."),
         click.option("--mirror-pairs/--all-edges", default=None,
                      help="Actuate an edge and its mirror image together (default: on for spool robots, as the paper)."),
+        click.option("--rod-contact/--no-rod-contact", default=False, show_default=True,
+                     help="Score shapes whose rods cannot pass through each other (the solver's rod-contact scene, "
+                          "as the plant has; the full model, not the mirror half). Off: the paper's model, which "
+                          "found its tables (docs/policy-search.md)."),
         click.option("--out", "out", metavar="PREFIX", help="Write PREFIX.toml (the policy) and, for MGMC, .csv and .png."),
         click.option("--verify", type=click.Choice(["plant"]), default=None,
                      help="plant: roll the best candidates on the MuJoCo plant and return the best one that comes "
@@ -87,8 +91,8 @@ def _write_policy(result, out, numbering, comment):
 @click.option("--cold-start", is_flag=True, help="Relax every child from the start geometry, not its parent's equilibrium.")
 @click.option("--max-evaluations", type=int, callback=common.in_range, default=20_000, show_default=True,
               help="Give up after this many relaxations.")
-def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mirror_pairs, out, verify, friction,
-           ramp_s, verify_candidates, options, as_json, cold_start, max_evaluations):
+def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mirror_pairs, rod_contact, out, verify,
+           friction, ramp_s, verify_candidates, options, as_json, cold_start, max_evaluations):
     """Greedy best-first search: fully actuate one more edge (or mirror pair) per expansion.
 
     \b
@@ -107,7 +111,7 @@ def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, 
     _check_verify(verify, friction, ramp_s)
     result = run(robot, step, start_geometry=start_geometry, mirror_pairs=mirror_pairs, warm_start=not cold_start,
                  max_evaluations=max_evaluations, name=Path(out).name if out else None,
-                 collect=verify_candidates if verify else 1, **where, options=options)
+                 collect=verify_candidates if verify else 1, rod_contact=rod_contact, **where, options=options)
     num = numbering or robot.numbering
     checked = _verified(result, result.hits, verify, friction, ramp_s, verify_candidates,
                         f"Greedy {step} step of the {robot.name}, verified on the plant (tenslab search greedy --verify plant)",
@@ -117,8 +121,9 @@ def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, 
     search_info = {"kind": "greedy", "found": result.found, "evaluations": result.evaluations,
                    "evaluations_one_by_one": result.evaluations_one_by_one, "non_converged": result.non_converged,
                    "expansions": result.expansions, "order": order, "mirror_pairs": result.space.mirror_pairs,
+                   "rod_contact": result.space.rod_contact,
                    "search_value_m": result.search_value, "seconds": result.seconds}
-    comment = f"tenslab search greedy --step {step}: {result.evaluations} evaluations " \
+    comment = f"tenslab search greedy --step {step}{' --rod-contact' if rod_contact else ''}: {result.evaluations} evaluations " \
               f"({result.evaluations_one_by_one} one by one)"
     answer = result if checked is None else checked
     ok = result.found and (checked is None or checked.verification.chosen is not None)
@@ -157,8 +162,9 @@ def greedy(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, 
 @click.option("--progress/--no-progress", default=None, help="Progress bar on stderr (default: when stderr is a terminal).")
 @click.option("--from", "from_policy", metavar="POLICY",
               help="Search around this policy's actuation from the first generation on (e.g. one that misses on the plant).")
-def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mirror_pairs, out, verify, friction,
-         ramp_s, verify_candidates, options, as_json, generations, samples, delta_cm, seed, progress, from_policy):
+def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mirror_pairs, rod_contact, out, verify,
+         friction, ramp_s, verify_candidates, options, as_json, generations, samples, delta_cm, seed, progress,
+         from_policy):
     """Multi-generation Monte Carlo: sample around the best actuation so far.
 
     Writes PREFIX.toml (the best policy), PREFIX.csv (per-generation min, mean, std of the
@@ -206,7 +212,8 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
         update = (lambda j: bar.update(1)) if show else None
         result = run(robot, step, generations=generations, samples=samples, delta=delta_cm / 100.0, seed=seed,
                      start_geometry=start_geometry, mirror_pairs=mirror_pairs, name=Path(out).name, progress=update,
-                     keep_top=4 * verify_candidates if verify else 0, start=start, **where, options=options)
+                     keep_top=4 * verify_candidates if verify else 0, start=start, rod_contact=rod_contact, **where,
+                     options=options)
     style = "mirror_pairs_m" if result.space.mirror_pairs else "lengths_m"
     checked = _verified(result, result.top, verify, friction, ramp_s, verify_candidates,
                         f"MGMC {step} step of the {robot.name}: {generations} generations x {samples} samples, "
@@ -215,6 +222,7 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
     answer = result if checked is None else checked
     comment = (f"tenslab search mgmc --step {step} --generations {generations} --samples {samples} "
                f"--delta-cm {delta_cm:g} --seed {seed}" + (f" --from {from_policy}" if from_policy else "") +
+               (" --rod-contact" if rod_contact else "") +
                f": heuristic {answer.value * 100:+.2f} cm") + _verify_comment(checked)
     found = checked is None or checked.verification.chosen is not None
     path = _write_policy(answer, out, num, comment) if found else None
@@ -225,7 +233,8 @@ def mgmc(robot_name, step, base, axis, numbering, neutral_cm, start_geometry, mi
              for j in range(generations)]
     search_info = {"kind": "mgmc", "generations": generations, "samples": samples, "delta_m": delta_cm / 100.0,
                    "seed": seed, "evaluations": result.evaluations, "non_converged": result.non_converged,
-                   "mirror_pairs": result.space.mirror_pairs, "seconds": result.seconds, "per_generation": stats}
+                   "mirror_pairs": result.space.mirror_pairs, "rod_contact": result.space.rod_contact,
+                   "seconds": result.seconds, "per_generation": stats}
     extra = {"evaluations": result.evaluations, "search": search_info,
              "output": {"policy": str(path) if path else None, "csv": str(csv_path), "plot": str(png_path)}}
     if checked is not None:

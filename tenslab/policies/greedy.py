@@ -60,7 +60,8 @@ class GreedyResult:
 def greedy(robot, step: str, *, base=None, axis=None, neutral=None, start_geometry: str | None = None,
            mirror_pairs: bool | None = None, warm_start: bool = True,
            options: SolverOptions | None = None, max_evaluations: int = DEFAULT_MAX_EVALUATIONS,
-           tie_m: float = TIE_M, numbering=None, name: str | None = None, collect: int = 1) -> GreedyResult:
+           tie_m: float = TIE_M, numbering=None, name: str | None = None, collect: int = 1,
+           rod_contact: bool = False) -> GreedyResult:
     """Best-first greedy search for a `step` policy (see module docstring).
 
     collect: go on after the first child with heuristic <= 0 (the answer, unchanged) until
@@ -76,7 +77,7 @@ def greedy(robot, step: str, *, base=None, axis=None, neutral=None, start_geomet
         start_geometry = "regular" if "regular" in robot.geometries else "initial"
     space = search_space(robot, step, base=base, axis=axis, neutral=robot.d_max if neutral is None else neutral,
                          start_geometry=start_geometry, mirror_pairs=mirror_pairs, options=options,
-                         numbering=numbering)
+                         numbering=numbering, rod_contact=rod_contact)
     n_units = len(space.units)
     full = space.unit_min
 

@@ -53,20 +53,22 @@ class MGMCResult:
 def mgmc(robot, step: str, *, generations: int, samples: int, delta: float, seed: int, base=None, axis=None,
          neutral=None, start_geometry: str | None = None, mirror_pairs: bool | None = None,
          options: SolverOptions | None = None, numbering=None, name: str | None = None,
-         progress=None, keep_top: int = 0, top_generations: int | None = None, start=None) -> MGMCResult:
+         progress=None, keep_top: int = 0, top_generations: int | None = None, start=None,
+         rod_contact: bool = False) -> MGMCResult:
     """Run MGMC for a `step` policy. delta in m; progress(generation) is called after each one.
     keep_top: also keep `keep_top` samples with heuristic <= 0 of the last `top_generations`
     generations (default: the last half), the best and a spread of the rest (`spread`), for
     a verification on the plant.
     start: an actuation [E] to search around from the first generation on (a policy to
-    improve, e.g. one that misses on the plant), as if it were the best sample so far."""
+    improve, e.g. one that misses on the plant), as if it were the best sample so far.
+    rod_contact: score shapes with rod-rod contact (space.py; off: the paper's model)."""
     if generations < 1 or samples < 1:
         raise TenslabError(f"MGMC needs at least one generation and one sample (got {generations} x {samples})")
     if not delta > 0:
         raise TenslabError(f"delta must be a positive length, got {delta!r} m")
     t0 = time.perf_counter()
     space = search_space(robot, step, base=base, axis=axis, neutral=neutral, start_geometry=start_geometry,
-                         mirror_pairs=mirror_pairs, options=options, numbering=numbering)
+                         mirror_pairs=mirror_pairs, options=options, numbering=numbering, rod_contact=rod_contact)
     rng = np.random.default_rng(seed)
     lo, hi = space.unit_min, space.unit_max
     x_best = space.score(space.neutral[None], count=False).batch.positions[0]

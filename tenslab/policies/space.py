@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import TenslabError
 from ..relax import SolverOptions, relax
-from ..relax.scene import FORM_FINDING, Scene, mirror_symmetric_start
+from ..relax.scene import FORM_FINDING, Scene, mirror_symmetric_start, with_rod_contact
 from .files import Policy
 from .heuristic import Candidates, Heuristic, candidates, evaluate
 from .stepping import Landing, predict_landing
@@ -61,6 +61,7 @@ class SearchSpace:
     units: list[tuple[int, ...]]
     mirror_pairs: bool
     options: SolverOptions = SolverOptions()
+    rod_contact: bool = False  # score shapes whose rods cannot pass through each other (scene.py)
     relaxations: int = 0  # every relaxation this space ran
     non_converged: int = 0  # of which did not converge
 
@@ -72,7 +73,11 @@ class SearchSpace:
         self.unit_max = self.robot.d_max[first]
         self.unit_neutral = self.neutral[first]
         # Model only what the search needs: mirror-pair actuations from a symmetric start stay
-        # symmetric, so the half-model gives the same shapes for half the work (scene.py).
+        # symmetric, so the half-model gives the same shapes for half the work (scene.py). The
+        # half-model has no rod contact: with it the full model is solved (twice the nodes).
+        if self.rod_contact:
+            self.scene = with_rod_contact(FORM_FINDING, self.robot, True)
+            return
         symmetric = self.mirror_pairs and mirror_symmetric_start(self.robot, self.neutral, self.start_positions)
         self.scene = Scene(mirror_half=True) if symmetric else FORM_FINDING
 
@@ -113,8 +118,9 @@ class SearchSpace:
 
 def search_space(robot, step: str, *, base=None, axis=None, neutral: float | np.ndarray | None = None,
                  start_geometry: str | None = None, mirror_pairs: bool | None = None,
-                 options: SolverOptions | None = None, numbering=None) -> SearchSpace:
-    """A search space; base/axis are node indices (None: the minimum over the step's candidates)."""
+                 options: SolverOptions | None = None, numbering=None, rod_contact: bool = False) -> SearchSpace:
+    """A search space; base/axis are node indices (None: the minimum over the step's candidates).
+    rod_contact: score shapes with rod-rod contact (off: the paper's model, which found Tables 1-4)."""
     cand = candidates(robot, step, base, axis, numbering)
     if neutral is None:
         neutral_d = robot.d_neutral.copy()
@@ -130,4 +136,4 @@ def search_space(robot, step: str, *, base=None, axis=None, neutral: float | np.
         raise TenslabError(f"{start!r} is not a geometry of {robot.name} ({', '.join(robot.geometries)})")
     pairs = default_mirror_pairs(robot) if mirror_pairs is None else mirror_pairs
     return SearchSpace(robot, step, cand, neutral_d, start, actuation_units(robot, pairs), pairs,
-                       options=options or SolverOptions())
+                       options=options or SolverOptions(), rod_contact=bool(rod_contact))
