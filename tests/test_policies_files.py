@@ -12,7 +12,8 @@ from tenslab.policies.replay import replay
 
 NAMED = ["table1-co", "table1-oc", "table1-oo", "table1-pd", "table1-dp",
          "table2-mgmc-co", "table4-mgmc-pd", "table4-mgmc-dp"]
-PLANT_VERIFIED = ["table2-mgmc-co-plant", "table4-mgmc-pd-plant"]  # tests/test_search_verify.py rolls them
+# tests/test_search_verify.py rolls them
+PLANT_VERIFIED = ["table2-mgmc-co-plant", "table4-mgmc-pd-plant", "table4-mgmc-dp-plant"]
 
 
 def test_every_named_policy_is_shipped():

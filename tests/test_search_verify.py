@@ -89,7 +89,8 @@ def test_greedy_collects_hits_past_its_answer():
 
 
 @pytest.mark.parametrize("name, paper", [("table2-mgmc-co-plant", "table2-mgmc-co"),
-                                         ("table4-mgmc-pd-plant", "table4-mgmc-pd")])
+                                         ("table4-mgmc-pd-plant", "table4-mgmc-pd"),
+                                         ("table4-mgmc-dp-plant", "table4-mgmc-dp")])
 def test_plant_verified_variants_land_where_they_say_at_friction_0_8(name, paper):
     """The paper's policy rolls on past its landing (tests/test_policy_roll.py); its variant stops there."""
     pol, original = load_policy(name), load_policy(paper)
