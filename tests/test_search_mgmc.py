@@ -106,3 +106,21 @@ def test_mgmc_with_rod_contact_keeps_its_rods_apart(twelve):
     from tenslab.relax.scene import rod_gaps
     assert result.space.rod_contact
     assert rod_gaps(twelve, result.scored.batch.positions[0]).min() > -0.001
+
+
+def test_cli_rod_contact_is_opt_in_and_said(tmp_path):
+    import json
+
+    from click.testing import CliRunner
+
+    from tenslab.cli import main
+    args = ["search", "mgmc", "--robot", "twelve-rod", "--step", "DP", "--base", "2 8 21 23", "--axis", "2 8",
+            "--generations", "1", "--samples", "3", "--json"]
+    runs = {}
+    for flag in ([], ["--rod-contact"]):
+        out = tmp_path / ("on" if flag else "off")
+        r = CliRunner().invoke(main, args + flag + ["--out", str(out)])
+        assert r.exit_code == 0, r.output
+        runs[bool(flag)] = json.loads(r.output)["search"]["rod_contact"], (out.with_suffix(".toml")).read_text()
+    assert runs[False][0] is False and runs[True][0] is True
+    assert "--rod-contact" in runs[True][1].splitlines()[0] and "--rod-contact" not in runs[False][1]
