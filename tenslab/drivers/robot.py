@@ -379,7 +379,7 @@ class RobotDriver:
         """Edge lengths (m, NaN where no sensor) and the status: what a settle poll needs, in
         two of measure()'s five requests (LEN, STAT). At 115200 baud measure() is ~690 bytes
         of wire (about 60 ms, 119 ms measured against the ATmega2560 image): more than a 50 ms
-        poll; LEN and STAT are ~280 bytes (docs/protocol.md, "Wire time")."""
+        poll; LEN and STAT are ~280 bytes (docs/protocol.md, "Wire time at 115200 baud")."""
         _, lengths_um = self._reading("LEN")
         return lengths_um * 1e-6, self.status()
 
