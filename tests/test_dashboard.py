@@ -69,8 +69,12 @@ def test_recording_holds_tensions_actuators_colours_and_table3(tmp_path):
         for series, field, scale in ((f"/tension/{name}/predicted", "predicted_tension_N", 1.0),
                                      (f"/actuator/{name}/commanded", "commanded_m", 100.0),
                                      (f"/actuator/{name}/actual", "actuator_m", 100.0)):
-            expected = [s[field][e] * scale for s in samples if s[field][e] is not None]
-            assert len(expected) == len(samples) and len(scalars[series]) == len(samples), series
+            # every sample has its prediction and command; the actuators are read by the measure
+            # phase only (a settle poll reads LEN and STAT: docs/run-folder.md)
+            having = [s for s in samples if s[field] is not None and s[field][e] is not None]
+            expected = [s[field][e] * scale for s in having]
+            wanted = samples if field != "actuator_m" else [s for s in samples if s["phase"] == "measure"]
+            assert having == wanted and len(scalars[series]) == len(wanted), series
             np.testing.assert_allclose(scalars[series][:, 1], expected, rtol=1e-6)
         assert f"/tension/{name}/measured" not in scalars  # the linear-actuator six-rod does not sense tension
 

@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from conftest import note
-from runner_helpers import experiment_text, write_experiment
+from runner_helpers import experiment_text, until_samples, write_experiment
 from test_calibration_sim import true_rest_at
-from test_firmware_native_e2e import _folder, _run, _summary_max, _tenslab, _until_samples
+from test_firmware_native_e2e import _folder, _run, _summary_max, _tenslab
 
 from tenslab import portowner as owner
 from tenslab import sim
@@ -102,7 +102,7 @@ def test_forward_roll_on_the_mujoco_plant_through_the_avr_image(serve, tmp_path)
     assert manifest["status"] == "completed" and manifest["firmware"]["firmware"] == AVR
     report = (folder / "report.md").read_text()
     rolled = re.search(r"Stances in turn \(nodes on the floor, from the robot's ground contacts\): (.*?); "
-                       r"(\d+) rolls, ([0-9.]+) cm travelled", report)
+                       r"(\d+) rolls\.\s+Distance travelled: \*\*([0-9.]+) cm, an estimate\*\*", report)
     assert rolled, report[-1500:]
     stances, rolls, cm = rolled.group(1).split(" -> "), int(rolled.group(2)), float(rolled.group(3))
     assert stances[0] == "(2,7,9)" and len(stances) == rolls + 1
@@ -118,7 +118,7 @@ def test_estop_stops_a_run_on_the_avr_image(serve, tmp_path):
     child = subprocess.Popen(_tenslab("run", exp, "--runs-dir", runs, "-q"), stdout=subprocess.DEVNULL,
                              stderr=subprocess.PIPE, text=True, env={**os.environ, "TENSLAB_TRACE": "1"})
     try:
-        _until_samples(child, 4)  # the run is under way, reading the robot
+        until_samples(child, 4)  # the run is under way, reading the robot
         assert owner.find_owner(port)["pid"] == child.pid  # the run holds the port: the stop goes through it
         started = time.monotonic()
         result = CliRunner().invoke(main, ["estop", "--port", port])

@@ -52,12 +52,11 @@ def test_the_handshake_connects_through_one_percent_faults_over_tcp():
 
 def test_the_cli_probes_and_moves_through_the_faults():
     url = sim_url(speed=0.5, **FAULTS)
-    probe = CliRunner().invoke(main, ["probe", "--port", url])
+    # a 24-value reply (~190 bytes) arrives intact 15 % of the time at 1 % per byte: at the
+    # handshake's 25 attempts one 24-value read in 60 fails (0.85^25; CI met it in probe's
+    # POS), at 61 one in 20000 (0.85^61). A move reads STAT and POS several times.
+    probe = CliRunner().invoke(main, ["probe", "--port", url, "--retries", "60"])
     assert probe.exit_code == 0, probe.output
-    # a 24-value reply (~190 bytes) arrives intact 15 % of the time at 1 % per byte: the
-    # commands after the handshake need the soak's retries (--retries), the handshake does not.
-    # A move reads STAT and POS several times (more under load); at 20 retries one POS in 60
-    # failed (0.85^21), at 60 one in 20000 (0.85^61)
     moves = [CliRunner().invoke(main, ["move", "--port", url, "--retries", "60", "--ramp-speed", "50", "1-5=25"])
              for _ in range(3)]
     assert [m.exit_code for m in moves].count(0) >= 2, [m.output for m in moves]

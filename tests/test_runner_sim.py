@@ -47,6 +47,11 @@ class SpyRobot(DriverRobot):
         self.readings.append(reading)
         return reading
 
+    def poll(self):  # a settle poll (LEN and STAT): a reading too
+        reading = super().poll()
+        self.readings.append(reading)
+        return reading
+
 
 def _spy_factory(spies):
     def factory(url, robot):
@@ -80,7 +85,9 @@ def test_table3_end_to_end(tmp_path):
     assert out.status == "completed", out.reason
     lines = shown.getvalue().splitlines()
     stages = [ln.split("] ", 1)[1].strip() for ln in lines if "] " in ln]
-    assert stages[0].startswith("step 1/1 [1.1.1]")
+    # what it is doing before the first step, said at once (issue 22 item 8), then the step
+    assert "opening the recording" in stages[0] and stages[1].startswith("connecting to the robot on sim://")
+    assert stages[2].startswith("predicting the first step") and stages[3].startswith("step 1/1 [1.1.1]")
     assert [s for s in stages if s in ("rest", "deformation (table2-mgmc-co)", "recovery")] == [
         "rest", "deformation (table2-mgmc-co)", "recovery"]
     assert sum(s.startswith("settled in") for s in stages) == 3 and stages[-1] == "run completed"
@@ -367,12 +374,17 @@ def test_samples_carry_the_imu_reading_when_the_firmware_has_one(tmp_path, imu):
     if not imu:
         assert np.isnan(quaternion).all() and np.isnan(force).all()
         return
+    # a settle poll reads LEN and STAT only (docs/protocol.md, "Wire time at 115200 baud"); the
+    # measurement reads everything, the IMU included
+    measured = (frame.phase == "measure").to_numpy()
+    assert measured.any() and np.isnan(quaternion[~measured]).all()
+    quaternion, force = quaternion[measured], force[measured]
     assert np.isfinite(quaternion).all() and np.isfinite(force).all()
     np.testing.assert_allclose(np.linalg.norm(quaternion, axis=1), 1.0, atol=5e-6)  # millionths on the wire
     world = Rotation.from_quat(np.array(quaternion[:, [1, 2, 3, 0]])).apply(np.array(force))  # scipy: scalar last
     np.testing.assert_allclose(world, np.tile([0.0, 0.0, 9.81], (len(world), 1)), atol=0.01)
     # one reading per sample: every edge's row of a sample carries the journal's values
-    samples = [r for r in out.run.records() if r["kind"] == "sample"]
+    samples = [r for r in out.run.records() if r["kind"] == "sample" and r["phase"] == "measure"]
     first = frame[frame.seq == samples[0]["seq"]]
     assert len(first) == exp.robot.n_edges
     np.testing.assert_array_equal(first[["imu_qw", "imu_qx", "imu_qy", "imu_qz"]].to_numpy(),
