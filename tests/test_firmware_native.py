@@ -392,6 +392,12 @@ class StubPlant:
         self.thread.start()
 
     def _serve(self):
+        try:
+            self._answer()
+        except (BrokenPipeError, ConnectionResetError):  # the firmware ended without BYE (a test killed it)
+            pass
+
+    def _answer(self):
         client, _ = self.server.accept()
         with client, client.makefile("rwb") as f:
             for raw in f:
