@@ -44,9 +44,9 @@ def _tenslab(*args):
     return [sys.executable, "-m", "tenslab.cli", *map(str, args)]
 
 
-@pytest.fixture
-def serve(tmp_path):
-    """serve(*options) -> its port: `tenslab firmware serve` as a child process, ended by Ctrl-C (SIGINT)."""
+def serving(tmp_path):
+    """start(*options) -> (its port, its stderr so far as a function): `tenslab firmware serve` as
+    a child process (its own state folder), ended by Ctrl-C (SIGINT) when the generator ends."""
     children = []
     env = {**os.environ, "TENSLAB_STATE_DIR": str(tmp_path / "state")}
 
@@ -58,7 +58,12 @@ def serve(tmp_path):
         first = child.stdout.readline().strip()  # (a first build of this header takes a while: make)
         log.seek(0)
         assert first.startswith("port: /dev/pts/"), (first, log.read())
-        return first.removeprefix("port: ")
+
+        def said():
+            log.seek(0)
+            return log.read()
+
+        return first.removeprefix("port: "), said
 
     yield start
     for child, log in children:
@@ -75,6 +80,13 @@ def serve(tmp_path):
         log.close()
 
 
+@pytest.fixture
+def serve(tmp_path):
+    """serve(*options) -> its port (serving)."""
+    for start in serving(tmp_path):
+        yield lambda *options: start(*options)[0]
+
+
 def _run(port, runs, *args, timeout=300):
     return subprocess.run(_tenslab("run", *args, "--port", port, "--runs-dir", runs, "-q"), capture_output=True,
                           text=True, timeout=timeout)
@@ -84,6 +96,17 @@ def _folder(runs):
     (folder,) = runs.iterdir()
     manifest = json.loads((folder / "manifest.json").read_text())
     return folder, manifest
+
+
+def rolled_forward(report: str) -> tuple[int, float]:
+    """(rolls, cm travelled by the host's estimate) of a forward-roll run's report, which starts
+    on (2,7,9) and counts one stance more than its rolls."""
+    rolled = re.search(r"Stances in turn \(nodes on the floor, from the robot's ground contacts\): (.*?); "
+                       r"(\d+) rolls\.\s+Distance travelled: \*\*([0-9.]+) cm, an estimate\*\*", report)
+    assert rolled, report[-1500:]
+    stances, rolls, cm = rolled.group(1).split(" -> "), int(rolled.group(2)), float(rolled.group(3))
+    assert stances[0] == "(2,7,9)" and len(stances) == rolls + 1
+    return rolls, cm
 
 
 def _summary_max(report: str) -> float:
@@ -122,19 +145,17 @@ def test_forward_roll_on_the_mujoco_plant_through_the_native_firmware(serve, tmp
     folder, manifest = _folder(tmp_path / "runs")
     assert manifest["status"] == "completed" and manifest["firmware"]["firmware"] == NATIVE
     report = (folder / "report.md").read_text()
-    rolled = re.search(r"Stances in turn \(nodes on the floor, from the robot's ground contacts\): (.*?); "
-                       r"(\d+) rolls\.\s+Distance travelled: \*\*([0-9.]+) cm, an estimate\*\*", report)
-    assert rolled, report[-1500:]
-    stances, rolls, cm = rolled.group(1).split(" -> "), int(rolled.group(2)), float(rolled.group(3))
-    assert stances[0] == "(2,7,9)" and len(stances) == rolls + 1
+    rolls, cm = rolled_forward(report)
     note(f"tenslab run forward-roll on the native firmware (MuJoCo plant, seed 1): {seconds:.1f} s, "
          f"{rolls} rolls, {cm:.1f} cm, max error {_summary_max(report):.2f} %")
     assert rolls >= 3 and cm > 50  # three COC steps: it rolled forward over the floor, stance by stance
 
 
 
-def test_estop_stops_a_run_on_the_native_firmware(serve, tmp_path):
-    port = serve(*SERVE)
+def estop_during_a_run(port, tmp_path):
+    """`tenslab estop --port` while a `tenslab run` holds the port: the stop goes through the run's
+    process, which fails with ESTOP. Then the firmware itself, read over a link of its own:
+    (seconds the estop took, STAT's latches, POS, POS 0.3 s later, the refusal of a SET)."""
     exp = write_experiment(tmp_path, experiment_text(port, 'policy = "table2-mgmc-co"\nrepeat = 20'))
     runs = tmp_path / "runs"
     child = subprocess.Popen(_tenslab("run", exp, "--runs-dir", runs, "-q"), stdout=subprocess.DEVNULL,
@@ -154,40 +175,50 @@ def test_estop_stops_a_run_on_the_native_firmware(serve, tmp_path):
             child.kill()
     _, manifest = _folder(runs)
     assert manifest["status"] == "failed" and "ESTOP" in manifest["reason"]
-    with Link.open(port, heartbeat=False) as link:  # the firmware itself holds the latch, and nothing moves
+    with Link.open(port, heartbeat=False) as link:
         latched = link.request("STAT").fields["latch"].split(",")
         first = np.array(link.request("POS").values, float)
         time.sleep(0.3)
         later = np.array(link.request("POS").values, float)
         with pytest.raises(FirmwareError) as refused:
             link.request("SET", 0, 250000)
-    assert "ESTOP" in latched
+    return answered, latched, first, later, refused.value
+
+
+def test_estop_stops_a_run_on_the_native_firmware(serve, tmp_path):
+    answered, latched, first, later, refused = estop_during_a_run(serve(*SERVE), tmp_path)
+    assert "ESTOP" in latched  # the firmware itself holds the latch, and nothing moves
     assert np.array_equal(first, later)
-    assert (refused.value.code, refused.value.name) == (6, "ESTOP")
+    assert (refused.code, refused.name) == (6, "ESTOP")
     note(f"tenslab estop --port on the native firmware: returned after {answered * 1000:.0f} ms")
 
 
-def test_calibrate_against_the_native_firmware(serve, tmp_path):
-    # (at 0.1 m/s the core's dead band, speed/400, is 0.25 mm: a channel settles that close to its target)
-    seed = 1
-    port = serve(*SERVE)
+def calibrate_short(port, tmp_path, firmware, seed=1, why=lambda: ""):
+    """`tenslab calibrate --port` on a short schedule (3 random poses, 2 held out, 4 readings a pose)
+    against a plant of `seed`: (seconds, its fit section, each rest length's error in mm against
+    the plant's hidden truth). The calibration names `firmware` and the simulated serial."""
     out = tmp_path / "cal.toml"
     start = time.monotonic()
     result = CliRunner().invoke(main, ["calibrate", "--port", port, "--robot", "six-rod", "--out", str(out),
                                        "--random", "3", "--holdout-random", "2", "--repeats", "4",
                                        "--ramp-speed", "100", "--settle", "0.1", "--dir", str(tmp_path / "sessions")])
     seconds = time.monotonic() - start
-    assert result.exit_code == 0, result.output
+    assert result.exit_code == 0, (result.output[-2000:], why())
     cal = load_calibration(out)
-    assert cal.header["firmware_version"] == NATIVE and cal.header["firmware_serial"] == f"SIM-six-rod-{seed:04d}"
+    assert cal.header["firmware_version"] == firmware and cal.header["firmware_serial"] == f"SIM-six-rod-{seed:04d}"
     robot = load_robot("six-rod")  # the plant's truth: the same seed's hidden springs and actuator calibration
     hidden = sim.hidden_parameters(robot, seed)
     channels = sim.channel_table(robot, sim.SimConfig(seed=seed))
     entries = [cal.doc["edges"][n] for n in robot.edge_names()]
     d_ref = np.array([e["d_ref_m"] for e in entries])
     err = (np.array([e["rest_m"] for e in entries]) - true_rest_at(robot, hidden, channels, d_ref)) * 1e3
-    fit = cal.doc["fit"]
-    note(f"tenslab calibrate --port on the native firmware (relax plant, seed {seed}, short schedule): "
+    return seconds, cal.doc["fit"], err
+
+
+def test_calibrate_against_the_native_firmware(serve, tmp_path):
+    # (at 0.1 m/s the core's dead band, speed/400, is 0.25 mm: a channel settles that close to its target)
+    seconds, fit, err = calibrate_short(serve(*SERVE), tmp_path, NATIVE)
+    note(f"tenslab calibrate --port on the native firmware (relax plant, seed 1, short schedule): "
          f"{seconds:.1f} s, rest error max {np.abs(err).max():.2f} mm; held-out rms "
          f"{fit['rms_holdout_nominal_m'] * 1e3:.2f} -> {fit['rms_holdout_calibrated_m'] * 1e3:.2f} mm")
     assert fit["rms_holdout_calibrated_m"] < fit["rms_holdout_nominal_m"] / 1.5
