@@ -11,8 +11,10 @@ from __future__ import annotations
 import base64
 import io
 import json
+import os
 import re
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -33,8 +35,11 @@ class Browser:
         import websockets.sync.client as ws_client
         self._ws_client = ws_client
         self._profile = tempfile.TemporaryDirectory(prefix="tenslab-chromium-")
+        # its own process group: closing ends its renderer and GPU processes too, which otherwise
+        # still write into the profile while it is removed (CI met "Directory not empty")
         self.process = subprocess.Popen([CHROMIUM, *FLAGS, f"--user-data-dir={self._profile.name}", "about:blank"],
-                                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                        start_new_session=True)
         self.port = self._devtools_port()
         self._id = 0
         self.console: list[str] = []  # the page's console messages and errors, for a failure's report
@@ -79,11 +84,17 @@ class Browser:
                 return reply["result"]
 
     def close(self) -> None:
-        self.process.terminate()
+        group = os.getpgid(self.process.pid)
+        os.killpg(group, signal.SIGTERM)
         try:
             self.process.wait(10)
         except subprocess.TimeoutExpired:
-            self.process.kill()
+            pass
+        try:
+            os.killpg(group, signal.SIGKILL)  # whatever of the group is left
+        except ProcessLookupError:
+            pass  # all of it had ended
+        self.process.wait(10)
         self._profile.cleanup()
 
     def __enter__(self):
